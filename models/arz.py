@@ -1,0 +1,209 @@
+"""Nonlinear ARZ plant: second-order MUSCL-Hancock finite volumes in conservative variables.
+
+    rho_t + (y + rho V(rho))_x = 0,     y_t + (y (y/rho + V(rho)))_x = -y / tau,
+    y = rho (v - V(rho)).
+
+Inlet: prescribed inflow q(0, t) = q_in, the speed carried out of the domain by the upstream-moving
+wave taken from the first cell (rho_b = q_in / v). Outlet: prescribed outflow q(L, t) = q_out, the
+Lagrangian marker y/rho taken from the last cell and the boundary density on the congested branch;
+an unattainable q_out is saturated and reported. The relaxation source is integrated exactly by
+Strang splitting (half step before and after the hyperbolic step), so the scheme is second order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fd import Equilibrium, Greenshields, ThreeParameter, congested_density
+from .measurement import Measurement
+
+
+class CFLError(ValueError):
+    """The requested time step violates the CFL condition."""
+
+
+class PlantBlowUp(FloatingPointError):
+    """The solution left the admissible set (NaN, non-positive density)."""
+
+
+@dataclass(frozen=True)
+class ARZState:
+    """Cell averages of rho (veh/m) and y = rho (v - V(rho)) (veh/s), time t (s).
+
+    q_out: the outflow actually applied in the last step (veh/s); saturated: whether the commanded
+    outflow had to be saturated in the last step.
+    """
+
+    t: float
+    rho: np.ndarray
+    y: np.ndarray
+    q_out: float = float("nan")
+    saturated: bool = False
+
+
+@dataclass(frozen=True)
+class ARZPlant:
+    """The nonlinear ARZ road [0, L] with nx cells.
+
+    fd: fundamental diagram; tau: relaxation time (s); L: length (m); q_in: inflow (veh/s);
+    cfl_max: largest Courant number a step may have.
+    """
+
+    fd: Greenshields | ThreeParameter
+    tau: float
+    L: float
+    nx: int
+    q_in: float
+    cfl_max: float = 1.0
+    x: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("tau", "L", "q_in", "cfl_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive, got {v!r}")
+        if int(self.nx) != self.nx or self.nx < 4:
+            raise ValueError(f"nx must be an integer >= 4, got {self.nx!r}")
+        object.__setattr__(self, "x", (np.arange(self.nx) + 0.5) * self.dx)
+
+    @property
+    def dx(self) -> float:
+        return self.L / self.nx
+
+    # ---- states -------------------------------------------------------------------------
+    def state_from_fields(self, rho: np.ndarray, v: np.ndarray, t: float = 0.0) -> ARZState:
+        rho = np.asarray(rho, dtype=float).copy()
+        v = np.asarray(v, dtype=float)
+        if rho.shape != (self.nx,) or v.shape != (self.nx,):
+            raise ValueError(f"fields must have shape ({self.nx},), got {rho.shape} and {v.shape}")
+        _check_admissible(rho, t)
+        return ARZState(t, rho, rho * (v - self.fd.V(rho)))
+
+    def equilibrium_state(self, eq: Equilibrium) -> ARZState:
+        return self.state_from_fields(np.full(self.nx, eq.rho_star), np.full(self.nx, eq.v_star))
+
+    def speed(self, state: ARZState) -> np.ndarray:
+        return state.y / state.rho + self.fd.V(state.rho)
+
+    def fields(self, state: ARZState) -> tuple[np.ndarray, np.ndarray]:
+        """(rho, v) on cell centres."""
+        return state.rho, self.speed(state)
+
+    def measure(self, state: ARZState) -> Measurement:
+        v = self.speed(state)
+        return Measurement(state.t, self.x, state.rho, v, state.rho * v, self.q_in)
+
+    def mass(self, state: ARZState) -> float:
+        """Vehicles on the road (veh)."""
+        return float(state.rho.sum() * self.dx)
+
+    def max_speed(self, state: ARZState) -> float:
+        """Largest characteristic speed |v|, |v + rho V'(rho)| (m/s)."""
+        v = self.speed(state)
+        lam = v + state.rho * self.fd.dV(state.rho)
+        return float(max(np.abs(v).max(), np.abs(lam).max()))
+
+    def stable_dt(self, state: ARZState, cfl: float = 0.9) -> float:
+        return cfl * self.dx / self.max_speed(state)
+
+    # ---- time stepping --------------------------------------------------------------------
+    def step(self, state: ARZState, q_out: float, dt: float) -> ARZState:
+        """One MUSCL-Hancock step of length dt (s) with commanded outflow q_out (veh/s).
+
+        Raises CFLError if dt exceeds the CFL limit, PlantBlowUp on NaN or non-positive density.
+        """
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"time step must be positive, got dt = {dt!r}")
+        if not math.isfinite(q_out):
+            raise ValueError(f"commanded outflow must be finite, got q_out = {q_out!r}")
+        fd = self.fd
+        rho, y = state.rho, state.y
+        courant = dt * self.max_speed(state) / self.dx
+        if courant > self.cfl_max:
+            raise CFLError(
+                f"CFL violation: dt = {dt:.4g} s gives Courant number {courant:.3f} > "
+                f"{self.cfl_max} at dx = {self.dx:.4g} m; use dt <= {self.cfl_max * dt / courant:.4g} s")
+        decay = math.exp(-0.5 * dt / self.tau)
+        y = y * decay
+        lam = dt / self.dx
+        # limited slopes (van Leer), one-sided in the boundary cells
+        sr, sy = _slopes(rho), _slopes(y)
+        rl, rr = rho - 0.5 * sr, rho + 0.5 * sr
+        yl, yr = y - 0.5 * sy, y + 0.5 * sy
+        # Hancock predictor: half step with the in-cell flux difference
+        vl = yl / rl + fd.V(rl)
+        vr = yr / rr + fd.V(rr)
+        dfr = rr * vr - rl * vl
+        dfy = yr * vr - yl * vl
+        rl = rl - 0.5 * lam * dfr
+        rr = rr - 0.5 * lam * dfr
+        yl = yl - 0.5 * lam * dfy
+        yr = yr - 0.5 * lam * dfy
+        if rl.min() <= 0.0 or rr.min() <= 0.0:
+            raise PlantBlowUp(f"non-positive reconstructed density at t = {state.t:.4g} s")
+        vl = yl / rl + fd.V(rl)
+        vr = yr / rr + fd.V(rr)
+        # interior faces: HLL between right face of cell i and left face of cell i+1
+        fr_flux = np.empty(self.nx + 1)
+        fy_flux = np.empty(self.nx + 1)
+        rL, yL, vL = rr[:-1], yr[:-1], vr[:-1]
+        rR, yR, vR = rl[1:], yl[1:], vl[1:]
+        sL = np.minimum(vL + rL * fd.dV(rL), vR + rR * fd.dV(rR))
+        sR = np.maximum(vL, vR)
+        sL = np.minimum(sL, 0.0)
+        sR = np.maximum(sR, 0.0)
+        inv = 1.0 / (sR - sL)
+        fr_flux[1:-1] = (sR * rL * vL - sL * rR * vR + sL * sR * (rR - rL)) * inv
+        fy_flux[1:-1] = (sR * yL * vL - sL * yR * vR + sL * sR * (yR - yL)) * inv
+        # inlet: prescribed inflow, speed from the domain
+        v0 = float(vl[0])
+        if v0 <= 0.0:
+            raise PlantBlowUp(f"non-positive speed {v0:.4g} m/s at the inlet at t = {state.t:.4g} s")
+        rho_b = self.q_in / v0
+        fr_flux[0] = self.q_in
+        fy_flux[0] = self.q_in * (v0 - float(fd.V(rho_b)))
+        # outlet: prescribed outflow, Lagrangian marker from the domain
+        w_out = float(yr[-1] / rr[-1])
+        _, q_att = congested_density(fd, w_out, q_out)
+        fr_flux[-1] = q_att
+        fy_flux[-1] = q_att * w_out
+        rho = rho - lam * (fr_flux[1:] - fr_flux[:-1])
+        y = (y - lam * (fy_flux[1:] - fy_flux[:-1])) * decay
+        _check_admissible(rho, state.t + dt)
+        return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)))
+
+    def advance(self, state: ARZState, q_out: float, dt: float, cfl: float = 0.9) -> ARZState:
+        """Advance by dt with as many equal CFL-safe substeps as needed (same q_out)."""
+        n = max(1, math.ceil(dt / self.stable_dt(state, cfl)))
+        h = dt / n
+        mass_out = 0.0
+        sat = False
+        for _ in range(n):
+            state = self.step(state, q_out, h)
+            mass_out += state.q_out * h
+            sat = sat or state.saturated
+        if n > 1:
+            state = ARZState(state.t, state.rho, state.y, mass_out / dt, sat)
+        return state
+
+
+def _slopes(u: np.ndarray) -> np.ndarray:
+    d = np.diff(u)
+    a, b = d[:-1], d[1:]
+    ab = a * b
+    s = np.empty_like(u)
+    s[1:-1] = np.where(ab > 0.0, 2.0 * ab / np.where(ab > 0.0, a + b, 1.0), 0.0)
+    s[0] = d[0]
+    s[-1] = d[-1]
+    return s
+
+
+def _check_admissible(rho: np.ndarray, t: float) -> None:
+    m = rho.min()
+    if not (m > 0.0):  # catches NaN too
+        bad = int(np.argmin(np.nan_to_num(rho, nan=-np.inf)))
+        raise PlantBlowUp(
+            f"ARZ solution left the admissible set at t = {t:.4g} s: density {rho[bad]!r} veh/m in cell {bad}")
