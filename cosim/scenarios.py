@@ -1,0 +1,162 @@
+"""Scenarios as data: parameter sets and initial conditions of SPEC section 1."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from models.fd import DesignModel, Equilibrium, Greenshields, ThreeParameter, fd_from_dict
+
+IC_NAMES = ("stop-and-go", "stop-and-go-density", "low-frequency", "linear")
+PLANTS = ("nonlinear", "linear")
+
+
+@dataclass(frozen=True)
+class InitialCondition:
+    """A deviation field from equilibrium.
+
+    kind: one of IC_NAMES, or "field" for user-supplied rho(x), v(x) (arrays on the plant's cells,
+    or any grid: interpolated). amplitude: relative amplitude (stop-and-go 0.1, low-frequency 0.05,
+    linear 0.05 at x = L).
+    """
+
+    kind: str = "stop-and-go"
+    amplitude: float | None = None
+    x: tuple | None = None
+    rho: tuple | None = None
+    v: tuple | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in IC_NAMES + ("field",):
+            raise ValueError(f"unknown initial condition {self.kind!r}; allowed: {', '.join(IC_NAMES)}, field")
+        if self.amplitude is not None and not (0.0 <= self.amplitude < 0.5):
+            raise ValueError(f"initial-condition amplitude must lie in [0, 0.5), got {self.amplitude}")
+        if self.kind == "field" and (self.x is None or self.rho is None or self.v is None):
+            raise ValueError("a 'field' initial condition needs x, rho and v")
+
+    def deviations(self, eq: Equilibrium, L: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rho, v, q~_linear) on the points x; q~_linear is the flow deviation for the linear plant."""
+        rs, vs, qs = eq.rho_star, eq.v_star, eq.q_star
+        k = self.kind
+        if k == "field":
+            rho = np.interp(x, self.x, self.rho)
+            v = np.interp(x, self.x, self.v)
+            return rho, v, rs * (v - vs) + vs * (rho - rs)
+        if k == "stop-and-go-density":
+            a = 0.1 if self.amplitude is None else self.amplitude
+            sn = np.sin(3 * np.pi * x / L)
+            rho, v = rs * (1 + a * sn), vs * (1 - a * sn)
+            return rho, v, rs * (v - vs) + vs * (rho - rs)
+        if k == "stop-and-go":
+            a, shape = (0.1 if self.amplitude is None else self.amplitude), np.sin(3 * np.pi * x / L)
+        elif k == "low-frequency":
+            a, shape = (0.05 if self.amplitude is None else self.amplitude), np.sin(np.pi * x / L)
+        else:  # linear: a lane closure downstream, deviations growing linearly along the road
+            a, shape = (0.05 if self.amplitude is None else self.amplitude), x / L
+        q, v = qs * (1 + a * shape), vs * (1 - a * shape)
+        return q / v, v, q - qs
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One PDE closed-loop experiment. Units SI; T, dt in s; L in m; nx cells.
+
+    dt: control period (s); None picks 0.9 of the CFL limit of the initial state.
+    q_min/q_max: actuator limits on the commanded outflow (veh/s).
+    """
+
+    name: str
+    fd: Greenshields | ThreeParameter
+    rho_star: float
+    tau: float = 60.0
+    L: float = 500.0
+    ic: InitialCondition = field(default_factory=InitialCondition)
+    T: float = 300.0
+    dt: float | None = None
+    nx: int = 100
+    plant: str = "nonlinear"
+    q_min: float = 0.0
+    q_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        if self.plant not in PLANTS:
+            raise ValueError(f"unknown plant {self.plant!r}; allowed: {', '.join(PLANTS)}")
+        for nm in ("tau", "L", "T"):
+            v = getattr(self, nm)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"scenario {nm} must be positive, got {v!r}")
+        if self.dt is not None and not (self.dt > 0):
+            raise ValueError(f"scenario dt must be positive, got {self.dt!r}")
+        if int(self.nx) != self.nx or self.nx < 8:
+            raise ValueError(f"nx must be an integer >= 8, got {self.nx!r}")
+        self.model  # validates the equilibrium (congested) eagerly
+
+    @property
+    def eq(self) -> Equilibrium:
+        return Equilibrium(self.fd, self.rho_star)
+
+    @property
+    def model(self) -> DesignModel:
+        return DesignModel(self.eq, self.tau, self.L)
+
+    def with_(self, **kw) -> "Scenario":
+        return replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "fd": self.fd.to_dict(), "rho_star": self.rho_star, "tau": self.tau,
+                "L": self.L, "ic": {"kind": self.ic.kind, "amplitude": self.ic.amplitude}, "T": self.T,
+                "dt": self.dt, "nx": self.nx, "plant": self.plant, "q_min": self.q_min,
+                "q_max": None if math.isinf(self.q_max) else self.q_max,
+                "model": self.model.to_dict()}
+
+
+PAPER_FD = Greenshields(v_f=40.0, rho_m=0.16)
+DEMAND_FD = Greenshields(v_f=15.0, rho_m=0.16)
+NGSIM_FD = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+
+PRESETS: dict[str, Scenario] = {
+    "paper-nominal": Scenario("paper-nominal", PAPER_FD, 0.12),
+    "demand-high": Scenario("demand-high", DEMAND_FD, 0.100),
+    "demand-medium": Scenario("demand-medium", DEMAND_FD, 0.110),
+    "demand-low": Scenario("demand-low", DEMAND_FD, 0.120),
+    "ngsim-calibrated": Scenario("ngsim-calibrated", NGSIM_FD, 0.32),
+}
+
+
+def scenario_names() -> list[str]:
+    return list(PRESETS)
+
+
+def get_scenario(name: str, ic: str | None = None, **overrides) -> Scenario:
+    """A named preset, or a calibration-result JSON file (its FD and rho*), with overrides."""
+    if name in PRESETS:
+        sc = PRESETS[name]
+    elif name.endswith(".json") and Path(name).is_file():
+        sc = scenario_from_calibration(name)
+    else:
+        raise ValueError(f"unknown scenario {name!r}; allowed: {', '.join(PRESETS)}, or a calibration .json file")
+    if ic is not None:
+        sc = replace(sc, ic=InitialCondition(ic))
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return replace(sc, **overrides) if overrides else sc
+
+
+def scenario_from_calibration(path: str | Path) -> Scenario:
+    """Scenario from a calibration result file (calibration/ writes it): FD, rho*, tau, L."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if "fd" not in d:
+        raise ValueError(f"{path}: calibration file has no 'fd' entry")
+    fd = fd_from_dict(d["fd"])
+    eq = d.get("equilibrium") or {}
+    if not eq.get("rho_star"):
+        raise ValueError(f"{path}: calibration file has no equilibrium rho_star; calibrate with --rho-star")
+    return Scenario(path.stem, fd, float(eq["rho_star"]), tau=float(eq.get("tau") or 60.0),
+                    L=float(eq.get("L") or 500.0))

@@ -1,0 +1,137 @@
+"""One entry point for a PDE closed loop: simulate(scenario, controller) -> Result."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from models.arz import ARZPlant
+from models.control import ActuatorLimits, Controller
+from models.linear import LinearPlant
+
+from .scenarios import Scenario
+
+
+def make_plant(sc: Scenario):
+    if sc.plant == "nonlinear":
+        return ARZPlant(sc.fd, sc.tau, sc.L, sc.nx, sc.eq.q_star)
+    return LinearPlant(sc.model, sc.nx)
+
+
+def initial_state(sc: Scenario, plant):
+    rho, v, q_lin = sc.ic.deviations(sc.eq, sc.L, plant.x)
+    if sc.plant == "nonlinear":
+        return plant.state_from_fields(rho, v)
+    return plant.state_from_deviations(q_lin, v - sc.eq.v_star)
+
+
+def control_period(sc: Scenario, plant, state) -> float:
+    """The scenario's dt, or 0.9 of the CFL limit of the initial state, so that T/dt is an integer."""
+    if sc.dt is not None:
+        return sc.dt
+    dt = plant.stable_dt(state, 0.9)
+    return sc.T / math.ceil(sc.T / dt)
+
+
+@dataclass(frozen=True)
+class Result:
+    """A closed-loop run. Arrays: t (n+1,), x (nx,), rho, v (n+1, nx) in veh/m and m/s, q_cmd and
+    q_out (n,) commanded and applied outflow (veh/s) on [t_k, t_k+1), rel_norm (n+1,)."""
+
+    scenario: dict
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    rho: np.ndarray
+    v: np.ndarray
+    q_cmd: np.ndarray
+    q_out: np.ndarray
+    rel_norm: np.ndarray
+    timings: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def rho_star(self) -> float:
+        return self.scenario["rho_star"]
+
+    @property
+    def v_star(self) -> float:
+        return self.scenario["model"]["equilibrium"]["v_star"]
+
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write <path>.npz (arrays) and <path>.json (metadata)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        npz = path.with_suffix(".npz")
+        np.savez_compressed(npz, t=self.t, x=self.x, rho=self.rho, v=self.v, q_cmd=self.q_cmd,
+                            q_out=self.q_out, rel_norm=self.rel_norm)
+        js = path.with_suffix(".json")
+        js.write_text(json.dumps({"format_version": 1, "scenario": self.scenario, "controller": self.controller,
+                                  "timings": self.timings, "meta": self.meta}, indent=2))
+        return npz, js
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Result":
+        path = Path(path)
+        d = json.loads(path.with_suffix(".json").read_text())
+        with np.load(path.with_suffix(".npz")) as a:
+            arrays = {k: a[k] for k in a.files}
+        return cls(d["scenario"], d["controller"], timings=d["timings"], meta=d["meta"], **arrays)
+
+
+def relative_norm(rho: np.ndarray, v: np.ndarray, rho_star: float, v_star: float, dx: float) -> np.ndarray:
+    """||(rho~/rho*, v~/v*)||_L2(t) / ||.||_L2(0) for fields of shape (n_t, nx)."""
+    n = np.sqrt((((rho - rho_star) / rho_star) ** 2 + ((v - v_star) / v_star) ** 2).sum(axis=1) * dx)
+    return n / n[0] if n[0] > 0 else n
+
+
+def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Result:
+    """Run the closed loop of scenario sc with the controller: every control period, measure the
+    plant, command an outflow (clipped to the scenario's actuator limits), advance the plant."""
+    plant = make_plant(sc)
+    state = initial_state(sc, plant)
+    dt = control_period(sc, plant, state)
+    n = int(round(sc.T / dt))
+    limits = ActuatorLimits(sc.q_min, sc.q_max)
+    controller.reset()
+    nrec = n // record_every + 1
+    t_rec = np.empty(nrec)
+    rho_rec = np.empty((nrec, sc.nx))
+    v_rec = np.empty((nrec, sc.nx))
+    q_cmd = np.empty(n)
+    q_out = np.empty(n)
+    ctrl_s = 0.0
+    advance = plant.advance
+    t0 = time.perf_counter()
+    for k in range(n):
+        m = plant.measure(state)
+        if k % record_every == 0:
+            r = k // record_every
+            t_rec[r] = m.t
+            rho_rec[r] = m.rho
+            v_rec[r] = m.v
+        c0 = time.perf_counter()
+        q = limits.apply(controller.command(m.t, m))
+        ctrl_s += time.perf_counter() - c0
+        q_cmd[k] = q
+        state = advance(state, q, dt)
+        q_out[k] = state.q_out
+    wall = time.perf_counter() - t0
+    m = plant.measure(state)
+    if n % record_every == 0:
+        t_rec[-1], rho_rec[-1], v_rec[-1] = m.t, m.rho, m.v
+    else:
+        t_rec, rho_rec, v_rec = t_rec[:-1], rho_rec[:-1], v_rec[:-1]
+    eq = sc.eq
+    rel = relative_norm(rho_rec, v_rec, eq.rho_star, eq.v_star, plant.dx)
+    return Result(sc.to_dict(), getattr(controller, "name", type(controller).__name__), t_rec, plant.x.copy(),
+                  rho_rec, v_rec, q_cmd, q_out, rel,
+                  timings={"wall_s": wall, "controller_s": ctrl_s, "steps": n, "dt": dt,
+                           "per_step_controller_s": ctrl_s / max(n, 1)},
+                  meta={"record_every": record_every,
+                        "saturated_steps": int(np.sum(np.abs(q_out - q_cmd) > 1e-9 * max(1.0, eq.q_star)))})

@@ -1,0 +1,193 @@
+"""Boundary controllers: (t, Measurement) -> commanded outflow q_out (veh/s).
+
+Every controller is built from a DesignModel (equilibrium, tau, L) and implements
+
+    command(t, m: Measurement) -> float      # commanded outflow at x = L, veh/s
+    reset() -> None                          # clear internal state (integrators, caches stay)
+
+Feedback laws of SPEC sections 2-3 are written in the Riemann coordinates of the linearization
+and turned into an outflow through the outlet relation q~(L) = kappa_L w(L) + (lambda2/lambda1) z(L):
+
+    q_out = q* + kappa_L w(L) + (lambda2/lambda1) z_L_target,
+
+where z_L_target is I(t) (backstepping) or kp z(0) + ki int z(0) (PI). Since kappa_L w(L) =
+q~(L) - a v~(L) with a = rho* + v*/V'(rho*), every law is affine in the measured (q~, v~) fields;
+backstepping is one dot product with gain vectors precomputed per measurement grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .fd import DesignModel
+from .kernels import Kernels, closed_form_outlet, numerical_kernels
+from .measurement import Measurement
+
+
+class Controller(Protocol):
+    name: str
+
+    def command(self, t: float, m: Measurement) -> float: ...
+    def reset(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Bounds on the commanded outflow (veh/s), applied identically to every controller."""
+
+    q_min: float = 0.0
+    q_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (self.q_min >= 0.0 and self.q_max > self.q_min):
+            raise ValueError(f"actuator limits need 0 <= q_min < q_max, got [{self.q_min}, {self.q_max}]")
+
+    def apply(self, q: float) -> float:
+        return min(max(q, self.q_min), self.q_max)
+
+
+class Limited:
+    """A controller whose command is clipped to actuator limits."""
+
+    def __init__(self, inner: Controller, limits: ActuatorLimits):
+        self.inner, self.limits = inner, limits
+        self.name = inner.name
+
+    def command(self, t: float, m: Measurement) -> float:
+        return self.limits.apply(self.inner.command(t, m))
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+def _edge_weights(x: np.ndarray, at: float) -> tuple[int, int, float, float]:
+    """Linear extrapolation weights of cell-centre values to the point `at` from the two nearest cells."""
+    if abs(at - x[0]) < abs(at - x[-1]):
+        i, j = 0, 1
+    else:
+        i, j = -1, -2
+    wi = (at - x[j]) / (x[i] - x[j])
+    return i, j, wi, 1.0 - wi
+
+
+class _RiemannOutflowLaw:
+    """Shared machinery: deviations, outlet reflection term, conversion to an outflow."""
+
+    def __init__(self, model: DesignModel):
+        self.model = model
+        eq = model.eq
+        self._a = eq.rho_star + eq.v_star / eq.dV_star  # q~ - a v~ = exp(-x/(tau v*)) w
+        self._b = -eq.v_star / eq.dV_star  # z = b v~
+        self._ratio = model.lambda2 / model.lambda1
+        self._grid_key = None
+
+    def _reflection(self, qd: np.ndarray, vd: np.ndarray, x: np.ndarray) -> float:
+        """kappa_L w(L) = q~(L) - a v~(L), extrapolated to x = L."""
+        i, j, wi, wj = _edge_weights(x, self.model.L)
+        return (wi * qd[i] + wj * qd[j]) - self._a * (wi * vd[i] + wj * vd[j])
+
+    def reset(self) -> None:
+        pass
+
+
+class OpenLoop:
+    """No control: the outlet passes the equilibrium flow q*."""
+
+    name = "open-loop"
+
+    def __init__(self, model: DesignModel):
+        self.model = model
+
+    def command(self, t: float, m: Measurement) -> float:
+        return self.model.eq.q_star
+
+    def reset(self) -> None:
+        pass
+
+
+class Backstepping(_RiemannOutflowLaw):
+    """Backstepping boundary control with given outlet kernels Kw(L, s), Kv(L, s).
+
+    kernels: "closed-form", "numerical" (solved at N nodes) or a Kernels object (e.g. from an operator).
+    The integral I(t) = int Kw(L,s) w ds + int Kv(L,s) z ds is a dot product of precomputed gain
+    vectors with the measured (q~, v~) (midpoint rule on the measurement cells).
+    """
+
+    def __init__(self, model: DesignModel, kernels: str | Kernels = "closed-form", N: int = 100,
+                 name: str | None = None):
+        super().__init__(model)
+        if isinstance(kernels, str):
+            if kernels == "closed-form":
+                self._outlet = lambda s: closed_form_outlet(model, s)
+                default = "backstepping"
+            elif kernels == "numerical":
+                k = numerical_kernels(model, N)
+                self._outlet = k.at_outlet
+                default = "backstepping-numerical"
+            else:
+                raise ValueError(f"unknown kernel source {kernels!r}; allowed: closed-form, numerical, a Kernels object")
+        else:
+            self._outlet = kernels.at_outlet
+            default = "backstepping-kernels"
+        self.name = name or default
+        self._gq = self._gv = None
+
+    def gains(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Gain vectors (g_q, g_v) on cell centres x with q_out = q* + g_q . q~ + g_v . v~ (+ edge terms)."""
+        key = (x.shape[0], float(x[0]), float(x[-1]))
+        if key != self._grid_key:
+            m = self.model
+            edges = np.concatenate(([0.0], 0.5 * (x[1:] + x[:-1]), [m.L]))
+            dx = np.diff(edges)
+            kw, kv = self._outlet(x)
+            ex = np.exp(x / (m.tau * m.eq.v_star))
+            # I = sum dx [Kw e^{x/(tau v*)} (q~ - a v~) + Kv b v~]
+            gq = self._ratio * kw * ex * dx
+            gv = self._ratio * (-kw * ex * self._a + kv * self._b) * dx
+            i, j, wi, wj = _edge_weights(x, m.L)
+            gq[i] += wi
+            gq[j] += wj
+            gv[i] -= self._a * wi
+            gv[j] -= self._a * wj
+            self._gq, self._gv, self._grid_key = gq, gv, key
+        return self._gq, self._gv
+
+    def command(self, t: float, m: Measurement) -> float:
+        gq, gv = self.gains(m.x)
+        eq = self.model.eq
+        return eq.q_star + float(gq @ (m.q - eq.q_star) + gv @ (m.v - eq.v_star))
+
+
+class PI(_RiemannOutflowLaw):
+    """PI feedback of the upstream speed deviation after cancelling the outlet reflection.
+
+    z_L_target = kp z(0, t) + ki int_0^t z(0, s) ds, z(0) = -(v*/V'(rho*)) v~(0).
+    """
+
+    name = "pi"
+
+    def __init__(self, model: DesignModel, kp: float, ki: float = 0.0):
+        super().__init__(model)
+        if not (math.isfinite(kp) and math.isfinite(ki)):
+            raise ValueError(f"PI gains must be finite, got kp={kp!r}, ki={ki!r}")
+        self.kp, self.ki = float(kp), float(ki)
+        self.reset()
+
+    def reset(self) -> None:
+        self._integral = 0.0
+        self._t_last = None
+
+    def command(self, t: float, m: Measurement) -> float:
+        eq = self.model.eq
+        qd, vd = m.q - eq.q_star, m.v - eq.v_star
+        i, j, wi, wj = _edge_weights(m.x, 0.0)
+        z0 = self._b * (wi * vd[i] + wj * vd[j])
+        if self._t_last is not None:
+            self._integral += (t - self._t_last) * z0
+        self._t_last = t
+        target = self.kp * z0 + self.ki * self._integral
+        return eq.q_star + self._reflection(qd, vd, m.x) + self._ratio * target
