@@ -20,6 +20,11 @@ import numpy as np
 from .fd import Equilibrium, Greenshields, ThreeParameter, congested_density
 from .measurement import Measurement
 
+try:  # the compiled step is optional: the numpy step is the reference and the fallback
+    from . import _arz_numba as _nb
+except ImportError:  # pragma: no cover - numba absent
+    _nb = None
+
 
 class CFLError(ValueError):
     """The requested time step violates the CFL condition."""
@@ -58,7 +63,10 @@ class ARZPlant:
     nx: int
     q_in: float
     cfl_max: float = 1.0
+    backend: str = "auto"
     x: np.ndarray = field(init=False, repr=False, compare=False)
+    _compiled: tuple | None = field(init=False, repr=False, compare=False)
+    _work: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("tau", "L", "q_in", "cfl_max"):
@@ -68,6 +76,15 @@ class ARZPlant:
         if int(self.nx) != self.nx or self.nx < 4:
             raise ValueError(f"nx must be an integer >= 4, got {self.nx!r}")
         object.__setattr__(self, "x", (np.arange(self.nx) + 0.5) * self.dx)
+        if self.backend not in ("auto", "numba", "numpy"):
+            raise ValueError(f"unknown backend {self.backend!r}; allowed: auto, numba, numpy")
+        compiled = None
+        if self.backend != "numpy" and _nb is not None:
+            compiled = _nb.fd_code(self.fd)
+        elif self.backend == "numba":
+            raise ImportError("backend 'numba' requested but numba is not installed")
+        object.__setattr__(self, "_compiled", compiled)
+        object.__setattr__(self, "_work", np.empty((6, self.nx)))
 
     @property
     def dx(self) -> float:
@@ -102,6 +119,8 @@ class ARZPlant:
 
     def max_speed(self, state: ARZState) -> float:
         """Largest characteristic speed |v|, |v + rho V'(rho)| (m/s)."""
+        if self._compiled is not None:
+            return float(_nb.max_speed(state.rho, state.y, *self._compiled))
         v = self.speed(state)
         lam = v + state.rho * self.fd.dV(state.rho)
         return float(max(np.abs(v).max(), np.abs(lam).max()))
@@ -119,13 +138,29 @@ class ARZPlant:
             raise ValueError(f"time step must be positive, got dt = {dt!r}")
         if not math.isfinite(q_out):
             raise ValueError(f"commanded outflow must be finite, got q_out = {q_out!r}")
-        fd = self.fd
-        rho, y = state.rho, state.y
         courant = dt * self.max_speed(state) / self.dx
-        if courant > self.cfl_max:
+        if not courant <= self.cfl_max:
             raise CFLError(
                 f"CFL violation: dt = {dt:.4g} s gives Courant number {courant:.3f} > "
                 f"{self.cfl_max} at dx = {self.dx:.4g} m; use dt <= {self.cfl_max * dt / courant:.4g} s")
+        if self._compiled is not None:
+            return self._step_compiled(state, q_out, dt)
+        return self._step_numpy(state, q_out, dt)
+
+    def _step_compiled(self, state: ARZState, q_out: float, dt: float) -> ARZState:
+        status, rho, y, q_att = _nb.full_step(state.rho, state.y, dt, self.dx, self.tau, self.q_in, q_out,
+                                              *self._compiled, self._work)
+        if status == 1:
+            raise PlantBlowUp(f"non-positive reconstructed density at t = {state.t:.4g} s")
+        if status == 2:
+            raise PlantBlowUp(f"non-positive speed at the inlet at t = {state.t:.4g} s")
+        if status == 3:
+            _check_admissible(rho, state.t + dt)
+        return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)))
+
+    def _step_numpy(self, state: ARZState, q_out: float, dt: float) -> ARZState:
+        fd = self.fd
+        rho, y = state.rho, state.y
         decay = math.exp(-0.5 * dt / self.tau)
         y = y * decay
         lam = dt / self.dx
@@ -133,6 +168,8 @@ class ARZPlant:
         sr, sy = _slopes(rho), _slopes(y)
         rl, rr = rho - 0.5 * sr, rho + 0.5 * sr
         yl, yr = y - 0.5 * sy, y + 0.5 * sy
+        if rl.min() <= 0.0 or rr.min() <= 0.0:
+            raise PlantBlowUp(f"non-positive reconstructed density at t = {state.t:.4g} s")
         # Hancock predictor: half step with the in-cell flux difference
         vl = yl / rl + fd.V(rl)
         vr = yr / rr + fd.V(rr)
@@ -151,17 +188,15 @@ class ARZPlant:
         fy_flux = np.empty(self.nx + 1)
         rL, yL, vL = rr[:-1], yr[:-1], vr[:-1]
         rR, yR, vR = rl[1:], yl[1:], vl[1:]
-        sL = np.minimum(vL + rL * fd.dV(rL), vR + rR * fd.dV(rR))
-        sR = np.maximum(vL, vR)
-        sL = np.minimum(sL, 0.0)
-        sR = np.maximum(sR, 0.0)
+        sL = np.minimum(np.minimum(vL + rL * fd.dV(rL), vR + rR * fd.dV(rR)), 0.0)
+        sR = np.maximum(np.maximum(vL, vR), 0.0)
         inv = 1.0 / (sR - sL)
         fr_flux[1:-1] = (sR * rL * vL - sL * rR * vR + sL * sR * (rR - rL)) * inv
         fy_flux[1:-1] = (sR * yL * vL - sL * yR * vR + sL * sR * (yR - yL)) * inv
         # inlet: prescribed inflow, speed from the domain
         v0 = float(vl[0])
         if v0 <= 0.0:
-            raise PlantBlowUp(f"non-positive speed {v0:.4g} m/s at the inlet at t = {state.t:.4g} s")
+            raise PlantBlowUp(f"non-positive speed at the inlet at t = {state.t:.4g} s")
         rho_b = self.q_in / v0
         fr_flux[0] = self.q_in
         fy_flux[0] = self.q_in * (v0 - float(fd.V(rho_b)))

@@ -1,0 +1,278 @@
+"""The `cosim` command line. Thin: parse, call the library, print, write files."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .scenarios import IC_NAMES, PLANTS, get_scenario, scenario_names
+
+
+def _print(obj: dict, as_json: bool, table=None) -> None:
+    if as_json:
+        print(json.dumps(obj, default=_jsonable))
+    elif table is not None:
+        print(table)
+    else:
+        print(json.dumps(obj, indent=2, default=_jsonable))
+
+
+def _jsonable(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    raise TypeError(type(o).__name__)
+
+
+def _scenario_args(p: argparse.ArgumentParser, T_default: float | None = None) -> None:
+    p.add_argument("--scenario", default="paper-nominal",
+                   help=f"preset ({', '.join(scenario_names())}) or a calibration result .json")
+    p.add_argument("--ic", default=None, choices=IC_NAMES, help="initial condition (default stop-and-go)")
+    p.add_argument("--plant", default="nonlinear", choices=PLANTS)
+    p.add_argument("--T", type=float, default=T_default, help="horizon (s); default 300 s or 2 t_F if longer")
+    p.add_argument("--nx", type=int, default=None, help="cells (default 100)")
+    p.add_argument("--dt", type=float, default=None, help="control period (s); default 0.9 of the CFL limit")
+    p.add_argument("--q-max", type=float, default=None, help="actuator limit: max outflow (veh/h)")
+    p.add_argument("--q-min", type=float, default=None, help="actuator limit: min outflow (veh/h)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="directory for results and plots")
+
+
+def _scenario(args):
+    sc = get_scenario(args.scenario, ic=args.ic, plant=args.plant, nx=args.nx, dt=args.dt,
+                      q_min=None if args.q_min is None else args.q_min / 3600.0,
+                      q_max=None if args.q_max is None else args.q_max / 3600.0)
+    T = args.T if args.T is not None else max(300.0, 2.0 * sc.model.t_F)
+    return sc.with_(T=T)
+
+
+def cmd_pde(args) -> int:
+    from . import metrics, plots  # noqa: PLC0415
+    from .controllers import make_controller  # noqa: PLC0415
+    from .simulate import simulate  # noqa: PLC0415
+
+    sc = _scenario(args)
+    ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki)
+    r = simulate(sc, ctrl)
+    out = {"scenario": sc.name, "plant": sc.plant, "ic": sc.ic.kind, "T_s": sc.T, "nx": sc.nx,
+           **metrics.summary(r, sc.model.t_F), "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2}
+    if getattr(ctrl, "kp", None) is not None:
+        out["pi_gains"] = {"kp": ctrl.kp, "ki": ctrl.ki}
+    if args.out:
+        d = Path(args.out)
+        stem = d / f"{sc.name}_{sc.plant}_{args.controller}"
+        r.save(stem)
+        files = [plots.heatmaps(r, stem.with_name(stem.name + "_fields.png")),
+                 plots.surfaces(r, stem.with_name(stem.name + "_surface.png")),
+                 plots.comparison([r], stem.with_name(stem.name + "_outflow_norm.png"))]
+        out["files"] = [str(f) for f in files] + [str(stem) + ".npz", str(stem) + ".json"]
+    ct = out["convergence_time_s"]
+    table = "\n".join([
+        f"scenario {sc.name} ({sc.plant} plant, ic {sc.ic.kind}, nx {sc.nx}, T {sc.T:g} s), controller {r.controller}",
+        f"  t_F = {sc.model.t_F:.2f} s   convergence time (norm < 1e-2 for good) = "
+        + ("never" if ct is None else f"{ct:.2f} s"),
+        "  relative norm: " + "  ".join(f"t={k}s: {v:.3e}" for k, v in out["rel_norm_at"].items()),
+        f"  wall {out['wall_s']:.3f} s for {out['steps']} steps (dt {out['dt_s']:.4f} s), "
+        f"controller {out['per_step_controller_s'] * 1e6:.2f} us/step",
+    ])
+    _print(out, args.json, table)
+    return 0
+
+
+def compare_runs(sc, names: list[str], N: int = 100) -> tuple[list, dict]:
+    from . import metrics  # noqa: PLC0415
+    from .controllers import make_controller  # noqa: PLC0415
+    from .simulate import simulate  # noqa: PLC0415
+
+    ref = simulate(sc, make_controller("backstepping", sc))
+    rows, results = [], [ref]
+    for name in names:
+        r = ref if name == "backstepping" else simulate(sc, make_controller(name, sc, N=N))
+        if r is not ref:
+            results.append(r)
+        row = {"controller": name, **metrics.errors_vs(r, ref), **metrics.indices_percent(r, ref),
+               "per_step_us": r.timings["per_step_controller_s"] * 1e6,
+               "convergence_time_s": metrics.convergence_time(r), "rel_norm_final": float(r.rel_norm[-1])}
+        rows.append(row)
+    return results, {"scenario": sc.name, "plant": sc.plant, "T_s": sc.T, "nx": sc.nx, "t_F_s": sc.model.t_F,
+                     "reference": "backstepping", "rows": rows}
+
+
+def _compare_table(rep: dict) -> str:
+    head = (f"{'controller':24s} {'MSE_rho %':>10s} {'MSE_v %':>10s} {'max|drho|':>10s} {'mean|drho|':>10s} "
+            f"{'max|dv|':>9s} {'mean|dv|':>9s} {'fuel %':>8s} {'comfort %':>9s} {'TTT %':>8s} {'us/step':>8s} {'t_conv s':>8s}")
+    lines = [f"{rep['scenario']} ({rep['plant']} plant, T {rep['T_s']:g} s, nx {rep['nx']}, t_F {rep['t_F_s']:.1f} s); "
+             "errors against exact backstepping; rho in veh/km, v in km/h", head]
+    for r in rep["rows"]:
+        ct = r["convergence_time_s"]
+        lines.append(
+            f"{r['controller']:24s} {100 * r['mse_rho']:10.3e} {100 * r['mse_v']:10.3e} {r['max_abs_rho_veh_km']:10.3g} "
+            f"{r['mean_abs_rho_veh_km']:10.3g} {r['max_abs_v_km_h']:9.3g} {r['mean_abs_v_km_h']:9.3g} "
+            f"{r['fuel_pct']:8.2f} {r['comfort_pct']:9.2f} {r['ttt_pct']:8.2f} {r['per_step_us']:8.2f} "
+            f"{'never' if ct is None else f'{ct:.1f}':>8s}")
+    return "\n".join(lines)
+
+
+def cmd_compare(args) -> int:
+    from . import plots  # noqa: PLC0415
+    from .controllers import CORE_CONTROLLERS  # noqa: PLC0415
+
+    sc = _scenario(args)
+    names = args.controllers.split(",") if args.controllers else list(CORE_CONTROLLERS)
+    results, rep = compare_runs(sc, names, N=args.N)
+    table = _compare_table(rep)
+    if args.out:
+        d = Path(args.out)
+        d.mkdir(parents=True, exist_ok=True)
+        files = [plots.comparison(results, d / f"{sc.name}_{sc.plant}_compare_norm_outflow.png"),
+                 plots.comparison_fields(results, d / f"{sc.name}_{sc.plant}_compare_fields.png")]
+        (d / f"{sc.name}_{sc.plant}_compare.json").write_text(json.dumps(rep, indent=2, default=_jsonable))
+        (d / f"{sc.name}_{sc.plant}_compare.md").write_text(
+            f"# Controller comparison: {sc.name}, {sc.plant} plant\n\n```\n{table}\n```\n\n"
+            + "".join(f"![{f.name}]({f.name})\n\n" for f in files)
+            + "Fuel and TTT move together: the constant b0 term dominates the fuel model (SPEC section 4).\n")
+        rep["files"] = [str(f) for f in files]
+    _print(rep, args.json, table)
+    return 0
+
+
+def cmd_kernels(args) -> int:
+    from models.kernels import closed_form, kernel_errors, numerical_kernels  # noqa: PLC0415
+
+    sc = get_scenario(args.scenario)
+    exact = closed_form(sc.model, args.n)
+    if args.method == "closed-form":
+        t0 = time.perf_counter()
+        k = closed_form(sc.model, args.n)
+        solve_s = time.perf_counter() - t0
+    elif args.method == "numerical":
+        numerical_kernels(sc.model, args.n)  # warm caches
+        t0 = time.perf_counter()
+        k = numerical_kernels(sc.model, args.n)
+        solve_s = time.perf_counter() - t0
+    else:
+        raise ValueError(f"unknown kernel method {args.method!r}; allowed: closed-form, numerical")
+    out = {"scenario": sc.name, "method": args.method, "N": args.n, **kernel_errors(k, exact), "solve_s": solve_s,
+           "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2, "tau": sc.tau, "L": sc.L}
+    if args.out:
+        from . import plots  # noqa: PLC0415
+
+        d = Path(args.out)
+        d.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(d / f"kernels_{sc.name}_{args.method}_N{args.n}.npz", Kw=k.Kw, Kv=k.Kv, grid=k.grid)
+        plots.kernels_plot(k.Kw, k.Kv, sc.L, d / f"kernels_{sc.name}_{args.method}_N{args.n}.png",
+                           f"{sc.name}: {args.method} kernels, N = {args.n}")
+    table = (f"{sc.name}: {args.method} kernels at N = {args.n}: max abs err {out['max_abs_err']:.3e} 1/m, "
+             f"max rel err {out['max_rel_err']:.3e} (of max|K| = {out['max_abs_K']:.4e}), solve {solve_s * 1e3:.3f} ms")
+    _print(out, args.json, table)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from bench.runner import run_bench  # noqa: PLC0415
+
+    rep = run_bench(quick=args.quick)
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "bench.json").write_text(json.dumps(rep, indent=2, default=_jsonable))
+    _print(rep, args.json)
+    return 0
+
+
+def cmd_main(args) -> int:
+    """The main job on embedded defaults: every controller on the paper nominal case, both plants."""
+    out = Path(args.out or "out/main")
+    report = {}
+    for plant in ("nonlinear", "linear"):
+        ns = argparse.Namespace(scenario="paper-nominal", ic=None, plant=plant, T=None, nx=None, dt=None,
+                                q_min=None, q_max=None, json=False, out=str(out), controllers=None, N=100)
+        sc = _scenario(ns)
+        from .controllers import CORE_CONTROLLERS  # noqa: PLC0415
+
+        results, rep = compare_runs(sc, list(CORE_CONTROLLERS))
+        from . import plots  # noqa: PLC0415
+
+        out.mkdir(parents=True, exist_ok=True)
+        plots.comparison(results, out / f"paper-nominal_{plant}_norm_outflow.png")
+        plots.comparison_fields(results, out / f"paper-nominal_{plant}_fields.png")
+        table = _compare_table(rep)
+        print(table + "\n")
+        report[plant] = rep
+        (out / f"paper-nominal_{plant}_compare.md").write_text(f"```\n{table}\n```\n")
+    (out / "main.json").write_text(json.dumps(report, indent=2, default=_jsonable))
+    print(f"results written to {out}/")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .controllers import controller_names  # noqa: PLC0415
+
+    ap = argparse.ArgumentParser(prog="cosim", description="ARZ boundary control: PDE closed loops, kernels, "
+                                 "operators, calibration, SUMO co-simulation")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("pde", help="one closed loop on a PDE plant")
+    _scenario_args(p)
+    p.add_argument("--controller", default="backstepping", help=f"one of {', '.join(controller_names())}")
+    p.add_argument("--N", type=int, default=100, help="nodes of the numerical kernel solver")
+    p.add_argument("--kp", type=float, default=None, help="PI proportional gain (default: tuning rule)")
+    p.add_argument("--ki", type=float, default=None, help="PI integral gain 1/s (default: tuning rule)")
+    p.set_defaults(func=cmd_pde)
+
+    p = sub.add_parser("compare", help="controllers against exact backstepping (paper-style table)")
+    _scenario_args(p)
+    p.add_argument("--controllers", default=None, help="comma-separated names (default: the core controllers)")
+    p.add_argument("--N", type=int, default=100)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("kernels", help="backstepping kernels and their error against the closed form")
+    p.add_argument("--scenario", default="paper-nominal")
+    p.add_argument("--method", default="numerical", choices=("closed-form", "numerical"))
+    p.add_argument("--n", type=int, default=100)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=cmd_kernels)
+
+    p = sub.add_parser("bench", help="performance benchmarks (machine-readable with --json)")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("main", help="the main job on embedded defaults")
+    p.add_argument("--out", default=None, help="output directory (default out/main)")
+    p.set_defaults(func=cmd_main)
+
+    for mod in ("cli_calibrate", "cli_train", "cli_sumo", "cli_study"):
+        try:
+            m = importlib.import_module(f"cosim.{mod}")
+        except ModuleNotFoundError as e:
+            if e.name != f"cosim.{mod}":
+                raise
+            continue
+        m.register(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, FloatingPointError) as e:
+        print(f"cosim {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,228 @@
+"""Compiled MUSCL-Hancock step of the ARZ plant (numba). Same arithmetic as ARZPlant._step_numpy.
+
+The fundamental diagram is passed as (kind, params): kind 0 = Greenshields (v_f, rho_m, gamma),
+kind 1 = three-parameter (zeta, kappa, p, rho_m, a, b).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _V(rho, kind, prm):
+    if kind == 0:
+        return prm[0] * (1.0 - (rho / prm[1]) ** prm[2])
+    r = max(rho, 1e-12)
+    d = r / prm[3] - prm[2]
+    q = prm[0] * (prm[4] + (prm[5] - prm[4]) * r / prm[3] - math.sqrt(1.0 + prm[1] * prm[1] * d * d))
+    return q / r
+
+
+@njit(cache=True, inline="always")
+def _dQ(rho, kind, prm):
+    if kind == 0:
+        g = prm[2]
+        return prm[0] * (1.0 - (rho / prm[1]) ** g) - prm[0] * g * (rho / prm[1]) ** g
+    d = rho / prm[3] - prm[2]
+    return prm[0] / prm[3] * ((prm[5] - prm[4]) - prm[1] * prm[1] * d / math.sqrt(1.0 + prm[1] * prm[1] * d * d))
+
+
+@njit(cache=True, inline="always")
+def _dV(rho, kind, prm):
+    if kind == 0:
+        g = prm[2]
+        return -prm[0] * g / prm[1] * (rho / prm[1]) ** (g - 1.0)
+    r = max(rho, 1e-12)
+    return (_dQ(r, kind, prm) * r - _V(r, kind, prm) * r) / (r * r)
+
+
+@njit(cache=True)
+def _slope(a, b):
+    ab = a * b
+    if ab > 0.0:
+        return 2.0 * ab / (a + b)
+    return 0.0
+
+
+@njit(cache=True)
+def step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, faces):
+    """One step into out_rho, out_y. faces: work array (6, n). Returns (status, w_out).
+
+    status 0: ok; 1: non-positive reconstructed density; 2: non-positive inlet speed.
+    The outlet flux is left to the caller (it needs the congested-branch solve): the caller
+    passes it through out_rho[-1]/out_y[-1] updates via finish_outlet.
+    """
+    n = rho.shape[0]
+    decay = math.exp(-0.5 * dt / tau)
+    lam = dt / dx
+    rl = faces[0]
+    rr = faces[1]
+    yl = faces[2]
+    yr = faces[3]
+    vl = faces[4]
+    vr = faces[5]
+    for i in range(n):
+        yi = y[i] * decay
+        if i == 0:
+            sr = rho[1] - rho[0]
+            sy = (y[1] - y[0]) * decay
+        elif i == n - 1:
+            sr = rho[n - 1] - rho[n - 2]
+            sy = (y[n - 1] - y[n - 2]) * decay
+        else:
+            sr = _slope(rho[i] - rho[i - 1], rho[i + 1] - rho[i])
+            sy = _slope((y[i] - y[i - 1]) * decay, (y[i + 1] - y[i]) * decay)
+        a_l = rho[i] - 0.5 * sr
+        a_r = rho[i] + 0.5 * sr
+        b_l = yi - 0.5 * sy
+        b_r = yi + 0.5 * sy
+        if a_l <= 0.0 or a_r <= 0.0:
+            return 1, 0.0
+        v_l = b_l / a_l + _V(a_l, kind, prm)
+        v_r = b_r / a_r + _V(a_r, kind, prm)
+        dfr = a_r * v_r - a_l * v_l
+        dfy = b_r * v_r - b_l * v_l
+        a_l -= 0.5 * lam * dfr
+        a_r -= 0.5 * lam * dfr
+        b_l -= 0.5 * lam * dfy
+        b_r -= 0.5 * lam * dfy
+        if a_l <= 0.0 or a_r <= 0.0:
+            return 1, 0.0
+        rl[i] = a_l
+        rr[i] = a_r
+        yl[i] = b_l
+        yr[i] = b_r
+        vl[i] = b_l / a_l + _V(a_l, kind, prm)
+        vr[i] = b_r / a_r + _V(a_r, kind, prm)
+    v0 = vl[0]
+    if v0 <= 0.0:
+        return 2, 0.0
+    rho_b = q_in / v0
+    f_r_prev = q_in
+    f_y_prev = q_in * (v0 - _V(rho_b, kind, prm))
+    for i in range(n - 1):
+        rL = rr[i]
+        yL = yr[i]
+        vL = vr[i]
+        rR = rl[i + 1]
+        yR = yl[i + 1]
+        vR = vl[i + 1]
+        sL = min(vL + rL * _dV(rL, kind, prm), vR + rR * _dV(rR, kind, prm))
+        sR = max(vL, vR)
+        sL = min(sL, 0.0)
+        sR = max(sR, 0.0)
+        inv = 1.0 / (sR - sL)
+        f_r = (sR * rL * vL - sL * rR * vR + sL * sR * (rR - rL)) * inv
+        f_y = (sR * yL * vL - sL * yR * vR + sL * sR * (yR - yL)) * inv
+        out_rho[i] = rho[i] - lam * (f_r - f_r_prev)
+        out_y[i] = y[i] * decay - lam * (f_y - f_y_prev)
+        f_r_prev = f_r
+        f_y_prev = f_y
+    # last cell: outlet flux added by the caller
+    out_rho[n - 1] = rho[n - 1] + lam * f_r_prev
+    out_y[n - 1] = y[n - 1] * decay + lam * f_y_prev
+    return 0, yr[n - 1] / rr[n - 1]
+
+
+def fd_code(fd) -> tuple[int, np.ndarray]:
+    from .fd import Greenshields, ThreeParameter
+
+    if isinstance(fd, Greenshields):
+        return 0, np.array([fd.v_f, fd.rho_m, fd.gamma])
+    if isinstance(fd, ThreeParameter):
+        return 1, np.array([fd.zeta, fd.kappa, fd.p, fd.rho_m, fd._a, fd._b])
+    raise TypeError(f"no compiled form for fundamental diagram {type(fd).__name__}")
+
+
+@njit(cache=True)
+def max_speed(rho, y, kind, prm):
+    s = 0.0
+    for i in range(rho.shape[0]):
+        v = y[i] / rho[i] + _V(rho[i], kind, prm)
+        lam = v + rho[i] * _dV(rho[i], kind, prm)
+        s = max(s, abs(v), abs(lam))
+    return s
+
+
+@njit(cache=True)
+def congested_density(w, q, kind, prm):
+    """Compiled twin of models.fd.congested_density: (rho, q_attained) on the congested branch."""
+    if kind == 0 and prm[2] == 1.0:
+        a = prm[0] / prm[1]
+        rho_peak = (w + prm[0]) / (2.0 * a)
+        if rho_peak <= 0.0:
+            return prm[1], 0.0
+        g_peak = a * rho_peak * rho_peak
+        if q >= g_peak:
+            return rho_peak, g_peak
+        qq = max(q, 0.0)
+        disc = (w + prm[0]) ** 2 - 4.0 * a * qq
+        return ((w + prm[0]) + math.sqrt(max(disc, 0.0))) / (2.0 * a), qq
+    rho_m = prm[1] if kind == 0 else prm[3]
+    lo = 1e-9 * rho_m
+    if w + _dQ(lo, kind, prm) <= 0.0:
+        rho_peak = lo
+    else:
+        a = lo
+        b = 2.0 * rho_m
+        while w + _dQ(b, kind, prm) > 0.0 and b < 64 * rho_m:
+            b *= 2.0
+        for _ in range(80):
+            mid = 0.5 * (a + b)
+            if w + _dQ(mid, kind, prm) > 0.0:
+                a = mid
+            else:
+                b = mid
+        rho_peak = 0.5 * (a + b)
+    g_peak = rho_peak * w + rho_peak * _V(rho_peak, kind, prm)
+    if q >= g_peak:
+        return rho_peak, g_peak
+    qq = max(q, 0.0)
+    a = rho_peak
+    b = max(rho_peak * 1.5, rho_m)
+    while b * w + b * _V(b, kind, prm) > qq and b < 64 * rho_m:
+        b *= 2.0
+    fa = g_peak - qq
+    fb = b * w + b * _V(b, kind, prm) - qq
+    for _ in range(100):
+        mid = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        if not (a < mid < b):
+            mid = 0.5 * (a + b)
+        fm = mid * w + mid * _V(mid, kind, prm) - qq
+        if abs(fm) <= 1e-15 * max(qq, 1e-12) or b - a < 1e-15 * rho_m:
+            return mid, qq
+        if fm > 0.0:
+            a = mid
+            fa = fm
+        else:
+            b = mid
+            fb = fm
+    return 0.5 * (a + b), qq
+
+
+@njit(cache=True)
+def full_step(rho, y, dt, dx, tau, q_in, q_out, kind, prm, work):
+    """step + outlet flux + final relaxation half step. Returns (status, rho, y, q_attained).
+
+    status 0 ok, 1 non-positive reconstructed density, 2 non-positive inlet speed, 3 inadmissible result.
+    """
+    n = rho.shape[0]
+    out_rho = np.empty(n)
+    out_y = np.empty(n)
+    status, w_out = step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, work)
+    if status != 0:
+        return status, out_rho, out_y, 0.0
+    _, q_att = congested_density(w_out, q_out, kind, prm)
+    lam = dt / dx
+    out_rho[n - 1] -= lam * q_att
+    out_y[n - 1] -= lam * q_att * w_out
+    decay = math.exp(-0.5 * dt / tau)
+    for i in range(n):
+        out_y[i] *= decay
+        if not out_rho[i] > 0.0:
+            status = 3
+    return status, out_rho, out_y, q_att
