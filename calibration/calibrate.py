@@ -1,0 +1,354 @@
+"""Calibration job: data -> Edie cells -> three-parameter FD -> equilibrium, lambda1, lambda2.
+
+    result = calibrate("trajectories.csv.gz", format="ngsim", lanes="1-6",
+                       x0=380, x1=460, t0=15, t1=1005, dx=20, dt=15, rho_star=0.32)
+    result.save("calibration.json")
+    fd, rho_star, d = load_calibration("calibration.json")
+
+The result file (JSON, format_version 1) holds the FD (models.fd to_dict form, SI), the fit
+statistics and intervals, the data window and cells used, and the equilibrium at rho* (or at a
+demand q* on the congested branch) with lambda1, lambda2, t_F for the given tau and L; a scenario
+loader builds the design model from it with models.fd.fd_from_dict.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from models.fd import DesignModel, Equilibrium, ThreeParameter, fd_from_dict
+
+from .edie import EdieFields, edie_fields, uniform_edges
+from .fit import FitResult, GreenshieldsFit, fit_greenshields, fit_three_parameter, rho_m_from_lanes
+from .readers import Aggregated, DataError, Trajectories, parse_lanes, read_aggregated, \
+    read_trajectories
+
+__all__ = ["CalibrationResult", "calibrate", "calibrate_arrays", "load_calibration",
+           "default_window", "FORMAT_VERSION", "FORMATS"]
+
+FORMAT_VERSION = 1
+FORMATS = ("ngsim", "sumo", "aggregated")
+
+
+def default_window(lo: float, hi: float, step: float) -> tuple[float, float]:
+    """Largest window of whole cells of size `step` inside [lo, hi], edges on multiples of step."""
+    a = math.ceil(lo / step - 1e-9) * step
+    b = math.floor(hi / step + 1e-9) * step
+    if b - a < step:
+        raise ValueError(f"the data span [{lo:g}, {hi:g}] holds no whole cell of size {step:g}")
+    return float(a), float(b)
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Everything the calibration produced (SI inside); to_dict() gives the JSON result."""
+
+    fit: FitResult
+    data: dict
+    fields: EdieFields | None = None
+    points: dict | None = None
+    used: np.ndarray | None = None
+    greenshields: GreenshieldsFit | None = None
+    design: DesignModel | None = None
+    equilibrium_ci: dict = field(default_factory=dict)
+
+    @property
+    def fd(self) -> ThreeParameter:
+        return self.fit.fd
+
+    @property
+    def equilibrium(self) -> Equilibrium | None:
+        return None if self.design is None else self.design.eq
+
+    def equilibrium_dict(self) -> dict | None:
+        if self.design is None:
+            return None
+        d, eq = self.design, self.design.eq
+        out = {"rho_star": eq.rho_star, "v_star": eq.v_star, "q_star": eq.q_star,
+               "lambda1": d.lambda1, "lambda2": d.lambda2, "t_F": d.t_F, "tau": d.tau, "L": d.L,
+               "kappa_L": d.kappa_L,
+               "rho_star_veh_km": eq.rho_star * 1e3, "v_star_km_h": eq.v_star * 3.6,
+               "q_star_veh_h": eq.q_star * 3600, "chosen_by": self.data.get("equilibrium_by")}
+        out["ci"] = self.equilibrium_ci
+        return out
+
+    def to_dict(self) -> dict:
+        fd = self.fd
+        fit = self.fit.to_dict()
+        if self.greenshields is not None:
+            fit["greenshields"] = self.greenshields.to_dict()
+        data = dict(self.data)
+        if self.fields is not None:
+            f = self.fields
+            data["cells"] = {
+                "t_edges": f.t_edges.tolist(), "x_edges": f.x_edges.tolist(),
+                "density": _nan_to_none(f.density), "flow": _nan_to_none(f.flow),
+                "speed": _nan_to_none(f.speed), "tts": _nan_to_none(f.tts),
+                "ttd": _nan_to_none(f.ttd),
+                "used": self.used.tolist() if self.used is not None else None,
+                "units": {"density": "veh/m", "flow": "veh/s", "speed": "m/s", "tts": "veh s",
+                          "ttd": "veh m"}}
+            if f.lanes is not None:
+                data["per_lane_mean"] = {
+                    str(int(lab)): {
+                        "density_veh_km": float(np.mean(f.density_lane[i]) * 1e3),
+                        "flow_veh_h": float(np.mean(f.flow_lane[i]) * 3600),
+                        "speed_km_h": float(f.ttd_lane[i].sum() / f.tts_lane[i].sum() * 3.6)
+                        if f.tts_lane[i].sum() > 0 else None}
+                    for i, lab in enumerate(f.lanes)}
+        if self.points is not None:
+            data["points"] = {k: _nan_to_none(v) for k, v in self.points.items()}
+        return {
+            "format_version": FORMAT_VERSION,
+            "kind": "calibration",
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "fd": fd.to_dict(),
+            "fd_units": {"zeta_veh_h": fd.zeta * 3600, "kappa": fd.kappa, "p": fd.p,
+                         "rho_m_veh_km": fd.rho_m * 1e3, "rho_c_veh_km": fd.rho_c * 1e3,
+                         "q_max_veh_h": float(fd.Q(fd.rho_c)) * 3600, "v_f_km_h": fd.v_f * 3.6},
+            "fit": fit,
+            "data": data,
+            "equilibrium": self.equilibrium_dict(),
+            "software": {"python": platform.python_version(), "numpy": np.__version__},
+        }
+
+    def summary(self) -> dict:
+        """Flat summary in user units (what the CLI prints)."""
+        fd, f = self.fd, self.fit
+        out = {"zeta_veh_h": fd.zeta * 3600, "kappa": fd.kappa, "p": fd.p,
+               "rho_m_veh_km": fd.rho_m * 1e3, "rho_c_veh_km": fd.rho_c * 1e3,
+               "q_max_veh_h": float(fd.Q(fd.rho_c)) * 3600, "v_f_km_h": fd.v_f * 3.6,
+               "rmse_veh_h": f.rmse * 3600, "r2": f.r2, "n_cells": f.n,
+               "zeta_ci_veh_h": [c * 3600 for c in f.params["zeta"]["ci"]],
+               "kappa_ci": f.params["kappa"]["ci"], "p_ci": f.params["p"]["ci"]}
+        if self.design is not None:
+            d = self.design
+            out.update({"rho_star_veh_km": d.eq.rho_star * 1e3, "v_star_km_h": d.eq.v_star * 3.6,
+                        "v_star": d.eq.v_star, "q_star_veh_h": d.eq.q_star * 3600,
+                        "lambda1": d.lambda1, "lambda2": d.lambda2, "t_F": d.t_F})
+        if self.greenshields is not None:
+            out.update({"greenshields_v_f_km_h": self.greenshields.fd.v_f * 3.6,
+                        "greenshields_rho_m_veh_km": self.greenshields.fd.rho_m * 1e3,
+                        "greenshields_rmse_veh_h": self.greenshields.rmse * 3600,
+                        "greenshields_r2": self.greenshields.r2})
+        return out
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
+        return path
+
+
+def _nan_to_none(a):
+    a = np.asarray(a, dtype=float)
+    obj = a.astype(object)
+    obj[~np.isfinite(a)] = None
+    return obj.tolist()
+
+
+def _design(fd, rho_star, q_star, tau, L, fit: FitResult) -> tuple[DesignModel | None, str | None,
+                                                                    dict]:
+    if rho_star is not None and q_star is not None:
+        raise ValueError("give rho_star or q_star, not both")
+    if rho_star is None and q_star is None:
+        return None, None, {}
+    eq = Equilibrium(fd, float(rho_star)) if rho_star is not None else \
+        Equilibrium.from_demand(fd, float(q_star))
+    design = DesignModel(eq, float(tau), float(L))
+
+    def at(f: ThreeParameter) -> Equilibrium:
+        if rho_star is not None:
+            return Equilibrium(f, float(rho_star))
+        return Equilibrium.from_demand(f, float(q_star))
+
+    ci = {}
+    for name, fun in (("v_star", lambda f: at(f).v_star), ("lambda1", lambda f: at(f).lambda1),
+                      ("lambda2", lambda f: at(f).lambda2),
+                      ("rho_star", lambda f: at(f).rho_star), ("q_star", lambda f: at(f).q_star)):
+        ci[name] = fit.derived_ci(fun)
+    return design, ("rho_star" if rho_star is not None else "q_star"), ci
+
+
+def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "huber",
+                     greenshields: bool = True, rho_star: float | None = None,
+                     q_star: float | None = None, tau: float = 60.0, L: float = 500.0,
+                     data: dict | None = None, fields: EdieFields | None = None,
+                     used=None, ci_level: float = 0.95, min_congested: int | None = None,
+                     points: dict | None = None) -> CalibrationResult:
+    """Fit pooled (density veh/m, flow veh/s) points and build the result (no file reading)."""
+    k = np.asarray(density, dtype=float).ravel()
+    q = np.asarray(flow, dtype=float).ravel()
+    fit = fit_three_parameter(k, q, rho_m, loss=loss, ci_level=ci_level,
+                              min_congested=min_congested)
+    gs = fit_greenshields(k, q, loss=loss) if greenshields else None
+    design, by, eq_ci = _design(fit.fd, rho_star, q_star, tau, L, fit)
+    data = dict(data or {})
+    data["equilibrium_by"] = by
+    return CalibrationResult(fit=fit, data=data, fields=fields, points=points,
+                             used=None if used is None else np.asarray(used, dtype=bool),
+                             greenshields=gs, design=design, equilibrium_ci=eq_ci)
+
+
+def _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data) -> tuple[float,
+                                                                                          dict]:
+    if rho_m is not None:
+        if not (rho_m > 0 and math.isfinite(rho_m)):
+            raise ValueError(f"rho_m must be a positive density (veh/m), got {rho_m}")
+        return float(rho_m), {"rho_m_source": "given"}
+    if n_lanes is None:
+        n_lanes = lanes_in_data
+    if n_lanes is None:
+        raise ValueError("rho_m is not determined: give rho_m or the number of lanes (n_lanes)")
+    r = rho_m_from_lanes(int(n_lanes), vehicle_length, safety_factor)
+    return r, {"rho_m_source": "lanes / (vehicle_length * safety_factor)", "n_lanes": int(n_lanes),
+               "vehicle_length": vehicle_length, "safety_factor": safety_factor}
+
+
+def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = None,
+              x1: float | None = None, t0: float | None = None, t1: float | None = None,
+              dx: float = 20.0, dt: float = 15.0, rho_m: float | None = None,
+              n_lanes: int | None = None, vehicle_length: float = 5.0,
+              safety_factor: float = 1.5, rho_star: float | None = None,
+              q_star: float | None = None, tau: float = 60.0, L: float = 500.0,
+              loss: str = "huber", greenshields: bool = True, max_gap: float | None = 1.0,
+              min_tts: float = 0.0, location: str | None = None, frame_dt: float = 0.1,
+              strict: bool = True, ci_level: float = 0.95, min_congested: int | None = None,
+              aggregated_units: dict | None = None, aggregated_columns: dict | None = None
+              ) -> CalibrationResult:
+    """Calibrate the three-parameter FD from a file (SI arguments: m, s, veh/m, veh/s).
+
+    format: 'ngsim' | 'sumo' (trajectories -> Edie cells of dx x dt on the window [x0, x1] x
+    [t0, t1]; missing bounds default to the largest whole-cell window inside the data) or
+    'aggregated' (one row per cell/detector interval; aggregated_units = {'density_unit': ...,
+    'flow_unit': ..., 'speed_unit': ..., 'n_lanes': ...}, see read_aggregated; the window filters
+    rows by their x and t columns when given). lanes: lane selection (e.g. '1-6'). rho_m: jam
+    density, or n_lanes (default: the number of lanes selected / present) x 1/(vehicle_length x
+    safety_factor). rho_star (veh/m) or q_star (veh/s): equilibrium to report, with tau (s) and
+    L (m) for t_F. max_gap (s): trajectory segments spanning a longer time gap are not credited.
+    min_tts (veh s): cells with less total time spent are not used in the fit.
+    """
+    if format not in FORMATS:
+        raise ValueError(f"unknown format {format!r}; allowed: {', '.join(FORMATS)}")
+    path = Path(path)
+    lane_sel = parse_lanes(lanes)
+    if format == "aggregated":
+        units = dict(aggregated_units or {})
+        agg = read_aggregated(path, columns=aggregated_columns, **units)
+        return _calibrate_aggregated(agg, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
+                                     vehicle_length, safety_factor, rho_star, q_star, tau, L,
+                                     loss, greenshields, ci_level, min_congested, units)
+    traj = read_trajectories(path, format, lanes=lane_sel, location=location, frame_dt=frame_dt,
+                             strict=strict)
+    if len(traj) == 0:
+        raise DataError(path, "no trajectory samples"
+                        + (f" in lanes {list(lane_sel)}" if lane_sel else ""))
+    ext = traj.extent()
+    if not (dx > 0 and dt > 0):
+        raise ValueError(f"cell sizes must be positive, got dx = {dx}, dt = {dt}")
+    if x0 is None or x1 is None:
+        a, b = default_window(ext["x"][0], ext["x"][1], dx)
+        x0 = a if x0 is None else x0
+        x1 = b if x1 is None else x1
+    if t0 is None or t1 is None:
+        a, b = default_window(ext["t"][0], ext["t"][1], dt)
+        t0 = a if t0 is None else t0
+        t1 = b if t1 is None else t1
+    xe = uniform_edges(float(x0), float(x1), float(dx), name="x window")
+    te = uniform_edges(float(t0), float(t1), float(dt), name="t window")
+    fields = edie_fields(traj.vehicle_id, traj.t, traj.x, xe, te, lane=traj.lane,
+                         max_gap=max_gap)
+    if fields.tts.sum() <= 0:
+        raise DataError(path, f"the window x = [{x0:g}, {x1:g}] m, t = [{t0:g}, {t1:g}] s holds no "
+                        f"trajectory data (the data span x = [{ext['x'][0]:.1f}, "
+                        f"{ext['x'][1]:.1f}] m, t = [{ext['t'][0]:.1f}, {ext['t'][1]:.1f}] s)")
+    used = fields.tts > min_tts
+    lanes_in_data = (len(lane_sel) if lane_sel is not None else
+                     (len(ext["lanes"]) if ext["lanes"] else None))
+    rm, rm_info = _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data)
+    data = {
+        "source": str(path), "format": format,
+        "lanes": list(lane_sel) if lane_sel is not None else ext["lanes"],
+        "window": {"x0": float(x0), "x1": float(x1), "t0": float(t0), "t1": float(t1)},
+        "window_units": {"x": "m", "t": "s"},
+        "dx": float(dx), "dt": float(dt), "n_x": int(xe.size - 1), "n_t": int(te.size - 1),
+        "n_cells": int(used.size), "n_cells_used": int(used.sum()),
+        "n_cells_empty": int((fields.tts <= 0).sum()), "min_tts": min_tts,
+        "max_gap": max_gap, "n_segments": fields.n_segments,
+        "n_gap_segments": fields.n_gap_segments, "data_extent": ext,
+        "reader": traj.report, "rho_m": rm, **rm_info,
+        "totals": {"tts_veh_h": float(fields.tts.sum() / 3600),
+                   "ttd_veh_km": float(fields.ttd.sum() / 1000)},
+    }
+    return calibrate_arrays(fields.density[used], fields.flow[used], rho_m=rm, loss=loss,
+                            greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,
+                            L=L, data=data, fields=fields, used=used, ci_level=ci_level,
+                            min_congested=min_congested)
+
+
+def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
+                          vehicle_length, safety_factor, rho_star, q_star, tau, L, loss,
+                          greenshields, ci_level, min_congested, units) -> CalibrationResult:
+    keep = np.ones(len(agg), dtype=bool)
+    for lo, hi, arr, name in ((x0, x1, agg.x, "x"), (t0, t1, agg.t, "t")):
+        if lo is None and hi is None:
+            continue
+        if arr is None:
+            raise DataError(path, f"a window in {name} was given but the table has no {name} "
+                            "column", column=name)
+        if lo is not None:
+            keep &= arr >= lo
+        if hi is not None:
+            keep &= arr <= hi
+    if not keep.any():
+        raise DataError(path, f"the window x = [{x0}, {x1}], t = [{t0}, {t1}] holds no rows")
+    if lane_sel is not None and n_lanes is None:
+        n_lanes = len(lane_sel)
+    if n_lanes is None:
+        n_lanes = units.get("n_lanes")
+    rm, rm_info = _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, None)
+    pts = {"density": agg.density[keep], "flow": agg.flow[keep]}
+    if agg.speed is not None:
+        pts["speed"] = agg.speed[keep]
+    if agg.x is not None:
+        pts["x"] = agg.x[keep]
+    if agg.t is not None:
+        pts["t"] = agg.t[keep]
+    data = {"source": str(path), "format": "aggregated",
+            "units": {k: v for k, v in units.items() if k.endswith("_unit") or k == "n_lanes"},
+            "window": {"x0": x0, "x1": x1, "t0": t0, "t1": t1}, "n_rows": len(agg),
+            "n_cells": int(keep.sum()), "n_cells_used": int(keep.sum()), "reader": agg.report,
+            "rho_m": rm, **rm_info}
+    return calibrate_arrays(pts["density"], pts["flow"], rho_m=rm, loss=loss,
+                            greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,
+                            L=L, data=data, ci_level=ci_level, min_congested=min_congested,
+                            points={k: v for k, v in pts.items()})
+
+
+def load_calibration(path) -> tuple[ThreeParameter, float | None, dict]:
+    """(fd, rho_star in veh/m or None, the whole result dict) from a calibration result file."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such calibration file") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not a JSON calibration result ({e})") from None
+    if not isinstance(d, dict) or "fd" not in d:
+        raise ValueError(f"{path}: not a calibration result (no 'fd' key)")
+    version = d.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ValueError(f"{path}: calibration format_version {version!r} is not supported "
+                         f"(expected {FORMAT_VERSION})")
+    fd = fd_from_dict(d["fd"])
+    eq = d.get("equilibrium")
+    rho_star = None if not eq else float(eq["rho_star"])
+    if rho_star is not None:
+        Equilibrium(fd, rho_star)  # refuses a stored free-flow or infeasible equilibrium
+    return fd, rho_star, d
