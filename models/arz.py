@@ -139,7 +139,10 @@ class ARZPlant:
         if not math.isfinite(q_out):
             raise ValueError(f"commanded outflow must be finite, got q_out = {q_out!r}")
         courant = dt * self.max_speed(state) / self.dx
-        if not courant <= self.cfl_max:
+        if not math.isfinite(courant):
+            _check_admissible(state.rho, state.t)
+            raise PlantBlowUp(f"ARZ state has non-finite speeds at t = {state.t:.4g} s")
+        if courant > self.cfl_max:
             raise CFLError(
                 f"CFL violation: dt = {dt:.4g} s gives Courant number {courant:.3f} > "
                 f"{self.cfl_max} at dx = {self.dx:.4g} m; use dt <= {self.cfl_max * dt / courant:.4g} s")
@@ -241,4 +244,4 @@ def _check_admissible(rho: np.ndarray, t: float) -> None:
     if not (m > 0.0):  # catches NaN too
         bad = int(np.argmin(np.nan_to_num(rho, nan=-np.inf)))
         raise PlantBlowUp(
-            f"ARZ solution left the admissible set at t = {t:.4g} s: density {rho[bad]!r} veh/m in cell {bad}")
+            f"ARZ solution left the admissible set at t = {t:.4g} s: density {float(rho[bad])!r} veh/m in cell {bad}")

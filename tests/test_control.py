@@ -1,0 +1,105 @@
+"""Closed-loop behaviour of the core controllers (SPEC sections 2-3)."""
+
+import numpy as np
+import pytest
+
+from cosim.controllers import make_controller, tune_pi
+from cosim.metrics import convergence_time, rel_norm_at
+from cosim.scenarios import get_scenario
+from cosim.simulate import initial_state, make_plant, simulate
+from models.control import PI, ActuatorLimits, Backstepping, Limited, OpenLoop
+
+
+def run(name, plant="nonlinear", scenario="paper-nominal", **kw):
+    sc = get_scenario(scenario, plant=plant, **kw)
+    return sc, simulate(sc, make_controller(name, sc))
+
+
+@pytest.mark.parametrize("plant", ["nonlinear", "linear"])
+def test_open_loop_does_not_converge(plant):
+    sc, r = run("open-loop", plant, T=600.0)
+    at = rel_norm_at(r, (300.0, 600.0))
+    assert at["300"] > 0.2 and at["600"] > 0.2
+    assert r.rel_norm.max() < 5.0  # persists, does not blow up
+    assert convergence_time(r) is None
+
+
+def test_backstepping_linear_plant_finite_time():
+    sc, r = run("backstepping", "linear", T=300.0)
+    assert rel_norm_at(r)["100"] <= 1e-2
+    assert abs(convergence_time(r) - sc.model.t_F) <= 15.0
+
+
+def test_backstepping_nonlinear_plant():
+    sc, r = run("backstepping", "nonlinear", T=300.0)
+    assert rel_norm_at(r)["300"] <= 1e-3
+    assert convergence_time(r) <= sc.model.t_F + 25.0
+
+
+def test_numerical_kernels_give_the_same_closed_loop():
+    _, a = run("backstepping", T=150.0)
+    _, b = run("backstepping-numerical", T=150.0)
+    # the numerical kernels are interpolated (second order) from their grid onto the cell centres
+    assert np.abs(a.rho - b.rho).max() < 1e-6 * 0.12
+
+
+def test_pi_stabilizes_paper_nominal_slower_than_backstepping():
+    kp, ki, _ = tune_pi(get_scenario("paper-nominal").model)
+    assert -1.0 <= kp <= 0.2
+    for plant in ("nonlinear", "linear"):
+        sc, r = run("pi", plant, T=300.0)
+        _, rb = run("backstepping", plant, T=300.0)
+        assert rel_norm_at(r)["300"] <= 1e-2
+        assert convergence_time(r) > convergence_time(rb)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["demand-high", "demand-medium", "demand-low", "ngsim-calibrated"])
+@pytest.mark.parametrize("plant", ["linear", "nonlinear"])
+def test_backstepping_converges_by_own_t_F(name, plant):
+    sc = get_scenario(name, plant=plant)
+    sc = sc.with_(T=2 * sc.model.t_F)
+    r = simulate(sc, make_controller("backstepping", sc))
+    ct = convergence_time(r)
+    assert ct is not None and ct <= sc.model.t_F + 0.15 * sc.model.t_F
+    assert r.rel_norm[-1] < 1e-3
+
+
+def test_backstepping_command_equals_riemann_form_of_the_law():
+    """The precomputed gains reproduce q* + kappa_L w(L) + (lambda2/lambda1) I computed from w, z."""
+    sc = get_scenario("paper-nominal", plant="linear")
+    plant = make_plant(sc)
+    m_ = sc.model
+    rng = np.random.default_rng(3)
+    s = plant.state_from_deviations(0.02 * rng.standard_normal(sc.nx), 0.2 * rng.standard_normal(sc.nx))
+    meas = plant.measure(s)
+    c = Backstepping(m_, "closed-form")
+    x, dx = plant.x, plant.dx
+    kw = np.exp(-x / (m_.tau * m_.eq.v_star)) / (m_.tau * (m_.lambda1 + m_.lambda2))
+    kv = -np.ones_like(x) / (m_.tau * (m_.lambda1 + m_.lambda2))
+    I = np.sum(kw * s.w + kv * s.z) * dx
+    ew = np.exp(-x / (m_.tau * m_.eq.v_star)) * s.w  # kappa_L w(L) = (e^{-x/(tau v*)} w)(L), extrapolated
+    expected = m_.eq.q_star + (1.5 * ew[-1] - 0.5 * ew[-2]) + m_.lambda2 / m_.lambda1 * I
+    assert c.command(0.0, meas) == pytest.approx(expected, rel=1e-12)
+
+
+def test_actuator_limits_clip_every_controller_identically():
+    sc = get_scenario("paper-nominal")
+    plant = make_plant(sc)
+    meas = plant.measure(initial_state(sc, plant))
+    lim = ActuatorLimits(1.0, 1.15)
+    for c in (OpenLoop(sc.model), Backstepping(sc.model), PI(sc.model, -0.3)):
+        q = Limited(c, lim).command(0.0, meas)
+        assert lim.q_min <= q <= lim.q_max
+        assert q == pytest.approx(min(max(c.command(0.0, meas), 1.0), 1.15))
+    with pytest.raises(ValueError, match="actuator limits"):
+        ActuatorLimits(2.0, 1.0)
+    # the scenario limits act in simulate: outflow never exceeds q_max
+    sc2 = sc.with_(q_max=1.25, T=60.0)
+    r = simulate(sc2, make_controller("backstepping", sc2))
+    assert r.q_cmd.max() <= 1.25 + 1e-15
+
+
+def test_unknown_controller_refused():
+    with pytest.raises(ValueError, match="unknown controller 'lqr'"):
+        make_controller("lqr", get_scenario("paper-nominal"))

@@ -1,0 +1,177 @@
+"""Verification of the nonlinear and linearized plants (float64 throughout)."""
+
+import numpy as np
+import pytest
+
+from models.arz import ARZPlant, CFLError, PlantBlowUp
+from models.fd import DesignModel, Equilibrium, Greenshields, ThreeParameter
+from models.linear import LinearPlant
+
+PAPER = Greenshields(40.0, 0.16)
+NGSIM = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+CASES = [(PAPER, 0.12), (NGSIM, 0.32)]
+
+
+def _sinusoid(p, eq, amp=0.1):
+    sn = np.sin(3 * np.pi * p.x / p.L)
+    q, v = eq.q_star * (1 + amp * sn), eq.v_star * (1 - amp * sn)
+    return p.state_from_fields(q / v, v)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("fd, rho", CASES)
+def test_nonlinear_steady_state_preserved(fd, rho, backend):
+    eq = Equilibrium(fd, rho)
+    p = ARZPlant(fd, 60.0, 500.0, 64, eq.q_star, backend=backend)
+    s = p.equilibrium_state(eq)
+    dt = p.stable_dt(s)
+    for _ in range(200):
+        s = p.step(s, eq.q_star, dt)
+    assert np.abs(s.rho - rho).max() <= 1e-14 * rho
+    assert np.abs(s.y).max() <= 1e-14 * eq.q_star
+
+
+def test_linear_steady_state_preserved():
+    eq = Equilibrium(PAPER, 0.12)
+    p = LinearPlant(DesignModel(eq, 60.0, 500.0), 64)
+    s = p.equilibrium_state()
+    for _ in range(200):
+        s = p.step(s, eq.q_star, p.stable_dt())
+    assert np.abs(s.w).max() == 0.0 and np.abs(s.z).max() == 0.0
+
+
+@pytest.mark.parametrize("fd, rho", CASES)
+def test_mass_conserved_with_boundary_fluxes(fd, rho):
+    eq = Equilibrium(fd, rho)
+    p = ARZPlant(fd, 60.0, 500.0, 100, eq.q_star)
+    s = _sinusoid(p, eq)
+    m0 = p.mass(s)
+    out = inflow = 0.0
+    rng = np.random.default_rng(0)
+    for k in range(600):
+        dt = 0.8 * p.stable_dt(s)
+        s = p.step(s, eq.q_star * (1 + 0.1 * rng.standard_normal()), dt)
+        out += s.q_out * dt
+        inflow += eq.q_star * dt
+    expected = m0 + inflow - out
+    assert abs(p.mass(s) - expected) <= 1e-12 * m0
+
+
+def test_outflow_saturation_is_reported_and_conservative():
+    eq = Equilibrium(PAPER, 0.12)
+    p = ARZPlant(PAPER, 60.0, 500.0, 50, eq.q_star)
+    s = p.equilibrium_state(eq)
+    s2 = p.step(s, 10.0, 0.2)  # far above the attainable flow
+    assert s2.saturated and s2.q_out < 10.0
+    assert s2.q_out == pytest.approx(PAPER.v_f * PAPER.rho_m / 4, rel=1e-12)  # Greenshields capacity at w = 0
+    s3 = p.step(s, -1.0, 0.2)
+    assert s3.saturated and s3.q_out == 0.0
+
+
+def test_numba_and_numpy_steps_agree():
+    for fd, rho in CASES:
+        eq = Equilibrium(fd, rho)
+        a = ARZPlant(fd, 60.0, 500.0, 80, eq.q_star, backend="numpy")
+        b = ARZPlant(fd, 60.0, 500.0, 80, eq.q_star, backend="numba")
+        sa, sb = _sinusoid(a, eq), _sinusoid(b, eq)
+        dt = 0.9 * a.stable_dt(sa)
+        for k in range(300):
+            q = eq.q_star * (1 + 0.05 * np.sin(k / 20))
+            sa, sb = a.step(sa, q, dt), b.step(sb, q, dt)
+        assert np.allclose(sa.rho, sb.rho, rtol=1e-12, atol=0)
+        assert np.allclose(sa.y, sb.y, rtol=1e-10, atol=1e-15)
+
+
+def _smooth_run(nx, T=10.0):
+    eq = Equilibrium(PAPER, 0.12)
+    p = ARZPlant(PAPER, 60.0, 500.0, nx, eq.q_star)
+    xe = np.linspace(0, 500.0, nx + 1)
+    xq, wq = np.polynomial.legendre.leggauss(4)
+    pts = xe[:-1, None] + (xe[1:] - xe[:-1])[:, None] * (xq[None, :] + 1) / 2
+    bump = np.exp(-((pts - 250.0) / 60.0) ** 2)
+    rho = (0.12 * (1 + 0.05 * bump) * wq / 2).sum(1)
+    v = (10.0 * (1 - 0.05 * bump) * wq / 2).sum(1)
+    s = p.state_from_fields(rho, v)
+    n = int(np.ceil(T / (0.5 * p.dx / 30.0)))
+    for _ in range(n):
+        s = p.step(s, eq.q_star, T / n)
+    return s.rho
+
+
+@pytest.mark.slow
+def test_nonlinear_scheme_second_order_on_smooth_problem():
+    ref = _smooth_run(3200)
+    errs = []
+    for nx in (100, 200, 400):
+        errs.append(np.abs(_smooth_run(nx) - ref.reshape(nx, -1).mean(1)).mean())
+    slope = np.polyfit(np.log([100, 200, 400]), np.log(errs), 1)[0]
+    assert -slope >= 1.8, (errs, slope)
+
+
+def test_riemann_problem_shock_speed_matches_rankine_hugoniot():
+    """A 1-shock (same Lagrangian marker on both sides, denser downstream) moves at [q]/[rho]."""
+    fd = PAPER
+    rL, rR = 0.10, 0.13
+    w = 0.0  # equilibrium states on both sides: v = V(rho)
+    vL, vR = fd.V(rL), fd.V(rR)
+    qL, qR = rL * vL, rR * vR
+    s_rh = (qR - qL) / (rR - rL)
+    L, nx, x0, T = 1000.0, 800, 600.0, 12.0
+    p = ARZPlant(fd, 1e9, L, nx, qL)  # no relaxation: homogeneous ARZ
+    rho = np.where(p.x < x0, rL, rR)
+    s = p.state_from_fields(rho, fd.V(rho) + w)
+    n = int(np.ceil(T / (0.8 * p.dx / p.max_speed(s))))
+    for _ in range(n):
+        s = p.step(s, qR, T / n)
+    # shock position: where the density crosses the middle value
+    mid = 0.5 * (rL + rR)
+    k = np.nonzero(s.rho >= mid)[0][0]
+    xs = p.x[k - 1] + (mid - s.rho[k - 1]) / (s.rho[k] - s.rho[k - 1]) * p.dx
+    assert xs == pytest.approx(x0 + s_rh * T, abs=2 * p.dx)
+    assert abs(s_rh) > 1.0  # the test would notice a stationary front
+
+
+def test_cfl_violation_refused():
+    eq = Equilibrium(PAPER, 0.12)
+    p = ARZPlant(PAPER, 60.0, 500.0, 100, eq.q_star)
+    s = p.equilibrium_state(eq)
+    with pytest.raises(CFLError, match="CFL violation"):
+        p.step(s, eq.q_star, 10.0)
+    lp = LinearPlant(DesignModel(eq, 60.0, 500.0), 100)
+    with pytest.raises(CFLError, match="Courant number"):
+        lp.step(lp.equilibrium_state(), eq.q_star, 1.0)
+    # advance() substeps instead
+    s2 = p.advance(s, eq.q_star, 10.0)
+    assert s2.t == pytest.approx(10.0)
+
+
+def test_blow_up_detected_with_clear_error():
+    eq = Equilibrium(PAPER, 0.12)
+    p = ARZPlant(PAPER, 60.0, 500.0, 50, eq.q_star)
+    with pytest.raises(PlantBlowUp, match="admissible"):
+        p.state_from_fields(np.full(50, -0.01), np.full(50, 10.0))
+    s = p.equilibrium_state(eq)
+    bad = type(s)(0.0, s.rho.copy(), s.y.copy())
+    bad.rho[10] = np.nan
+    with pytest.raises(PlantBlowUp, match="density nan veh/m in cell"):
+        p.step(bad, eq.q_star, 0.1)
+
+
+def test_bad_plant_parameters_refused():
+    with pytest.raises(ValueError, match="tau must be positive"):
+        ARZPlant(PAPER, -1.0, 500.0, 100, 1.2)
+    with pytest.raises(ValueError, match="nx must be"):
+        ARZPlant(PAPER, 60.0, 500.0, 2, 1.2)
+    with pytest.raises(ValueError, match="backend"):
+        ARZPlant(PAPER, 60.0, 500.0, 100, 1.2, backend="cuda")
+
+
+def test_linear_plant_round_trips_fields():
+    eq = Equilibrium(PAPER, 0.12)
+    p = LinearPlant(DesignModel(eq, 60.0, 500.0), 50)
+    rng = np.random.default_rng(1)
+    qd, vd = 0.01 * rng.standard_normal(50), 0.1 * rng.standard_normal(50)
+    s = p.state_from_deviations(qd, vd)
+    rt, vt, qt = p.deviations(s)
+    assert np.allclose(qt, qd, atol=1e-15) and np.allclose(vt, vd, atol=1e-15)
+    assert np.allclose(qt, eq.rho_star * vt + eq.v_star * rt, atol=1e-15)
