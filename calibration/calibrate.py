@@ -30,10 +30,39 @@ from .readers import Aggregated, DataError, Trajectories, parse_lanes, read_aggr
     read_trajectories
 
 __all__ = ["CalibrationResult", "calibrate", "calibrate_arrays", "load_calibration",
-           "default_window", "FORMAT_VERSION", "FORMATS"]
+           "default_window", "observed_window", "evaluate_fd", "FORMAT_VERSION", "FORMATS", "PAPER_FD"]
 
 FORMAT_VERSION = 1
 FORMATS = ("ngsim", "sumo", "aggregated")
+# The source paper's NGSIM I-80 calibration (zeta = 1339.38 veh/h, kappa = 16.53, p = 0.28,
+# rho_m = 800 veh/km), for comparison.
+PAPER_FD = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+
+
+def evaluate_fd(fd, density, flow, *, rho_star: float | None = None) -> dict:
+    """RMSE (veh/s and veh/h) and R^2 of a given diagram on (density veh/m, flow veh/s) points,
+    and its characteristic speeds at rho_star (veh/m) when given and congested."""
+    k = np.asarray(density, dtype=float).ravel()
+    q = np.asarray(flow, dtype=float).ravel()
+    ok = np.isfinite(k) & np.isfinite(q)
+    k, q = k[ok], q[ok]
+    r = q - fd.Q(k)
+    sst = float(np.sum((q - q.mean()) ** 2))
+    out = {"fd": fd.to_dict(), "rmse": float(np.sqrt(np.mean(r**2))),
+           "rmse_veh_h": float(np.sqrt(np.mean(r**2)) * 3600),
+           "r2": 1.0 - float(np.sum(r**2)) / sst if sst > 0 else float("nan"),
+           "bias_veh_h": float(np.mean(r) * 3600), "n_points": int(k.size),
+           "rho_c_veh_km": fd.rho_c * 1e3, "q_max_veh_h": float(fd.Q(fd.rho_c)) * 3600,
+           "v_f_km_h": float(fd.V(1e-9)) * 3.6}
+    if rho_star is not None:
+        try:
+            eq = Equilibrium(fd, float(rho_star))
+            out["equilibrium"] = {"rho_star": eq.rho_star, "v_star": eq.v_star,
+                                  "v_star_km_h": eq.v_star * 3.6, "q_star_veh_h": eq.q_star * 3600,
+                                  "lambda1": eq.lambda1, "lambda2": eq.lambda2}
+        except ValueError as e:
+            out["equilibrium"] = {"error": str(e)}
+    return out
 
 
 def default_window(lo: float, hi: float, step: float) -> tuple[float, float]:
@@ -43,6 +72,41 @@ def default_window(lo: float, hi: float, step: float) -> tuple[float, float]:
     if b - a < step:
         raise ValueError(f"the data span [{lo:g}, {hi:g}] holds no whole cell of size {step:g}")
     return float(a), float(b)
+
+
+def observed_window(traj: Trajectories, dx: float, dt: float, *, coverage: float = 0.9
+                    ) -> tuple[float, float, float, float, dict]:
+    """Default window: whole cells inside the road stretch and time span every lane observes.
+
+    A camera view does not cover every lane over the same stretch (in the shipped I-80 file lane 1
+    ends about 8 m before the others). Per lane, x_lo is the position by which `coverage` of its
+    vehicles have entered the view and x_hi the position up to which `coverage` of them stay;
+    the window starts at the largest x_lo over lanes (rounded up to 1 m) and holds as many cells
+    of dx as fit below the smallest x_hi. In time it starts at the first sample (rounded up to 1 s)
+    and holds the whole cells of dt up to the last sample. Returns (x0, x1, t0, t1, info).
+    """
+    vid, x = traj.vehicle_id, traj.x
+    start = np.flatnonzero(np.r_[True, vid[1:] != vid[:-1]])
+    xmin = np.minimum.reduceat(x, start)
+    xmax = np.maximum.reduceat(x, start)
+    groups = {"all": np.ones(start.size, bool)} if traj.lane is None else \
+        {int(lab): traj.lane[start] == lab for lab in np.unique(traj.lane[start])}
+    lo = {k: float(np.quantile(xmin[m], coverage)) for k, m in groups.items()}
+    hi = {k: float(np.quantile(xmax[m], 1 - coverage)) for k, m in groups.items()}
+    x_lo, x_hi = max(lo.values()), min(hi.values())
+    x0 = float(math.ceil(x_lo))
+    n_x = int(math.floor((x_hi - x0) / dx + 1e-9))
+    if n_x < 1:
+        raise ValueError(f"the stretch observed in every lane, [{x_lo:.1f}, {x_hi:.1f}] m, is "
+                         f"shorter than one cell of dx = {dx:g} m: choose a smaller dx or the "
+                         "window (x0, x1)")
+    t0 = float(math.ceil(float(traj.t.min()) - 1e-9))
+    n_t = int(math.floor((float(traj.t.max()) - t0) / dt + 1e-9))
+    if n_t < 1:
+        raise ValueError(f"the data last less than one cell of dt = {dt:g} s")
+    info = {"observed_x_per_lane": {str(k): [lo[k], hi[k]] for k in lo},
+            "observed_x": [x_lo, x_hi], "coverage": coverage}
+    return x0, x0 + n_x * dx, t0, t0 + n_t * dt, info
 
 
 @dataclass(frozen=True)
@@ -57,6 +121,7 @@ class CalibrationResult:
     greenshields: GreenshieldsFit | None = None
     design: DesignModel | None = None
     equilibrium_ci: dict = field(default_factory=dict)
+    reference: dict | None = None
 
     @property
     def fd(self) -> ThreeParameter:
@@ -83,6 +148,8 @@ class CalibrationResult:
         fit = self.fit.to_dict()
         if self.greenshields is not None:
             fit["greenshields"] = self.greenshields.to_dict()
+        if self.reference is not None:
+            fit["reference"] = self.reference
         data = dict(self.data)
         if self.fields is not None:
             f = self.fields
@@ -104,7 +171,7 @@ class CalibrationResult:
                     for i, lab in enumerate(f.lanes)}
         if self.points is not None:
             data["points"] = {k: _nan_to_none(v) for k, v in self.points.items()}
-        return {
+        return _json_clean({
             "format_version": FORMAT_VERSION,
             "kind": "calibration",
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -116,7 +183,7 @@ class CalibrationResult:
             "data": data,
             "equilibrium": self.equilibrium_dict(),
             "software": {"python": platform.python_version(), "numpy": np.__version__},
-        }
+        })
 
     def summary(self) -> dict:
         """Flat summary in user units (what the CLI prints)."""
@@ -144,6 +211,24 @@ class CalibrationResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
         return path
+
+
+def _json_clean(o):
+    """Recursively: numpy scalars to Python, non-finite floats to None (strict JSON)."""
+    if isinstance(o, dict):
+        return {str(k): _json_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_clean(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _json_clean(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        v = float(o)
+        return v if math.isfinite(v) else None
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
 
 
 def _nan_to_none(a):
@@ -181,8 +266,10 @@ def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "hu
                      q_star: float | None = None, tau: float = 60.0, L: float = 500.0,
                      data: dict | None = None, fields: EdieFields | None = None,
                      used=None, ci_level: float = 0.95, min_congested: int | None = None,
-                     points: dict | None = None) -> CalibrationResult:
-    """Fit pooled (density veh/m, flow veh/s) points and build the result (no file reading)."""
+                     points: dict | None = None, reference_fd=None) -> CalibrationResult:
+    """Fit pooled (density veh/m, flow veh/s) points and build the result (no file reading).
+
+    reference_fd: a diagram (e.g. PAPER_FD) evaluated on the same points for comparison."""
     k = np.asarray(density, dtype=float).ravel()
     q = np.asarray(flow, dtype=float).ravel()
     fit = fit_three_parameter(k, q, rho_m, loss=loss, ci_level=ci_level,
@@ -191,9 +278,13 @@ def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "hu
     design, by, eq_ci = _design(fit.fd, rho_star, q_star, tau, L, fit)
     data = dict(data or {})
     data["equilibrium_by"] = by
+    ref = None
+    if reference_fd is not None:
+        ref = evaluate_fd(reference_fd, k, q,
+                          rho_star=design.eq.rho_star if design is not None else None)
     return CalibrationResult(fit=fit, data=data, fields=fields, points=points,
                              used=None if used is None else np.asarray(used, dtype=bool),
-                             greenshields=gs, design=design, equilibrium_ci=eq_ci)
+                             greenshields=gs, design=design, equilibrium_ci=eq_ci, reference=ref)
 
 
 def _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data) -> tuple[float,
@@ -220,8 +311,8 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
               loss: str = "huber", greenshields: bool = True, max_gap: float | None = 1.0,
               min_tts: float = 0.0, location: str | None = None, frame_dt: float = 0.1,
               strict: bool = True, ci_level: float = 0.95, min_congested: int | None = None,
-              aggregated_units: dict | None = None, aggregated_columns: dict | None = None
-              ) -> CalibrationResult:
+              aggregated_units: dict | None = None, aggregated_columns: dict | None = None,
+              reference_fd=None) -> CalibrationResult:
     """Calibrate the three-parameter FD from a file (SI arguments: m, s, veh/m, veh/s).
 
     format: 'ngsim' | 'sumo' (trajectories -> Edie cells of dx x dt on the window [x0, x1] x
@@ -232,7 +323,8 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     density, or n_lanes (default: the number of lanes selected / present) x 1/(vehicle_length x
     safety_factor). rho_star (veh/m) or q_star (veh/s): equilibrium to report, with tau (s) and
     L (m) for t_F. max_gap (s): trajectory segments spanning a longer time gap are not credited.
-    min_tts (veh s): cells with less total time spent are not used in the fit.
+    min_tts (veh s): cells with less total time spent are not used in the fit. reference_fd: a
+    diagram evaluated on the same cells for comparison (e.g. PAPER_FD).
     """
     if format not in FORMATS:
         raise ValueError(f"unknown format {format!r}; allowed: {', '.join(FORMATS)}")
@@ -243,7 +335,8 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
         agg = read_aggregated(path, columns=aggregated_columns, **units)
         return _calibrate_aggregated(agg, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
                                      vehicle_length, safety_factor, rho_star, q_star, tau, L,
-                                     loss, greenshields, ci_level, min_congested, units)
+                                     loss, greenshields, ci_level, min_congested, units,
+                                     reference_fd)
     traj = read_trajectories(path, format, lanes=lane_sel, location=location, frame_dt=frame_dt,
                              strict=strict)
     if len(traj) == 0:
@@ -252,14 +345,24 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     ext = traj.extent()
     if not (dx > 0 and dt > 0):
         raise ValueError(f"cell sizes must be positive, got dx = {dx}, dt = {dt}")
-    if x0 is None or x1 is None:
-        a, b = default_window(ext["x"][0], ext["x"][1], dx)
-        x0 = a if x0 is None else x0
-        x1 = b if x1 is None else x1
-    if t0 is None or t1 is None:
-        a, b = default_window(ext["t"][0], ext["t"][1], dt)
-        t0 = a if t0 is None else t0
-        t1 = b if t1 is None else t1
+    window_source = "given"
+    obs_info = None
+    if x0 is None or x1 is None or t0 is None or t1 is None:
+        ox0, ox1, ot0, ot1, obs_info = observed_window(traj, float(dx), float(dt))
+        window_source = "observed region (default)" if all(
+            v is None for v in (x0, x1, t0, t1)) else "given, missing bounds from the observed region"
+        if x0 is None and x1 is not None:
+            x0 = x1 - math.floor((x1 - ox0) / dx + 1e-9) * dx
+        if x1 is None and x0 is not None:
+            x1 = x0 + math.floor((ox1 - x0) / dx + 1e-9) * dx
+        if t0 is None and t1 is not None:
+            t0 = t1 - math.floor((t1 - ot0) / dt + 1e-9) * dt
+        if t1 is None and t0 is not None:
+            t1 = t0 + math.floor((ot1 - t0) / dt + 1e-9) * dt
+        x0 = ox0 if x0 is None else x0
+        x1 = ox1 if x1 is None else x1
+        t0 = ot0 if t0 is None else t0
+        t1 = ot1 if t1 is None else t1
     xe = uniform_edges(float(x0), float(x1), float(dx), name="x window")
     te = uniform_edges(float(t0), float(t1), float(dt), name="t window")
     fields = edie_fields(traj.vehicle_id, traj.t, traj.x, xe, te, lane=traj.lane,
@@ -276,7 +379,8 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
         "source": str(path), "format": format,
         "lanes": list(lane_sel) if lane_sel is not None else ext["lanes"],
         "window": {"x0": float(x0), "x1": float(x1), "t0": float(t0), "t1": float(t1)},
-        "window_units": {"x": "m", "t": "s"},
+        "window_units": {"x": "m", "t": "s"}, "window_source": window_source,
+        "observed_region": obs_info,
         "dx": float(dx), "dt": float(dt), "n_x": int(xe.size - 1), "n_t": int(te.size - 1),
         "n_cells": int(used.size), "n_cells_used": int(used.sum()),
         "n_cells_empty": int((fields.tts <= 0).sum()), "min_tts": min_tts,
@@ -289,12 +393,13 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     return calibrate_arrays(fields.density[used], fields.flow[used], rho_m=rm, loss=loss,
                             greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,
                             L=L, data=data, fields=fields, used=used, ci_level=ci_level,
-                            min_congested=min_congested)
+                            min_congested=min_congested, reference_fd=reference_fd)
 
 
 def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
                           vehicle_length, safety_factor, rho_star, q_star, tau, L, loss,
-                          greenshields, ci_level, min_congested, units) -> CalibrationResult:
+                          greenshields, ci_level, min_congested, units, reference_fd
+                          ) -> CalibrationResult:
     keep = np.ones(len(agg), dtype=bool)
     for lo, hi, arr, name in ((x0, x1, agg.x, "x"), (t0, t1, agg.t, "t")):
         if lo is None and hi is None:
@@ -328,7 +433,7 @@ def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m
     return calibrate_arrays(pts["density"], pts["flow"], rho_m=rm, loss=loss,
                             greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,
                             L=L, data=data, ci_level=ci_level, min_congested=min_congested,
-                            points={k: v for k, v in pts.items()})
+                            points={k: v for k, v in pts.items()}, reference_fd=reference_fd)
 
 
 def load_calibration(path) -> tuple[ThreeParameter, float | None, dict]:

@@ -292,6 +292,11 @@ def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
         se = float(math.sqrt(cov[idx, idx])) if np.isfinite(cov[idx, idx]) else float("nan")
         params[name] = {"value": float(th[idx]), "se": se,
                         "ci": [float(th[idx] - tq * se), float(th[idx] + tq * se)]}
+        if np.isfinite(se) and tq * se > 0.5 * abs(th[idx]):
+            warnings.append(
+                f"{name} is weakly identified: {ci_level:.0%} CI "
+                f"[{th[idx] - tq * se:.4g}, {th[idx] + tq * se:.4g}] (correlation with the other "
+                "parameters; the curve itself, rho_c, q_max and v_f, is better determined)")
         if sol.active_mask[idx] != 0:
             warnings.append(f"{name} is at its bound {th[idx]:.4g}: not identified by the data")
 
