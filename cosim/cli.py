@@ -38,6 +38,8 @@ def _scenario_args(p: argparse.ArgumentParser, T_default: float | None = None) -
     p.add_argument("--scenario", default="paper-nominal",
                    help=f"preset ({', '.join(scenario_names())}) or a calibration result .json")
     p.add_argument("--ic", default=None, choices=IC_NAMES, help="initial condition (default stop-and-go)")
+    p.add_argument("--ic-file", default=None,
+                   help="user-supplied initial fields: .npz with arrays x (m), rho (veh/m), v (m/s)")
     p.add_argument("--plant", default="nonlinear", choices=PLANTS)
     p.add_argument("--T", type=float, default=T_default, help="horizon (s); default 300 s or 2 t_F if longer")
     p.add_argument("--nx", type=int, default=None, help="cells (default 100)")
@@ -53,7 +55,36 @@ def _scenario(args):
                       q_min=None if args.q_min is None else args.q_min / 3600.0,
                       q_max=None if args.q_max is None else args.q_max / 3600.0)
     T = args.T if args.T is not None else max(300.0, 2.0 * sc.model.t_F)
-    return sc.with_(T=T)
+    sc = sc.with_(T=T)
+    if getattr(args, "ic_file", None):
+        sc = sc.with_(ic=load_ic_file(args.ic_file, sc.L))
+    return sc
+
+
+def load_ic_file(path: str, L: float):
+    from .scenarios import InitialCondition  # noqa: PLC0415
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"initial-condition file {path} does not exist")
+    try:
+        with np.load(p) as a:
+            missing = [k for k in ("x", "rho", "v") if k not in a.files]
+            if missing:
+                raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; need x (m), rho (veh/m), v (m/s)")
+            x, rho, v = (np.asarray(a[k], dtype=float) for k in ("x", "rho", "v"))
+    except (OSError, EOFError) as e:
+        raise ValueError(f"{path}: not a readable .npz file ({e})") from None
+    if not (x.shape == rho.shape == v.shape and x.ndim == 1 and x.size >= 2):
+        raise ValueError(f"{path}: x, rho, v must be 1-D arrays of one length >= 2, got {x.shape}, {rho.shape}, {v.shape}")
+    for nm, arr in (("x", x), ("rho", rho), ("v", v)):
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{path}: array {nm} has non-finite values (first at index {int(np.argmin(np.isfinite(arr)))})")
+    if (rho <= 0).any() or (v <= 0).any():
+        raise ValueError(f"{path}: rho and v must be positive")
+    if np.any(np.diff(x) <= 0) or x[0] < 0 or x[-1] > L:
+        raise ValueError(f"{path}: x must increase strictly within [0, {L:g}] m")
+    return InitialCondition("field", x=tuple(x), rho=tuple(rho), v=tuple(v))
 
 
 def cmd_pde(args) -> int:

@@ -25,6 +25,22 @@ def rel_norm_at(r: Result, times=REL_NORM_TIMES) -> dict:
     return {f"{t:g}": float(np.interp(t, r.t, r.rel_norm)) for t in times if t <= r.t[-1] + 1e-9}
 
 
+def wz_norm(r: Result) -> np.ndarray:
+    """||w||_L2 + ||z||_L2 over time, Riemann coordinates of SPEC section 2 from the fields."""
+    from models.fd import fd_from_dict  # noqa: PLC0415
+
+    sc = r.scenario
+    fd = fd_from_dict(sc["fd"])
+    rs, vs = sc["rho_star"], r.v_star
+    dV = float(fd.dV(rs))
+    a, b = rs + vs / dV, -vs / dV
+    qd, vd = r.rho * r.v - rs * vs, r.v - vs
+    w = np.exp(r.x / (sc["tau"] * vs)) * (qd - a * vd)
+    z = b * vd
+    dx = _dx(r)
+    return np.sqrt((w * w).sum(axis=1) * dx) + np.sqrt((z * z).sum(axis=1) * dx)
+
+
 def _dx(r: Result) -> float:
     return float(r.x[1] - r.x[0])
 
@@ -73,6 +89,8 @@ def summary(r: Result, t_F: float | None = None) -> dict:
            "rel_norm_final": float(r.rel_norm[-1]), "wall_s": r.timings["wall_s"], "steps": r.timings["steps"],
            "dt_s": r.timings["dt"], "per_step_controller_s": r.timings["per_step_controller_s"],
            "saturated_steps": r.meta.get("saturated_steps", 0)}
+    wz = wz_norm(r)
+    out["wz_norm_rel_final"] = float(wz[-1] / wz[0]) if wz[0] > 0 else 0.0
     if t_F is not None:
         out["t_F_s"] = t_F
     return out

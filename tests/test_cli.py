@@ -95,3 +95,15 @@ def test_bench_runner_quick():
     assert set(rep["kernel_solve_s"]) == {"50", "100", "200"}
     assert rep["closed_loop_300s"]["nonlinear_nx100"]["steps"] > 1000
     assert all(v > 0 for v in rep["controller_step_s"].values())
+
+
+def test_user_supplied_initial_field(capsys, tmp_path):
+    x = np.linspace(0, 500, 51)
+    f = tmp_path / "ic.npz"
+    np.savez(f, x=x, rho=0.12 * (1 + 0.05 * np.sin(np.pi * x / 500)), v=10 * (1 - 0.05 * np.sin(np.pi * x / 500)))
+    rc, out, _ = run_cli(capsys, "pde", "--ic-file", str(f), "--T", "150", "--json")
+    d = json.loads(out)
+    assert rc == 0 and d["rel_norm_at"]["150"] < 1e-2 and d["wz_norm_rel_final"] < 1e-2
+    np.savez(f, x=x, rho=x * 0)
+    rc, _, err = run_cli(capsys, "pde", "--ic-file", str(f), "--T", "10")
+    assert rc == 2 and "missing array(s) v" in err
