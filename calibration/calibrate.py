@@ -308,7 +308,7 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
               n_lanes: int | None = None, vehicle_length: float = 5.0,
               safety_factor: float = 1.5, rho_star: float | None = None,
               q_star: float | None = None, tau: float = 60.0, L: float = 500.0,
-              loss: str = "huber", greenshields: bool = True, max_gap: float | None = 1.0,
+              loss: str = "huber", greenshields: bool = True, max_gap: float | None = 5.0,
               min_tts: float = 0.0, location: str | None = None, frame_dt: float = 0.1,
               strict: bool = True, ci_level: float = 0.95, min_congested: int | None = None,
               aggregated_units: dict | None = None, aggregated_columns: dict | None = None,

@@ -48,8 +48,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--lenient", action="store_true",
                    help="sort out-of-order frames and keep the first of conflicting duplicate "
                         "rows (counted) instead of refusing the file")
-    g.add_argument("--max-gap", type=float, default=1.0,
-                   help="segments over a longer time gap (s) are not credited (default 1)")
+    g.add_argument("--max-gap", type=float, default=5.0,
+                   help="segments over a longer time gap (s) are not credited (default 5)")
     g = p.add_argument_group("window and cells (Edie)")
     for name, unit in (("x0", "m"), ("x1", "m"), ("t0", "s"), ("t1", "s")):
         g.add_argument(f"--{name}", type=float, default=None,
