@@ -25,7 +25,8 @@ import numpy as np
 from models.fd import DesignModel, Equilibrium, ThreeParameter, fd_from_dict
 
 from .edie import EdieFields, edie_fields, uniform_edges
-from .fit import FitResult, GreenshieldsFit, fit_greenshields, fit_three_parameter, rho_m_from_lanes
+from .fit import (FitResult, GreenshieldsFit, bootstrap_three_parameter, fit_greenshields,
+                  fit_three_parameter, rho_m_from_lanes)
 from .readers import Aggregated, DataError, Trajectories, parse_lanes, read_aggregated, \
     read_trajectories
 
@@ -122,6 +123,7 @@ class CalibrationResult:
     design: DesignModel | None = None
     equilibrium_ci: dict = field(default_factory=dict)
     reference: dict | None = None
+    bootstrap: dict | None = None
 
     @property
     def fd(self) -> ThreeParameter:
@@ -150,6 +152,8 @@ class CalibrationResult:
             fit["greenshields"] = self.greenshields.to_dict()
         if self.reference is not None:
             fit["reference"] = self.reference
+        if self.bootstrap is not None:
+            fit["bootstrap"] = self.bootstrap
         data = dict(self.data)
         if self.fields is not None:
             f = self.fields
@@ -199,6 +203,12 @@ class CalibrationResult:
             out.update({"rho_star_veh_km": d.eq.rho_star * 1e3, "v_star_km_h": d.eq.v_star * 3.6,
                         "v_star": d.eq.v_star, "q_star_veh_h": d.eq.q_star * 3600,
                         "lambda1": d.lambda1, "lambda2": d.lambda2, "t_F": d.t_F})
+        if self.bootstrap and self.bootstrap.get("params"):
+            b = self.bootstrap["params"]
+            out.update({"zeta_boot_ci_veh_h": [c * 3600 for c in b["zeta"]["ci"]],
+                        "kappa_boot_ci": b["kappa"]["ci"], "p_boot_ci": b["p"]["ci"]})
+            if "lambda2" in self.bootstrap["derived"]:
+                out["lambda2_boot_ci"] = self.bootstrap["derived"]["lambda2"]["ci"]
         if self.greenshields is not None:
             out.update({"greenshields_v_f_km_h": self.greenshields.fd.v_f * 3.6,
                         "greenshields_rho_m_veh_km": self.greenshields.fd.rho_m * 1e3,
@@ -238,6 +248,16 @@ def _nan_to_none(a):
     return obj.tolist()
 
 
+def _equilibrium(f: ThreeParameter, rho_star, q_star) -> Equilibrium:
+    if rho_star is not None:
+        return Equilibrium(f, float(rho_star))
+    return Equilibrium.from_demand(f, float(q_star))
+
+
+def _eq_fun(name: str, rho_star, q_star):
+    return lambda f: getattr(_equilibrium(f, rho_star, q_star), name)
+
+
 def _design(fd, rho_star, q_star, tau, L, fit: FitResult) -> tuple[DesignModel | None, str | None,
                                                                     dict]:
     if rho_star is not None and q_star is not None:
@@ -266,10 +286,13 @@ def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "hu
                      q_star: float | None = None, tau: float = 60.0, L: float = 500.0,
                      data: dict | None = None, fields: EdieFields | None = None,
                      used=None, ci_level: float = 0.95, min_congested: int | None = None,
-                     points: dict | None = None, reference_fd=None) -> CalibrationResult:
+                     points: dict | None = None, reference_fd=None, bootstrap: int = 0,
+                     seed: int = 0, groups=None) -> CalibrationResult:
     """Fit pooled (density veh/m, flow veh/s) points and build the result (no file reading).
 
-    reference_fd: a diagram (e.g. PAPER_FD) evaluated on the same points for comparison."""
+    reference_fd: a diagram (e.g. PAPER_FD) evaluated on the same points for comparison.
+    bootstrap: number of block-bootstrap resamples (0: none) with numpy Generator seed `seed`;
+    groups: block label of each point (e.g. its time interval; None: points resampled alone)."""
     k = np.asarray(density, dtype=float).ravel()
     q = np.asarray(flow, dtype=float).ravel()
     fit = fit_three_parameter(k, q, rho_m, loss=loss, ci_level=ci_level,
@@ -278,13 +301,25 @@ def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "hu
     design, by, eq_ci = _design(fit.fd, rho_star, q_star, tau, L, fit)
     data = dict(data or {})
     data["equilibrium_by"] = by
+    boot = None
+    if bootstrap:
+        derived = {}
+        if design is not None:
+            for name in ("v_star", "lambda1", "lambda2", "rho_star", "q_star"):
+                derived[name] = _eq_fun(name, rho_star, q_star)
+            derived["t_F"] = lambda f, _r=rho_star, _q=q_star: DesignModel(
+                _equilibrium(f, _r, _q), float(tau), float(L)).t_F
+        boot = bootstrap_three_parameter(k, q, fit, groups=groups, n_boot=int(bootstrap),
+                                         rng=np.random.default_rng(seed), derived=derived)
+        boot["seed"] = int(seed)
     ref = None
     if reference_fd is not None:
         ref = evaluate_fd(reference_fd, k, q,
                           rho_star=design.eq.rho_star if design is not None else None)
     return CalibrationResult(fit=fit, data=data, fields=fields, points=points,
                              used=None if used is None else np.asarray(used, dtype=bool),
-                             greenshields=gs, design=design, equilibrium_ci=eq_ci, reference=ref)
+                             greenshields=gs, design=design, equilibrium_ci=eq_ci, reference=ref,
+                             bootstrap=boot)
 
 
 def _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data) -> tuple[float,
@@ -312,7 +347,7 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
               min_tts: float = 0.0, location: str | None = None, frame_dt: float = 0.1,
               strict: bool = True, ci_level: float = 0.95, min_congested: int | None = None,
               aggregated_units: dict | None = None, aggregated_columns: dict | None = None,
-              reference_fd=None) -> CalibrationResult:
+              reference_fd=None, bootstrap: int = 0, seed: int = 0) -> CalibrationResult:
     """Calibrate the three-parameter FD from a file (SI arguments: m, s, veh/m, veh/s).
 
     format: 'ngsim' | 'sumo' (trajectories -> Edie cells of dx x dt on the window [x0, x1] x
@@ -324,7 +359,10 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     safety_factor). rho_star (veh/m) or q_star (veh/s): equilibrium to report, with tau (s) and
     L (m) for t_F. max_gap (s): trajectory segments spanning a longer time gap are not credited.
     min_tts (veh s): cells with less total time spent are not used in the fit. reference_fd: a
-    diagram evaluated on the same cells for comparison (e.g. PAPER_FD).
+    diagram evaluated on the same cells for comparison (e.g. PAPER_FD). bootstrap: number of
+    block-bootstrap resamples for intervals that respect the correlation of cells (blocks: the
+    time intervals of the window for trajectories, the t column for aggregated tables), drawn
+    from np.random.default_rng(seed).
     """
     if format not in FORMATS:
         raise ValueError(f"unknown format {format!r}; allowed: {', '.join(FORMATS)}")
@@ -336,7 +374,7 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
         return _calibrate_aggregated(agg, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
                                      vehicle_length, safety_factor, rho_star, q_star, tau, L,
                                      loss, greenshields, ci_level, min_congested, units,
-                                     reference_fd)
+                                     reference_fd, bootstrap, seed)
     traj = read_trajectories(path, format, lanes=lane_sel, location=location, frame_dt=frame_dt,
                              strict=strict)
     if len(traj) == 0:
@@ -393,13 +431,16 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     return calibrate_arrays(fields.density[used], fields.flow[used], rho_m=rm, loss=loss,
                             greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,
                             L=L, data=data, fields=fields, used=used, ci_level=ci_level,
-                            min_congested=min_congested, reference_fd=reference_fd)
+                            min_congested=min_congested, reference_fd=reference_fd,
+                            bootstrap=bootstrap, seed=seed,
+                            groups=np.broadcast_to(np.arange(te.size - 1)[:, None],
+                                                   used.shape)[used])
 
 
 def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
                           vehicle_length, safety_factor, rho_star, q_star, tau, L, loss,
-                          greenshields, ci_level, min_congested, units, reference_fd
-                          ) -> CalibrationResult:
+                          greenshields, ci_level, min_congested, units, reference_fd,
+                          bootstrap=0, seed=0) -> CalibrationResult:
     keep = np.ones(len(agg), dtype=bool)
     for lo, hi, arr, name in ((x0, x1, agg.x, "x"), (t0, t1, agg.t, "t")):
         if lo is None and hi is None:
@@ -433,7 +474,8 @@ def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m
     return calibrate_arrays(pts["density"], pts["flow"], rho_m=rm, loss=loss,
                             greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,
                             L=L, data=data, ci_level=ci_level, min_congested=min_congested,
-                            points={k: v for k, v in pts.items()}, reference_fd=reference_fd)
+                            points={k: v for k, v in pts.items()}, reference_fd=reference_fd,
+                            bootstrap=bootstrap, seed=seed, groups=pts.get("t"))
 
 
 def load_calibration(path) -> tuple[ThreeParameter, float | None, dict]:

@@ -32,6 +32,7 @@ from scipy import optimize, stats
 from models.fd import Greenshields, ThreeParameter
 
 __all__ = ["FitError", "FitResult", "GreenshieldsFit", "fit_three_parameter", "fit_greenshields",
+           "bootstrap_three_parameter",
            "rho_m_from_lanes", "three_parameter_flow", "delta_ci"]
 
 LOSSES = ("huber", "soft_l1", "cauchy", "linear")
@@ -197,6 +198,102 @@ def _r2(q, qhat):
     return 1.0 - float(np.sum((q - qhat) ** 2)) / sst if sst > 0 else float("nan")
 
 
+_LB = np.array([1e-9, 1e-3, 1e-4])
+_UB = np.array([np.inf, 1e4, 1 - 1e-4])
+
+
+def _model(k, q, sw, rho_m):
+    """Weighted residual and analytic Jacobian in theta = (zeta, kappa, p)."""
+
+    def resid(th):
+        return sw * (three_parameter_flow(k, th[0], th[1], th[2], rho_m) - q)
+
+    def jac(th):
+        zeta, kappa, p = th
+        y = k / rho_m
+        a = np.sqrt(1 + (kappa * p) ** 2)
+        b = np.sqrt(1 + (kappa * (1 - p)) ** 2)
+        r = np.sqrt(1 + kappa**2 * (y - p) ** 2)
+        shape = a + (b - a) * y - r
+        da_dk, db_dk = kappa * p**2 / a, kappa * (1 - p) ** 2 / b
+        dr_dk = kappa * (y - p) ** 2 / r
+        da_dp, db_dp = kappa**2 * p / a, -(kappa**2) * (1 - p) / b
+        dr_dp = -(kappa**2) * (y - p) / r
+        jk = zeta * (da_dk + (db_dk - da_dk) * y - dr_dk)
+        jp = zeta * (da_dp + (db_dp - da_dp) * y - dr_dp)
+        return sw[:, None] * np.column_stack([shape, jk, jp])
+
+    return resid, jac
+
+
+def _solve(resid, jac, theta0, loss, f_scale, tol=1e-12, max_nfev=2000):
+    return optimize.least_squares(resid, theta0, jac=jac, bounds=(_LB, _UB), loss=loss,
+                                  f_scale=f_scale, x_scale="jac", method="trf",
+                                  xtol=tol, ftol=tol, gtol=tol, max_nfev=max_nfev)
+
+
+def bootstrap_three_parameter(density, flow, fit: "FitResult", *, groups=None,
+                              n_boot: int = 200, rng: np.random.Generator | None = None,
+                              derived: dict | None = None, weights=None) -> dict:
+    """Block-bootstrap percentile intervals of (zeta, kappa, p) and derived quantities.
+
+    Edie cells that share vehicles or a wave are not independent, so the asymptotic intervals of
+    fit_three_parameter (which assume independent residuals) are too narrow on real data. Here
+    whole groups (e.g. all cells of one time interval: groups = time index of each point) are
+    resampled with replacement, and each resample is refitted from the fitted parameters with the
+    same loss and scale. derived: name -> function of a ThreeParameter (e.g. lambda2 at rho*);
+    rho_c, q_max and v_f are always included. rng: a numpy Generator (seeded by the caller).
+    Returns {'n_boot', 'n_failed', 'level', 'groups', 'params': {name: {'ci', 'se'}}, 'derived'}.
+    """
+    if rng is None:
+        raise ValueError("bootstrap needs an explicit numpy Generator (rng=np.random.default_rng(seed))")
+    k, q, w = _clean_xy(density, flow, weights)
+    g = np.arange(k.size) if groups is None else np.asarray(groups).ravel()
+    if groups is not None:
+        kk = np.asarray(density, dtype=float).ravel()
+        qq = np.asarray(flow, dtype=float).ravel()
+        ww = np.ones_like(kk) if weights is None else np.asarray(weights, dtype=float).ravel()
+        ok = np.isfinite(kk) & np.isfinite(qq) & np.isfinite(ww) & (ww > 0)
+        g = g[ok]
+    labels, gi = np.unique(g, return_inverse=True)
+    members = [np.flatnonzero(gi == j) for j in range(labels.size)]
+    rho_m = fit.fd.rho_m
+    funs = {"rho_c": lambda f: f.rho_c, "q_max": lambda f: float(f.Q(f.rho_c)),
+            "v_f": lambda f: f.v_f}
+    funs.update(derived or {})
+    thetas, vals, failed = [], {n: [] for n in funs}, 0
+    for _ in range(int(n_boot)):
+        pick = rng.integers(0, labels.size, labels.size)
+        idx = np.concatenate([members[j] for j in pick])
+        resid, jac = _model(k[idx], q[idx], np.sqrt(w[idx]), rho_m)
+        try:
+            sol = _solve(resid, jac, fit.theta, fit.loss, fit.f_scale, tol=1e-8, max_nfev=300)
+            f = ThreeParameter(*map(float, sol.x), rho_m)
+            row = {n: float(fun(f)) for n, fun in funs.items()}
+        except (ValueError, FloatingPointError):
+            failed += 1
+            continue
+        thetas.append(sol.x)
+        for n, v in row.items():
+            vals[n].append(v)
+    a = (1 - fit.ci_level) / 2
+    out = {"n_boot": int(n_boot), "n_failed": failed, "level": fit.ci_level,
+           "n_groups": int(labels.size), "method": "block bootstrap, percentile intervals",
+           "params": {}, "derived": {}}
+    if not thetas:
+        return out
+    th = np.array(thetas)
+    for i, name in enumerate(("zeta", "kappa", "p")):
+        out["params"][name] = {"ci": [float(np.quantile(th[:, i], a)),
+                                      float(np.quantile(th[:, i], 1 - a))],
+                               "se": float(np.std(th[:, i], ddof=1)) if len(th) > 1 else None}
+    for name, v in vals.items():
+        v = np.array(v)
+        out["derived"][name] = {"ci": [float(np.quantile(v, a)), float(np.quantile(v, 1 - a))],
+                                "se": float(np.std(v, ddof=1)) if v.size > 1 else None}
+    return out
+
+
 def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
                         f_scale: float | None = None, weights=None, ci_level: float = 0.95,
                         min_points: int = 10, min_congested: int | None = None) -> FitResult:
@@ -239,36 +336,14 @@ def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
     i, j = np.unravel_index(int(np.argmin(sse)), sse.shape)
     theta0 = np.array([z[i, j], kap[i, 0, 0], pp[0, j, 0]])
 
-    def resid(th):
-        return sw * (three_parameter_flow(k, th[0], th[1], th[2], rho_m) - q)
-
-    def jac(th):
-        zeta, kappa, p = th
-        y = k / rho_m
-        a = np.sqrt(1 + (kappa * p) ** 2)
-        b = np.sqrt(1 + (kappa * (1 - p)) ** 2)
-        r = np.sqrt(1 + kappa**2 * (y - p) ** 2)
-        shape = a + (b - a) * y - r
-        da_dk, db_dk = kappa * p**2 / a, kappa * (1 - p) ** 2 / b
-        dr_dk = kappa * (y - p) ** 2 / r
-        da_dp, db_dp = kappa**2 * p / a, -(kappa**2) * (1 - p) / b
-        dr_dp = -(kappa**2) * (y - p) / r
-        jz = shape
-        jk = zeta * (da_dk + (db_dk - da_dk) * y - dr_dk)
-        jp = zeta * (da_dp + (db_dp - da_dp) * y - dr_dp)
-        return sw[:, None] * np.column_stack([jz, jk, jp])
-
-    lb = np.array([1e-9, 1e-3, 1e-4])
-    ub = np.array([np.inf, 1e4, 1 - 1e-4])
-    theta0 = np.clip(theta0, lb * 1.0001, np.minimum(ub, 1e300) * 0.9999)
+    resid, jac = _model(k, q, sw, rho_m)
+    theta0 = np.clip(theta0, _LB * 1.0001, np.minimum(_UB, 1e300) * 0.9999)
     sigma0 = _mad_sigma(resid(theta0))
     if f_scale is None:
         f_scale = 1.345 * sigma0 if sigma0 > 0 else max(float(np.std(q)) * 1e-3, 1e-12)
     if not f_scale > 0:
         raise ValueError(f"f_scale must be positive, got {f_scale}")
-    sol = optimize.least_squares(resid, theta0, jac=jac, bounds=(lb, ub), loss=loss,
-                                 f_scale=f_scale, x_scale="jac", method="trf",
-                                 xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000)
+    sol = _solve(resid, jac, theta0, loss, f_scale)
     th = sol.x
     fd = ThreeParameter(float(th[0]), float(th[1]), float(th[2]), float(rho_m))
 
@@ -293,10 +368,12 @@ def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
         params[name] = {"value": float(th[idx]), "se": se,
                         "ci": [float(th[idx] - tq * se), float(th[idx] + tq * se)]}
         if np.isfinite(se) and tq * se > 0.5 * abs(th[idx]):
+            u, unit = (3600.0, " veh/h") if name == "zeta" else (1.0, "")
             warnings.append(
                 f"{name} is weakly identified: {ci_level:.0%} CI "
-                f"[{th[idx] - tq * se:.4g}, {th[idx] + tq * se:.4g}] (correlation with the other "
-                "parameters; the curve itself, rho_c, q_max and v_f, is better determined)")
+                f"[{(th[idx] - tq * se) * u:.4g}, {(th[idx] + tq * se) * u:.4g}]{unit} (it trades "
+                "off against the other parameters; the curve itself, rho_c, q_max and v_f, is "
+                "better determined)")
         if sol.active_mask[idx] != 0:
             warnings.append(f"{name} is at its bound {th[idx]:.4g}: not identified by the data")
 

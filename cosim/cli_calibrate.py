@@ -79,6 +79,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--reference", default=None,
                    help="diagram to compare on the same cells: 'paper' (zeta 1339.38 veh/h, kappa "
                         "16.53, p 0.28, rho_m 800 veh/km) or ZETA_VEH_H,KAPPA,P[,RHO_M_VEH_KM]")
+    g.add_argument("--ci-level", type=float, default=0.95, help="interval level (0.95)")
+    g.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                   help="also N block-bootstrap resamples (blocks: time intervals) for intervals "
+                        "that allow for correlated cells")
+    g.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
     g = p.add_argument_group("equilibrium")
     g.add_argument("--rho-star", type=float, default=None, help="equilibrium density (veh/km)")
     g.add_argument("--q-star", type=float, default=None,
@@ -129,7 +134,8 @@ def _calibrate(args):
         loss=args.loss, greenshields=not args.no_greenshields, max_gap=args.max_gap,
         min_tts=args.min_tts, location=args.location, frame_dt=args.frame_dt,
         strict=not args.lenient, aggregated_units=units, aggregated_columns=columns or None,
-        reference_fd=_reference(args.reference))
+        reference_fd=_reference(args.reference), ci_level=args.ci_level,
+        bootstrap=args.bootstrap, seed=args.seed)
 
 
 def _fmt(v, spec=".4g") -> str:
@@ -172,6 +178,17 @@ def _table(res, files) -> str:
         lines.append(f"  reference zeta {rf['zeta'] * 3600:.2f} veh/h, kappa {rf['kappa']:.4g}, p "
                      f"{rf['p']:.4g}: rmse {ref['rmse_veh_h']:.1f} veh/h, r2 {ref['r2']:.4f} on the "
                      "same cells")
+    b = fit.get("bootstrap")
+    if b and b.get("params"):
+        bp = b["params"]
+        lines.append(
+            f"  block bootstrap ({b['n_boot']} resamples of {b['n_groups']} time blocks, seed "
+            f"{b['seed']}): zeta {bp['zeta']['ci'][0] * 3600:.1f} .. {bp['zeta']['ci'][1] * 3600:.1f}"
+            f" veh/h, kappa {_fmt(bp['kappa']['ci'][0])} .. {_fmt(bp['kappa']['ci'][1])}, p "
+            f"{_fmt(bp['p']['ci'][0])} .. {_fmt(bp['p']['ci'][1])}"
+            + (f", lambda2 {_fmt(b['derived']['lambda2']['ci'][0])} .. "
+               f"{_fmt(b['derived']['lambda2']['ci'][1])} m/s" if "lambda2" in b["derived"]
+               else ""))
     eq = d["equilibrium"]
     if eq:
         ci = eq["ci"]

@@ -148,3 +148,27 @@ def test_evaluate_fd_on_exact_data():
     out = evaluate_fd(TRUE, k, TRUE.Q(k), rho_star=0.32)
     assert out["rmse"] == pytest.approx(0.0, abs=1e-12) and out["r2"] == pytest.approx(1.0)
     assert out["equilibrium"]["v_star_km_h"] == pytest.approx(22.3, abs=0.5)
+
+
+def test_block_bootstrap_intervals():
+    from calibration.fit import bootstrap_three_parameter
+
+    rng = np.random.default_rng(21)
+    k, q = _data(rng, n=200, sigma_veh_h=200.0)
+    fit = fit_three_parameter(k, q, 0.8)
+    with pytest.raises(ValueError, match="explicit numpy Generator"):
+        bootstrap_three_parameter(k, q, fit, n_boot=5)
+    b = bootstrap_three_parameter(k, q, fit, groups=np.arange(k.size) // 4, n_boot=100,
+                                  rng=np.random.default_rng(0),
+                                  derived={"lambda2": lambda f: -float(f.dQ(0.32))})
+    assert b["n_boot"] == 100 and b["n_failed"] == 0 and b["n_groups"] == 50
+    for name, val in (("zeta", TRUE.zeta), ("kappa", TRUE.kappa), ("p", TRUE.p)):
+        lo, hi = b["params"][name]["ci"]
+        assert lo < val < hi, name
+        # independent points: bootstrap and asymptotic standard errors agree roughly
+        assert 0.6 < b["params"][name]["se"] / fit.params[name]["se"] < 1.6, name
+    lo, hi = b["derived"]["lambda2"]["ci"]
+    assert lo < -float(TRUE.dQ(0.32)) < hi
+    again = bootstrap_three_parameter(k, q, fit, groups=np.arange(k.size) // 4, n_boot=100,
+                                      rng=np.random.default_rng(0))
+    assert again["params"] == b["params"]  # same seed, same result
