@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, FloatingPointError) as e:
+    except (ValueError, FileNotFoundError, FloatingPointError) as e:  # StudyError is a ValueError
         print(f"cosim {args.command}: error: {e}", file=sys.stderr)
         return 2
 

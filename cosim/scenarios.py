@@ -81,8 +81,14 @@ class Scenario:
     plant: str = "nonlinear"
     q_min: float = 0.0
     q_max: float = math.inf
+    inflow_pulse: tuple[float, float, float] | None = None  # (relative size, start s, duration s)
 
     def __post_init__(self) -> None:
+        if self.inflow_pulse is not None:
+            size, start, dur = self.inflow_pulse
+            if not (-0.5 < size < 0.5 and start >= 0 and dur > 0):
+                raise ValueError(f"inflow pulse (size, start, duration) needs |size| < 0.5, start >= 0, "
+                                 f"duration > 0, got {self.inflow_pulse}")
         if self.plant not in PLANTS:
             raise ValueError(f"unknown plant {self.plant!r}; allowed: {', '.join(PLANTS)}")
         for nm in ("tau", "L", "T"):
@@ -110,7 +116,7 @@ class Scenario:
         return {"name": self.name, "fd": self.fd.to_dict(), "rho_star": self.rho_star, "tau": self.tau,
                 "L": self.L, "ic": {"kind": self.ic.kind, "amplitude": self.ic.amplitude}, "T": self.T,
                 "dt": self.dt, "nx": self.nx, "plant": self.plant, "q_min": self.q_min,
-                "q_max": None if math.isinf(self.q_max) else self.q_max,
+                "q_max": None if math.isinf(self.q_max) else self.q_max, "inflow_pulse": self.inflow_pulse,
                 "model": self.model.to_dict()}
 
 

@@ -108,7 +108,14 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
     ctrl_s = 0.0
     advance = plant.advance
     t0 = time.perf_counter()
+    pulse = None
+    if sc.inflow_pulse is not None:
+        size, start, dur = sc.inflow_pulse
+        pulse = (start, start + dur, plant.with_inflow(sc.eq.q_star * (1.0 + size)), plant)
     for k in range(n):
+        if pulse is not None:
+            plant = pulse[2] if pulse[0] <= k * dt < pulse[1] else pulse[3]
+            advance = plant.advance
         m = plant.measure(state)
         if k % record_every == 0:
             r = k // record_every

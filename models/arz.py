@@ -13,7 +13,7 @@ Strang splitting (half step before and after the hyperbolic step), so the scheme
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -89,6 +89,9 @@ class ARZPlant:
     @property
     def dx(self) -> float:
         return self.L / self.nx
+
+    def with_inflow(self, q_in: float) -> "ARZPlant":
+        return replace(self, q_in=q_in)
 
     # ---- states -------------------------------------------------------------------------
     def state_from_fields(self, rho: np.ndarray, v: np.ndarray, t: float = 0.0) -> ARZState:

@@ -13,7 +13,7 @@ coupling term is Strang-split, so the scheme is second order.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,6 +38,7 @@ class LinearPlant:
     model: DesignModel
     nx: int
     cfl_max: float = 1.0
+    inflow: float | None = None  # inflow q(0, t) (veh/s); None: q*
     x: np.ndarray = field(init=False, repr=False, compare=False)
     _c: np.ndarray = field(init=False, repr=False, compare=False)
     _ex: np.ndarray = field(init=False, repr=False, compare=False)
@@ -56,7 +57,10 @@ class LinearPlant:
 
     @property
     def q_in(self) -> float:
-        return self.model.eq.q_star
+        return self.model.eq.q_star if self.inflow is None else self.inflow
+
+    def with_inflow(self, q_in: float) -> "LinearPlant":
+        return replace(self, inflow=q_in)
 
     # ---- coordinates ------------------------------------------------------------------------
     def _coefs(self) -> tuple[float, float, float]:
@@ -133,7 +137,7 @@ class LinearPlant:
         w_L = float(w_face[-1])
         z_0 = float(z_face[0])
         z_L = (l1 / l2) * (q_out - m.eq.q_star - m.kappa_L * w_L)
-        w_0 = -m.r * z_0
+        w_0 = (self.q_in - m.eq.q_star) - m.r * z_0  # q~(0) = w(0) + a v~(0), a v~ = r z
         w_new = w - n1 * (w_face - np.concatenate(([w_0], w_face[:-1])))
         z_new = z + n2 * (np.concatenate((z_face[1:], [z_L])) - z_face)
         z_new = z_new + 0.5 * dt * self._c * w_new

@@ -1,0 +1,42 @@
+"""`cosim study`: run a study file on Dask and write its report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="robustness study: scenario sweeps on a local or distributed Dask cluster")
+    p.add_argument("study", help="a study .toml file, or a shipped study name (paper, robustness, sumo-seeds)")
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler (tcp://host:port)")
+    p.add_argument("--workers", type=int, default=2, help="local process workers (0: run serially in this process)")
+    p.add_argument("--out", default=None, help="results directory (default out/study-<name>)")
+    p.add_argument("--resume", action="store_true", help="continue a study: skip every run already in the store")
+    p.add_argument("--max-runs", type=int, default=None, help="run at most this many pending runs")
+    p.add_argument("--report-only", action="store_true", help="only (re)write the report from the store")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from .study import load_study, run_study  # noqa: PLC0415
+    from .study_report import write_report  # noqa: PLC0415
+
+    study = load_study(args.study)
+    out = Path(args.out or f"out/study-{study.name}")
+    if args.workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    res = {"study": study.name, "n_runs": len(study.runs), "out": str(out)}
+    if not args.report_only:
+        res.update(run_study(study, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                             progress=not args.json, max_runs=args.max_runs))
+    rep = write_report(out)
+    res.update({"report": rep["report"], "plots": rep["plots"], "failed_total": rep["failed"],
+                "thresholds": [{k: v for k, v in t.items() if k != "success_by_value"} for t in rep["thresholds"]]})
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"study {study.name}: {res.get('ran', 0)} runs now, {res.get('skipped_done', 0)} already done, "
+              f"{res['failed_total']} failed in total; report: {rep['report']}")
+    return 0

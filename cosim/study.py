@@ -1,0 +1,430 @@
+"""Robustness studies: a TOML definition -> independent runs on Dask -> a resumable results store.
+
+A study file has a [study] table (name, seed, nx, horizon), a [defaults] table (scenarios, ics,
+plants, controllers and perturbation axes) and one or more [[sweep]] tables; each sweep is the
+product of its lists (missing keys come from [defaults]). Perturbation axes:
+
+    tau_factor          plant tau = factor x design tau (model mismatch)          (0, 10]
+    delay_s             sensor delay on the measured fields (s)                   [0, 120]
+    noise               relative std of multiplicative sensor noise               [0, 0.5]
+    q_max_factor        actuator limit: max outflow = factor x q*                 (1, 10]
+    q_min_factor        actuator limit: min outflow = factor x q*                 [0, 1)
+    quantization_veh_h  command rounded to multiples of this (veh/h)              [0, 3600]
+    inflow_pulse        inflow demand pulse of this relative size                 (-0.5, 0.5)
+    seed                seeds (sensor noise; SUMO)                                integers >= 0
+
+Scenarios are preset names, calibration .json files, or "box:N": N points of the (lambda1, lambda2,
+tau) box sampled by a scrambled Sobol sequence seeded by the study seed (Greenshields FD with
+rho_m = 0.16 veh/m reproducing each lambda pair).
+
+Results: <out>/results/<run_id>.parquet, one row per finished run (written atomically as it
+finishes), <out>/runs/<run_id>.npz (t, rel_norm, q_cmd, q_out). A failed run is a row with status
+"failed" and its error. --resume skips every run_id already in the store.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+import traceback
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .scenarios import IC_NAMES, PLANTS, PRESETS, Scenario, get_scenario
+
+STUDY_DIR = Path(__file__).resolve().parent / "studies"
+
+AXES = {  # name: (default, check, description of the range)
+    "tau_factor": (1.0, lambda v: 0 < v <= 10, "in (0, 10]"),
+    "delay_s": (0.0, lambda v: 0 <= v <= 120, "in [0, 120] s"),
+    "noise": (0.0, lambda v: 0 <= v <= 0.5, "in [0, 0.5]"),
+    "q_max_factor": (math.inf, lambda v: 1 < v <= 10 or math.isinf(v), "in (1, 10]"),
+    "q_min_factor": (0.0, lambda v: 0 <= v < 1, "in [0, 1)"),
+    "quantization_veh_h": (0.0, lambda v: 0 <= v <= 3600, "in [0, 3600] veh/h"),
+    "inflow_pulse": (0.0, lambda v: -0.5 < v < 0.5, "in (-0.5, 0.5)"),
+    "seed": (0, lambda v: float(v).is_integer() and v >= 0, "an integer >= 0"),
+}
+LIST_KEYS = ("scenarios", "ics", "plants", "controllers")
+PULSE_START_S, PULSE_DURATION_S = 20.0, 30.0
+SUCCESS_NORM = 1e-2  # a run succeeds when its relative norm stays below this before the horizon
+BOX = {"lambda1": (3.0, 20.0), "lambda2": (3.0, 25.0), "tau": (20.0, 120.0)}
+
+
+class StudyError(ValueError):
+    """An invalid study definition: names the file, the key and the reason."""
+
+
+@dataclass(frozen=True)
+class Study:
+    path: str
+    name: str
+    seed: int
+    nx: int
+    horizon: str | float
+    runs: tuple[dict, ...]
+
+
+def _err(path, key, reason):
+    return StudyError(f"{path}: {key}: {reason}")
+
+
+def resolve_study_path(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    shipped = STUDY_DIR / f"{name_or_path}.toml"
+    if shipped.is_file():
+        return shipped
+    names = sorted(q.stem for q in STUDY_DIR.glob("*.toml"))
+    raise StudyError(f"{name_or_path}: no such study file or shipped study (shipped: {', '.join(names)})")
+
+
+def load_study(name_or_path: str) -> Study:
+    """Parse and validate a study; every run is checked before anything runs."""
+    path = resolve_study_path(name_or_path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise StudyError(f"{path}: not valid TOML: {e}") from None
+    for key in doc:
+        if key not in ("study", "defaults", "sweep"):
+            raise _err(path, key, "unknown table; allowed: study, defaults, sweep")
+    st = doc.get("study", {})
+    for key in st:
+        if key not in ("name", "description", "seed", "nx", "horizon"):
+            raise _err(path, f"study.{key}", "unknown key; allowed: name, description, seed, nx, horizon")
+    name = st.get("name", path.stem)
+    seed = st.get("seed", 0)
+    if not (isinstance(seed, int) and seed >= 0):
+        raise _err(path, "study.seed", f"must be an integer >= 0, got {seed!r}")
+    nx = st.get("nx", 100)
+    if not (isinstance(nx, int) and 8 <= nx <= 4000):
+        raise _err(path, "study.nx", f"must be an integer in [8, 4000], got {nx!r}")
+    horizon = st.get("horizon", "2tF")
+    _horizon_seconds(horizon, 75.0, path, "study.horizon")
+    defaults = doc.get("defaults", {})
+    sweeps = doc.get("sweep", [])
+    if not isinstance(sweeps, list) or not sweeps:
+        raise _err(path, "sweep", "a study needs at least one [[sweep]] table")
+    from .controllers import controller_names  # noqa: PLC0415
+
+    ctrl_names = controller_names()
+    runs = []
+    for k, sw in enumerate(sweeps):
+        sname = sw.get("name", f"sweep{k}")
+        where = f"sweep[{k}] ({sname})"
+        merged = {**defaults, **sw}
+
+        def at(key, sw=sw, where=where):  # where a value came from: the sweep or [defaults]
+            return f"{where}.{key}" if key in sw else f"defaults.{key}"
+        for key in merged:
+            if key not in AXES and key not in LIST_KEYS and key not in ("name", "horizon"):
+                raise _err(path, at(key), f"unknown key; allowed: name, horizon, {', '.join(LIST_KEYS)}, "
+                           f"{', '.join(AXES)}")
+        lists = {}
+        for key in LIST_KEYS:
+            v = merged.get(key)
+            if v is None:
+                raise _err(path, f"{where}.{key}", "missing (give it in the sweep or in [defaults])")
+            if not isinstance(v, list) or not v or not all(isinstance(s, str) for s in v):
+                raise _err(path, at(key), f"must be a non-empty list of names, got {v!r}")
+            lists[key] = v
+        for c in lists["controllers"]:
+            if c not in ctrl_names:
+                raise _err(path, at("controllers"), f"unknown controller {c!r}; allowed: {', '.join(ctrl_names)}")
+        for p in lists["plants"]:
+            if p not in PLANTS + ("sumo",):
+                raise _err(path, at("plants"), f"unknown plant {p!r}; allowed: {', '.join(PLANTS)}, sumo")
+        for ic in lists["ics"]:
+            if ic not in IC_NAMES:
+                raise _err(path, at("ics"), f"unknown initial condition {ic!r}; allowed: {', '.join(IC_NAMES)}")
+        scenarios = []
+        for s in lists["scenarios"]:
+            if s.startswith("box:"):
+                try:
+                    n = int(s[4:])
+                except ValueError:
+                    n = 0
+                if not 1 <= n <= 4096:
+                    raise _err(path, at("scenarios"), f"{s!r}: box:N needs 1 <= N <= 4096")
+                scenarios += box_points(n, seed)
+            elif s in PRESETS or (s.endswith(".json") and (path.parent / s).is_file()):
+                scenarios.append({"scenario": s if s in PRESETS else str((path.parent / s).resolve())})
+            else:
+                raise _err(path, at("scenarios"), f"unknown scenario {s!r}; allowed: {', '.join(PRESETS)}, "
+                           "box:N, or a calibration .json next to the study file")
+        axes = {}
+        for key, (default, check, rng) in AXES.items():
+            v = merged.get(key, [default])
+            if not isinstance(v, list) or not v:
+                raise _err(path, at(key), f"must be a non-empty list, got {v!r}")
+            for x in v:
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or not check(x):
+                    raise _err(path, at(key), f"value {x!r} out of range: must be {rng}")
+            axes[key] = v
+        hz = sw.get("horizon", horizon)
+        _horizon_seconds(hz, 75.0, path, f"{where}.horizon")
+        for sc, ic, plant, ctrl in itertools.product(scenarios, lists["ics"], lists["plants"], lists["controllers"]):
+            for combo in itertools.product(*axes.values()):
+                spec = {"study": name, "sweep": sname, **sc, "ic": ic, "plant": plant, "controller": ctrl,
+                        "nx": nx, "horizon": hz, **dict(zip(axes, combo))}
+                spec["run_id"] = run_id(spec)
+                runs.append(spec)
+    ids = [r["run_id"] for r in runs]
+    if len(set(ids)) != len(ids):
+        dup = next(r for r in runs if ids.count(r["run_id"]) > 1)
+        raise _err(path, f"sweep ({dup['sweep']})", "the same run appears twice: a value is repeated in a list")
+    return Study(str(path), name, seed, nx, horizon, tuple(runs))
+
+
+def _horizon_seconds(h, t_F: float, path="", key="horizon") -> float:
+    if isinstance(h, (int, float)) and not isinstance(h, bool):
+        if h <= 0:
+            raise _err(path, key, f"must be positive, got {h!r}")
+        return float(h)
+    if isinstance(h, str) and h.endswith("tF"):
+        try:
+            f = float(h[:-2] or 1.0)
+        except ValueError:
+            f = -1.0
+        if f > 0:
+            return max(f * t_F, 60.0)
+    raise _err(path, key, f"must be seconds or a multiple of t_F like '2tF', got {h!r}")
+
+
+def run_id(spec: dict) -> str:
+    body = {k: v for k, v in spec.items() if k not in ("run_id", "study")}
+    return hashlib.sha1(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def box_points(n: int, seed: int) -> list[dict]:
+    """n points of the (lambda1, lambda2, tau) box, scrambled Sobol, seeded."""
+    from scipy.stats import qmc  # noqa: PLC0415
+
+    import warnings  # noqa: PLC0415
+
+    with warnings.catch_warnings():  # balance is best for powers of 2; any n is a valid sample
+        warnings.simplefilter("ignore", UserWarning)
+        u = qmc.Sobol(d=3, scramble=True, seed=seed).random(n)
+    lo = np.array([b[0] for b in BOX.values()])
+    hi = np.array([b[1] for b in BOX.values()])
+    pts = lo + u * (hi - lo)
+    return [{"scenario": "box", "lambda1": float(round(a, 6)), "lambda2": float(round(b, 6)), "tau": float(round(c, 6))}
+            for a, b, c in pts]
+
+
+def box_scenario(lambda1: float, lambda2: float, tau: float) -> Scenario:
+    """A Greenshields scenario (rho_m = 0.16 veh/m) with the given characteristic speeds."""
+    from models.fd import Greenshields  # noqa: PLC0415
+
+    v_f = 2 * lambda1 + lambda2
+    rho_m = 0.16
+    return Scenario(f"box({lambda1:.2f},{lambda2:.2f},{tau:.0f})", Greenshields(v_f, rho_m),
+                    rho_m * (lambda1 + lambda2) / v_f, tau=tau)
+
+
+# ---- one run --------------------------------------------------------------------------------------
+def design_scenario(spec: dict) -> Scenario:
+    if spec["scenario"] == "box":
+        sc = box_scenario(spec["lambda1"], spec["lambda2"], spec["tau"])
+        sc = sc.with_(ic=get_scenario("paper-nominal", ic=spec["ic"]).ic)
+    else:
+        sc = get_scenario(spec["scenario"], ic=spec["ic"])
+    plant = "nonlinear" if spec["plant"] == "sumo" else spec["plant"]
+    return sc.with_(plant=plant, nx=spec["nx"], T=_horizon_seconds(spec["horizon"], sc.model.t_F))
+
+
+def plant_scenario(spec: dict, design: Scenario) -> Scenario:
+    q = design.eq.q_star
+    kw = {"tau": design.tau * spec["tau_factor"], "q_min": spec["q_min_factor"] * q,
+          "q_max": spec["q_max_factor"] * q}
+    if spec["inflow_pulse"]:
+        kw["inflow_pulse"] = (spec["inflow_pulse"], PULSE_START_S, PULSE_DURATION_S)
+    return design.with_(**kw)
+
+
+@lru_cache(maxsize=64)
+def _reference(plant_json: str):
+    """Exact backstepping designed on the true plant, no sensor or actuator perturbation."""
+    from models.control import Backstepping  # noqa: PLC0415
+
+    from .simulate import simulate  # noqa: PLC0415
+
+    d = json.loads(plant_json)
+    sc = _scenario_from_json(d)
+    return simulate(sc.with_(q_min=0.0, q_max=math.inf), Backstepping(sc.model))
+
+
+def _scenario_from_json(d: dict) -> Scenario:
+    from models.fd import fd_from_dict  # noqa: PLC0415
+
+    from .scenarios import InitialCondition  # noqa: PLC0415
+
+    return Scenario(d["name"], fd_from_dict(d["fd"]), d["rho_star"], tau=d["tau"], L=d["L"],
+                    ic=InitialCondition(d["ic"]["kind"], d["ic"]["amplitude"]), T=d["T"], dt=d["dt"], nx=d["nx"],
+                    plant=d["plant"], q_min=d["q_min"], q_max=math.inf if d["q_max"] is None else d["q_max"],
+                    inflow_pulse=None if d["inflow_pulse"] is None else tuple(d["inflow_pulse"]))
+
+
+def run_one(spec: dict, artifacts_dir: str | None = None) -> dict:
+    """Run one study point; never raises: a failure is a row with status 'failed' and the error."""
+    t0 = time.perf_counter()
+    row = {k: (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in spec.items()}
+    row.update(status="ok", error="", convergence_time_s=np.nan, rel_norm_final=np.nan, rel_norm_max=np.nan,
+               t_F_s=np.nan, T_s=np.nan, mse_rho=np.nan, mse_v=np.nan, fuel_pct=np.nan, comfort_pct=np.nan,
+               ttt_pct=np.nan, saturated_steps=0, wall_s=np.nan, lambda1=np.nan, lambda2=np.nan)
+    try:
+        if spec["plant"] == "sumo":
+            row.update(_run_sumo(spec, artifacts_dir))
+        else:
+            row.update(_run_pde(spec, artifacts_dir))
+    except Exception as e:  # noqa: BLE001  (recorded, never aborts the study)
+        row["status"] = "failed"
+        row["error"] = f"{type(e).__name__}: {e}"
+        row["traceback"] = traceback.format_exc(limit=6)
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _run_pde(spec: dict, artifacts_dir: str | None) -> dict:
+    from models.perturb import Quantized, SensorPerturbation  # noqa: PLC0415
+
+    from . import metrics  # noqa: PLC0415
+    from .controllers import make_controller  # noqa: PLC0415
+    from .simulate import simulate  # noqa: PLC0415
+
+    design = design_scenario(spec)
+    sc = plant_scenario(spec, design)
+    ctrl = make_controller(spec["controller"], design)
+    if spec["noise"] or spec["delay_s"]:
+        ctrl = SensorPerturbation(ctrl, spec["noise"], spec["delay_s"], seed=int(spec["seed"]))
+    if spec["quantization_veh_h"]:
+        ctrl = Quantized(ctrl, spec["quantization_veh_h"] / 3600.0)
+    r = simulate(sc, ctrl)
+    ref = _reference(json.dumps(sc.to_dict(), sort_keys=True, default=str))
+    ct = metrics.convergence_time(r, SUCCESS_NORM)
+    out = {"convergence_time_s": np.nan if ct is None else ct, "rel_norm_final": float(r.rel_norm[-1]),
+           "rel_norm_max": float(r.rel_norm.max()), "t_F_s": design.model.t_F, "T_s": sc.T,
+           "saturated_steps": int(r.meta["saturated_steps"]), "lambda1": design.model.lambda1,
+           "lambda2": design.model.lambda2,
+           "status": "ok" if ct is not None else "not-converged"}
+    out.update({k: v for k, v in metrics.errors_vs(r, ref).items() if k in ("mse_rho", "mse_v")})
+    out.update(metrics.indices_percent(r, ref))
+    if artifacts_dir:
+        _save_artifact(artifacts_dir, spec["run_id"], t=r.t, rel_norm=r.rel_norm, q_cmd=r.q_cmd, q_out=r.q_out)
+    return out
+
+
+def _run_sumo(spec: dict, artifacts_dir: str | None) -> dict:
+    from .sumo_study import run_sumo_point  # noqa: PLC0415
+
+    return run_sumo_point(spec, artifacts_dir)
+
+
+def _save_artifact(d: str, rid: str, **arrays) -> None:
+    p = Path(d)
+    p.mkdir(parents=True, exist_ok=True)
+    tmp = p / f".{rid}.tmp.npz"
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, p / f"{rid}.npz")
+
+
+# ---- the store ---------------------------------------------------------------------------------------
+class ResultStore:
+    """A parquet dataset with one file per finished run, written atomically."""
+
+    def __init__(self, out: str | Path):
+        self.out = Path(out)
+        self.results = self.out / "results"
+        self.runs = self.out / "runs"
+
+    def done_ids(self) -> set[str]:
+        if not self.results.is_dir():
+            return set()
+        return {p.stem for p in self.results.glob("*.parquet")}
+
+    def write(self, row: dict) -> None:
+        import pandas as pd  # noqa: PLC0415
+
+        self.results.mkdir(parents=True, exist_ok=True)
+        tmp = self.results / f".{row['run_id']}.tmp"
+        pd.DataFrame([row]).to_parquet(tmp, index=False)
+        os.replace(tmp, self.results / f"{row['run_id']}.parquet")
+
+    def load(self):
+        import pandas as pd  # noqa: PLC0415
+
+        files = sorted(self.results.glob("*.parquet")) if self.results.is_dir() else []
+        if not files:
+            return pd.DataFrame()
+        return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+
+
+def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | None = None,
+              resume: bool = False, progress: bool = True, max_runs: int | None = None) -> dict:
+    """Run every pending run of the study; returns counts and timing.
+
+    workers = 0 runs serially in this process; otherwise a local Dask cluster of `workers` process
+    workers (one thread each), or the existing cluster at `scheduler`.
+    """
+    store = ResultStore(out)
+    done = store.done_ids()
+    if done and not resume:
+        raise StudyError(f"{out}: holds results of {len(done)} runs; pass --resume to continue, or use another --out")
+    store.out.mkdir(parents=True, exist_ok=True)
+    (store.out / "study.json").write_text(json.dumps({"path": study.path, "name": study.name, "seed": study.seed,
+                                                      "n_runs": len(study.runs)}, indent=2))
+    pending = [r for r in study.runs if r["run_id"] not in done]
+    if max_runs is not None:
+        pending = pending[:max_runs]
+    from tqdm import tqdm  # noqa: PLC0415
+
+    bar = tqdm(total=len(pending), desc=f"study {study.name}", unit="run", disable=not progress)
+    t0 = time.perf_counter()
+    n_failed = 0
+    art = str(store.runs)
+    if workers == 0 and scheduler is None:
+        for spec in pending:
+            row = run_one(spec, art)
+            store.write(row)
+            n_failed += row["status"] == "failed"
+            bar.update()
+    else:
+        from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
+
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler)
+        try:
+            futures = [client.submit(run_one, spec, art, key=f"run-{spec['run_id']}", pure=False) for spec in pending]
+            for fut in as_completed(futures):
+                try:
+                    row = fut.result()
+                except Exception as e:  # noqa: BLE001  (a worker died: record, continue)
+                    spec = next(s for s in pending if f"run-{s['run_id']}" == fut.key)
+                    row = {**{k: (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in spec.items()},
+                           "status": "failed", "error": f"worker: {type(e).__name__}: {e}"}
+                store.write(row)
+                n_failed += row["status"] == "failed"
+                bar.update()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    bar.close()
+    wall = time.perf_counter() - t0
+    return {"study": study.name, "n_runs": len(study.runs), "skipped_done": len(done & {r["run_id"] for r in study.runs}),
+            "ran": len(pending), "failed": n_failed, "wall_s": wall,
+            "runs_per_minute": 60.0 * len(pending) / wall if wall > 0 and pending else 0.0, "out": str(store.out)}

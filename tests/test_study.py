@@ -1,0 +1,143 @@
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cosim.study import ResultStore, StudyError, load_study, run_study
+from cosim.study_report import write_report
+
+SMALL = """
+[study]
+name = "small"
+horizon = 40.0
+nx = 40
+
+[defaults]
+scenarios = ["paper-nominal"]
+ics = ["stop-and-go"]
+plants = ["nonlinear"]
+controllers = ["backstepping"]
+
+[[sweep]]
+name = "tau"
+tau_factor = [0.5, 1.0, 2.0]
+
+[[sweep]]
+name = "delay"
+delay_s = [0.0, 1.0, 2.0, 4.0]
+"""
+
+
+def write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_study_expands_and_runs_serially_with_report(tmp_path):
+    st = load_study(write(tmp_path, SMALL))
+    assert len(st.runs) == 7 and len({r["run_id"] for r in st.runs}) == 7
+    res = run_study(st, tmp_path / "out", workers=0, progress=False)
+    assert res["ran"] == 7 and res["failed"] == 0
+    df = ResultStore(tmp_path / "out").load()
+    assert len(df) == 7 and set(df["status"]) <= {"ok", "not-converged"}
+    nominal = df[(df["sweep"] == "tau") & (df["tau_factor"] == 1.0)].iloc[0]
+    assert nominal["mse_rho"] == 0.0  # the reference is exact backstepping on the same plant
+    rep = write_report(tmp_path / "out")
+    assert Path(rep["report"]).read_text().startswith("# Study report: small")
+    assert any(t["axis"] == "delay_s" for t in rep["thresholds"])
+    assert len(list((tmp_path / "out" / "runs").glob("*.npz"))) == 7
+
+
+def test_failed_run_is_recorded_and_study_completes(tmp_path, monkeypatch):
+    import cosim.study as study
+
+    real = study._run_pde
+
+    def flaky(spec, art):
+        if spec["delay_s"] == 2.0:
+            raise RuntimeError("sensor exploded")
+        return real(spec, art)
+
+    monkeypatch.setattr(study, "_run_pde", flaky)
+    st = load_study(write(tmp_path, SMALL))
+    res = run_study(st, tmp_path / "out", workers=0, progress=False)
+    df = ResultStore(tmp_path / "out").load()
+    assert res["failed"] == 1 and len(df) == 7
+    bad = df[df["status"] == "failed"].iloc[0]
+    assert bad["delay_s"] == 2.0 and "RuntimeError: sensor exploded" in bad["error"]
+    assert "sensor exploded" in Path(write_report(tmp_path / "out")["report"]).read_text()
+
+
+def test_killed_study_resumes_without_recomputing(tmp_path):
+    path = write(tmp_path, SMALL.replace("horizon = 40.0", "horizon = 120.0"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "study", path, "--workers", "0", "--out", str(out),
+                             "--json"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        if len(list((out / "results").glob("*.parquet"))) >= 2 if (out / "results").exists() else False:
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "results").glob("*.parquet")}
+    assert 2 <= len(before) < 7
+    st = load_study(path)
+    with pytest.raises(StudyError, match="--resume"):
+        run_study(st, out, workers=0, progress=False)
+    res = run_study(st, out, workers=0, progress=False, resume=True)
+    assert res["ran"] == 7 - len(before) and res["skipped_done"] == len(before)
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "results").glob("*.parquet")}
+    assert len(after) == 7
+    assert all(after[k] == v for k, v in before.items())  # finished runs were not recomputed
+    assert not list((out / "results").glob(".*tmp"))
+
+
+def test_dask_local_cluster_runs_the_same_numbers(tmp_path):
+    st = load_study(write(tmp_path, SMALL))
+    run_study(st, tmp_path / "serial", workers=0, progress=False)
+    res = run_study(st, tmp_path / "dask", workers=2, progress=False)
+    assert res["ran"] == 7 and res["failed"] == 0
+    a = ResultStore(tmp_path / "serial").load().set_index("run_id").sort_index()
+    b = ResultStore(tmp_path / "dask").load().set_index("run_id").sort_index()
+    assert list(a.index) == list(b.index)
+    assert (a["rel_norm_final"] == b["rel_norm_final"]).all()  # same seed, same numbers
+
+
+@pytest.mark.parametrize("text, key, reason", [
+    (SMALL.replace('controllers = ["backstepping"]', 'controllers = ["backstepping", "lqr"]'),
+     "defaults.controllers", "unknown controller 'lqr'"),
+    (SMALL.replace("tau_factor = [0.5, 1.0, 2.0]", "tau_factor = [0.5, -1.0]"), "sweep[0] (tau).tau_factor",
+     "value -1.0 out of range"),
+    (SMALL.replace("delay_s = [0.0, 1.0, 2.0, 4.0]", "delay_s = [1000.0]"), "sweep[1] (delay).delay_s", "out of range"),
+    (SMALL.replace("[[sweep]]", "[[sweep]\n", 1), "", "not valid TOML"),
+    (SMALL.replace('name = "tau"', 'name = "tau"\nwind = [1]'), "sweep[0] (tau).wind", "unknown key"),
+    (SMALL.replace('scenarios = ["paper-nominal"]', 'scenarios = ["mars"]'), "defaults.scenarios", "unknown scenario 'mars'"),
+    (SMALL.replace("horizon = 40.0", 'horizon = "soon"'), "study.horizon", "multiple of t_F"),
+])
+def test_invalid_study_refused_before_any_run(tmp_path, text, key, reason):
+    path = write(tmp_path, text)
+    with pytest.raises(StudyError) as ei:
+        load_study(path)
+    msg = str(ei.value)
+    assert msg.startswith(path) and reason in msg and (key in msg)
+
+
+def test_cli_refuses_invalid_study_without_creating_results(tmp_path, capsys):
+    from cosim.cli import main
+
+    path = write(tmp_path, SMALL.replace("nx = 40", "nx = 2"))
+    rc = main(["study", path, "--out", str(tmp_path / "out"), "--workers", "0"])
+    assert rc == 2 and "study.nx" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_shipped_studies_validate():
+    for name in ("paper", "robustness"):
+        st = load_study(name)
+        assert len(st.runs) > 20
