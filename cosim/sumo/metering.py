@@ -1,0 +1,119 @@
+"""Ramp-meter actuation: commanded mainline outflow -> metering rate -> one-car-per-green signal.
+
+The merge downstream of the controlled segment is capacity-limited (lane drop), so in congestion
+
+    mainline outflow at x = L  =  C - ramp flow,
+
+with C the bottleneck discharge capacity (veh/s). A commanded outflow q_out is therefore realized by
+the metering rate
+
+    r(t) = clip(C - q_out(t), r_min, r_max)          (veh/s)
+
+(``MeterParams.rate``). C is a parameter: the default is the discharge measured with
+``cosim.sumo.plant.measure_capacity`` on the default network and vehicle types (docs/sumo.md gives
+the run and the number); re-measure it when the network or the vehicle types change.
+
+The rate is realized by the meter's signal (``RampMeter``), one car per green: a credit grows at r
+veh/s (at most two cars are banked); when the light is red, at least ``min_red`` has passed and one car's
+credit is there, the light turns green; it turns red as soon as one vehicle has crossed the stop
+line, and the crossing uses up one car of credit. With a
+queue on the ramp the cycle length is then 1/r on average, so the ramp flow equals r. Without a
+queue the light rests green, and the next arriving car passes at once: the ramp flow is then
+min(r, ramp demand) (after an empty spell at most two cars pass in quick succession). r_max is bounded by the shortest cycle, min_red plus the time a car
+needs to cross from standstill (about 2 s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MeterParams:
+    """Meter settings. capacity C, r_min, r_max in veh/s; times in s."""
+
+    capacity: float = 0.95  # 3420 veh/h, measured (docs/sumo.md)
+    r_min: float = 0.05  # 180 veh/h
+    r_max: float = 0.25  # 900 veh/h
+    min_red: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("capacity", "r_max", "min_red"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"meter {name} must be positive and finite, got {v!r}")
+        if not 0.0 <= self.r_min <= self.r_max:
+            raise ValueError(f"need 0 <= r_min <= r_max (veh/s), got r_min={self.r_min}, r_max={self.r_max}")
+        if self.capacity > 3.0:
+            raise ValueError(f"capacity {self.capacity} veh/s is implausible: pass veh/s, not veh/h")
+        if self.r_max > 1.0 / self.min_red:
+            raise ValueError(
+                f"r_max = {self.r_max} veh/s needs cycles shorter than min_red = {self.min_red} s")
+
+    def rate(self, q_out: float) -> float:
+        """Metering rate r = clip(C - q_out, r_min, r_max) (veh/s) for a commanded outflow q_out (veh/s)."""
+        if not math.isfinite(q_out):
+            raise ValueError(f"commanded outflow must be finite, got {q_out!r}")
+        return float(np.clip(self.capacity - q_out, self.r_min, self.r_max))
+
+    def outflow_range(self) -> tuple[float, float]:
+        """The commanded outflows (veh/s) the meter can realize without saturating: [C - r_max, C - r_min]."""
+        return self.capacity - self.r_max, self.capacity - self.r_min
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+CREDIT_CAP = 2.0  # cars of credit banked at most (bounds the burst after an empty ramp)
+
+
+class RampMeter:
+    """One-car-per-green signal logic, advanced once per SUMO step. No SUMO calls here.
+
+    ``advance(dt, rate, crossed)``: dt is the step (s), rate the metering rate (veh/s) for this step,
+    crossed the number of vehicles that crossed the stop line during the step just simulated.
+    Returns the signal state for the next step: "G" or "r".
+    """
+
+    def __init__(self, params: MeterParams):
+        self.params = params
+        self.reset()
+
+    def reset(self) -> None:
+        self.green = False
+        self.credit = 1.0  # cars
+        self.time_in_state = math.inf
+        self.released = 0
+
+    def advance(self, dt: float, rate: float, crossed: int) -> str:
+        p = self.params
+        self.released += crossed
+        # the credit keeps growing during a green (a car needs a moment to cross from standstill;
+        # capping it there would lengthen every cycle by that moment); at most CREDIT_CAP cars are banked
+        self.credit = min(CREDIT_CAP, self.credit + rate * dt) - crossed
+        self.time_in_state += dt
+        if self.green:
+            if crossed > 0:
+                self.green, self.time_in_state = False, 0.0
+        elif self.credit >= 1.0 - 1e-9 and self.time_in_state >= p.min_red:
+            self.green, self.time_in_state = True, 0.0
+        return "G" if self.green else "r"
+
+
+def tracking_error(commanded: np.ndarray, achieved: np.ndarray) -> dict:
+    """Tracking error of the achieved outflow (veh/s) against the command, per control period.
+
+    Returns mean (bias), RMS and mean absolute error in veh/s and the RMS in veh/h.
+    """
+    c = np.asarray(commanded, dtype=float)
+    a = np.asarray(achieved, dtype=float)
+    if c.shape != a.shape:
+        raise ValueError(f"commanded and achieved outflow differ in shape: {c.shape} vs {a.shape}")
+    e = a - c
+    if e.size == 0:
+        return {"bias": math.nan, "rms": math.nan, "mae": math.nan, "rms_veh_h": math.nan}
+    rms = float(np.sqrt(np.mean(e**2)))
+    return {"bias": float(e.mean()), "rms": rms, "mae": float(np.abs(e).mean()), "rms_veh_h": 3600.0 * rms}

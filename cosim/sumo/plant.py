@@ -1,0 +1,446 @@
+"""The SUMO plant: a microscopic on-ramp freeway segment in place of the PDE plant.
+
+``SumoPlant`` satisfies the plant interface of the closed loop (``reset``, ``step(q_out, dt)``,
+``measure() -> Measurement``, ``close``):
+
+- ``reset(seed)`` builds the network (netconvert), writes the seeded demand and the SUMO
+  configuration into the plant's work folder, starts SUMO in-process through libsumo (one simulation
+  per process: libsumo's limitation) and runs the warm-up (``warmup`` s at the fixed outflow command
+  ``warmup_q_out``) so that the segment is congested when control starts. Plant time t = SUMO time -
+  warmup.
+- ``step(q_out, dt)`` turns the commanded mainline outflow into the metering rate
+  r = clip(C - q_out, r_min, r_max) (``metering.MeterParams.rate``) and advances SUMO by dt seconds
+  (a whole number of SUMO steps), driving the ramp-meter signal with the one-car-per-green logic
+  (``metering.RampMeter``) every step.
+- ``measure()`` computes Edie's fields on the cells of the controlled segment from every vehicle's
+  position and speed sampled at every SUMO step during the last sensing window (``calibration.edie``:
+  density = time spent / (dx dt), flow = distance travelled / (dx dt), speed = flow / density, all
+  lanes pooled). Cells without vehicles in the window have no Edie speed (NaN); they are filled by
+  linear interpolation between the nearest non-empty cells (constant extrapolation at the ends), or
+  with the mainline speed limit if the whole segment was empty (free road).
+
+Logged per control period (``log``): commanded outflow and metering rate, achieved mainline outflow
+(vehicles crossing x = L, the segment end), bottleneck discharge (all vehicles crossing a point
+100 m into the lane-drop edge), ramp flow (vehicles crossing the meter's stop line),
+ramp queue (vehicles on the ramp edge plus ramp vehicles waiting for insertion), mainline vehicles
+waiting for insertion, and SUMO's own fuel and CO2 emissions (HBEFA4 model, emissions device) summed
+over the segment and the network. Trajectory samples (vehicle id, t, x along the mainline with x = 0 at
+the segment start, speed, lane) are kept for x in ``trajectory_range`` for an NGSIM-style export.
+
+libsumo is imported only inside methods, so importing this module needs no SUMO installation.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import tempfile
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from models.measurement import Measurement
+from sumo_net import network as netmod
+from sumo_net.config import SumoConfig, write_sumocfg
+from sumo_net.demand import DemandParams, generate_departures, write_routes
+from sumo_net.network import NetworkParams, build_network, find_binary
+
+from .metering import MeterParams, RampMeter
+
+# Lanes of the mainline edges relative to the mainline lanes: on ``acc`` SUMO lane 0 is the
+# acceleration lane, logged as lane -1; mainline lanes are 0 (rightmost) .. lanes - 1.
+_LANE_SHIFT = {netmod.EDGE_ACC: -1}
+
+
+@dataclass(frozen=True)
+class SensingParams:
+    """Edie sensing. dx: cell length (m, must divide L); window: time window (s) ending at the
+    measurement time (None: the last control period)."""
+
+    dx: float = 25.0
+    window: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dx) and self.dx > 0):
+            raise ValueError(f"sensing dx must be positive (m), got {self.dx!r}")
+        if self.window is not None and not (math.isfinite(self.window) and self.window > 0):
+            raise ValueError(f"sensing window must be positive (s) or None, got {self.window!r}")
+
+
+@dataclass(frozen=True)
+class SumoPlantConfig:
+    """Everything that defines a SUMO plant run except the controller.
+
+    step_length: SUMO step (s). warmup: simulated time (s) before control starts, run at the fixed
+    command warmup_q_out (veh/s; None: C - (r_min + r_max)/2). trajectory_range: mainline x range
+    (m) of the logged trajectory samples (None: the controlled segment [0, L]). time_to_teleport:
+    SUMO's jam teleport (s, -1 disables). fcd: also write SUMO's FCD output (large).
+    demand.horizon is extended to cover warmup + the run by the runner.
+    """
+
+    network: NetworkParams = field(default_factory=NetworkParams)
+    demand: DemandParams = field(default_factory=DemandParams)
+    meter: MeterParams = field(default_factory=MeterParams)
+    sensing: SensingParams = field(default_factory=SensingParams)
+    step_length: float = 0.5
+    warmup: float = 600.0
+    warmup_q_out: float | None = 0.75
+    trajectory_range: tuple[float, float] | None = None
+    time_to_teleport: float = 600.0
+    fcd: bool = False
+
+    def __post_init__(self) -> None:
+        L = self.network.segment_length
+        n = L / self.sensing.dx
+        if abs(n - round(n)) > 1e-9:
+            raise ValueError(f"sensing dx = {self.sensing.dx} m does not divide the segment length {L} m")
+        if not (0 < self.step_length <= 1.0):
+            raise ValueError(f"step_length must be in (0, 1] s, got {self.step_length!r}")
+        if not (math.isfinite(self.warmup) and self.warmup >= 0):
+            raise ValueError(f"warmup must be >= 0 (s), got {self.warmup!r}")
+
+    @property
+    def q_warmup(self) -> float:
+        m = self.meter
+        return m.capacity - 0.5 * (m.r_min + m.r_max) if self.warmup_q_out is None else self.warmup_q_out
+
+    def to_dict(self) -> dict:
+        return {
+            "network": self.network.to_dict(),
+            "demand": self.demand.to_dict(),
+            "meter": self.meter.to_dict(),
+            "sensing": asdict(self.sensing),
+            "step_length": self.step_length,
+            "warmup": self.warmup,
+            "warmup_q_out": self.q_warmup,
+            "trajectory_range": list(self.trajectory_range) if self.trajectory_range else None,
+            "time_to_teleport": self.time_to_teleport,
+            "fcd": self.fcd,
+        }
+
+
+def fill_speed(v: np.ndarray, fallback: float) -> np.ndarray:
+    """Fill NaN cells of a speed profile by linear interpolation between the nearest non-empty cells
+    (constant beyond the first/last one); all NaN -> ``fallback`` (m/s) everywhere."""
+    v = np.asarray(v, dtype=float)
+    ok = np.isfinite(v)
+    if ok.all():
+        return v.copy()
+    if not ok.any():
+        return np.full_like(v, fallback)
+    i = np.arange(v.size)
+    return np.interp(i, i[ok], v[ok])
+
+
+class _TrajectoryLog:
+    """Growing columns of trajectory samples (kept as per-step chunks, concatenated on demand)."""
+
+    def __init__(self) -> None:
+        self.chunks: list[tuple[np.ndarray, ...]] = []
+
+    def add(self, vid, t, x, v, lane) -> None:
+        if len(vid):
+            self.chunks.append((np.asarray(vid, dtype=np.int64), np.full(len(vid), t), np.asarray(x),
+                                np.asarray(v), np.asarray(lane, dtype=np.int16)))
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        if not self.chunks:
+            return (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int16))
+        return tuple(np.concatenate(c) for c in zip(*self.chunks))
+
+
+class SumoPlant:
+    """SUMO on-ramp plant driven through libsumo (see the module docstring).
+
+    work_dir: folder for the generated network, demand, configuration and SUMO's outputs
+    (default: a fresh temporary folder).
+    """
+
+    def __init__(self, config: SumoPlantConfig, work_dir: str | Path | None = None):
+        self.config = config
+        self.work_dir = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="sumo_plant_"))
+        self.L = config.network.segment_length
+        self.x_edges = np.linspace(0.0, self.L, int(round(self.L / config.sensing.dx)) + 1)
+        self.x = 0.5 * (self.x_edges[1:] + self.x_edges[:-1])
+        self._offsets = config.network.edge_offsets()
+        # internal junction lanes on the mainline are placed at the start of the next edge
+        self._internal = {
+            ":n_seg": 0.0,
+            ":n_merge": self.L,
+            ":n_accend": self._offsets[netmod.EDGE_PRE],
+            ":n_drop": self._offsets[netmod.EDGE_DOWN],
+        }
+        self._running = False
+        self._ls = None
+
+    # ----------------------------------------------------------------------------------- set-up
+    def reset(self, seed: int = 0) -> None:
+        """(Re)start SUMO with this seed (demand draw and SUMO's --seed) and run the warm-up."""
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        seed = int(seed)
+        import libsumo  # only here: the SUMO plant is the only user of libsumo
+
+        self.close()
+        self._ls = libsumo
+        cfg = self.config
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        files = build_network(cfg.network, self.work_dir / "net")
+        demand = replace(cfg.demand, seed=seed)
+        routes = write_routes(demand, self.work_dir / "demand.rou.xml")
+        # scheduled departure times per stream, to count vehicles waiting for insertion (SUMO's
+        # pending list also holds vehicles loaded ahead of their departure time)
+        self._scheduled = {k: np.sort(np.round(v[0], 2)) for k, v in generate_departures(demand).items()}
+        self._departed = {"main": 0, "ramp": 0}
+        self._end = demand.horizon
+        scfg = SumoConfig(
+            seed=seed,
+            step_length=cfg.step_length,
+            end=demand.horizon + 3600.0,
+            time_to_teleport=cfg.time_to_teleport,
+            fcd=cfg.fcd,
+            emissions=True,
+        )
+        sumocfg = write_sumocfg(self.work_dir / "run.sumocfg", files.net, [routes], scfg,
+                                output_dir=self.work_dir / "output")
+        libsumo.start([find_binary("sumo"), "-c", str(sumocfg)])
+        self._running = True
+        self.seed = seed
+        self.meter = RampMeter(cfg.meter)
+        tc = libsumo.constants
+        self._vars = (tc.VAR_ROAD_ID, tc.VAR_LANE_INDEX, tc.VAR_LANEPOSITION, tc.VAR_SPEED,
+                      tc.VAR_FUELCONSUMPTION, tc.VAR_CO2EMISSION)
+        self._K_ROAD, self._K_LANE, self._K_POS, self._K_SPEED, self._K_FUEL, self._K_CO2 = self._vars
+        self._names: dict[str, int] = {}
+        self._prev_x: dict[str, float] = {}
+        self._past_meter: set[str] = set()
+        self._sense: collections.deque = collections.deque()
+        self._traj = _TrajectoryLog()
+        lo, hi = cfg.trajectory_range or (0.0, self.L)
+        self._traj_range = (float(lo), float(hi))
+        self.sumo_time = 0.0
+        self._signal = "G"
+        self.log: dict[str, list] = collections.defaultdict(list)
+        self._counts = dict(out=0, inn=0, ramp=0, bn=0)
+        # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
+        self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
+        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, fuel_seg=0.0, co2_seg=0.0, fuel_net=0.0, co2_net=0.0,
+                            tts_net=0.0, arrived=0)
+        self._set_signal("G")
+        if cfg.warmup > 0:
+            self._advance(cfg.q_warmup, cfg.warmup, record=False)
+        self._t0 = self.sumo_time
+        self._last_dt = None
+        for k in self._totals:
+            self._totals[k] = 0.0 if k != "arrived" else 0
+
+    @property
+    def t(self) -> float:
+        """Plant time (s): SUMO time minus the warm-up."""
+        return self.sumo_time - getattr(self, "_t0", 0.0)
+
+    def close(self) -> None:
+        """Stop SUMO (idempotent)."""
+        if self._running and self._ls is not None:
+            self._ls.close()
+        self._running = False
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ----------------------------------------------------------------------------------- stepping
+    def _set_signal(self, state: str) -> None:
+        self._ls.trafficlight.setRedYellowGreenState(netmod.METER_TLS, state)
+        self._signal = state
+
+    def _x_of(self, road: str, pos: float) -> float:
+        off = self._offsets.get(road)
+        if off is not None:
+            return off + pos
+        if road.startswith(":"):
+            for prefix, x0 in self._internal.items():
+                if road.startswith(prefix + "_"):
+                    return x0 + pos
+        return math.nan
+
+    def _waiting(self, stream: str) -> int:
+        """Vehicles of a stream whose departure time has come but that SUMO has not inserted yet."""
+        due = int(np.searchsorted(self._scheduled[stream], self.sumo_time, side="right"))
+        return max(due - self._departed[stream], 0)
+
+    def step(self, q_out: float, dt: float) -> None:
+        """Advance by dt seconds (a whole number of SUMO steps) with the meter realizing q_out (veh/s)."""
+        if not self._running:
+            raise RuntimeError("SumoPlant.step before reset (or after close)")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be positive (s), got {dt!r}")
+        self._advance(float(q_out), float(dt), record=True)
+
+    def _advance(self, q_out: float, dt: float, record: bool) -> None:
+        cfg = self.config
+        ls = self._ls
+        h = cfg.step_length
+        n = int(round(dt / h))
+        if n < 1 or abs(n * h - dt) > 1e-6:
+            raise ValueError(f"dt = {dt} s is not a whole number of SUMO steps of {h} s")
+        rate = cfg.meter.rate(q_out)
+        keep = max(cfg.sensing.window or dt, 60.0) + 2 * h  # sensing history kept (s)
+        c0 = dict(self._counts)
+        queue_sum = 0.0
+        tot = self._totals
+        L = self.L
+        lo, hi = self._traj_range
+        ramp_edges = (netmod.EDGE_RAMP,)
+        past_meter_roads = (netmod.EDGE_RAMP_OUT, ":meter_0")
+        for _ in range(n):
+            ls.simulationStep()
+            self.sumo_time = ls.simulation.getTime()
+            for vid in ls.simulation.getDepartedIDList():
+                ls.vehicle.subscribe(vid, self._vars)
+                self._departed["ramp" if vid.startswith("ramp") else "main"] += 1
+            res = ls.vehicle.getAllSubscriptionResults()
+            crossed_meter = 0
+            ramp_count = 0
+            sid, sx, sv, sl = [], [], [], []
+            tid, tx, tv, tl = [], [], [], []
+            fuel_net = co2_net = fuel_seg = co2_seg = 0.0
+            n_seg = 0
+            ttd_seg = 0.0
+            prev_x = self._prev_x
+            new_prev = {}
+            for vid, d in res.items():
+                road = d[self._K_ROAD]
+                pos = d[self._K_POS]
+                speed = d[self._K_SPEED]
+                fuel_net += d[self._K_FUEL]
+                co2_net += d[self._K_CO2]
+                if road in ramp_edges:
+                    ramp_count += 1
+                    continue
+                if road.startswith(past_meter_roads):
+                    if vid not in self._past_meter:
+                        self._past_meter.add(vid)
+                        crossed_meter += 1
+                    continue
+                x = self._x_of(road, pos)
+                if math.isnan(x):
+                    continue
+                new_prev[vid] = x
+                xp = prev_x.get(vid)
+                if xp is not None:
+                    if xp < L <= x and vid.startswith("main"):
+                        self._counts["out"] += 1
+                    if xp < 0.0 <= x:
+                        self._counts["inn"] += 1
+                    if xp < self._x_bn <= x:
+                        self._counts["bn"] += 1
+                lane = d[self._K_LANE] + _LANE_SHIFT.get(road, 0)
+                if -50.0 <= x <= L + 50.0:
+                    idx = self._names.setdefault(vid, len(self._names))
+                    sid.append(idx)
+                    sx.append(x)
+                    sv.append(speed)
+                    sl.append(lane)
+                    if 0.0 <= x < L:
+                        n_seg += 1
+                        ttd_seg += speed * h
+                        fuel_seg += d[self._K_FUEL]
+                        co2_seg += d[self._K_CO2]
+                if record and lo <= x <= hi:
+                    tid.append(self._names.setdefault(vid, len(self._names)))
+                    tx.append(x)
+                    tv.append(speed)
+                    tl.append(lane)
+            self._prev_x = new_prev
+            self._counts["ramp"] += crossed_meter
+            # ramp vehicles not yet inserted (queue spilled back over the ramp entrance)
+            pend_ramp = self._waiting("ramp")
+            queue_sum += ramp_count + pend_ramp
+            self._sense.append((self.sumo_time, np.asarray(sid, np.int64), np.asarray(sx), np.asarray(sv),
+                                np.asarray(sl, np.int16)))
+            while self._sense and self._sense[0][0] < self.sumo_time - keep:
+                self._sense.popleft()
+            if record:
+                self._traj.add(tid, self.t, tx, tv, tl)
+                tot["tts_seg"] += n_seg * h
+                tot["ttd_seg"] += ttd_seg
+                tot["fuel_seg"] += fuel_seg * h
+                tot["co2_seg"] += co2_seg * h
+                tot["fuel_net"] += fuel_net * h
+                tot["co2_net"] += co2_net * h
+                tot["tts_net"] += (len(res) + pend_ramp + self._waiting("main")) * h
+                tot["arrived"] += ls.simulation.getArrivedNumber()
+            state = self.meter.advance(h, rate, crossed_meter)
+            if state != self._signal:
+                self._set_signal(state)
+        self._last_dt = dt
+        if record:
+            lg = self.log
+            lg["t"].append(self.t)
+            lg["q_cmd"].append(q_out)
+            lg["rate_cmd"].append(rate)
+            lg["q_out"].append((self._counts["out"] - c0["out"]) / dt)
+            lg["q_in"].append((self._counts["inn"] - c0["inn"]) / dt)
+            lg["ramp_flow"].append((self._counts["ramp"] - c0["ramp"]) / dt)
+            lg["q_bottleneck"].append((self._counts["bn"] - c0["bn"]) / dt)
+            lg["ramp_queue"].append(queue_sum / n)
+            lg["main_pending"].append(self._waiting("main"))
+
+    # ----------------------------------------------------------------------------------- sensing
+    def sensing_samples(self, window: float | None = None) -> tuple[np.ndarray, ...]:
+        """(vehicle index, SUMO time, x, speed, lane) of the samples in the last ``window`` seconds."""
+        w = window or self.config.sensing.window or self._last_dt or 60.0
+        t_lo = self.sumo_time - w - 1e-9
+        rows = [r for r in self._sense if r[0] >= t_lo]
+        if not rows:
+            return (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int16))
+        vid = np.concatenate([r[1] for r in rows])
+        t = np.concatenate([np.full(r[1].size, r[0]) for r in rows])
+        return vid, t, np.concatenate([r[2] for r in rows]), np.concatenate([r[3] for r in rows]), \
+            np.concatenate([r[4] for r in rows])
+
+    def edie(self, window: float | None = None, per_lane: bool = False):
+        """Edie fields (``calibration.edie.EdieFields``) on the segment cells over the last window."""
+        from calibration.edie import edie_fields
+
+        w = window or self.config.sensing.window or self._last_dt or 60.0
+        vid, t, x, _, lane = self.sensing_samples(w)
+        t_edges = np.array([self.sumo_time - w, self.sumo_time])
+        return edie_fields(vid, t, x, self.x_edges, t_edges, lane=lane if per_lane else None)
+
+    def measure(self) -> Measurement:
+        """Edie fields (all lanes pooled) of the last sensing window on the segment's cells."""
+        if not self._running:
+            raise RuntimeError("SumoPlant.measure before reset (or after close)")
+        w = self.config.sensing.window or self._last_dt or 60.0
+        f = self.edie(w)
+        rho = f.density[0]
+        q = f.flow[0]
+        v = fill_speed(f.speed[0], self.config.network.speed_mainline)
+        q_in = self.log["q_in"][-1] if self.log.get("q_in") else float(q[0])
+        return Measurement(t=self.t, x=self.x.copy(), rho=rho, v=v, q=q, q_in=float(q_in))
+
+    # ----------------------------------------------------------------------------------- outputs
+    def trajectories(self) -> dict[str, np.ndarray]:
+        """Trajectory samples since control start: vehicle_id (str), t (s, plant time), x (m along
+        the mainline, 0 at the segment start), v (m/s), lane (0 = rightmost mainline lane, -1 = the
+        acceleration lane)."""
+        vid, t, x, v, lane = self._traj.columns()
+        names = np.array(sorted(self._names, key=self._names.get), dtype=object)
+        return {"vehicle_id": names[vid] if vid.size else np.zeros(0, dtype=object), "t": t, "x": x,
+                "v": v, "lane": lane}
+
+    def totals(self) -> dict[str, float]:
+        """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, fuel_* (mg) and
+        co2_* (mg) from SUMO's emission model on the segment and the whole network, tts_net (veh s,
+        including vehicles waiting for insertion), arrived (vehicles that left the network)."""
+        return dict(self._totals)
+
+    @property
+    def state(self) -> dict:
+        """Logging view: the time, the signal, and the counters."""
+        return {"t": self.t, "signal": self._signal, "counts": dict(self._counts)}

@@ -1,0 +1,281 @@
+"""One SUMO closed loop: ``run_sumo(config, controller, T, dt, seed, out_dir) -> dict``.
+
+The controller is any object with ``command(t, measurement) -> q_out`` (veh/s) and ``reset()``
+(``models.control`` controllers, or ``ConstantOutflow`` for the open loop). Every control period dt
+the plant is measured (Edie fields of the last window), the controller commands the segment outflow,
+and the ramp meter realizes it for dt seconds.
+
+libsumo runs one simulation per process; ``run_sumo_isolated`` runs ``run_sumo`` in a fresh spawned
+process (the controller and the config must be picklable) so that several runs, or a run inside a
+test session, do not share libsumo's global state.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import math
+import multiprocessing
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .metering import tracking_error
+from .plant import SumoPlant, SumoPlantConfig
+
+
+class ConstantOutflow:
+    """Open loop: a constant commanded outflow q (veh/s)."""
+
+    def __init__(self, q: float, name: str = "open-loop"):
+        if not (math.isfinite(q) and q >= 0):
+            raise ValueError(f"q must be finite and >= 0 (veh/s), got {q!r}")
+        self.q = float(q)
+        self.name = name
+
+    def command(self, t: float, m) -> float:
+        return self.q
+
+    def reset(self) -> None:
+        pass
+
+
+def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) -> dict:
+    """Stop-and-go waves in a speed field v[t, x] (m/s) by hysteresis at every cell.
+
+    A wave at a cell is a passage from above v_go to below v_stop (a stop after going); its
+    amplitude is the highest speed since the previous stop minus the lowest speed in the stop.
+    Returns count (waves per cell, averaged over cells), amplitude (m/s, mean over all waves; NaN if
+    none) and the total number of waves.
+    """
+    v = np.asarray(v, dtype=float)
+    if v.ndim != 2:
+        raise ValueError(f"speed field must be 2-D [t, x], got shape {v.shape}")
+    if not v_stop < v_go:
+        raise ValueError("need v_stop < v_go")
+    amps: list[float] = []
+    total = 0
+    for j in range(v.shape[1]):
+        state, vmax, vmin = None, -np.inf, np.inf
+        for s in v[:, j]:
+            if not np.isfinite(s):
+                continue
+            if state == "stop":
+                vmin = min(vmin, s)
+                if s > v_go:
+                    amps.append(vmax - vmin)
+                    state, vmax, vmin = "go", s, np.inf
+            else:
+                vmax = max(vmax, s)
+                if state is None and s > v_go:
+                    state = "go"
+                if state == "go" and s < v_stop:
+                    total += 1
+                    state, vmin = "stop", s
+        if state == "stop":
+            amps.append(vmax - vmin)
+    return {
+        "count": total / max(v.shape[1], 1),
+        "amplitude": float(np.mean(amps)) if amps else math.nan,
+        "total": total,
+    }
+
+
+def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float):
+    from calibration.edie import edie_fields
+
+    n_t = max(int(round(T / dt_fine)), 1)
+    t_edges = np.linspace(0.0, n_t * dt_fine, n_t + 1)
+    return edie_fields(traj["vehicle_id"], traj["t"], traj["x"], x_edges, t_edges)
+
+
+def run_sumo(
+    config: SumoPlantConfig,
+    controller,
+    T: float,
+    dt: float,
+    seed: int = 0,
+    out_dir: str | Path | None = None,
+    *,
+    dt_fine: float = 10.0,
+    keep_trajectories: bool = False,
+) -> dict:
+    """Run one SUMO closed loop for T seconds at control period dt (s) and summarize it.
+
+    config: the plant (network, demand, meter, sensing, warm-up); its demand horizon is extended to
+    cover warm-up + T. seed: demand draw and SUMO --seed. out_dir: SUMO's work folder (network,
+    demand, tripinfo/summary outputs) and, if given, ``sumo_result.npz`` + ``sumo_result.json``.
+
+    Returns a dict with
+      t (n+1,) measurement times (s, 0 = control start); x (nx,) cell centres (m);
+      rho, v, q (n+1, nx): Edie fields seen by the controller (veh/m, m/s, veh/s);
+      q_cmd, rate_cmd, q_out, q_in, q_bottleneck, ramp_flow, ramp_queue, main_pending (n,): per period
+        commanded outflow, metering rate, achieved outflow at x = L, inflow at x = 0, bottleneck
+        discharge, achieved ramp flow (veh/s), mean ramp queue (veh), mainline vehicles waiting to
+        be inserted;
+      t_fine (m,), rho_fine, v_fine, q_fine (m, nx): Edie fields from all trajectory samples on
+        dt_fine cells (for space-time plots; v NaN where empty);
+      summary: scalar figures (see ``summarize``); meta: config, seed, controller, timings;
+      trajectories (if keep_trajectories): vehicle_id, t, x, v, lane samples.
+    """
+    if not (math.isfinite(T) and T > 0 and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"need positive T and dt (s), got T={T!r}, dt={dt!r}")
+    n = int(round(T / dt))
+    if abs(n * dt - T) > 1e-6 * max(T, 1.0):
+        raise ValueError(f"T = {T} s is not a whole number of control periods dt = {dt} s")
+    horizon = config.warmup + T + 60.0
+    config = replace(config, demand=replace(config.demand, horizon=horizon))
+    plant = SumoPlant(config, work_dir=out_dir)
+    t_wall = time.perf_counter()
+    ctrl_time = 0.0
+    try:
+        controller.reset()
+        plant.reset(seed)
+        ms = [plant.measure()]
+        for _ in range(n):
+            c0 = time.perf_counter()
+            q = float(controller.command(plant.t, ms[-1]))
+            ctrl_time += time.perf_counter() - c0
+            plant.step(q, dt)
+            ms.append(plant.measure())
+        traj = plant.trajectories()
+        totals = plant.totals()
+        log = {k: np.asarray(v, dtype=float) for k, v in plant.log.items()}
+    finally:
+        plant.close()
+    wall = time.perf_counter() - t_wall
+    fine = _fine_fields(traj, plant.x_edges, T, dt_fine)
+    out = {
+        "t": np.array([m.t for m in ms]),
+        "x": plant.x.copy(),
+        "rho": np.stack([m.rho for m in ms]),
+        "v": np.stack([m.v for m in ms]),
+        "q": np.stack([m.q for m in ms]),
+        **{k: log[k] for k in ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow",
+                              "ramp_queue", "main_pending")},
+        "t_fine": fine.t_centres,
+        "rho_fine": fine.density,
+        "v_fine": fine.speed,
+        "q_fine": fine.flow,
+    }
+    out["summary"] = summarize(out, totals, config, T)
+    out["meta"] = {
+        "config": config.to_dict(),
+        "seed": int(seed),
+        "controller": getattr(controller, "name", type(controller).__name__),
+        "T": T,
+        "dt": dt,
+        "timings": {"wall_s": wall, "controller_s": ctrl_time, "per_step_controller_s": ctrl_time / max(n, 1)},
+    }
+    if keep_trajectories:
+        out["trajectories"] = traj
+    if out_dir is not None:
+        save_result(out, Path(out_dir))
+    return out
+
+
+def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dict:
+    """Scalar figures of a run (SI units, plus veh/h and km/h copies where useful).
+
+    speed_var: variance (m^2/s^2) of the fine Edie speed field over the segment and the run;
+    v_min, v_mean: its minimum and mean (m/s); waves: ``stop_and_go_waves`` of the fine field;
+    ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
+    including vehicles waiting for insertion; throughput_veh_h: mean achieved outflow at x = L;
+    arrived: vehicles that left the network; fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
+    the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
+    achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
+    share of periods where C - q_cmd fell outside [r_min, r_max].
+    """
+    v = out["v_fine"]
+    finite = v[np.isfinite(v)]
+    waves = stop_and_go_waves(v)
+    m = config.meter
+    raw = m.capacity - out["q_cmd"]
+    sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
+    return {
+        "speed_var": float(np.var(finite)) if finite.size else math.nan,
+        "v_min": float(finite.min()) if finite.size else math.nan,
+        "v_mean": float(finite.mean()) if finite.size else math.nan,
+        "v_mean_kmh": float(finite.mean() * 3.6) if finite.size else math.nan,
+        "waves_per_cell": waves["count"],
+        "wave_amplitude": waves["amplitude"],
+        "wave_amplitude_kmh": waves["amplitude"] * 3.6,
+        "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
+        "ttt_net_veh_h": totals["tts_net"] / 3600.0,
+        "throughput_veh_h": float(np.mean(out["q_out"]) * 3600.0),
+        "ramp_flow_veh_h": float(np.mean(out["ramp_flow"]) * 3600.0),
+        "bottleneck_veh_h": float(np.mean(out["q_bottleneck"]) * 3600.0),
+        "arrived": int(totals["arrived"]),
+        "fuel_seg_g": totals["fuel_seg"] / 1000.0,
+        "fuel_net_g": totals["fuel_net"] / 1000.0,
+        "co2_seg_g": totals["co2_seg"] / 1000.0,
+        "co2_net_g": totals["co2_net"] / 1000.0,
+        "ramp_queue_mean": float(np.mean(out["ramp_queue"])),
+        "ramp_queue_max": float(np.max(out["ramp_queue"])),
+        "tracking": tracking_error(out["q_cmd"], out["q_out"]),
+        "tracking_total": {"bias": float(np.mean(out["q_out"]) - np.mean(out["q_cmd"]))},
+        "saturated_share": float(np.mean(sat)),
+        "T": T,
+    }
+
+
+def save_result(out: dict, folder: Path) -> tuple[Path, Path]:
+    """Write folder/sumo_result.npz (arrays) and folder/sumo_result.json (summary + meta)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays = {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
+    if "trajectories" in out:
+        tr = out["trajectories"]
+        arrays.update({f"traj_{k}": (np.asarray(v, dtype=str) if k == "vehicle_id" else v) for k, v in tr.items()})
+    npz = folder / "sumo_result.npz"
+    np.savez_compressed(npz, **arrays)
+    js = folder / "sumo_result.json"
+    js.write_text(json.dumps({"format_version": 1, "summary": out["summary"], "meta": out["meta"]}, indent=2,
+                             default=float))
+    return npz, js
+
+
+def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: float = 1800.0,
+                     warmup: float = 600.0, mainline_demand: float = 1.3) -> dict:
+    """Measure the bottleneck discharge capacity C (veh/s) of ``config``'s network and vehicle types.
+
+    The ramp is closed (no ramp demand) and the mainline is oversaturated (``mainline_demand`` veh/s,
+    above what the lane drop can pass), so a queue stands upstream of the lane drop and the flow 100 m
+    into the bottleneck edge is its queue discharge rate. After ``warmup`` s it is averaged over T s
+    in 60 s periods. Returns capacity (veh/s), capacity_veh_h, the standard error of the mean
+    (veh/s, from the 60 s counts), and queued (whether the segment end was congested, i.e. the
+    measurement is a discharge, not a demand).
+    Run it in its own process (libsumo): ``run_sumo_isolated``-style, or from a script.
+    """
+    from sumo_net.demand import DemandProfile
+
+    config = config or SumoPlantConfig()
+    demand = replace(config.demand, mainline=DemandProfile.constant(mainline_demand),
+                     ramp=DemandProfile.constant(0.0))
+    cfg = replace(config, demand=demand, warmup=warmup)
+    out = run_sumo(cfg, ConstantOutflow(0.0, name="capacity"), T=T, dt=60.0, seed=seed)
+    qb = out["q_bottleneck"]
+    v_end = out["v"][1:, -4:]
+    return {
+        "capacity": float(qb.mean()),
+        "capacity_veh_h": float(qb.mean() * 3600.0),
+        "stderr": float(qb.std(ddof=1) / np.sqrt(qb.size)) if qb.size > 1 else math.nan,
+        "queued": bool(np.nanmean(v_end) < 15.0),
+        "seed": seed,
+        "T": T,
+    }
+
+
+def _run_in_child(kwargs: dict) -> dict:
+    return run_sumo(**kwargs)
+
+
+def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, seed: int = 0,
+                      out_dir: str | Path | None = None, **kw) -> dict:
+    """``run_sumo`` in a fresh spawned process (libsumo allows one simulation per process)."""
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+        fut = ex.submit(_run_in_child, dict(config=config, controller=controller, T=T, dt=dt, seed=seed,
+                                            out_dir=out_dir, **kw))
+        return fut.result()

@@ -1,0 +1,170 @@
+"""Seeded demand for the on-ramp network: explicit vehicle departures in a SUMO route file.
+
+A demand profile is a rate q(t) in veh/s (constant, peak or step). Departures are drawn as a
+non-homogeneous Poisson process by thinning with an explicit ``numpy.random.Generator`` seeded from
+``DemandParams.seed``, separately for the mainline and the ramp, so the same seed writes the same
+file byte for byte. Vehicle types (and the truck draw) come from ``sumo_net.vtypes``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .network import MAINLINE_ROUTE, RAMP_ROUTE
+from .vtypes import CAR_TYPE, TRUCK_TYPE, VehicleMix
+
+PROFILE_KINDS = ("constant", "peak", "step")
+
+
+@dataclass(frozen=True)
+class DemandProfile:
+    """Arrival rate q(t) (veh/s) over time t (s).
+
+    kind "constant": q(t) = base.
+    kind "step": q(t) = base for t < t_start, = high after.
+    kind "peak": trapezoid: base until t_start, linear ramp up to ``high`` over ``ramp_time``,
+        ``high`` until t_end, linear ramp down to ``base`` over ``ramp_time``.
+    """
+
+    kind: str = "constant"
+    base: float = 1.0
+    high: float = 1.0
+    t_start: float = 0.0
+    t_end: float = math.inf
+    ramp_time: float = 300.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in PROFILE_KINDS:
+            raise ValueError(f"demand profile kind must be one of {PROFILE_KINDS}, got {self.kind!r}")
+        for name in ("base", "high"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"demand rate {name} must be finite and >= 0 (veh/s), got {v!r}")
+        if self.base > 2.0 or self.high > 2.0:
+            raise ValueError(
+                f"demand rates are in veh/s; {max(self.base, self.high)} veh/s = "
+                f"{3600 * max(self.base, self.high):.0f} veh/h is implausible (did you pass veh/h?)"
+            )
+        if self.ramp_time <= 0 or self.t_end < self.t_start:
+            raise ValueError("need ramp_time > 0 and t_end >= t_start")
+
+    @classmethod
+    def constant(cls, rate: float) -> "DemandProfile":
+        return cls("constant", base=rate, high=rate)
+
+    @classmethod
+    def step(cls, before: float, after: float, t_step: float) -> "DemandProfile":
+        return cls("step", base=before, high=after, t_start=t_step)
+
+    @classmethod
+    def peak(cls, base: float, high: float, t_start: float, t_end: float, ramp_time: float = 300.0) -> "DemandProfile":
+        return cls("peak", base=base, high=high, t_start=t_start, t_end=t_end, ramp_time=ramp_time)
+
+    def rate(self, t: np.ndarray | float) -> np.ndarray:
+        """q(t) in veh/s."""
+        t = np.asarray(t, dtype=float)
+        if self.kind == "constant":
+            return np.full_like(t, self.base)
+        if self.kind == "step":
+            return np.where(t < self.t_start, self.base, self.high)
+        up = np.clip((t - self.t_start) / self.ramp_time, 0.0, 1.0)
+        down = np.clip((t - self.t_end) / self.ramp_time, 0.0, 1.0)
+        return self.base + (self.high - self.base) * (up - down)
+
+    def max_rate(self) -> float:
+        return max(self.base, self.high)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["t_end"] = None if math.isinf(self.t_end) else self.t_end
+        return d
+
+
+@dataclass(frozen=True)
+class DemandParams:
+    """Mainline and ramp demand over [0, horizon] s, seeded.
+
+    Defaults: mainline 3240 veh/h for the first 600 s (builds the queue during the plant's warm-up),
+    then 2772 veh/h; ramp 792 veh/h (a standing ramp queue, so the meter sets the ramp flow).
+    depart_speed: SUMO departSpeed ("desired": insert only where the vehicle can drive at its desired
+    speed; "max" inserts slow vehicles behind slow leaders and throttles the buffer edge).
+    mainline_depart_lane: SUMO departLane on the buffer edge ("free": least occupied lane).
+    """
+
+    mainline: DemandProfile = field(default_factory=lambda: DemandProfile.step(1.0, 0.77, 600.0))
+    ramp: DemandProfile = field(default_factory=lambda: DemandProfile.constant(0.22))
+    horizon: float = 3600.0
+    seed: int = 0
+    mix: VehicleMix = field(default_factory=VehicleMix)
+    depart_speed: str = "desired"
+    mainline_depart_lane: str = "free"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"horizon must be positive (s), got {self.horizon!r}")
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+
+    def to_dict(self) -> dict:
+        return {
+            "mainline": self.mainline.to_dict(),
+            "ramp": self.ramp.to_dict(),
+            "horizon": self.horizon,
+            "seed": int(self.seed),
+            "mix": self.mix.to_dict(),
+            "depart_speed": self.depart_speed,
+            "mainline_depart_lane": self.mainline_depart_lane,
+        }
+
+
+def poisson_departures(profile: DemandProfile, horizon: float, rng: np.random.Generator) -> np.ndarray:
+    """Departure times (s) in [0, horizon) of a Poisson process with rate profile.rate(t), by thinning."""
+    lam = profile.max_rate()
+    if lam <= 0:
+        return np.zeros(0)
+    n = rng.poisson(lam * horizon)
+    t = np.sort(rng.uniform(0.0, horizon, size=n))
+    keep = rng.uniform(0.0, lam, size=n) < profile.rate(t)
+    return t[keep]
+
+
+def generate_departures(params: DemandParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{"main": (times, is_truck), "ramp": (times, is_truck)}, from independent child seeds."""
+    ss = np.random.SeedSequence(int(params.seed))
+    out = {}
+    for (name, profile), child in zip((("main", params.mainline), ("ramp", params.ramp)), ss.spawn(2)):
+        rng = np.random.default_rng(child)
+        t = poisson_departures(profile, params.horizon, rng)
+        truck = rng.uniform(size=t.size) < params.mix.truck_share
+        out[name] = (t, truck)
+    return out
+
+
+def write_routes(params: DemandParams, path: Path | str) -> Path:
+    """Write vTypes, the two routes and all vehicles (sorted by departure) to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    deps = generate_departures(params)
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
+    lines += ["    " + vt.to_xml() for vt in params.mix.types()]
+    lines.append(f'    <route id="main" edges={quoteattr(" ".join(MAINLINE_ROUTE))}/>')
+    lines.append(f'    <route id="ramp" edges={quoteattr(" ".join(RAMP_ROUTE))}/>')
+    rows = []
+    for name, (times, truck) in deps.items():
+        lane = params.mainline_depart_lane if name == "main" else "best"
+        for k, (t, tr) in enumerate(zip(times, truck)):
+            rows.append((round(float(t), 2), name, k, TRUCK_TYPE if tr else CAR_TYPE, lane))
+    rows.sort(key=lambda r: (r[0], r[1], r[2]))
+    for t, name, k, vt, lane in rows:
+        lines.append(
+            f'    <vehicle id="{name}.{k}" type="{vt}" route="{name}" depart="{t:.2f}" '
+            f'departLane="{lane}" departSpeed="{params.depart_speed}"/>'
+        )
+    lines.append("</routes>")
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,281 @@
+"""Freeway on-ramp network for the SUMO co-simulation, generated from plain XML with netconvert.
+
+Layout (mainline along y = 0, x in metres measured from the start of the controlled segment):
+
+    up (buffer)      seg (controlled, x in [0, L])      acc (lanes + 1)     pre (lanes)   down (bottleneck)
+    [-buffer, 0] --> [0, L] ------------------------> [L, L+acc] ------> [.., ..] -----> [.., ..]
+                                                       ^ lane 0 = acceleration lane
+                               ramp --> [meter TL] --> ramp_out
+
+- ``up``: upstream buffer edge, so vehicles are inserted upstream of the controlled segment.
+- ``seg``: the controlled mainline segment (the PDE domain [0, L]).
+- ``ramp`` -> ``meter`` (traffic light, the ramp meter) -> ``ramp_out``: the on-ramp; its queue is
+  stored on ``ramp``. ``ramp_out`` joins the mainline at x = L as lane 0 of ``acc``.
+- ``acc``: ``lanes + 1`` lanes, lane 0 is the acceleration lane; it ends at x = L + acc, ramp vehicles
+  must have merged by then.
+- ``pre``: ``lanes`` lanes between the end of the acceleration lane and the lane drop.
+- ``down``: ``bottleneck_lanes`` lanes (fewer than ``lanes``): the lane drop (a zipper node) makes the
+  merge capacity-limited, so the mainline discharge at x = L is the bottleneck capacity minus the
+  metered ramp flow.
+
+All lengths in m, speeds in m/s. Edge lengths are written explicitly so that lane positions on
+``seg`` are exactly x in [0, L]. Nothing here imports SUMO's Python packages; only the ``netconvert``
+binary is called.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+# Edge and node ids used by the plant (cosim/sumo) and the tests.
+EDGE_UP = "up"
+EDGE_SEG = "seg"
+EDGE_ACC = "acc"
+EDGE_PRE = "pre"
+EDGE_DOWN = "down"
+EDGE_RAMP = "ramp"
+EDGE_RAMP_OUT = "ramp_out"
+METER_TLS = "meter"
+MAINLINE_ROUTE = (EDGE_UP, EDGE_SEG, EDGE_ACC, EDGE_PRE, EDGE_DOWN)
+RAMP_ROUTE = (EDGE_RAMP, EDGE_RAMP_OUT, EDGE_ACC, EDGE_PRE, EDGE_DOWN)
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class NetworkParams:
+    """Geometry and speeds of the on-ramp network (lengths in m, speeds in m/s).
+
+    segment_length: controlled mainline segment L (the PDE domain).
+    lanes: mainline lanes on the segment.
+    buffer_length: upstream buffer edge where vehicles are inserted.
+    ramp_length: on-ramp approach up to the meter's stop line (queue storage, about 7.5 m per car).
+    meter_to_merge: ramp edge from the stop line to the merge (acceleration from standstill).
+    accel_length: acceleration lane alongside the mainline after the merge. Design guides
+        (e.g. AASHTO for 100 km/h mainline from a 50-60 km/h ramp) ask for roughly 200-300 m.
+    pre_drop_length: mainline stretch between the end of the acceleration lane and the lane drop.
+    bottleneck_lanes: lanes after the lane drop (< lanes): the capacity-limiting bottleneck.
+    downstream_length: bottleneck edge length (long enough for the queue to discharge freely).
+    speed_mainline, speed_ramp: speed limits.
+    lane_width: lane width (geometry only).
+    """
+
+    segment_length: float = 1000.0
+    lanes: int = 3
+    buffer_length: float = 500.0
+    ramp_length: float = 400.0
+    meter_to_merge: float = 80.0
+    accel_length: float = 250.0
+    pre_drop_length: float = 150.0
+    bottleneck_lanes: int = 2
+    downstream_length: float = 500.0
+    speed_mainline: float = 27.78  # 100 km/h
+    speed_ramp: float = 16.67  # 60 km/h
+    lane_width: float = 3.2
+
+    def __post_init__(self) -> None:
+        for name in (
+            "segment_length",
+            "buffer_length",
+            "ramp_length",
+            "meter_to_merge",
+            "accel_length",
+            "pre_drop_length",
+            "downstream_length",
+            "speed_mainline",
+            "speed_ramp",
+            "lane_width",
+        ):
+            _check_positive(name, getattr(self, name))
+        if not isinstance(self.lanes, int) or self.lanes < 2:
+            raise ValueError(f"lanes must be an integer >= 2, got {self.lanes!r}")
+        if not isinstance(self.bottleneck_lanes, int) or not 1 <= self.bottleneck_lanes <= self.lanes:
+            raise ValueError(
+                f"bottleneck_lanes must be an integer in [1, lanes] = [1, {self.lanes}], "
+                f"got {self.bottleneck_lanes!r}"
+            )
+        if self.accel_length < 100.0:
+            raise ValueError(
+                f"accel_length = {self.accel_length} m is too short for safe merging (need >= 100 m)"
+            )
+        if self.segment_length < 100.0:
+            raise ValueError(f"segment_length must be >= 100 m, got {self.segment_length}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def edge_offsets(self) -> dict[str, float]:
+        """Mainline coordinate x (m) of the start of each mainline edge (x = 0 at the segment start)."""
+        L = self.segment_length
+        return {
+            EDGE_UP: -self.buffer_length,
+            EDGE_SEG: 0.0,
+            EDGE_ACC: L,
+            EDGE_PRE: L + self.accel_length,
+            EDGE_DOWN: L + self.accel_length + self.pre_drop_length,
+        }
+
+
+@dataclass(frozen=True)
+class NetworkFiles:
+    """Paths of the generated plain-XML inputs and the netconvert output."""
+
+    net: Path
+    nodes: Path
+    edges: Path
+    connections: Path
+    types: Path
+    tllogic: Path
+
+
+def find_binary(name: str) -> str:
+    """Path of a SUMO binary (``netconvert``, ``sumo``): the eclipse-sumo wheel first, then PATH."""
+    candidates = []
+    try:
+        import sumo  # the eclipse-sumo wheel; only a data package, no side effects
+
+        candidates.append(Path(sumo.SUMO_HOME) / "bin" / name)
+    except ImportError:
+        pass
+    for c in candidates:
+        if c.is_file() and os.access(c, os.X_OK):
+            return str(c)
+    found = shutil.which(name)
+    if found:
+        return found
+    raise FileNotFoundError(
+        f"SUMO binary {name!r} not found: install the 'eclipse-sumo' wheel (pip install eclipse-sumo) "
+        f"or put SUMO's bin folder on PATH"
+    )
+
+
+def _xml_attrs(**kw) -> str:
+    return " ".join(f"{k}={quoteattr(str(v))}" for k, v in kw.items())
+
+
+def _f(v: float) -> str:
+    return f"{v:.3f}"
+
+
+def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
+    """Write nodes, edges, connections, edge types and the meter's traffic-light program."""
+    p = params
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    L = p.segment_length
+    off = p.edge_offsets()
+    x_end = off[EDGE_DOWN] + p.downstream_length
+    y_ramp = -(p.lanes + 3) * p.lane_width  # ramp runs parallel to the mainline, offset to the right
+    # Ramp geometry: a straight approach parallel to the mainline ending at the meter, then a
+    # diagonal to the merge node at x = L (length set explicitly below).
+    dx_out = math.sqrt(max(p.meter_to_merge**2 - y_ramp**2, 1.0))
+    x_meter = L - dx_out
+    x_ramp0 = x_meter - p.ramp_length
+
+    nodes = [
+        dict(id="n_up", x=_f(off[EDGE_UP]), y=_f(0.0), type="priority"),
+        dict(id="n_seg", x=_f(0.0), y=_f(0.0), type="priority"),
+        dict(id="n_merge", x=_f(L), y=_f(0.0), type="priority"),
+        dict(id="n_accend", x=_f(off[EDGE_PRE]), y=_f(0.0), type="priority"),
+        dict(id="n_drop", x=_f(off[EDGE_DOWN]), y=_f(0.0), type="zipper"),
+        dict(id="n_end", x=_f(x_end), y=_f(0.0), type="priority"),
+        dict(id="n_ramp", x=_f(x_ramp0), y=_f(y_ramp), type="priority"),
+        dict(id=METER_TLS, x=_f(x_meter), y=_f(y_ramp), type="traffic_light", tl=METER_TLS),
+    ]
+    main = dict(type="mainline", speed=_f(p.speed_mainline))
+    edges = [
+        dict(id=EDGE_UP, **{"from": "n_up"}, to="n_seg", numLanes=p.lanes, length=_f(p.buffer_length), **main),
+        dict(id=EDGE_SEG, **{"from": "n_seg"}, to="n_merge", numLanes=p.lanes, length=_f(L), **main),
+        dict(id=EDGE_ACC, **{"from": "n_merge"}, to="n_accend", numLanes=p.lanes + 1,
+             length=_f(p.accel_length), **main),
+        dict(id=EDGE_PRE, **{"from": "n_accend"}, to="n_drop", numLanes=p.lanes,
+             length=_f(p.pre_drop_length), **main),
+        dict(id=EDGE_DOWN, **{"from": "n_drop"}, to="n_end", numLanes=p.bottleneck_lanes,
+             length=_f(p.downstream_length), **main),
+        dict(id=EDGE_RAMP, **{"from": "n_ramp"}, to=METER_TLS, type="ramp", numLanes=1,
+             speed=_f(p.speed_ramp), length=_f(p.ramp_length)),
+        dict(id=EDGE_RAMP_OUT, **{"from": METER_TLS}, to="n_merge", type="ramp", numLanes=1,
+             speed=_f(p.speed_ramp), length=_f(p.meter_to_merge)),
+    ]
+    cons: list[dict] = []
+    for i in range(p.lanes):
+        cons.append(dict(**{"from": EDGE_UP}, to=EDGE_SEG, fromLane=i, toLane=i))
+        cons.append(dict(**{"from": EDGE_SEG}, to=EDGE_ACC, fromLane=i, toLane=i + 1))
+        cons.append(dict(**{"from": EDGE_ACC}, to=EDGE_PRE, fromLane=i + 1, toLane=i))
+    # the acceleration lane (acc lane 0) ends: no connection, ramp vehicles change left before its end
+    cons.append(dict(**{"from": EDGE_RAMP_OUT}, to=EDGE_ACC, fromLane=0, toLane=0))
+    cons.append(dict(**{"from": EDGE_RAMP}, to=EDGE_RAMP_OUT, fromLane=0, toLane=0, linkIndex=0))
+    # lane drop: the rightmost `drop` lanes of `pre` zip into lane 0 of `down`
+    drop = p.lanes - p.bottleneck_lanes
+    for i in range(p.lanes):
+        cons.append(dict(**{"from": EDGE_PRE}, to=EDGE_DOWN, fromLane=i, toLane=max(0, i - drop)))
+
+    files = NetworkFiles(
+        net=folder / "onramp.net.xml",
+        nodes=folder / "onramp.nod.xml",
+        edges=folder / "onramp.edg.xml",
+        connections=folder / "onramp.con.xml",
+        types=folder / "onramp.typ.xml",
+        tllogic=folder / "onramp.tll.xml",
+    )
+
+    def write(path: Path, root: str, tag: str, rows: list[dict]) -> None:
+        body = "\n".join(f"    <{tag} {_xml_attrs(**r)}/>" for r in rows)
+        path.write_text(f'<?xml version="1.0" encoding="UTF-8"?>\n<{root}>\n{body}\n</{root}>\n')
+
+    write(files.nodes, "nodes", "node", nodes)
+    write(files.edges, "edges", "edge", edges)
+    write(files.connections, "connections", "connection", cons)
+    write(
+        files.types,
+        "types",
+        "type",
+        [
+            dict(id="mainline", priority=3, numLanes=p.lanes, speed=_f(p.speed_mainline), width=_f(p.lane_width)),
+            dict(id="ramp", priority=2, numLanes=1, speed=_f(p.speed_ramp), width=_f(p.lane_width)),
+        ],
+    )
+    # Default meter program (the plant overrides it every step): one car per green at about
+    # 900 veh/h; the single controlled link is ramp -> ramp_out (linkIndex 0).
+    files.tllogic.write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<tlLogics>\n'
+        f'    <tlLogic {_xml_attrs(id=METER_TLS, type="static", programID="meter", offset=0)}>\n'
+        '        <phase duration="2" state="G"/>\n'
+        '        <phase duration="2" state="r"/>\n'
+        "    </tlLogic>\n</tlLogics>\n"
+    )
+    return files
+
+
+def build_network(params: NetworkParams, folder: Path | str, netconvert: str | None = None) -> NetworkFiles:
+    """Write the plain XML into ``folder`` and run netconvert to produce ``onramp.net.xml``.
+
+    Raises RuntimeError with netconvert's messages if it fails.
+    """
+    files = write_plain_xml(params, folder)
+    exe = netconvert or find_binary("netconvert")
+    cmd = [
+        exe,
+        "--node-files", str(files.nodes),
+        "--edge-files", str(files.edges),
+        "--connection-files", str(files.connections),
+        "--type-files", str(files.types),
+        "--tllogic-files", str(files.tllogic),
+        "--output-file", str(files.net),
+        "--no-turnarounds", "true",
+        "--offset.disable-normalization", "true",
+        "--no-warnings", "true",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 or not files.net.is_file():
+        raise RuntimeError(f"netconvert failed (exit {proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return files
