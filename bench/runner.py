@@ -73,11 +73,54 @@ def run_bench(quick: bool = False) -> dict:
     simulate(s.with_(T=5.0), make_controller("backstepping", s))
     loops["linear_nx100"] = {"wall_s": simulate(s, make_controller("backstepping", s)).timings["wall_s"]}
     out["closed_loop_300s"] = loops
+    out["study_throughput"] = bench_study_throughput(12 if quick else 40)
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
     }
     return out
+
+
+def bench_study_throughput(n_runs: int = 40) -> dict:
+    """Runs per minute of a study of n independent PDE runs: serial in-process vs 2 local Dask process
+    workers (cluster start-up and worker warm-up timed apart; both sides warmed before timing)."""
+    import tempfile  # noqa: PLC0415
+    from pathlib import Path  # noqa: PLC0415
+
+    from cosim.study import load_study, run_study  # noqa: PLC0415
+
+    factors = [round(0.5 + 1.5 * k / (n_runs - 1), 6) for k in range(n_runs)]
+    text = ("[study]\nname = \"bench\"\nhorizon = 300.0\nnx = 100\n[defaults]\nscenarios = [\"paper-nominal\"]\n"
+            "ics = [\"stop-and-go\"]\nplants = [\"nonlinear\"]\ncontrollers = [\"backstepping\"]\n"
+            f"[[sweep]]\nname = \"tau\"\ntau_factor = {factors}\n")
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "bench.toml"
+        p.write_text(text)
+        st = load_study(str(p))
+        warm = Path(d) / "warm.toml"
+        warm.write_text(text.replace(f"tau_factor = {factors}", "tau_factor = [0.9, 1.1]"))
+        run_study(load_study(str(warm)), Path(d) / "w0", workers=0, progress=False)
+        serial = run_study(st, Path(d) / "serial", workers=0, progress=False)
+        from dask.distributed import Client, LocalCluster  # noqa: PLC0415
+
+        t0 = time.perf_counter()
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=40)
+        client = Client(cluster)
+        startup = time.perf_counter() - t0
+        try:
+            t1 = time.perf_counter()
+            run_study(load_study(str(warm)), Path(d) / "w2", progress=False, client=client)
+            warmup = time.perf_counter() - t1
+            par = run_study(st, Path(d) / "par", progress=False, client=client)
+        finally:
+            client.close()
+            cluster.close()
+    return {"runs": n_runs, "serial_runs_per_min": serial["runs_per_minute"],
+            "dask_2_workers_runs_per_min": par["runs_per_minute"],
+            "speedup_2_workers": par["runs_per_minute"] / serial["runs_per_minute"],
+            "cluster_startup_s": startup, "worker_warmup_s": warmup,
+            "speedup_2_workers_including_startup": serial["wall_s"] / (par["wall_s"] + startup + warmup)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -369,7 +369,7 @@ class ResultStore:
 
 
 def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | None = None,
-              resume: bool = False, progress: bool = True, max_runs: int | None = None) -> dict:
+              resume: bool = False, progress: bool = True, max_runs: int | None = None, client=None) -> dict:
     """Run every pending run of the study; returns counts and timing.
 
     workers = 0 runs serially in this process; otherwise a local Dask cluster of `workers` process
@@ -391,7 +391,7 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
     t0 = time.perf_counter()
     n_failed = 0
     art = str(store.runs)
-    if workers == 0 and scheduler is None:
+    if workers == 0 and scheduler is None and client is None:
         for spec in pending:
             row = run_one(spec, art)
             store.write(row)
@@ -401,7 +401,10 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
         from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
         cluster = None
-        if scheduler is None:
+        own_client = client is None
+        if client is not None:
+            pass
+        elif scheduler is None:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=40)
             client = Client(cluster)
@@ -420,7 +423,8 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
                 n_failed += row["status"] == "failed"
                 bar.update()
         finally:
-            client.close()
+            if own_client:
+                client.close()
             if cluster is not None:
                 cluster.close()
     bar.close()
