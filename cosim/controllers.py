@@ -7,12 +7,13 @@ from functools import lru_cache
 
 import numpy as np
 
-from models.control import PI, Backstepping, OpenLoop
+from models.control import PI, Alinea, Backstepping, OpenLoop
 from models.fd import DesignModel
 
 from .scenarios import InitialCondition, Scenario
 
 CORE_CONTROLLERS = ("open-loop", "backstepping", "backstepping-numerical", "pi")
+BASELINES = ("alinea",)  # practitioners' baseline: integral feedback on the outlet density
 
 # The PI gain rule (SPEC section 3): a grid search on the linearized plant of the same design model,
 # stop-and-go initial condition, nx = 100, over T = 4 t_F; the gains minimize the time integral of the
@@ -24,7 +25,7 @@ PI_KI_GRID = (0.0, -1e-3, 1e-3, -3e-3, 3e-3)
 def controller_names() -> list[str]:
     from .operators_registry import OPERATOR_CONTROLLERS  # noqa: PLC0415  (operators are optional)
 
-    return list(CORE_CONTROLLERS) + list(OPERATOR_CONTROLLERS)
+    return list(CORE_CONTROLLERS) + list(BASELINES) + list(OPERATOR_CONTROLLERS)
 
 
 def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:
@@ -68,6 +69,8 @@ def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None =
         return Backstepping(model, "closed-form")
     if name == "backstepping-numerical":
         return Backstepping(model, "numerical", N=N)
+    if name == "alinea":
+        return Alinea(model)
     if name == "pi":
         if kp is None:
             kp_t, ki_t, _ = tune_pi(model)

@@ -191,3 +191,37 @@ class PI(_RiemannOutflowLaw):
         self._t_last = t
         target = self.kp * z0 + self.ki * self._integral
         return eq.q_star + self._reflection(qd, vd, m.x) + self._ratio * target
+
+
+class Alinea:
+    """ALINEA-type integral feedback on the measured density near the outlet (practitioners' baseline).
+
+    Classic ALINEA updates the ramp rate r(k) = r(k-1) + K_R (o_target - o_down(k)); with the mainline
+    outflow q_out = C - r this is q_out(k) = q_out(k-1) + K_R (rho_down(k) - rho_target). Here it acts in
+    continuous time, dq_out/dt = k_i (rho_down - rho*), rho_down the mean density of the cells within
+    `sensor_length` m of the outlet, k_i in m/s^2 (veh/s per veh/m per s). It starts from q* and needs no
+    model beyond rho*, q*.
+    """
+
+    name = "alinea"
+
+    def __init__(self, model: DesignModel, k_i: float = 0.005, sensor_length: float = 50.0):
+        if not (k_i > 0 and math.isfinite(k_i)):
+            raise ValueError(f"ALINEA gain k_i must be positive (m/s^2), got {k_i!r}")
+        if not sensor_length > 0:
+            raise ValueError(f"ALINEA sensor length must be positive (m), got {sensor_length!r}")
+        self.model, self.k_i, self.sensor_length = model, float(k_i), float(sensor_length)
+        self.reset()
+
+    def reset(self) -> None:
+        self._q = self.model.eq.q_star
+        self._t_last = None
+
+    def command(self, t: float, m: Measurement) -> float:
+        sel = m.x >= m.x[-1] - self.sensor_length
+        rho_down = float(np.mean(m.rho[sel]))
+        if self._t_last is not None:
+            self._q += self.k_i * (t - self._t_last) * (rho_down - self.model.eq.rho_star)
+        self._t_last = t
+        self._q = max(self._q, 0.0)
+        return self._q

@@ -103,3 +103,17 @@ def test_actuator_limits_clip_every_controller_identically():
 def test_unknown_controller_refused():
     with pytest.raises(ValueError, match="unknown controller 'lqr'"):
         make_controller("lqr", get_scenario("paper-nominal"))
+
+
+def test_alinea_baseline_runs_and_reacts_to_outlet_density():
+    from models.control import Alinea
+    from models.measurement import Measurement
+
+    sc = get_scenario("paper-nominal")
+    a = Alinea(sc.model, k_i=0.01)
+    x = (np.arange(100) + 0.5) * 5.0
+    dense = Measurement(0.0, x, np.full(100, 0.13), np.full(100, 9.0), np.full(100, 1.17), 1.2)
+    assert a.command(0.0, dense) == pytest.approx(1.2)
+    assert a.command(10.0, dense) == pytest.approx(1.2 + 0.01 * 10.0 * 0.01)  # more outflow when denser
+    sc, r = run("alinea", T=100.0)
+    assert np.isfinite(r.rel_norm).all()
