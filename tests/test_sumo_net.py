@@ -1,0 +1,290 @@
+"""sumo_net: network generation with netconvert, seeded demand, vehicle types, SUMO configuration;
+plus the SUMO-free parts of cosim/sumo (metering logic, speed filling, wave counting)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sumo_net.config import SumoConfig, write_sumocfg
+from sumo_net.demand import DemandParams, DemandProfile, generate_departures, write_routes
+from sumo_net.network import (
+    EDGE_ACC, EDGE_DOWN, EDGE_PRE, EDGE_RAMP, EDGE_RAMP_OUT, EDGE_SEG, EDGE_UP, METER_TLS,
+    NetworkParams, build_network, find_binary,
+)
+from sumo_net.vtypes import VehicleMix, VehicleType
+
+sumolib = pytest.importorskip("sumolib")
+
+
+def _netconvert_available() -> bool:
+    try:
+        find_binary("netconvert")
+        return True
+    except FileNotFoundError:
+        return False
+
+
+needs_sumo = pytest.mark.skipif(not _netconvert_available(), reason="SUMO binaries (eclipse-sumo wheel) not installed")
+
+
+# ------------------------------------------------------------------------------------------ network
+@needs_sumo
+def test_default_network_has_expected_edges_lanes_and_meter(tmp_path):
+    p = NetworkParams()
+    files = build_network(p, tmp_path)
+    for f in (files.nodes, files.edges, files.connections, files.types, files.tllogic, files.net):
+        assert f.is_file()
+    assert "netconvert" in files.net.read_text()[:2000]
+    net = sumolib.net.readNet(str(files.net))
+    lanes = {e.getID(): e.getLaneNumber() for e in net.getEdges()}
+    assert lanes == {EDGE_UP: 3, EDGE_SEG: 3, EDGE_ACC: 4, EDGE_PRE: 3, EDGE_DOWN: 2, EDGE_RAMP: 1, EDGE_RAMP_OUT: 1}
+    seg = net.getEdge(EDGE_SEG)
+    assert seg.getLength() == pytest.approx(1000.0)
+    assert all(ln.getLength() == pytest.approx(1000.0) for ln in seg.getLanes())
+    assert net.getEdge(EDGE_UP).getLength() == pytest.approx(p.buffer_length)
+    assert net.getEdge(EDGE_ACC).getLength() == pytest.approx(p.accel_length)
+    # the mainline route is connected: up -> seg -> acc -> pre -> down
+    assert net.getEdge(EDGE_SEG) in net.getEdge(EDGE_UP).getOutgoing()
+    assert net.getEdge(EDGE_ACC) in net.getEdge(EDGE_SEG).getOutgoing()
+    assert net.getEdge(EDGE_ACC) in net.getEdge(EDGE_RAMP_OUT).getOutgoing()
+    # segment lane i continues on acc lane i + 1; the ramp enters acc lane 0 (acceleration lane)
+    seg_to = sorted((c.getFromLane().getIndex(), c.getToLane().getIndex()) for c in seg.getOutgoing()[net.getEdge(EDGE_ACC)])
+    assert seg_to == [(0, 1), (1, 2), (2, 3)]
+    ramp_to = [(c.getFromLane().getIndex(), c.getToLane().getIndex())
+               for c in net.getEdge(EDGE_RAMP_OUT).getOutgoing()[net.getEdge(EDGE_ACC)]]
+    assert ramp_to == [(0, 0)]
+    # the acceleration lane ends: no connection from acc lane 0 onwards
+    acc_from = {c.getFromLane().getIndex() for c in net.getEdge(EDGE_ACC).getOutgoing()[net.getEdge(EDGE_PRE)]}
+    assert acc_from == {1, 2, 3}
+    # the ramp meter: one traffic light controlling exactly the ramp -> ramp_out link
+    tls = net.getTLS(METER_TLS)
+    links = tls.getConnections()
+    assert len(links) == 1
+    assert links[0][0].getEdge().getID() == EDGE_RAMP and links[0][1].getEdge().getID() == EDGE_RAMP_OUT
+    assert [t.getID() for t in net.getTrafficLights()] == [METER_TLS]
+    assert net.getNode("n_drop").getType() == "zipper"
+
+
+@needs_sumo
+def test_network_is_parametric(tmp_path):
+    p = NetworkParams(segment_length=800.0, lanes=2, bottleneck_lanes=1, accel_length=300.0, speed_mainline=25.0)
+    net = sumolib.net.readNet(str(build_network(p, tmp_path).net))
+    assert net.getEdge(EDGE_SEG).getLength() == pytest.approx(800.0)
+    assert net.getEdge(EDGE_SEG).getLaneNumber() == 2
+    assert net.getEdge(EDGE_ACC).getLaneNumber() == 3
+    assert net.getEdge(EDGE_DOWN).getLaneNumber() == 1
+    assert net.getEdge(EDGE_SEG).getSpeed() == pytest.approx(25.0)
+    assert p.edge_offsets()[EDGE_DOWN] == pytest.approx(800.0 + 300.0 + p.pre_drop_length)
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        (dict(bottleneck_lanes=4), "bottleneck_lanes"),
+        (dict(lanes=1, bottleneck_lanes=1), "lanes"),
+        (dict(accel_length=50.0), "safe merging"),
+        (dict(segment_length=-5.0), "segment_length"),
+        (dict(speed_ramp=float("nan")), "speed_ramp"),
+    ],
+)
+def test_bad_network_parameters_are_refused(kw, msg):
+    with pytest.raises(ValueError, match=msg):
+        NetworkParams(**kw)
+
+
+# ------------------------------------------------------------------------------------------ demand
+def test_demand_file_is_reproducible_for_a_seed(tmp_path):
+    d = DemandParams(horizon=900.0, seed=7)
+    a = write_routes(d, tmp_path / "a.rou.xml").read_bytes()
+    b = write_routes(d, tmp_path / "b.rou.xml").read_bytes()
+    c = write_routes(replace(d, seed=8), tmp_path / "c.rou.xml").read_bytes()
+    assert a == b
+    assert a != c
+    assert b'route id="main" edges="up seg acc pre down"' in a
+    assert b'route id="ramp" edges="ramp ramp_out acc pre down"' in a
+
+
+def test_departure_counts_follow_the_profiles():
+    # step profile: 0.9 veh/s before 1000 s, 0.3 after; Poisson counts within 5 standard deviations
+    d = DemandParams(mainline=DemandProfile.step(0.9, 0.3, 1000.0), ramp=DemandProfile.constant(0.2),
+                     horizon=3000.0, seed=1)
+    dep = generate_departures(d)
+    t_main, _ = dep["main"]
+    t_ramp, _ = dep["ramp"]
+    for n, mean in ((np.sum(t_main < 1000.0), 900.0), (np.sum(t_main >= 1000.0), 600.0), (t_ramp.size, 600.0)):
+        assert abs(n - mean) < 5 * math.sqrt(mean)
+    assert np.all(np.diff(t_main) >= 0) and t_main.min() >= 0 and t_main.max() < 3000.0
+
+
+def test_peak_profile_shape():
+    p = DemandProfile.peak(0.2, 0.8, t_start=600.0, t_end=1800.0, ramp_time=300.0)
+    r = p.rate(np.array([0.0, 600.0, 750.0, 900.0, 1800.0, 1950.0, 2100.0, 5000.0]))
+    np.testing.assert_allclose(r, [0.2, 0.2, 0.5, 0.8, 0.8, 0.5, 0.2, 0.2])
+
+
+def test_truck_share_draws_trucks(tmp_path):
+    d = DemandParams(horizon=600.0, seed=2, mix=VehicleMix(truck_share=0.3))
+    _, truck = generate_departures(d)["main"]
+    assert 0.2 < truck.mean() < 0.4
+    text = write_routes(d, tmp_path / "r.rou.xml").read_text()
+    assert 'vType id="truck"' in text and 'type="truck"' in text
+
+
+@pytest.mark.parametrize(
+    "make, msg",
+    [
+        (lambda: DemandProfile.constant(2700.0), "veh/h"),
+        (lambda: DemandProfile("wave", 0.5, 0.5), "kind"),
+        (lambda: DemandProfile.constant(-0.1), ">= 0"),
+        (lambda: DemandParams(horizon=0.0), "horizon"),
+        (lambda: DemandParams(seed=-1), "seed"),
+        (lambda: VehicleType(sigma=1.5), "sigma"),
+        (lambda: VehicleMix(truck_share=2.0), "truck_share"),
+    ],
+)
+def test_bad_demand_and_vtype_inputs_are_refused(make, msg):
+    with pytest.raises(ValueError, match=msg):
+        make()
+
+
+def test_vtype_xml_has_documented_parameters():
+    xml = VehicleType().to_xml()
+    for s in ('carFollowModel="W99"', 'tau="1.0"', 'cc2="4.0"', 'cc7="0.25"', 'lcCooperative="1.0"',
+              'emissionClass="HBEFA4/PC_petrol_Euro-4"'):
+        assert s in xml
+    assert "actionStepLength" not in xml  # None attributes are left to SUMO's defaults
+
+
+# ------------------------------------------------------------------------------------------ config
+@needs_sumo
+def test_sumocfg_loads_in_sumo(tmp_path):
+    files = build_network(NetworkParams(), tmp_path / "net")
+    routes = write_routes(DemandParams(horizon=60.0, seed=3), tmp_path / "r.rou.xml")
+    cfg = write_sumocfg(tmp_path / "run.sumocfg", files.net, [routes], SumoConfig(seed=3, end=200.0),
+                        output_dir=tmp_path / "out")
+    text = cfg.read_text()
+    assert '<seed value="3"/>' in text and '<step-length value="0.5"/>' in text
+    assert '<device.emissions.probability value="1.0"/>' in text
+    proc = subprocess.run([find_binary("sumo"), "-c", str(cfg)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    trips = (tmp_path / "out" / "tripinfo.xml").read_text()
+    assert "<tripinfo " in trips and "<emissions " in trips and "fuel_abs" in trips
+
+
+@pytest.mark.parametrize("kw", [dict(seed=-1), dict(step_length=2.0), dict(begin=10.0, end=5.0)])
+def test_bad_sumo_config_is_refused(kw):
+    with pytest.raises(ValueError):
+        SumoConfig(**kw)
+
+
+# ------------------------------------------------------------------------------------------ layers
+def test_sumo_net_and_plant_modules_import_without_libsumo():
+    code = (
+        "import sys, sumo_net.network, sumo_net.demand, sumo_net.vtypes, sumo_net.config, "
+        "cosim.sumo.plant, cosim.sumo.metering, cosim.sumo.runner\n"
+        "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_sumo_net_imports_nothing_of_the_other_layers():
+    import re
+    from pathlib import Path
+
+    import sumo_net
+
+    for f in Path(sumo_net.__file__).parent.glob("*.py"):
+        imports = re.findall(r"^\s*(?:from|import)\s+([\w.]+)", f.read_text(), flags=re.M)
+        assert not [m for m in imports if m.split(".")[0] in ("models", "calibration", "cosim", "libsumo", "traci")], f
+
+
+# ------------------------------------------------------------------------------------------ metering (no SUMO)
+from cosim.sumo.metering import MeterParams, RampMeter, tracking_error  # noqa: E402
+from cosim.sumo.plant import SensingParams, SumoPlant, SumoPlantConfig, fill_speed  # noqa: E402
+from cosim.sumo.runner import ConstantOutflow, stop_and_go_waves  # noqa: E402
+
+
+def test_metering_rate_is_clipped_capacity_minus_command():
+    m = MeterParams(capacity=0.95, r_min=0.05, r_max=0.25)
+    assert m.rate(0.75) == pytest.approx(0.20)
+    assert m.rate(0.85) == pytest.approx(0.10)
+    assert m.rate(0.2) == pytest.approx(0.25)  # saturated at r_max
+    assert m.rate(2.0) == pytest.approx(0.05)  # saturated at r_min
+    assert m.outflow_range() == pytest.approx((0.70, 0.90))
+    with pytest.raises(ValueError, match="veh/h"):
+        MeterParams(capacity=3420.0)
+    with pytest.raises(ValueError, match="r_min"):
+        MeterParams(r_min=0.3, r_max=0.2)
+    with pytest.raises(ValueError, match="finite"):
+        m.rate(float("nan"))
+
+
+def _simulate_meter(rate: float, T: float = 3600.0, h: float = 0.5, cross_after: float = 1.5) -> float:
+    """Meter on a ramp with a permanent queue: the head car crosses `cross_after` s after green."""
+    meter = RampMeter(MeterParams())
+    state, green_for, crossed_total, crossed = "r", 0.0, 0, 0
+    for _ in range(int(T / h)):
+        state = meter.advance(h, rate, crossed)
+        crossed = 0
+        if state == "G":
+            green_for += h
+            if green_for >= cross_after:
+                crossed, green_for = 1, 0.0
+                crossed_total += 1
+        else:
+            green_for = 0.0
+    return crossed_total / T
+
+
+@pytest.mark.parametrize("rate", [0.05, 0.1, 0.2, 0.25])
+def test_one_car_per_green_realizes_the_rate_with_a_queue(rate):
+    assert _simulate_meter(rate) == pytest.approx(rate, rel=0.02)
+
+
+def test_tracking_error():
+    e = tracking_error(np.array([1.0, 1.0, 1.0, 1.0]), np.array([1.1, 0.9, 1.2, 1.0]))
+    assert e["bias"] == pytest.approx(0.05)
+    assert e["rms"] == pytest.approx(math.sqrt((0.01 + 0.01 + 0.04) / 4))
+    assert e["mae"] == pytest.approx(0.1)
+    with pytest.raises(ValueError):
+        tracking_error(np.ones(3), np.ones(4))
+
+
+def test_fill_speed_interpolates_empty_cells():
+    v = np.array([np.nan, 10.0, np.nan, np.nan, 16.0, np.nan])
+    np.testing.assert_allclose(fill_speed(v, 30.0), [10.0, 10.0, 12.0, 14.0, 16.0, 16.0])
+    np.testing.assert_allclose(fill_speed(np.full(4, np.nan), 27.0), 27.0)
+    w = np.array([1.0, 2.0])
+    assert fill_speed(w, 5.0) is not w
+
+
+def test_stop_and_go_wave_count():
+    t = np.arange(0, 600, 5.0)
+    # 4 periods of a 150 s stop-and-go cycle between 1 and 21 m/s at two cells, a steady cell
+    osc = 11.0 + 10.0 * np.cos(2 * np.pi * t / 150.0)
+    v = np.stack([osc, osc, np.full_like(t, 20.0)], axis=1)
+    w = stop_and_go_waves(v)
+    assert w["total"] == 8
+    assert w["count"] == pytest.approx(8 / 3)
+    assert w["amplitude"] == pytest.approx(20.0, abs=0.5)
+    assert stop_and_go_waves(np.full((10, 2), 20.0))["total"] == 0
+
+
+def test_plant_config_and_stepping_errors_are_clear():
+    with pytest.raises(ValueError, match="does not divide"):
+        SumoPlantConfig(sensing=SensingParams(dx=30.0))
+    with pytest.raises(ValueError, match="warmup"):
+        SumoPlantConfig(warmup=-1.0)
+    plant = SumoPlant(SumoPlantConfig())
+    assert plant.x.shape == (40,) and plant.x[0] == pytest.approx(12.5)
+    with pytest.raises(RuntimeError, match="before reset"):
+        plant.step(0.8, 30.0)
+    with pytest.raises(ValueError):
+        ConstantOutflow(-1.0)

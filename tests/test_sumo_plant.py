@@ -1,0 +1,101 @@
+"""The SUMO plant in closed loop: short open-loop runs, each in its own spawned process (libsumo runs
+one simulation per process)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libsumo")
+pytest.importorskip("calibration.edie", reason="calibration.edie (Edie's definitions) not in the tree yet")
+
+from cosim.sumo.metering import MeterParams  # noqa: E402
+from cosim.sumo.plant import SumoPlantConfig  # noqa: E402
+from cosim.sumo.runner import ConstantOutflow, run_sumo_isolated  # noqa: E402
+from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
+
+WARMUP = 300.0
+T = 300.0
+DT = 30.0
+
+
+def short_config() -> SumoPlantConfig:
+    """300 s warm-up (queue built by a 3600 veh/h mainline), then 2772 veh/h; ramp 792 veh/h."""
+    demand = DemandParams(mainline=DemandProfile.step(1.0, 0.77, WARMUP), ramp=DemandProfile.constant(0.22))
+    return SumoPlantConfig(demand=demand, warmup=WARMUP, meter=MeterParams(capacity=0.95))
+
+
+def run(q: float, seed: int, **kw) -> dict:
+    return run_sumo_isolated(short_config(), ConstantOutflow(q), T=T, dt=DT, seed=seed, **kw)
+
+
+@pytest.fixture(scope="module")
+def base() -> dict:
+    return run(0.75, seed=0, keep_trajectories=True)
+
+
+def test_open_loop_run_gives_finite_fields_of_the_right_shape(base):
+    n, nx = int(T / DT), 40
+    assert base["t"].shape == (n + 1,)
+    np.testing.assert_allclose(base["t"], np.arange(n + 1) * DT)
+    np.testing.assert_allclose(base["x"], 12.5 + 25.0 * np.arange(nx))
+    for k in ("rho", "v", "q"):
+        assert base[k].shape == (n + 1, nx)
+        assert np.all(np.isfinite(base[k])), k
+    assert np.all(base["rho"] >= 0) and np.all(base["q"] >= -1e-9)
+    assert np.all((base["v"] >= 0) & (base["v"] <= 45.0))
+    # congested downstream end (the queue of the warm-up stands there), faster upstream
+    v_up, v_down = base["v"][1:, :8].mean(), base["v"][1:, -8:].mean()
+    assert v_down < 0.7 * v_up and v_down < 15.0
+    assert base["rho"][1:, -8:].mean() > 2 * base["rho"][1:, :8].mean()
+    for k in ("q_cmd", "rate_cmd", "q_out", "q_in", "ramp_flow", "ramp_queue", "q_bottleneck"):
+        assert base[k].shape == (n,) and np.all(np.isfinite(base[k])), k
+    np.testing.assert_allclose(base["rate_cmd"], 0.95 - 0.75)
+    s = base["summary"]
+    for k in ("speed_var", "v_min", "ttt_seg_veh_h", "throughput_veh_h", "fuel_seg_g", "co2_net_g"):
+        assert math.isfinite(s[k]) and s[k] >= 0, k
+    assert s["fuel_net_g"] > s["fuel_seg_g"] > 0
+    assert s["ramp_queue_mean"] > 0
+
+
+def test_edie_outflow_matches_counted_outflow(base):
+    # mass consistency between the sensing (Edie flow in the last cell) and the crossing counts at x = L
+    edie_q = base["q"][1:, -1].mean()
+    counted = base["q_out"].mean()
+    assert edie_q == pytest.approx(counted, rel=0.1)
+    # the inflow counted at x = 0 and the Edie flow of the first cell agree as well
+    assert base["q"][1:, 0].mean() == pytest.approx(base["q_in"].mean(), rel=0.1)
+
+
+def test_trajectory_samples_for_export(base):
+    tr = base["trajectories"]
+    n = tr["t"].size
+    assert n > 10000
+    assert all(tr[k].shape == (n,) for k in ("vehicle_id", "x", "v", "lane"))
+    assert tr["x"].min() >= 0.0 and tr["x"].max() <= 1000.0
+    assert set(np.unique(tr["lane"])) <= {0, 1, 2}
+    assert tr["t"].min() > 0.0 and tr["t"].max() <= T + 1e-9
+    assert all(str(v).startswith(("main.", "ramp.")) for v in tr["vehicle_id"][:100])
+
+
+@pytest.mark.slow
+def test_same_seed_same_numbers_and_other_seed_differs(base):
+    again = run(0.75, seed=0)
+    for k in ("rho", "v", "q", "q_out", "ramp_flow", "ramp_queue"):
+        np.testing.assert_array_equal(again[k], base[k], err_msg=k)
+    assert again["summary"]["fuel_net_g"] == base["summary"]["fuel_net_g"]
+    other = run(0.75, seed=1)
+    assert not np.array_equal(other["rho"], base["rho"])
+
+
+@pytest.mark.slow
+def test_meter_realizes_the_commanded_rates(base):
+    # r = clip(C - q_out): a lower commanded outflow gives a higher ramp rate; with a ramp queue the
+    # achieved ramp flow equals the rate
+    low_rate = run(0.85, seed=0)  # r = 0.10 veh/s
+    assert base["ramp_flow"].mean() == pytest.approx(0.20, abs=0.01)
+    assert low_rate["ramp_flow"].mean() == pytest.approx(0.10, abs=0.01)
+    assert low_rate["ramp_queue"].mean() > base["ramp_queue"].mean()
+    assert "tracking" in low_rate["summary"] and math.isfinite(low_rate["summary"]["tracking"]["rms"])
