@@ -154,6 +154,7 @@ class FitResult:
                            "ci": [c * 3600 for c in zeta["ci"]]},
             "ci_level": self.ci_level,
             "cov": self.cov.tolist(),
+            "corr": _corr(self.cov).tolist(),
             "rmse": self.rmse, "rmse_veh_h": self.rmse * 3600,
             "rmse_speed": self.rmse_speed, "rmse_speed_km_h": self.rmse_speed * 3.6,
             "r2": self.r2, "n_points": self.n,
@@ -411,12 +412,24 @@ def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
         "rho_c": res.derived_ci(lambda f: f.rho_c),
         "q_max": res.derived_ci(lambda f: float(f.Q(f.rho_c))),
         "v_f": res.derived_ci(lambda f: f.v_f),
+        # the combination the data fix even when kappa alone is not: for large kappa the curve
+        # tends to a triangle with slopes 2 zeta kappa (1 - p) / rho_m and -2 zeta kappa p / rho_m
+        "zeta_kappa": res.derived_ci(lambda f: f.zeta * f.kappa),
+        "w_jam": res.derived_ci(lambda f: -float(f.dQ(f.rho_m))),
     }
     derived["rho_c_veh_km"] = _scaled(derived["rho_c"], 1e3)
     derived["q_max_veh_h"] = _scaled(derived["q_max"], 3600.0)
     derived["v_f_km_h"] = _scaled(derived["v_f"], 3.6)
+    derived["zeta_kappa_veh_h"] = _scaled(derived["zeta_kappa"], 3600.0)
+    derived["w_jam_km_h"] = _scaled(derived["w_jam"], 3.6)
     object.__setattr__(res, "derived", derived)
     return res
+
+
+def _corr(cov: np.ndarray) -> np.ndarray:
+    sd = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return cov / np.outer(sd, sd)
 
 
 def _scaled(d: dict, s: float) -> dict:

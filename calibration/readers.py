@@ -404,7 +404,7 @@ def read_ngsim(path, **kwargs) -> Trajectories:
 
 def write_ngsim(path, vehicle_id, t, x, v, lane, *, acc=None, lateral=None, length=None,
                 width=None, vclass=None, frame_dt: float | None = None,
-                float_format: str = "%.4f") -> dict:
+                decimals: int = 4) -> dict:
     """Write vehicle states as an NGSIM native 18-column table (ft, ft/s; gzip if path ends .gz).
 
     vehicle_id: ids of any type (SUMO strings are mapped to 1, 2, ... in sorted order); t: time (s,
@@ -415,7 +415,9 @@ def write_ngsim(path, vehicle_id, t, x, v, lane, *, acc=None, lateral=None, leng
     None; every time must be a whole number of frames. Frame_ID = round(t / frame_dt),
     Global_Time = round(1000 t) ms; Preceding/Following/Space_Headway/Time_Headway are computed
     from the same-lane neighbours at each frame (Time_Headway = 9999.99 s for a stopped follower,
-    as in NGSIM). Returns the map from the given vehicle ids to the written integer ids.
+    as in NGSIM). Floats are written with `decimals` decimals (ft: 1e-4 ft = 0.03 mm). Written
+    with pyarrow (gzip level 1): about 1 s per million rows uncompressed. Returns the map from the
+    given vehicle ids to the written integer ids.
     """
     vid_in = np.asarray(vehicle_id).ravel()
     t = np.asarray(t, dtype=float).ravel()
@@ -490,19 +492,32 @@ def write_ngsim(path, vehicle_id, t, x, v, lane, *, acc=None, lateral=None, leng
     inv[o2] = np.arange(n)
     lead, follow, gap, th = lead[inv], follow[inv], gap[inv], th[inv]
 
-    df = pd.DataFrame({
+    cols = {
         "Vehicle_ID": out_id, "Frame_ID": frame, "Total_Frames": total_frames,
         "Global_Time": np.round(t * 1000.0).astype(np.int64), "Local_X": lat_ / FT,
-        "Local_Y": x / FT, "Global_X": 0.0, "Global_Y": 0.0, "v_Length": len_ / FT,
-        "v_Width": wid_ / FT, "v_Class": cls_, "v_Vel": v / FT, "v_Acc": acc_ / FT,
-        "Lane_ID": lane, "Preceding": lead, "Following": follow,
+        "Local_Y": x / FT, "Global_X": np.zeros(n), "Global_Y": np.zeros(n),
+        "v_Length": len_ / FT, "v_Width": wid_ / FT, "v_Class": cls_, "v_Vel": v / FT,
+        "v_Acc": acc_ / FT, "Lane_ID": lane, "Preceding": lead, "Following": follow,
         "Space_Headway": gap / FT, "Time_Headway": th,
-    }, columns=list(NGSIM_COLUMNS))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    df.to_csv(path, index=False, float_format=float_format,
-              compression="gzip" if path.suffix == ".gz" else None)
+    }
+    _write_table(Path(path), cols, decimals)
     return id_map
+
+
+def _write_table(path: Path, cols: dict, decimals: int) -> None:
+    """CSV with an unquoted header; gzip (level 1) when the name ends in .gz."""
+    import pyarrow as pa  # noqa: PLC0415
+    import pyarrow.csv as pcsv  # noqa: PLC0415
+
+    arrays = {k: (np.round(v, decimals) if v.dtype.kind == "f" else v) for k, v in cols.items()}
+    table = pa.table(arrays)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = (",".join(cols) + "\n").encode()
+    opener = (lambda: gzip.open(path, "wb", compresslevel=1)) if path.suffix == ".gz" else \
+        (lambda: open(path, "wb"))
+    with opener() as fh:
+        fh.write(header)
+        pcsv.write_csv(table, fh, pcsv.WriteOptions(include_header=False))
 
 
 # ----------------------------------------------------------------------------------------------
