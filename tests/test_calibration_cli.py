@@ -86,6 +86,15 @@ def test_real_i80_default_window_is_the_region_every_lane_observes(capsys):
     assert obj["equilibrium"] is None and "lambda2" not in obj["summary"]
 
 
+@needs_i80
+def test_real_i80_hov_lane_alone_is_refused_as_free_flow(capsys):
+    # lane 1 (HOV) runs at about 60 km/h while lanes 2-6 queue: no congested branch in it
+    rc, out, err = _run([I80, "--lanes", "1", "--x0", 380, "--x1", 440, "--t0", 0, "--t1", 990],
+                        capsys)
+    assert rc == 2 and out == ""
+    assert "cannot identify the congested branch" in err and "all points are in free flow" in err
+
+
 def _exact_sumo_export(path, fd_pooled, n_lanes=2, T=60.0, counts=(3, 6, 9, 12, 15, 18, 21)):
     """Uniform platoons, one stationary state per 60 s block, both branches, written with
     write_ngsim. Each lane's state has Q_lane T = n vehicles (an integer), which makes the Edie
