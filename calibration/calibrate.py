@@ -389,14 +389,16 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
         ox0, ox1, ot0, ot1, obs_info = observed_window(traj, float(dx), float(dt))
         window_source = "observed region (default)" if all(
             v is None for v in (x0, x1, t0, t1)) else "given, missing bounds from the observed region"
+        x_lo, x_hi = obs_info["observed_x"]
+        t_lo, t_hi = ext["t"]
         if x0 is None and x1 is not None:
-            x0 = x1 - math.floor((x1 - ox0) / dx + 1e-9) * dx
+            x0 = x1 - math.floor((x1 - x_lo) / dx + 1e-9) * dx
         if x1 is None and x0 is not None:
-            x1 = x0 + math.floor((ox1 - x0) / dx + 1e-9) * dx
+            x1 = x0 + math.floor((x_hi - x0) / dx + 1e-9) * dx
         if t0 is None and t1 is not None:
-            t0 = t1 - math.floor((t1 - ot0) / dt + 1e-9) * dt
+            t0 = t1 - math.floor((t1 - t_lo) / dt + 1e-9) * dt
         if t1 is None and t0 is not None:
-            t1 = t0 + math.floor((ot1 - t0) / dt + 1e-9) * dt
+            t1 = t0 + math.floor((t_hi - t0) / dt + 1e-9) * dt
         x0 = ox0 if x0 is None else x0
         x1 = ox1 if x1 is None else x1
         t0 = ot0 if t0 is None else t0
@@ -413,8 +415,13 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     lanes_in_data = (len(lane_sel) if lane_sel is not None else
                      (len(ext["lanes"]) if ext["lanes"] else None))
     rm, rm_info = _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data)
+    notes = []
+    if rho_m is None and n_lanes is None and lane_sel is None and ext["lanes"]:
+        notes.append(f"rho_m counts the {len(ext['lanes'])} lanes present in the data "
+                     f"{ext['lanes']}; select the lanes (--lanes) or give --n-lanes / --rho-m if "
+                     "some of them are not mainline lanes")
     data = {
-        "source": str(path), "format": format,
+        "source": str(path), "format": format, "notes": notes,
         "lanes": list(lane_sel) if lane_sel is not None else ext["lanes"],
         "window": {"x0": float(x0), "x1": float(x1), "t0": float(t0), "t1": float(t1)},
         "window_units": {"x": "m", "t": "s"}, "window_source": window_source,

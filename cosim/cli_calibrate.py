@@ -198,7 +198,7 @@ def _table(res, files) -> str:
             f"{eq['lambda1']:.4g} m/s, lambda2 {eq['lambda2']:.4g} m/s "
             f"(CI {_fmt(ci['lambda2']['ci'][0])} .. {_fmt(ci['lambda2']['ci'][1])}), "
             f"t_F {eq['t_F']:.1f} s (tau {eq['tau']:g} s, L {eq['L']:g} m)")
-    for wmsg in fit["warnings"]:
+    for wmsg in list(fit["warnings"]) + list(data.get("notes") or []):
         lines.append(f"  warning: {wmsg}")
     for f in files:
         lines.append(f"  wrote {f}")

@@ -84,6 +84,11 @@ def test_real_i80_default_window_is_the_region_every_lane_observes(capsys):
     # lane 1 leaves the camera view near 446 m, the others near 452 m: 3 cells of 20 m
     assert w["x0"] == pytest.approx(381.0) and w["x1"] == pytest.approx(441.0)
     assert obj["equilibrium"] is None and "lambda2" not in obj["summary"]
+    # one bound given: the others complete it in whole cells inside the observed region
+    rc, out, err = _run([I80, "--lanes", "1-6", "--x0", 385, "--t1", 600, "--json"], capsys)
+    assert rc == 0, err
+    w = json.loads(out)["data"]["window"]
+    assert w == {"x0": 385.0, "x1": 445.0, "t0": 15.0, "t1": 600.0}
 
 
 @needs_i80
