@@ -323,6 +323,11 @@ def read_trajectories(path, format: str = "ngsim", *, lanes=None, location: str 
     lane = cat("lane", np.int64) if c_lane is not None else None
     v = cat("v", np.float64) if c_v is not None else None
 
+    if tkey.size > 1 and np.all(tkey == tkey[0]):
+        raise DataError(path, f"every row has {time_name} = {tkey[0]}: the column is not filled in "
+                        "this file" + (" (read the time from Frame_ID: time='frame', "
+                                       "--format ngsim)" if time == "global" else ""),
+                        column=c_time)
     report = {"rows_read": rows_read, "rows_other_lanes": rows_lane,
               "rows_other_locations": rows_loc, "exact_duplicates_dropped": 0,
               "conflicting_duplicates_dropped": 0, "vehicles_resorted": 0, "time_gaps": 0,

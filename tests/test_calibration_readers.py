@@ -212,6 +212,21 @@ def test_unknown_format_and_units_refused(tmp_path):
         read_trajectories(tmp_path / "nope.csv")
 
 
+def test_unfilled_time_column_refused(tmp_path):
+    # like the shipped I-80 file, Global_Time is 0 everywhere: reading time from it is refused
+    p = _write(tmp_path, "a.csv", _good_rows())
+    with pytest.raises(DataError, match=r"column 'Global_Time': every row has Global_Time = 0"):
+        read_trajectories(p, format="sumo")
+
+
+def test_short_row_refused_with_its_line(tmp_path):
+    rows = _good_rows()
+    rows[2] = ",".join(rows[2].split(",")[:4])  # Local_Y and the rest missing
+    p = _write(tmp_path, "short.csv", rows)
+    with pytest.raises(DataError, match=r"short\.csv, column 'Local_Y', line 4: missing"):
+        read_trajectories(p)
+
+
 def test_parse_lanes_and_units():
     assert parse_lanes("1-6") == (1, 2, 3, 4, 5, 6)
     assert parse_lanes("1,3-4, 6") == (1, 3, 4, 6)
