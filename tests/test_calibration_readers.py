@@ -221,7 +221,7 @@ def test_unfilled_time_column_refused(tmp_path):
 
 def test_short_row_refused_with_its_line(tmp_path):
     rows = _good_rows()
-    rows[2] = ",".join(rows[2].split(",")[:4])  # Local_Y and the rest missing
+    rows[2] = ",".join(rows[2].split(",")[:4])  # Local_Y, Lane_ID and the rest missing
     p = _write(tmp_path, "short.csv", rows)
     with pytest.raises(DataError, match=r"short\.csv, column 'Local_Y', line 4: missing"):
         read_trajectories(p)
