@@ -223,7 +223,7 @@ def test_short_row_refused_with_its_line(tmp_path):
     rows = _good_rows()
     rows[2] = ",".join(rows[2].split(",")[:4])  # Local_Y, Lane_ID and the rest missing
     p = _write(tmp_path, "short.csv", rows)
-    with pytest.raises(DataError, match=r"short\.csv, column 'Local_Y', line 4: missing"):
+    with pytest.raises(DataError, match=r"short\.csv, column 'Lane_ID', line 4: missing"):
         read_trajectories(p)
 
 
