@@ -59,7 +59,7 @@ class VehicleType:
     lcImpatience: float = 0.5
     emissionClass: str | None = "HBEFA4/PC_petrol_Euro-4"  # None: SUMO's default for the vClass
     # model-specific car-following attributes written as they are, e.g. W99's cc2 and cc7
-    cf_params: tuple[tuple[str, float], ...] = (("cc2", 4.0), ("cc7", 0.25))
+    cf_params: tuple[tuple[str, float], ...] = (("cc2", 8.0), ("cc7", 0.25))
 
     def __post_init__(self) -> None:
         for name in ("length", "minGap", "maxSpeed", "accel", "decel", "emergencyDecel", "tau"):

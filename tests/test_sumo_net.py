@@ -155,7 +155,7 @@ def test_bad_demand_and_vtype_inputs_are_refused(make, msg):
 
 def test_vtype_xml_has_documented_parameters():
     xml = VehicleType().to_xml()
-    for s in ('carFollowModel="W99"', 'tau="1.0"', 'cc2="4.0"', 'cc7="0.25"', 'lcCooperative="1.0"',
+    for s in ('carFollowModel="W99"', 'tau="1.0"', 'cc2="8.0"', 'cc7="0.25"', 'lcCooperative="1.0"',
               'emissionClass="HBEFA4/PC_petrol_Euro-4"'):
         assert s in xml
     assert "actionStepLength" not in xml  # None attributes are left to SUMO's defaults

@@ -99,3 +99,19 @@ def test_meter_realizes_the_commanded_rates(base):
     assert low_rate["ramp_flow"].mean() == pytest.approx(0.10, abs=0.01)
     assert low_rate["ramp_queue"].mean() > base["ramp_queue"].mean()
     assert "tracking" in low_rate["summary"] and math.isfinite(low_rate["summary"]["tracking"]["rms"])
+
+
+def test_ngsim_export_round_trips(base, tmp_path):
+    from calibration.readers import read_trajectories
+
+    from cosim.sumo.export import export_ngsim, ngsim_lanes
+
+    np.testing.assert_array_equal(ngsim_lanes(np.array([-1, 0, 1, 2]), 3), [4, 3, 2, 1])
+    tr = base["trajectories"]
+    path = tmp_path / "sumo_ngsim.csv"
+    ids = export_ngsim(tr, path)
+    assert len(ids) == np.unique(tr["vehicle_id"]).size
+    back = read_trajectories(path, format="sumo")
+    assert len(back) == tr["t"].size
+    np.testing.assert_allclose(np.sort(back.x), np.sort(tr["x"]), atol=1e-3)
+    assert set(np.unique(back.lane)) <= {1, 2, 3}

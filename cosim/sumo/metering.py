@@ -35,7 +35,7 @@ import numpy as np
 class MeterParams:
     """Meter settings. capacity C, r_min, r_max in veh/s; times in s."""
 
-    capacity: float = 0.95  # 3420 veh/h, measured (docs/sumo.md)
+    capacity: float = 0.95  # 3420 veh/h, measured with measure_capacity (docs/sumo.md)
     r_min: float = 0.05  # 180 veh/h
     r_max: float = 0.25  # 900 veh/h
     min_red: float = 2.0

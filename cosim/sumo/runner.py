@@ -279,3 +279,29 @@ def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, 
         fut = ex.submit(_run_in_child, dict(config=config, controller=controller, T=T, dt=dt, seed=seed,
                                             out_dir=out_dir, **kw))
         return fut.result()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cosim.sumo.runner``: one open-loop run (or a capacity measurement) on the default
+    plant, summary printed as JSON. (The project's CLI is ``cosim sumo``; this is for docs/sumo.md.)"""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m cosim.sumo.runner", description=main.__doc__)
+    ap.add_argument("--T", type=float, default=1800.0, help="controlled horizon (s)")
+    ap.add_argument("--dt", type=float, default=30.0, help="control period (s)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--q-out", type=float, default=0.75, help="constant commanded outflow (veh/s)")
+    ap.add_argument("--capacity", action="store_true", help="measure the bottleneck capacity instead")
+    ap.add_argument("--out", default=None, help="folder for SUMO's files and sumo_result.npz/json")
+    a = ap.parse_args(argv)
+    if a.capacity:
+        res = measure_capacity(seed=a.seed, T=a.T)
+    else:
+        res = run_sumo(SumoPlantConfig(), ConstantOutflow(a.q_out), T=a.T, dt=a.dt, seed=a.seed,
+                       out_dir=a.out)["summary"]
+    print(json.dumps(res, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
