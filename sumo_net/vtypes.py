@@ -1,26 +1,29 @@
 """Vehicle types for the on-ramp scenario (SUMO ``<vType>`` elements).
 
-Why these values produce stop-and-go waves in the open loop:
+Why these values produce stop-and-go waves in the open loop (measured in docs/sumo.md):
 
-- Car following is SUMO's Krauss model with a large driver imperfection ``sigma`` (0.7; SUMO's
-  default is 0.5). Krauss drivers randomly decelerate by up to ``sigma * accel`` per second; in
-  dense queued traffic these random decelerations are amplified upstream (the same mechanism as the
-  Nagel-Schreckenberg cellular automaton), so the queue behind the bottleneck breaks into
-  stop-and-go waves that travel upstream at about 15-20 km/h instead of a homogeneous slow queue.
-- ``tau`` = 1.2 s (desired time headway) and ``minGap`` = 2.5 m give a saturation flow of roughly
-  1800-2000 veh/h per lane, so a 3 -> 2 lane drop caps the merge at about 3600-4000 veh/h.
-- A low acceleration (``accel`` = 1.5 m/s^2) slows the discharge from a stop, which lengthens the
-  stopped phases of the waves; ``decel`` = 4.5 m/s^2 is SUMO's default comfortable braking.
-- Speed factor ``normc(1, 0.1, 0.8, 1.2)``: desired speeds vary +-10 %, sampled by SUMO from
+- Car following is SUMO's W99 model (Wiedemann 1999, psycho-physical): drivers do not hold an
+  equilibrium gap but oscillate between a minimum and a maximum following distance. ``cc2`` is the
+  extra following distance drivers let open before closing in again ("following variation", m) and
+  ``cc7`` the acceleration of this oscillation (m/s^2). With ``cc2`` = 8 m (SUMO's default is 4 m)
+  the oscillations of one driver are passed on and amplified upstream, and the dense queue upstream
+  of the lane drop breaks into stop-and-go waves (speeds from 0 to 30-50 km/h, about one wave
+  every 1.5-2 min at a fixed point, travelling upstream at 15-20 km/h). ``tau`` (W99's ``cc1``,
+  headway time) = 1.0 s.
+  Krauss (sigma 0.5-0.9, step 0.5-1 s, with or without reaction delay) and IDM (a = 0.5-1.5 m/s^2,
+  T = 0.8-1.2 s, with or without a 1-1.5 s action step) gave homogeneous slow queues (temporal
+  speed standard deviation 2-5 km/h in the queue) on this network, so they are not the default.
+- ``accel`` = 2.6 m/s^2 and ``decel`` = 4.5 m/s^2 bound W99's accelerations (SUMO's defaults).
+- Speed factor ``normc(1, 0.1, 0.8, 1.2)``: desired speeds vary +-10 %, drawn by SUMO from
   ``--seed``.
 - Lane changing (LC2013): ``lcCooperative`` = 1 (drivers open gaps for merging ramp vehicles, so the
-  acceleration lane does not deadlock), ``lcSpeedGain`` = 1.5 (frequent speed-gain lane changes
-  perturb the queue: cut-ins trigger braking waves), ``lcKeepRight`` = 0.5, ``lcAssertive`` = 1.5
-  (ramp vehicles accept shorter gaps at the end of the acceleration lane), ``lcImpatience`` = 0.5
-  (waiting vehicles grow more assertive).
+  acceleration lane does not deadlock), ``lcSpeedGain`` = 1 (SUMO's default), ``lcKeepRight`` = 0.5,
+  ``lcAssertive`` = 1.5 (ramp vehicles accept shorter gaps at the end of the acceleration lane),
+  ``lcImpatience`` = 0.5 (waiting vehicles grow more assertive).
+- ``sigma`` = 0: W99 has its own variability; no Krauss-type dawdling.
 
-A truck share (``truck_share``, default 0) adds a second type; it is off by default so that the
-open-loop numbers in docs/sumo.md are for passenger cars only.
+A truck share (``VehicleMix.truck_share``, default 0) adds a second type; it is off by default so
+that the open-loop numbers in docs/sumo.md are for passenger cars only.
 """
 
 from __future__ import annotations
