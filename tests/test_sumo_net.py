@@ -288,3 +288,14 @@ def test_plant_config_and_stepping_errors_are_clear():
         plant.step(0.8, 30.0)
     with pytest.raises(ValueError):
         ConstantOutflow(-1.0)
+
+
+def test_scheduled_outflow_controller():
+    from cosim.sumo.runner import ScheduledOutflow
+
+    c = ScheduledOutflow([0.0, 100.0, 250.0], [0.7, 0.8, 0.9])
+    assert [c.command(t, None) for t in (0.0, 99.0, 100.0, 249.9, 250.0, 1e4)] == [0.7, 0.7, 0.8, 0.8, 0.9, 0.9]
+    with pytest.raises(ValueError):
+        ScheduledOutflow([5.0], [0.7])
+    with pytest.raises(ValueError):
+        ScheduledOutflow([0.0, 10.0], [0.7, -1.0])

@@ -13,7 +13,7 @@ pytest.importorskip("calibration.edie", reason="calibration.edie (Edie's definit
 
 from cosim.sumo.metering import MeterParams  # noqa: E402
 from cosim.sumo.plant import SumoPlantConfig  # noqa: E402
-from cosim.sumo.runner import ConstantOutflow, run_sumo_isolated  # noqa: E402
+from cosim.sumo.runner import ConstantOutflow, ScheduledOutflow, run_sumo_isolated  # noqa: E402
 from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
 
 WARMUP = 300.0
@@ -115,3 +115,13 @@ def test_ngsim_export_round_trips(base, tmp_path):
     assert len(back) == tr["t"].size
     np.testing.assert_allclose(np.sort(back.x), np.sort(tr["x"]), atol=1e-3)
     assert set(np.unique(back.lane)) <= {1, 2, 3}
+
+
+def test_commands_follow_the_controller_period_by_period():
+    # a step of the commanded outflow at t = 150 s: the metering rate follows it in the next period
+    ctrl = ScheduledOutflow([0.0, 150.0], [0.75, 0.85])
+    out = run_sumo_isolated(short_config(), ctrl, T=T, dt=DT, seed=2)
+    np.testing.assert_allclose(out["q_cmd"], [0.75] * 5 + [0.85] * 5)
+    np.testing.assert_allclose(out["rate_cmd"], [0.20] * 5 + [0.10] * 5)
+    assert out["ramp_flow"][:5].mean() > out["ramp_flow"][5:].mean() + 0.05
+    assert out["meta"]["controller"] == "scheduled"

@@ -154,12 +154,14 @@ class SumoPlant:
     """SUMO on-ramp plant driven through libsumo (see the module docstring).
 
     work_dir: folder for the generated network, demand, configuration and SUMO's outputs
-    (default: a fresh temporary folder).
+    (default: a temporary folder, removed by ``close``).
     """
 
     def __init__(self, config: SumoPlantConfig, work_dir: str | Path | None = None):
         self.config = config
-        self.work_dir = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="sumo_plant_"))
+        self._own_dir = work_dir is None
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self.work_dir = Path(work_dir) if work_dir is not None else None
         self.L = config.network.segment_length
         self.x_edges = np.linspace(0.0, self.L, int(round(self.L / config.sensing.dx)) + 1)
         self.x = 0.5 * (self.x_edges[1:] + self.x_edges[:-1])
@@ -184,7 +186,11 @@ class SumoPlant:
 
         self.close()
         self._ls = libsumo
+        self._t0 = 0.0
         cfg = self.config
+        if self._own_dir:
+            self._tmp = tempfile.TemporaryDirectory(prefix="sumo_plant_")
+            self.work_dir = Path(self._tmp.name)
         self.work_dir.mkdir(parents=True, exist_ok=True)
         files = build_network(cfg.network, self.work_dir / "net")
         demand = replace(cfg.demand, seed=seed)
@@ -241,10 +247,13 @@ class SumoPlant:
         return self.sumo_time - getattr(self, "_t0", 0.0)
 
     def close(self) -> None:
-        """Stop SUMO (idempotent)."""
+        """Stop SUMO (idempotent); a temporary work folder (no work_dir given) is removed."""
         if self._running and self._ls is not None:
             self._ls.close()
         self._running = False
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         try:

@@ -42,6 +42,29 @@ class ConstantOutflow:
         pass
 
 
+class ScheduledOutflow:
+    """Open loop with a piecewise-constant command: values[k] (veh/s) from times[k] (s) on
+    (times increasing, times[0] = 0); e.g. steps of the outflow for identification runs."""
+
+    def __init__(self, times, values, name: str = "scheduled"):
+        self.times = np.asarray(times, dtype=float)
+        self.values = np.asarray(values, dtype=float)
+        if self.times.shape != self.values.shape or self.times.ndim != 1 or self.times.size == 0:
+            raise ValueError("times and values must be 1-D arrays of the same non-zero length")
+        if self.times[0] != 0.0 or np.any(np.diff(self.times) <= 0):
+            raise ValueError("times must start at 0 and increase")
+        if not np.all(np.isfinite(self.values) & (self.values >= 0)):
+            raise ValueError("values must be finite and >= 0 (veh/s)")
+        self.name = name
+
+    def command(self, t: float, m) -> float:
+        k = int(np.searchsorted(self.times, t + 1e-9, side="right")) - 1
+        return float(self.values[max(k, 0)])
+
+    def reset(self) -> None:
+        pass
+
+
 def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) -> dict:
     """Stop-and-go waves in a speed field v[t, x] (m/s) by hysteresis at every cell.
 
