@@ -89,14 +89,16 @@ class DemandProfile:
 class DemandParams:
     """Mainline and ramp demand over [0, horizon] s, seeded.
 
-    Defaults: mainline 3240 veh/h for the first 600 s (builds the queue during the plant's warm-up),
-    then 2772 veh/h; ramp 792 veh/h (a standing ramp queue, so the meter sets the ramp flow).
+    Defaults: mainline 1.2 veh/s (4320 veh/h) for the first 600 s (fills the segment with the queue
+    during the plant's 600 s warm-up), then 0.75 veh/s (2700 veh/h, the open-loop outflow command of
+    docs/sumo.md, so the queue neither grows nor shrinks on average); ramp 0.22 veh/s (792 veh/h, above
+    the open-loop metering rate: a ramp queue stands, so the meter sets the ramp flow).
     depart_speed: SUMO departSpeed ("desired": insert only where the vehicle can drive at its desired
     speed; "max" inserts slow vehicles behind slow leaders and throttles the buffer edge).
     mainline_depart_lane: SUMO departLane on the buffer edge ("free": least occupied lane).
     """
 
-    mainline: DemandProfile = field(default_factory=lambda: DemandProfile.step(1.0, 0.77, 600.0))
+    mainline: DemandProfile = field(default_factory=lambda: DemandProfile.step(1.2, 0.75, 600.0))
     ramp: DemandProfile = field(default_factory=lambda: DemandProfile.constant(0.22))
     horizon: float = 3600.0
     seed: int = 0

@@ -8,7 +8,7 @@ Why these values produce stop-and-go waves in the open loop (measured in docs/su
   ``cc7`` the acceleration of this oscillation (m/s^2). With ``cc2`` = 8 m (SUMO's default is 4 m)
   the oscillations of one driver are passed on and amplified upstream, and the dense queue upstream
   of the lane drop breaks into stop-and-go waves (speeds from 0 to 30-50 km/h, about one wave
-  every 1.5-2 min at a fixed point, travelling upstream at 15-20 km/h). ``tau`` (W99's ``cc1``,
+  every 1.5-2 min at a fixed point, travelling upstream at about 15 km/h). ``tau`` (W99's ``cc1``,
   headway time) = 1.0 s.
   Krauss (sigma 0.5-0.9, step 0.5-1 s, with or without reaction delay) and IDM (a = 0.5-1.5 m/s^2,
   T = 0.8-1.2 s, with or without a 1-1.5 s action step) gave homogeneous slow queues (temporal
