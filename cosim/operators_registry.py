@@ -1,7 +1,39 @@
-"""Operator-based controllers (neural operators). Filled in by the operators work (issue 3)."""
+"""Operator-based controllers (issue 3): names and construction from a scenario.
 
-OPERATOR_CONTROLLERS: tuple[str, ...] = ()
+torch is imported lazily inside make_operator_controller, so `import cosim` works without it.
+A name is registered when its shipped weights exist under models/weights/.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+_WEIGHTS = Path(__file__).resolve().parent.parent / "models" / "weights"
+_FILES = {"no-kernels": "no_kernels", "pino-kernels": "pino_kernels", "pinn-kernels": "pinn_kernels",
+          "no-control-paper": "no_control_paper", "no-control-feedback": "no_control_feedback"}
+ALL_OPERATOR_CONTROLLERS = tuple(_FILES)
+OPERATOR_CONTROLLERS: tuple[str, ...] = tuple(n for n, f in _FILES.items() if (_WEIGHTS / f"{f}.pt").exists())
 
 
-def make_operator_controller(name, sc, **options):  # pragma: no cover - placeholder registry
-    raise ValueError(f"unknown operator controller {name!r}")
+def make_operator_controller(name, sc, *, fallback: bool = False, operator=None, device: str = "cpu",
+                             N: int = 200, **options):
+    """Build operator controller `name` for scenario sc (its design model).
+
+    fallback: outside the operator's training box, use exact backstepping (numerical kernels) with a
+    warning instead of raising OutOfBoxError. operator: a checkpoint path replacing the shipped weights.
+    """
+    if name not in ALL_OPERATOR_CONTROLLERS:
+        raise ValueError(f"unknown operator controller {name!r}; allowed: {', '.join(ALL_OPERATOR_CONTROLLERS)}")
+    if options:
+        raise ValueError(f"unknown options for {name}: {', '.join(options)}")
+    from models import operator_control as oc  # noqa: PLC0415  (torch)
+
+    model = sc.model
+    if name.endswith("-kernels"):
+        return oc.kernel_controller(name, model, operator=operator, fallback=fallback, N=N, device=device)
+    if name == "no-control-paper":
+        c = oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device)
+        if c._inner is None and sc.ic.kind != "stop-and-go":
+            c = oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device)
+        return c
+    return oc.FeedbackOperatorController(model, operator=operator or name, fallback=fallback, device=device)

@@ -1,0 +1,503 @@
+"""`cosim train ...`: datasets and training of the neural operators (issue 3).
+
+    cosim train dataset              kernel datasets (box train/test, paper lambda2 family)
+    cosim train no-kernels           DeepONet on kernel data (100 %)
+    cosim train pino-kernels         the same with physics loss, half the data
+    cosim train pinn-kernels         PINN for the paper nominal parameters + generalization table
+    cosim train no-control-paper     lambda2 -> open-loop U(t_k) (paper's NO-control law)
+    cosim train no-control-feedback  (parameters, w, z) -> q_out (state feedback)
+    cosim train ablation             data-size x physics-loss ablation of the kernel operator
+    cosim train evaluate             paper-style tables of every shipped operator (paper nominal,
+                                     nonlinear and linearized plants; kernel errors; gain cost)
+
+Every command is seeded (--seed), shows progress bars, writes a versioned checkpoint (constructor
+arguments, normalization, training box, metrics; torch.load(weights_only=True)) and a JSON of its
+final evaluation, and prints that evaluation. Defaults reproduce the shipped weights in models/weights/.
+Library functions here (closed-loop data) are used by the tests too; torch is imported inside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from models.fd import Greenshields
+
+from .scenarios import InitialCondition, Scenario, get_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA_DIR = ROOT / "out" / "datasets"
+WEIGHTS_DIR = ROOT / "models" / "weights"
+NOMINAL = (10.0, 20.0, 60.0)
+TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-paper", "no-control-feedback",
+           "ablation", "evaluate")
+
+# Defaults of the shipped models (the training commands reproduce them with these settings).
+KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_steps": 800}
+PINO_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "data_fraction": 0.5}
+PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "batch_params": 1,
+                 "batch_points": 1024, "lbfgs_params": 1, "lbfgs_points": 2000, "net": {"width": 48, "depth": 3}}
+
+
+# ---- scenarios of a parameter point ---------------------------------------------------------------
+def scenario_for_params(lambda1: float, lambda2: float, tau: float, L: float = 500.0, ic: str = "stop-and-go",
+                        amplitude: float | None = None, T: float = 300.0, plant: str = "nonlinear", nx: int = 100,
+                        rho_m: float = 0.16, name: str | None = None) -> Scenario:
+    """A Greenshields (gamma = 1) scenario with the given characteristic speeds and tau:
+    v_f = 2 lambda1 + lambda2, rho* = rho_m (lambda1 + lambda2) / v_f (then v* = lambda1)."""
+    v_f = 2.0 * lambda1 + lambda2
+    rs = rho_m * (lambda1 + lambda2) / v_f
+    return Scenario(name or f"l1={lambda1:.4g},l2={lambda2:.4g},tau={tau:.4g}", Greenshields(v_f, rho_m), rs,
+                    tau=tau, L=L, ic=InitialCondition(ic, amplitude), T=T, nx=nx, plant=plant)
+
+
+def _sequence_run(args):
+    from models.control import Backstepping  # noqa: PLC0415
+
+    from .simulate import simulate  # noqa: PLC0415
+
+    (l1, l2, tau), T, t_grid = args
+    sc = scenario_for_params(l1, l2, tau, T=T)
+    r = simulate(sc, Backstepping(sc.model, "closed-form"))
+    u = r.q_cmd - sc.eq.q_star
+    return np.interp(t_grid, r.t[:-1], u)
+
+
+def sequence_data(params: np.ndarray, T: float = 300.0, dt: float = 1.0, workers: int | None = None,
+                  progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Exact-backstepping open-loop sequences U(t_k) = q_cmd - q* (veh/s) on t_k = 0, dt, ..., T for each
+    parameter row (nonlinear plant, stop-and-go initial condition, nx = 100)."""
+    t_grid = np.arange(0.0, T + 0.5 * dt, dt)
+    jobs = [(tuple(p), T, t_grid) for p in params]
+    return t_grid, np.stack(_pmap(_sequence_run, jobs, workers, progress, "closed loops"))
+
+
+def _pmap(fn, jobs, workers, progress, desc):
+    workers = workers or os.cpu_count() or 1
+    bar = None
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+        bar = tqdm(total=len(jobs), desc=desc, unit="run")
+    out = []
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            for r in ex.map(fn, jobs):
+                out.append(r)
+                if bar:
+                    bar.update()
+    else:
+        for j in jobs:
+            out.append(fn(j))
+            if bar:
+                bar.update()
+    if bar:
+        bar.close()
+    return out
+
+
+FEEDBACK_ICS = ("stop-and-go", "stop-and-go-density", "low-frequency", "linear")
+
+
+def _feedback_run(args):
+    from models.control import Backstepping  # noqa: PLC0415
+    from models.operator_control import riemann_fields  # noqa: PLC0415
+
+    from .simulate import simulate  # noqa: PLC0415
+
+    (l1, l2, tau), ic, amp, T, n_sensors, every, plant = args
+    sc = scenario_for_params(l1, l2, tau, ic=ic, amplitude=amp, T=T, plant=plant)
+    ctrl = Backstepping(sc.model, "closed-form")
+    r = simulate(sc, ctrl)
+    from models.measurement import Measurement  # noqa: PLC0415
+
+    W, Z, U = [], [], []
+    for k in range(0, len(r.t) - 1, every):
+        rho, v = r.rho[k], r.v[k]
+        m = Measurement(float(r.t[k]), r.x, rho, v, rho * v, sc.eq.q_star)
+        w, z = riemann_fields(sc.model, m, n_sensors)
+        W.append(w)
+        Z.append(z)
+        U.append(ctrl.command(m.t, m) - sc.eq.q_star)
+    return np.array(W), np.array(Z), np.array(U)
+
+
+def feedback_data(n_runs: int, seed: int, T: float = 200.0, n_sensors: int = 100, every: int = 4,
+                  workers: int | None = None, progress: bool = True, box=None):
+    """Closed loops of exact backstepping (nonlinear plant, nx = 100) over Sobol parameters of the box and
+    random initial conditions (kind from FEEDBACK_ICS, amplitude in [0.02, 0.1]); every `every`-th step
+    gives one sample (params, w, z on n_sensors cell centres, U = q_out - q*). Also linear-plant runs for
+    one run in four. Returns params (n, 3), W, Z (n, S), U (n,), run index (n,)."""
+    from models.operators.box import PAPER_BOX  # noqa: PLC0415
+    from models.operators.datasets import sample_box  # noqa: PLC0415
+
+    box = box or PAPER_BOX
+    rng = np.random.default_rng(seed + 104729)
+    P = sample_box(box, n_runs, seed, "sobol")
+    jobs = [(tuple(p), FEEDBACK_ICS[rng.integers(len(FEEDBACK_ICS))], float(rng.uniform(0.02, 0.1)), T, n_sensors,
+             every, "linear" if i % 4 == 3 else "nonlinear") for i, p in enumerate(P)]
+    res = _pmap(_feedback_run, jobs, workers, progress, "closed loops")
+    params = np.concatenate([np.repeat(P[i:i + 1], len(r[2]), 0) for i, r in enumerate(res)])
+    run = np.concatenate([np.full(len(r[2]), i) for i, r in enumerate(res)])
+    return params, np.concatenate([r[0] for r in res]), np.concatenate([r[1] for r in res]), \
+        np.concatenate([r[2] for r in res]), run
+
+
+# ---- commands ---------------------------------------------------------------------------------------
+def _datasets(args):
+    from models.operators.datasets import load_kernel_dataset, standard_datasets  # noqa: PLC0415
+
+    d = Path(args.data_dir)
+    names = ("box-train", "box-test", "paper-lambda2-train", "paper-lambda2-test")
+    if all((d / f"{n}.npz").exists() for n in names) and not getattr(args, "force", False):
+        return {n: load_kernel_dataset(d / n) for n in names}
+    return standard_datasets(d, seed=0, workers=args.workers, progress=not args.no_progress)
+
+
+def _print_metrics(title: str, m: dict) -> None:
+    print(f"\n{title}")
+    for k, v in m.items():
+        if isinstance(v, float):
+            print(f"  {k:28s} {v:.4e}")
+        elif not isinstance(v, (dict, list)):
+            print(f"  {k:28s} {v}")
+
+
+def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
+    import torch  # noqa: PLC0415
+
+    from models.operators.box import PAPER_BOX  # noqa: PLC0415
+    from models.operators.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
+    from models.operators.datasets import KernelDataset, kernel_sample  # noqa: PLC0415
+    from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
+                                           set_threads, train_kernel_operator)
+
+    set_threads(args.threads)
+    ds = _datasets(args)
+    kw = dict(defaults)
+    for k in ("adam_steps", "lbfgs_steps", "physics_weight", "data_fraction"):
+        v = getattr(args, k, None)
+        if v is not None:
+            kw[k] = v
+    cfg = KernelTrainConfig(seed=args.seed, **kw)
+    out = Path(args.out or WEIGHTS_DIR / f"{name.replace('-', '_')}.pt")
+    init = None
+    if args.resume and out.exists():
+        init, _ = load_checkpoint(out)
+        init.train()
+        print(f"resuming from the weights in {out} (optimizer state restarted)")
+    if pinn:
+        Kw, Kv, _ = kernel_sample(*NOMINAL, 500.0, 100)
+        train = KernelDataset(np.array([NOMINAL]), Kw[None], Kv[None], 500.0, 100, {"name": "paper-nominal"})
+        net, hist = train_kernel_operator(train, cfg, PAPER_BOX, net=init, progress=not args.no_progress,
+                                          pinn_params=np.array(NOMINAL))
+    else:
+        net, hist = train_kernel_operator(ds["box-train"], cfg, PAPER_BOX, net=init, progress=not args.no_progress)
+    metrics = {"held_out_box": evaluate_kernel_operator(net, ds["box-test"]),
+               "held_out_paper_lambda2": evaluate_kernel_operator(net, ds["paper-lambda2-test"])}
+    Kw, Kv, _ = kernel_sample(*NOMINAL, 500.0, 100)
+    nominal = KernelDataset(np.array([NOMINAL]), Kw[None], Kv[None], 500.0, 100, {"name": "paper-nominal"})
+    metrics["paper_nominal"] = evaluate_kernel_operator(net, nominal)
+    if pinn:
+        metrics["generalization"] = pinn_generalization(net)
+    train_info = dict(cfg.to_dict(), history={k: v for k, v in hist.items()}, torch=torch.__version__,
+                      dataset="box-train (Sobol seed 0, 2048 samples, N = 100)" if not pinn else "paper nominal")
+    save_checkpoint(out, net, box=PAPER_BOX.to_dict(), train=train_info, metrics=metrics,
+                    meta={"name": name, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+    for k, m in metrics.items():
+        if isinstance(m, dict) and "max_rel_err" in m:
+            _print_metrics(f"{name}: {k}", m)
+    if pinn:
+        print("\nPINN generalization (max abs error / max|K| of the exact kernel):")
+        for row in metrics["generalization"]:
+            print(f"  lambda1={row['lambda1']:7.3f} lambda2={row['lambda2']:7.3f} tau={row['tau']:6.1f}  "
+                  f"max_rel_err={row['max_rel_err']:.3e}")
+    print(f"\nwrote {out} and {out.with_suffix('.json')}")
+    return metrics
+
+
+def pinn_generalization(net, lambda2_values=(5.0, 10.0, 15.0, 18.0, 20.0, 22.0, 25.0)) -> list[dict]:
+    """Errors of a (nominal) kernel network at other parameter values: lambda2 along the paper's family
+    (lambda1 = (40 - lambda2)/2, tau = 60) and the demand / NGSIM presets."""
+    from models.operators.datasets import KernelDataset, kernel_sample, paper_lambda1  # noqa: PLC0415
+    from models.operators.training import evaluate_kernel_operator  # noqa: PLC0415
+
+    pts = [(float(paper_lambda1(l2)), l2, 60.0, "paper family") for l2 in lambda2_values]
+    for nm in ("demand-high", "demand-low", "ngsim-calibrated"):
+        m = get_scenario(nm).model
+        pts.append((m.lambda1, m.lambda2, m.tau, nm))
+    rows = []
+    for l1, l2, tau, label in pts:
+        Kw, Kv, _ = kernel_sample(l1, l2, tau, 500.0, 100)
+        e = evaluate_kernel_operator(net, KernelDataset(np.array([[l1, l2, tau]]), Kw[None], Kv[None], 500.0, 100, {}))
+        rows.append({"lambda1": l1, "lambda2": l2, "tau": tau, "case": label, "max_rel_err": e["max_rel_err"],
+                     "max_abs_err": e["max_abs_err"], "mean_abs_err": e["mean_abs_err"]})
+    return rows
+
+
+def _no_control_paper(args) -> dict:
+    import torch  # noqa: PLC0415
+
+    from models.operators.checkpoint import save_checkpoint  # noqa: PLC0415
+    from models.operators.control_training import ControlTrainConfig, train_sequence_operator  # noqa: PLC0415
+    from models.operators.datasets import sample_paper_lambda2  # noqa: PLC0415
+    from models.operators.training import set_threads  # noqa: PLC0415
+
+    set_threads(args.threads)
+    T = 300.0
+    cache = Path(args.data_dir) / "no-control-paper.npz"
+    if cache.exists():
+        with np.load(cache) as a:
+            Ptr, Pte, t, Utr, Ute = a["Ptr"], a["Pte"], a["t"], a["Utr"], a["Ute"]
+    else:
+        Ptr = sample_paper_lambda2(args.n_runs, args.seed, method="uniform-grid")
+        Pte = sample_paper_lambda2(max(args.n_runs // 4, 4), args.seed + 1, method="lhs")
+        t, Utr = sequence_data(Ptr, T, workers=args.workers, progress=not args.no_progress)
+        _, Ute = sequence_data(Pte, T, workers=args.workers, progress=not args.no_progress)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, Ptr=Ptr, Pte=Pte, t=t, Utr=Utr, Ute=Ute)
+    cfg = ControlTrainConfig(seed=args.seed, adam_steps=args.adam_steps or 4000, lbfgs_steps=args.lbfgs_steps or 300,
+                             batch=32)
+    net, hist = train_sequence_operator(Ptr[:, 1], t, Utr, cfg, progress=not args.no_progress)
+    with torch.no_grad():
+        pred = net(torch.as_tensor(Pte[:, 1]), torch.as_tensor(t)).numpy()
+    err = np.abs(pred - Ute)
+    scale = np.abs(Ute).max(1)
+    metrics = {"held_out_lambda2": {"n": int(len(Pte)), "max_abs_err_veh_s": float(err.max()),
+                                    "mean_abs_err_veh_s": float(err.mean()),
+                                    "max_rel_err": float((err.max(1) / scale).max()),
+                                    "mean_rel_err": float((err.mean(1) / scale).mean())}}
+    out = Path(args.out or WEIGHTS_DIR / "no_control_paper.pt")
+    fam = {"lambda2": [3.0, 25.0], "v_f": 40.0, "tau": 60.0, "L": 500.0, "T": T, "n_t": int(len(t)),
+           "ic": "stop-and-go", "plant": "nonlinear", "nx": 100}
+    from models.operators.box import ParameterBox  # noqa: PLC0415
+
+    box = ParameterBox((7.5, 18.5), (3.0, 25.0), (60.0, 60.0), 500.0)
+    save_checkpoint(out, net, box=box.to_dict(), train=dict(cfg.to_dict(), history=hist, n_runs=int(len(Ptr))),
+                    metrics=metrics, meta={"name": "no-control-paper", "family": fam})
+    _print_metrics("no-control-paper: held-out lambda2", metrics["held_out_lambda2"])
+    print(f"\nwrote {out}")
+    return metrics
+
+
+def _no_control_feedback(args) -> dict:
+    import torch  # noqa: PLC0415
+
+    from models.operators.box import PAPER_BOX  # noqa: PLC0415
+    from models.operators.checkpoint import save_checkpoint  # noqa: PLC0415
+    from models.operators.control_training import ControlTrainConfig, train_feedback_operator  # noqa: PLC0415
+    from models.operators.training import set_threads  # noqa: PLC0415
+
+    set_threads(args.threads)
+    cache = Path(args.data_dir) / "no-control-feedback.npz"
+    if cache.exists():
+        with np.load(cache) as a:
+            tr = tuple(a[k] for k in ("P", "W", "Z", "U", "run"))
+            te = tuple(a[k + "_te"] for k in ("P", "W", "Z", "U", "run"))
+    else:
+        tr = feedback_data(args.n_runs, args.seed, workers=args.workers, progress=not args.no_progress)
+        te = feedback_data(max(args.n_runs // 4, 4), args.seed + 1, workers=args.workers,
+                           progress=not args.no_progress)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, **dict(zip(("P", "W", "Z", "U", "run"), tr)),
+                 **{k + "_te": v for k, v in zip(("P", "W", "Z", "U", "run"), te)})
+    cfg = ControlTrainConfig(seed=args.seed, adam_steps=args.adam_steps or 4000, lbfgs_steps=args.lbfgs_steps or 300,
+                             batch=512)
+    net, hist = train_feedback_operator(*tr[:4], cfg, progress=not args.no_progress)
+    with torch.no_grad():
+        pred = net(*(torch.as_tensor(a) for a in te[:3])).numpy()
+    err = np.abs(pred - te[3])
+    metrics = {"held_out_runs": {"n_samples": int(len(err)), "n_runs": int(te[4].max() + 1),
+                                 "max_abs_err_veh_s": float(err.max()), "mean_abs_err_veh_s": float(err.mean()),
+                                 "rel_rms_err": float(np.sqrt((err ** 2).mean() / (te[3] ** 2).mean()))}}
+    out = Path(args.out or WEIGHTS_DIR / "no_control_feedback.pt")
+    save_checkpoint(out, net, box=PAPER_BOX.to_dict(),
+                    train=dict(cfg.to_dict(), history=hist, n_runs=int(tr[4].max() + 1), n_samples=int(len(tr[3]))),
+                    metrics=metrics, meta={"name": "no-control-feedback", "sensors": "cell centres (i+1/2) L/n"})
+    _print_metrics("no-control-feedback: held-out closed-loop samples", metrics["held_out_runs"])
+    print(f"\nwrote {out}")
+    return metrics
+
+
+def ablation(args) -> list[dict]:
+    """Data fraction x physics loss, each run with the same reduced budget; table to JSON and stdout."""
+    from models.operators.box import PAPER_BOX  # noqa: PLC0415
+    from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
+                                           set_threads, train_kernel_operator)
+
+    set_threads(args.threads)
+    ds = _datasets(args)
+    rows = []
+    for frac in args.fractions:
+        for pw in (0.0, 1.0):
+            cfg = KernelTrainConfig(seed=args.seed, adam_steps=args.adam_steps or 1500,
+                                    lbfgs_steps=args.lbfgs_steps or 200, data_fraction=frac, physics_weight=pw)
+            net, hist = train_kernel_operator(ds["box-train"], cfg, PAPER_BOX, progress=not args.no_progress)
+            m = evaluate_kernel_operator(net, ds["box-test"])
+            rows.append({"data_fraction": frac, "n_data": hist["n_data"], "physics_weight": pw,
+                         "max_rel_err": m["max_rel_err"], "median_rel_err": m["median_rel_err"],
+                         "p95_rel_err": m["p95_rel_err"], "mean_abs_err": m["mean_abs_err"],
+                         "train_time_s": hist["train_time_s"]})
+            print(f"fraction {frac:5.2f} (n={hist['n_data']:4d}) physics {pw:.1f}: max_rel {m['max_rel_err']:.3e} "
+                  f"median_rel {m['median_rel_err']:.3e} ({hist['train_time_s']:.0f} s)", flush=True)
+    out = Path(args.out or WEIGHTS_DIR / "ablation.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"budget": {"adam_steps": args.adam_steps or 1500, "lbfgs_steps": args.lbfgs_steps or 200},
+                               "seed": args.seed, "rows": rows}, indent=2))
+    print(f"wrote {out}")
+    return rows
+
+
+def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
+    """Seconds to obtain the outlet gains for a new parameter value: numerical kernel solve (N nodes),
+    closed form, and each kernel operator's inference (on the same N grid), best of `repeat`."""
+    from models.kernels import closed_form, numerical_kernels  # noqa: PLC0415
+
+    def best(f):
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t0)
+        return min(ts)
+
+    out = {"numerical_solve_s": best(lambda: numerical_kernels(model, N)),
+           "closed_form_s": best(lambda: closed_form(model, N))}
+    for name, op in operators.items():
+        out[f"{name}_inference_s"] = best(lambda op=op: op.for_model(model, N))
+    return out
+
+
+def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=None, N: int = 100) -> dict:
+    """Paper-style tables on the paper nominal scenario: closed-loop errors against exact backstepping,
+    traffic indices in % of backstepping, per-step cost; kernel errors; gain acquisition cost."""
+    from models.kernels import kernel_errors, numerical_kernels  # noqa: PLC0415
+    from models.operator_control import KernelOperator  # noqa: PLC0415
+
+    from . import metrics  # noqa: PLC0415
+    from .controllers import make_controller  # noqa: PLC0415
+    from .operators_registry import OPERATOR_CONTROLLERS  # noqa: PLC0415
+    from .simulate import simulate  # noqa: PLC0415
+
+    names = list(names or OPERATOR_CONTROLLERS)
+    rep = {"scenario": "paper-nominal", "T_s": T, "closed_loop": {}, "kernels": {}, "gain_cost": {}}
+    base = get_scenario("paper-nominal", T=T)
+    exact = numerical_kernels(base.model, N)
+    ops = {n: KernelOperator.load(n) for n in names if n.endswith("-kernels")}
+    for n, op in ops.items():
+        rep["kernels"][n] = kernel_errors(op.for_model(base.model, N), exact)
+    rep["gain_cost"] = gain_costs(base.model, ops, N)
+    for plant in plants:
+        sc = base.with_(plant=plant)
+        ref = simulate(sc, make_controller("backstepping", sc))
+        rows = []
+        for n in names:
+            r = simulate(sc, make_controller(n, sc))
+            rows.append({"controller": n, **metrics.errors_vs(r, ref), **metrics.indices_percent(r, ref),
+                         "per_step_us": r.timings["per_step_controller_s"] * 1e6,
+                         "rel_norm_final": float(r.rel_norm[-1]), "convergence_time_s": metrics.convergence_time(r)})
+        rows.append({"controller": "backstepping (reference)", **metrics.errors_vs(ref, ref),
+                     **metrics.indices_percent(ref, ref), "per_step_us": ref.timings["per_step_controller_s"] * 1e6,
+                     "rel_norm_final": float(ref.rel_norm[-1]), "convergence_time_s": metrics.convergence_time(ref)})
+        rep["closed_loop"][plant] = rows
+    return rep
+
+
+def format_evaluation(rep: dict) -> str:
+    L = [f"Kernel errors on the paper nominal case (N = 100 grid), against the numerical solver:",
+         f"{'operator':16s} {'max abs':>10s} {'mean abs':>10s} {'max/max|K|':>11s} {'mean/max|K|':>11s}"]
+    for n, e in rep["kernels"].items():
+        L.append(f"{n:16s} {e['max_abs_err']:10.3e} {e['mean_abs_err']:10.3e} {e['max_rel_err']:11.3e} "
+                 f"{e['mean_rel_err']:11.3e}")
+    g = rep["gain_cost"]
+    L.append("\nCost to obtain the gains for a new parameter value (best of 20, this CPU):")
+    for k, v in g.items():
+        L.append(f"  {k:32s} {v * 1e3:9.3f} ms   ({v / g['numerical_solve_s']:.3g} x numerical solve)")
+    for plant, rows in rep["closed_loop"].items():
+        L.append(f"\nClosed loop, paper nominal, {plant} plant, T = {rep['T_s']:g} s, errors against exact backstepping "
+                 "(rho veh/km, v km/h):")
+        L.append(f"{'controller':26s} {'MSE_rho %':>10s} {'MSE_v %':>10s} {'max|drho|':>9s} {'mean|drho|':>10s} "
+                 f"{'max|dv|':>8s} {'mean|dv|':>8s} {'fuel %':>7s} {'comf %':>7s} {'TTT %':>7s} {'us/step':>8s}")
+        for r in rows:
+            L.append(f"{r['controller']:26s} {100 * r['mse_rho']:10.3e} {100 * r['mse_v']:10.3e} "
+                     f"{r['max_abs_rho_veh_km']:9.3g} {r['mean_abs_rho_veh_km']:10.3g} {r['max_abs_v_km_h']:8.3g} "
+                     f"{r['mean_abs_v_km_h']:8.3g} {r['fuel_pct']:7.2f} {r['comfort_pct']:7.2f} {r['ttt_pct']:7.2f} "
+                     f"{r['per_step_us']:8.2f}")
+    return "\n".join(L)
+
+
+def run(args) -> int:
+    if args.target == "evaluate":
+        rep = evaluate_operators()
+        txt = format_evaluation(rep)
+        print(txt)
+        out = Path(args.out or WEIGHTS_DIR / "evaluation.json")
+        out.write_text(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)))
+        out.with_suffix(".md").write_text("```\n" + txt + "\n```\n")
+        print(f"wrote {out} and {out.with_suffix('.md')}")
+        return 0
+    if args.target == "dataset":
+        ds = _datasets(args)
+        for n, d in ds.items():
+            print(f"{n:22s} n = {d.n:5d}  N = {d.N}  closed-form check max rel err {d.meta['closed_form_max_rel_err']:.2e}")
+        return 0
+    if args.target == "no-kernels":
+        _kernel_train(args, KERNEL_DEFAULTS, "no-kernels")
+    elif args.target == "pino-kernels":
+        _kernel_train(args, PINO_DEFAULTS, "pino-kernels")
+    elif args.target == "pinn-kernels":
+        _kernel_train(args, PINN_DEFAULTS, "pinn-kernels", pinn=True)
+    elif args.target == "no-control-paper":
+        _no_control_paper(args)
+    elif args.target == "no-control-feedback":
+        _no_control_feedback(args)
+    elif args.target == "ablation":
+        ablation(args)
+    return 0
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the `train` subcommand to a cosim argparse subparsers object."""
+    p = subparsers.add_parser("train", help="build datasets and train the neural operators",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("target", choices=TARGETS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data-dir", default=str(DATA_DIR), help="dataset folder (default out/datasets)")
+    p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one in models/weights)")
+    p.add_argument("--adam-steps", type=int, default=None)
+    p.add_argument("--lbfgs-steps", type=int, default=None)
+    p.add_argument("--physics-weight", type=float, default=None)
+    p.add_argument("--data-fraction", type=float, default=None)
+    p.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.5, 0.1, 0.02], help="ablation fractions")
+    p.add_argument("--n-runs", type=int, default=None, help="closed-loop runs for the control-law data")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: CPU count, at most 4)")
+    p.add_argument("--resume", action="store_true", help="datasets: keep finished chunks; training: start from --out")
+    p.add_argument("--force", action="store_true", help="regenerate datasets even if present")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run_defaults)
+    return p
+
+
+def _run_defaults(args) -> int:
+    if args.n_runs is None:
+        args.n_runs = {"no-control-paper": 96, "no-control-feedback": 96}.get(args.target, 0)
+    return run(args)
+
+
+def main(argv=None) -> int:  # for `python -m cosim.cli_train`
+    ap = argparse.ArgumentParser(prog="cosim")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    register(sub)
+    args = ap.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,223 @@
+"""Controllers built on neural operators (torch imported here; the core does not import this module).
+
+- kernel_controller: NO-, PINO- or PINN-kernels plugged into the backstepping law
+  (models.control.Backstepping with the operator's Kernels).
+- PaperSequenceController: the paper's NO-control law, lambda2 -> open-loop sequence U(t_k) for the
+  nominal stop-and-go initial condition (no state input; for reproduction only).
+- FeedbackOperatorController: a state-feedback operator (parameters, w(., t), z(., t)) -> q_out(t).
+
+Every operator has a training box; a design model outside it is refused with OutOfBoxError, or, with
+fallback=True, served by exact backstepping (numerical kernels) with a warning.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .control import Backstepping
+from .fd import DesignModel
+from .kernels import Kernels
+from .measurement import Measurement
+from .operators.box import OutOfBoxError, ParameterBox
+from .operators.checkpoint import load_checkpoint, shipped
+from .operators.datasets import paper_lambda1
+
+SHIPPED = {"no-kernels": "no_kernels", "pino-kernels": "pino_kernels", "pinn-kernels": "pinn_kernels",
+           "no-control-paper": "no_control_paper", "no-control-feedback": "no_control_feedback"}
+
+
+@lru_cache(maxsize=16)
+def _load(path: str, device: str = "cpu"):
+    return load_checkpoint(path, device=device)
+
+
+def load_operator(name_or_path: str | Path, device: str = "cpu"):
+    """(network, checkpoint info) of a shipped operator name (see SHIPPED) or a checkpoint path."""
+    p = Path(name_or_path)
+    if str(name_or_path) in SHIPPED:
+        p = shipped(SHIPPED[str(name_or_path)])
+        if not p.exists():
+            raise FileNotFoundError(f"shipped weights {p} are missing; train them with `cosim train {name_or_path}`")
+    return _load(str(p), str(device))
+
+
+def model_params(model: DesignModel) -> tuple[float, float, float]:
+    return float(model.lambda1), float(model.lambda2), float(model.tau)
+
+
+class KernelOperator:
+    """A trained kernel operator (DeepONet or PINN) with its training box."""
+
+    def __init__(self, net, info: dict, device: str = "cpu"):
+        self.net, self.info, self.device = net, info, device
+        self.box = ParameterBox.from_dict(info["box"])
+        self.kind = info["kind"]
+
+    @classmethod
+    def load(cls, name_or_path: str | Path, device: str = "cpu") -> "KernelOperator":
+        net, info = load_operator(name_or_path, device)
+        return cls(net, info, device)
+
+    def check(self, lambda1: float, lambda2: float, tau: float, L: float) -> None:
+        if self.kind == "kernel-pinn":
+            p = self.info["normalization"]["params"]
+            if not np.allclose([lambda1, lambda2, tau], p, rtol=1e-6) or abs(L - self.box.L) > 1e-9 * L:
+                raise OutOfBoxError(
+                    f"the PINN was fitted for lambda1={p[0]:.6g}, lambda2={p[1]:.6g}, tau={p[2]:.6g}, "
+                    f"L={self.box.L:.6g} only; got lambda1={lambda1:.6g}, lambda2={lambda2:.6g}, tau={tau:.6g}, "
+                    f"L={L:.6g}. Use exact kernels (fallback=True).")
+            return
+        self.box.check(lambda1, lambda2, tau, L, what=f"operator ({self.kind})")
+
+    @torch.no_grad()
+    def outlet(self, lambda1: float, lambda2: float, tau: float, s: np.ndarray, L: float | None = None,
+               check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Kw(L, s), Kv(L, s) (1/m) at any points s (m): discretization-free."""
+        L = self.box.L if L is None else L
+        if check:
+            self.check(lambda1, lambda2, tau, L)
+        s = np.asarray(s, dtype=float)
+        pts = torch.as_tensor(np.stack([np.ones_like(s), s / L], 1), dtype=torch.float64, device=self.device)
+        k = self.net(torch.tensor([[lambda1, lambda2, tau]], dtype=torch.float64, device=self.device), pts)[0]
+        k = k.cpu().numpy()
+        return k[:, 0], k[:, 1]
+
+    @torch.no_grad()
+    def kernels(self, lambda1: float, lambda2: float, tau: float, N: int = 100, L: float | None = None,
+                check: bool = True) -> Kernels:
+        """Kernels on the (N+1) x (N+1) grid x_i = i L/N (NaN above the diagonal), any N."""
+        L = self.box.L if L is None else L
+        if check:
+            self.check(lambda1, lambda2, tau, L)
+        i, j = np.tril_indices(N + 1)
+        pts = torch.as_tensor(np.stack([i / N, j / N], 1), dtype=torch.float64, device=self.device)
+        k = self.net(torch.tensor([[lambda1, lambda2, tau]], dtype=torch.float64, device=self.device), pts)[0]
+        k = k.cpu().numpy()
+        Kw = np.full((N + 1, N + 1), np.nan)
+        Kv = np.full((N + 1, N + 1), np.nan)
+        Kw[i, j], Kv[i, j] = k[:, 0], k[:, 1]
+        return Kernels(float(L), Kw, Kv)
+
+    def for_model(self, model: DesignModel, N: int = 100) -> Kernels:
+        return self.kernels(*model_params(model), N=N, L=model.L)
+
+
+def _fallback(name: str, model: DesignModel, err: Exception, N: int) -> Backstepping:
+    warnings.warn(f"{name}: {err} -> falling back to exact backstepping (numerical kernels)", stacklevel=3)
+    return Backstepping(model, "numerical", N=N, name=f"{name}(fallback)")
+
+
+def kernel_controller(name: str, model: DesignModel, operator: str | Path | KernelOperator | None = None,
+                      fallback: bool = False, N: int = 200, device: str = "cpu") -> Backstepping:
+    """Backstepping with operator kernels (on the grid x_i = i L/N, then interpolated on the measurement cells)."""
+    op = operator if isinstance(operator, KernelOperator) else KernelOperator.load(operator or name, device)
+    try:
+        t0 = time.perf_counter()
+        k = op.for_model(model, N)
+        dt = time.perf_counter() - t0
+    except OutOfBoxError as e:
+        if not fallback:
+            raise
+        return _fallback(name, model, e, N)
+    c = Backstepping(model, kernels=k, name=name)
+    c.gain_time_s = dt
+    return c
+
+
+class PaperSequenceController:
+    """The paper's NO-control law: an open-loop sequence U(t) = q_out(t) - q* from lambda2 alone.
+
+    Valid only on the paper's family (lambda1 = (v_f - lambda2)/2 with v_f = 40 m/s, tau = 60 s,
+    L = 500 m) and for the stop-and-go initial condition it was trained on; it ignores the measurement."""
+
+    def __init__(self, model: DesignModel, operator: str | Path = "no-control-paper", fallback: bool = False,
+                 device: str = "cpu", name: str = "no-control-paper"):
+        self.model, self.name = model, name
+        self.net, self.info = load_operator(operator, device)
+        fam = self.info["meta"]["family"]
+        lo, hi = fam["lambda2"]
+        l1, l2, tau = model_params(model)
+        problems = []
+        if not (lo <= l2 <= hi):
+            problems.append(f"lambda2 = {l2:.6g} outside [{lo:.6g}, {hi:.6g}]")
+        if abs(l1 - paper_lambda1(l2, fam["v_f"])) > 1e-6 * l1:
+            problems.append(f"lambda1 = {l1:.6g} is not (v_f - lambda2)/2 = {paper_lambda1(l2, fam['v_f']):.6g} "
+                            f"(v_f = {fam['v_f']} m/s)")
+        if abs(tau - fam["tau"]) > 1e-9 * tau or abs(model.L - fam["L"]) > 1e-9 * model.L:
+            problems.append(f"tau = {tau:.6g} s, L = {model.L:.6g} m differ from the trained {fam['tau']} s, {fam['L']} m")
+        self._inner = None
+        if problems:
+            err = OutOfBoxError("no-control-paper is trained on the paper's lambda2 family only: " + "; ".join(problems)
+                                + ". Use fallback=True for exact backstepping.")
+            if not fallback:
+                raise err
+            self._inner = _fallback(name, model, err, 200)
+            self.name = self._inner.name
+            return
+        self._T = float(fam["T"])
+        with torch.no_grad():
+            tg = torch.linspace(0.0, self._T, int(fam["n_t"]), dtype=torch.float64)
+            self._tgrid = tg.numpy()
+            self._U = self.net(torch.tensor([l2], dtype=torch.float64), tg)[0].numpy()
+
+    def command(self, t: float, m: Measurement) -> float:
+        if self._inner is not None:
+            return self._inner.command(t, m)
+        return self.model.eq.q_star + float(np.interp(t, self._tgrid, self._U, right=0.0))
+
+    def reset(self) -> None:
+        if self._inner is not None:
+            self._inner.reset()
+
+
+def riemann_fields(model: DesignModel, m: Measurement, n_sensors: int) -> tuple[np.ndarray, np.ndarray]:
+    """w(x_i), z(x_i) at the sensor points x_i = (i + 1/2) L / n_sensors (linear interpolation of the
+    measured q~, v~ on the measurement cells, constant beyond the first and last cell)."""
+    eq = model.eq
+    xs = (np.arange(n_sensors) + 0.5) * model.L / n_sensors
+    qd = np.interp(xs, m.x, m.q - eq.q_star)
+    vd = np.interp(xs, m.x, m.v - eq.v_star)
+    a = eq.rho_star + eq.v_star / eq.dV_star
+    w = np.exp(xs / (model.tau * eq.v_star)) * (qd - a * vd)
+    z = -(eq.v_star / eq.dV_star) * vd
+    return w, z
+
+
+class FeedbackOperatorController:
+    """State-feedback NO-control law: q_out = q* + net(lambda1, lambda2, tau; w(., t), z(., t))."""
+
+    def __init__(self, model: DesignModel, operator: str | Path = "no-control-feedback", fallback: bool = False,
+                 device: str = "cpu", name: str = "no-control-feedback"):
+        self.model, self.name, self.device = model, name, device
+        self.net, self.info = load_operator(operator, device)
+        self.box = ParameterBox.from_dict(self.info["box"])
+        self._inner = None
+        try:
+            self.box.check(*model_params(model), model.L, what="feedback operator")
+        except OutOfBoxError as e:
+            if not fallback:
+                raise
+            self._inner = _fallback(name, model, e, 200)
+            self.name = self._inner.name
+        self._p = torch.tensor([model_params(model)], dtype=torch.float64, device=device)
+        self._n = int(self.info["config"]["n_sensors"])
+
+    @torch.no_grad()
+    def command(self, t: float, m: Measurement) -> float:
+        if self._inner is not None:
+            return self._inner.command(t, m)
+        w, z = riemann_fields(self.model, m, self._n)
+        u = self.net(self._p, torch.as_tensor(w[None], dtype=torch.float64, device=self.device),
+                     torch.as_tensor(z[None], dtype=torch.float64, device=self.device))
+        return self.model.eq.q_star + float(u[0])
+
+    def reset(self) -> None:
+        if self._inner is not None:
+            self._inner.reset()

@@ -1,0 +1,58 @@
+"""Versioned checkpoints, loadable with torch.load(weights_only=True).
+
+A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts:
+
+    format_version, kind (network class key), config (constructor kwargs), state_dict
+    (weights and normalization buffers), normalization (a readable copy), box (training parameter
+    box), train (training settings: seed, data, steps), metrics (final evaluation), meta
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from .deeponet import NETWORKS
+
+FORMAT_VERSION = 1
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+
+
+def save_checkpoint(path: str | Path, net, *, box: dict | None = None, train: dict | None = None,
+                    metrics: dict | None = None, meta: dict | None = None, write_json: bool = True) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ck = {"format_version": FORMAT_VERSION, "kind": net.kind, "config": dict(net.config),
+          "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+          "normalization": net.normalization(), "box": box or {}, "train": train or {},
+          "metrics": metrics or {}, "meta": meta or {}}
+    torch.save(ck, path)
+    if write_json:
+        path.with_suffix(".json").write_text(json.dumps(
+            {k: ck[k] for k in ("format_version", "kind", "config", "normalization", "box", "train", "metrics",
+                                "meta")}, indent=2, default=float))
+    return path
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", dtype=torch.float64):
+    """(network in eval mode, checkpoint dict without the state_dict)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    ck = torch.load(path, map_location=device, weights_only=True)
+    if ck.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: checkpoint format {ck.get('format_version')!r}, this code reads {FORMAT_VERSION}")
+    kind = ck.get("kind")
+    if kind not in NETWORKS:
+        raise ValueError(f"{path}: unknown network kind {kind!r}; known: {', '.join(NETWORKS)}")
+    net = NETWORKS[kind](**ck["config"]).to(device=device, dtype=dtype)
+    net.load_state_dict(ck["state_dict"])
+    net.eval()
+    return net, {k: v for k, v in ck.items() if k != "state_dict"}
+
+
+def shipped(name: str) -> Path:
+    """Path of a shipped checkpoint models/weights/<name>.pt."""
+    return WEIGHTS_DIR / f"{name}.pt"
