@@ -58,6 +58,7 @@ def test_open_loop_run_gives_finite_fields_of_the_right_shape(base):
         assert math.isfinite(s[k]) and s[k] >= 0, k
     assert s["fuel_net_g"] > s["fuel_seg_g"] > 0
     assert s["ramp_queue_mean"] > 0
+    assert s["teleports"] == 0 and s["collisions"] == 0
 
 
 def test_edie_outflow_matches_counted_outflow(base):

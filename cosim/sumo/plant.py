@@ -75,7 +75,9 @@ class SumoPlantConfig:
     step_length: SUMO step (s). warmup: simulated time (s) before control starts, run at the fixed
     command warmup_q_out (veh/s; None: C - (r_min + r_max)/2). trajectory_range: mainline x range
     (m) of the logged trajectory samples (None: the controlled segment [0, L]). time_to_teleport:
-    SUMO's jam teleport (s, -1 disables). fcd: also write SUMO's FCD output (large).
+    SUMO's jam teleport (s); -1 (default) disables it, so that ramp vehicles held by a long red are
+    never teleported past the meter (teleports and collisions are counted in ``totals``).
+    fcd: also write SUMO's FCD output (large).
     demand.horizon is extended to cover warmup + the run by the runner.
     """
 
@@ -87,7 +89,7 @@ class SumoPlantConfig:
     warmup: float = 600.0
     warmup_q_out: float | None = 0.75
     trajectory_range: tuple[float, float] | None = None
-    time_to_teleport: float = 600.0
+    time_to_teleport: float = -1.0
     fcd: bool = False
 
     def __post_init__(self) -> None:
@@ -232,14 +234,14 @@ class SumoPlant:
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, fuel_seg=0.0, co2_seg=0.0, fuel_net=0.0, co2_net=0.0,
-                            tts_net=0.0, arrived=0)
+                            tts_net=0.0, arrived=0, teleports=0, collisions=0)
         self._set_signal("G")
         if cfg.warmup > 0:
             self._advance(cfg.q_warmup, cfg.warmup, record=False)
         self._t0 = self.sumo_time
         self._last_dt = None
         for k in self._totals:
-            self._totals[k] = 0.0 if k != "arrived" else 0
+            self._totals[k] = 0 if k in ("arrived", "teleports", "collisions") else 0.0
 
     @property
     def t(self) -> float:
@@ -383,6 +385,8 @@ class SumoPlant:
                 tot["co2_net"] += co2_net * h
                 tot["tts_net"] += (len(res) + pend_ramp + self._waiting("main")) * h
                 tot["arrived"] += ls.simulation.getArrivedNumber()
+                tot["teleports"] += ls.simulation.getStartingTeleportNumber()
+                tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
             state = self.meter.advance(h, rate, crossed_meter)
             if state != self._signal:
                 self._set_signal(state)
@@ -446,7 +450,8 @@ class SumoPlant:
     def totals(self) -> dict[str, float]:
         """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, fuel_* (mg) and
         co2_* (mg) from SUMO's emission model on the segment and the whole network, tts_net (veh s,
-        including vehicles waiting for insertion), arrived (vehicles that left the network)."""
+        including vehicles waiting for insertion), arrived (vehicles that left the network),
+        teleports and collisions (SUMO's counts; both 0 in a healthy run)."""
         return dict(self._totals)
 
     @property

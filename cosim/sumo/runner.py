@@ -206,7 +206,7 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     v_min, v_mean: its minimum and mean (m/s); waves: ``stop_and_go_waves`` of the fine field;
     ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
     including vehicles waiting for insertion; throughput_veh_h: mean achieved outflow at x = L;
-    arrived: vehicles that left the network; fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
+    arrived: vehicles that left the network; teleports, collisions: SUMO's counts; fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
     the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
     achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
     share of periods where C - q_cmd fell outside [r_min, r_max].
@@ -231,6 +231,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "ramp_flow_veh_h": float(np.mean(out["ramp_flow"]) * 3600.0),
         "bottleneck_veh_h": float(np.mean(out["q_bottleneck"]) * 3600.0),
         "arrived": int(totals["arrived"]),
+        "teleports": int(totals["teleports"]),
+        "collisions": int(totals["collisions"]),
         "fuel_seg_g": totals["fuel_seg"] / 1000.0,
         "fuel_net_g": totals["fuel_net"] / 1000.0,
         "co2_seg_g": totals["co2_seg"] / 1000.0,
