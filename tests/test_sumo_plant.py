@@ -126,3 +126,20 @@ def test_commands_follow_the_controller_period_by_period():
     np.testing.assert_allclose(out["rate_cmd"], [0.20] * 5 + [0.10] * 5)
     assert out["ramp_flow"][:5].mean() > out["ramp_flow"][5:].mean() + 0.05
     assert out["meta"]["controller"] == "scheduled"
+
+
+def test_a_models_controller_runs_on_the_sumo_plant():
+    # the backstepping law of models.control, designed from a diagram calibrated on this plant's
+    # open-loop trajectories (rho_m = 0.5 veh/m), reads the SUMO measurements and commands the meter
+    import functools
+
+    from models.control import Backstepping
+    from models.fd import DesignModel, Equilibrium, ThreeParameter
+
+    fd = ThreeParameter(zeta=0.00323, kappa=1235.0, p=0.1734, rho_m=0.5)
+    design = DesignModel(Equilibrium.from_demand(fd, 0.75), tau=60.0, L=1000.0)
+    # a factory: the controller is built in the SUMO process (Backstepping holds a lambda)
+    out = run_sumo_isolated(short_config(), functools.partial(Backstepping, design), T=T, dt=DT, seed=0)
+    assert np.all(np.isfinite(out["q_cmd"])) and np.ptp(out["q_cmd"]) > 0
+    np.testing.assert_allclose(out["rate_cmd"], np.clip(0.95 - out["q_cmd"], 0.05, 0.25))
+    assert out["meta"]["controller"] == "backstepping"

@@ -293,12 +293,19 @@ def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: fl
 
 
 def _run_in_child(kwargs: dict) -> dict:
+    c = kwargs["controller"]
+    if not hasattr(c, "command") and callable(c):
+        kwargs = dict(kwargs, controller=c())
     return run_sumo(**kwargs)
 
 
 def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, seed: int = 0,
                       out_dir: str | Path | None = None, **kw) -> dict:
-    """``run_sumo`` in a fresh spawned process (libsumo allows one simulation per process)."""
+    """``run_sumo`` in a fresh spawned process (libsumo allows one simulation per process).
+
+    controller: a picklable controller, or a picklable zero-argument factory that builds it in the
+    child (e.g. ``functools.partial(Backstepping, design_model)`` for controllers holding lambdas).
+    """
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
         fut = ex.submit(_run_in_child, dict(config=config, controller=controller, T=T, dt=dt, seed=seed,
