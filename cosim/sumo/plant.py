@@ -78,7 +78,8 @@ class SumoPlantConfig:
     SUMO's jam teleport (s); -1 (default) disables it, so that ramp vehicles held by a long red are
     never teleported past the meter (teleports and collisions are counted in ``totals``).
     fcd: also write SUMO's FCD output (large).
-    demand.horizon is extended to cover warmup + the run by the runner.
+    demand.horizon is extended to cover warmup + the run by the runner. The default mainline demand
+    steps down at 600 s, the default warm-up: change the two together.
     """
 
     network: NetworkParams = field(default_factory=NetworkParams)
