@@ -120,23 +120,27 @@ class Backstepping(_RiemannOutflowLaw):
     def __init__(self, model: DesignModel, kernels: str | Kernels = "closed-form", N: int = 100,
                  name: str | None = None):
         super().__init__(model)
+        self._kernels = None  # None: closed form; else a Kernels object (picklable either way)
         if isinstance(kernels, str):
             if kernels == "closed-form":
-                self._outlet = lambda s: closed_form_outlet(model, s)
                 default = "backstepping"
             elif kernels == "numerical":
-                k = numerical_kernels(model, N)
-                self._outlet = k.at_outlet
+                self._kernels = numerical_kernels(model, N)
                 default = "backstepping-numerical"
             else:
                 raise ValueError(f"unknown kernel source {kernels!r}; allowed: closed-form, numerical, a Kernels object")
         else:
-            self._outlet = kernels.at_outlet
+            self._kernels = kernels
             default = "backstepping-kernels"
         self.name = name or default
         self._gq = self._gv = None
 
-    def gains(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    def _outlet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._kernels is None:
+            return closed_form_outlet(self.model, s)
+        return self._kernels.at_outlet(s)
+
+    def gains(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gain vectors (g_q, g_v) on cell centres x with q_out = q* + g_q . q~ + g_v . v~ (+ edge terms)."""
         key = (x.shape[0], float(x[0]), float(x[-1]))
         if key != self._grid_key:

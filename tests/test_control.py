@@ -117,3 +117,15 @@ def test_alinea_baseline_runs_and_reacts_to_outlet_density():
     assert a.command(10.0, dense) == pytest.approx(1.2 + 0.01 * 10.0 * 0.01)  # more outflow when denser
     sc, r = run("alinea", T=100.0)
     assert np.isfinite(r.rel_norm).all()
+
+
+def test_controllers_pickle_for_process_workers():
+    import pickle
+
+    sc = get_scenario("paper-nominal")
+    plant = make_plant(sc)
+    meas = plant.measure(initial_state(sc, plant))
+    for name in ("open-loop", "backstepping", "backstepping-numerical", "pi", "alinea"):
+        c = make_controller(name, sc)
+        c2 = pickle.loads(pickle.dumps(c))
+        assert c2.command(0.0, meas) == pytest.approx(c.command(0.0, meas), rel=1e-14)
