@@ -221,28 +221,41 @@ def cmd_bench(args) -> int:
 
 
 def cmd_main(args) -> int:
-    """The main job on embedded defaults: every controller on the paper nominal case, both plants."""
+    """The main job on embedded defaults: every controller on the SUMO freeway (5 seeds, 15 minutes of
+    control) and on the paper nominal case of both PDE plants; one report."""
+    from . import plots  # noqa: PLC0415
+    from .controllers import CORE_CONTROLLERS, controller_names  # noqa: PLC0415
+    from .sumo_compare import DEFAULT_CONTROLLERS, compare, format_table, write_report  # noqa: PLC0415
+
     out = Path(args.out or "out/main")
-    report = {}
+    out.mkdir(parents=True, exist_ok=True)
+    available = controller_names()
+    sumo_names = [n for n in DEFAULT_CONTROLLERS if n in available]
+    seeds = list(range(1, args.seeds + 1))
+    print(f"SUMO freeway: {', '.join(sumo_names)} x seeds {seeds[0]}-{seeds[-1]}, {args.duration:g} s of control "
+          "each (runs already in the output folder are reused) ...", flush=True)
+    rep = compare(sumo_names, seeds, out / "sumo", T=args.duration, workers=args.workers)
+    sumo_report = write_report(rep, out / "sumo")
+    sumo_table = format_table(rep)
+    print(sumo_table + "\n")
+    pde_names = list(CORE_CONTROLLERS) + [n for n in available if n not in CORE_CONTROLLERS and n != "alinea"]
+    sections = [("SUMO freeway with ramp meter", f"{sumo_table}\n\nDetails and plots: [sumo/report.md](sumo/report.md)")]
+    report = {"sumo": rep}
     for plant in ("nonlinear", "linear"):
-        ns = argparse.Namespace(scenario="paper-nominal", ic=None, plant=plant, T=None, nx=None, dt=None,
-                                q_min=None, q_max=None, json=False, out=str(out), controllers=None, N=100)
-        sc = _scenario(ns)
-        from .controllers import CORE_CONTROLLERS  # noqa: PLC0415
-
-        results, rep = compare_runs(sc, list(CORE_CONTROLLERS))
-        from . import plots  # noqa: PLC0415
-
-        out.mkdir(parents=True, exist_ok=True)
+        sc = get_scenario("paper-nominal", plant=plant)
+        results, prep = compare_runs(sc, pde_names)
         plots.comparison(results, out / f"paper-nominal_{plant}_norm_outflow.png")
         plots.comparison_fields(results, out / f"paper-nominal_{plant}_fields.png")
-        table = _compare_table(rep)
+        table = _compare_table(prep)
         print(table + "\n")
-        report[plant] = rep
-        (out / f"paper-nominal_{plant}_compare.md").write_text(f"```\n{table}\n```\n")
+        report[plant] = prep
+        sections.append((f"PDE, paper nominal, {plant} plant",
+                         f"```\n{table}\n```\n\n![](paper-nominal_{plant}_norm_outflow.png)\n"
+                         f"![](paper-nominal_{plant}_fields.png)"))
     (out / "main.json").write_text(json.dumps(report, indent=2, default=_jsonable))
-    print(f"results written to {out}/")
-    return 0
+    (out / "report.md").write_text("# Main job\n\n" + "\n\n".join(f"## {h}\n\n{b}" for h, b in sections) + "\n")
+    print(f"report: {out / 'report.md'} (SUMO: {sumo_report})")
+    return 0 if not rep["errors"] else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -280,8 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None)
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("main", help="the main job on embedded defaults")
+    p = sub.add_parser("main", help="the main job on embedded defaults (SUMO comparison + PDE comparison)")
     p.add_argument("--out", default=None, help="output directory (default out/main)")
+    p.add_argument("--seeds", type=int, default=5, help="SUMO seeds 1..N")
+    p.add_argument("--duration", type=float, default=900.0, help="SUMO controlled horizon (s)")
+    p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
     p.set_defaults(func=cmd_main)
 
     for mod in ("cli_calibrate", "cli_train", "cli_sumo", "cli_study"):

@@ -32,7 +32,9 @@ def summarize(df):
     if "scenario" in d:
         keys.insert(1, "scenario")
     g = d.groupby(keys, dropna=False)
-    out = g.agg(runs=("run_id", "count"), success_rate=("converged", "mean"), failed=("failed", "sum"),
+    extra = {c: (c, "mean") for c in ("speed_std_kmh", "waves_per_cell", "ttt_net_veh_h", "throughput_veh_h",
+                                      "ramp_queue_max") if c in d}
+    out = g.agg(**extra, runs=("run_id", "count"), success_rate=("converged", "mean"), failed=("failed", "sum"),
                 conv_time_median_s=("convergence_time_s", "median"), ct_over_tF_median=("ct_over_tF", "median"),
                 rel_norm_final_median=("rel_norm_final", "median"), mse_rho_median=("mse_rho", "median"),
                 mse_v_median=("mse_v", "median"), fuel_pct=("fuel_pct", "median"),

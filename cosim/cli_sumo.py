@@ -1,0 +1,129 @@
+"""`cosim sumo`, `cosim sumo-compare`, `cosim sumo-calibrate`."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+
+def _seeds(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            a, b = part.split("-", 1)
+            lo, hi = int(a), int(b)
+            if hi < lo:
+                raise ValueError(f"--seeds range {part!r} is empty")
+            out += list(range(lo, hi + 1))
+        elif part:
+            out.append(int(part))
+    if not out or any(s < 0 for s in out):
+        raise ValueError(f"--seeds must list integers >= 0 (e.g. 1-5 or 1,3,7), got {text!r}")
+    return out
+
+
+def register(sub) -> None:
+    from .sumo_compare import DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T  # noqa: PLC0415
+
+    p = sub.add_parser("sumo", help="one controller in closed loop with the SUMO freeway (ramp meter)")
+    p.add_argument("--scenario", default="default", choices=("default",), help="SUMO scenario (network+demand)")
+    p.add_argument("--controller", default="backstepping")
+    p.add_argument("--duration", type=float, default=DEFAULT_T, help="controlled horizon after warm-up (s)")
+    p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period = Edie window (s)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--calibration", default=None, help="design model: a calibration .json (default: shipped)")
+    p.add_argument("--gui", action="store_true", help="open sumo-gui on the generated network (needs a display)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=cmd_sumo)
+
+    p = sub.add_parser("sumo-compare", help="controllers on SUMO over several seeds: table with means and spreads")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
+    p.add_argument("--seeds", default="1-5")
+    p.add_argument("--duration", type=float, default=DEFAULT_T)
+    p.add_argument("--dt", type=float, default=DEFAULT_DT)
+    p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
+    p.add_argument("--calibration", default=None)
+    p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="default out/sumo-compare")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("sumo-calibrate", help="calibrate the SUMO segment's FD from its own open-loop trajectories")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=1800.0)
+    p.add_argument("--out", default=None, help="where to write calibration.json (default: replace the shipped one)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
+
+
+def cmd_sumo(args) -> int:
+    from .controllers import controller_names  # noqa: PLC0415
+    from .sumo_compare import run_case, write_report  # noqa: PLC0415
+
+    if args.controller not in controller_names():
+        raise ValueError(f"unknown controller {args.controller!r}; allowed: {', '.join(controller_names())}")
+    out = Path(args.out or f"out/sumo-{args.controller}")
+    case = out / "runs" / f"{args.controller}_seed{args.seed}"
+    if args.gui:
+        _gui(case)
+    res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False)
+    rep = {"T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
+           "errors": {}, "table": []}
+    from .sumo_compare import aggregate  # noqa: PLC0415
+
+    rep["table"] = aggregate([res["summary"]], [args.controller])
+    report = write_report(rep, out)
+    s = res["summary"]
+    s["report"] = str(report)
+    if args.json:
+        print(json.dumps(s, default=float))
+    else:
+        print(f"SUMO {args.controller}, seed {args.seed}, {args.duration:g} s: speed std {s['speed_std'] * 3.6:.2f} km/h, "
+              f"waves/cell {s['waves_per_cell']:.2f}, TTT incl. ramp queue {s['ttt_net_veh_h']:.1f} veh h, "
+              f"throughput {s['throughput_veh_h']:.0f} veh/h, ramp queue max {s['ramp_queue_max']:.0f}, "
+              f"RTF {s['rtf']:.0f}; report {report}")
+    return 0
+
+
+def _gui(case: Path) -> None:
+    import os  # noqa: PLC0415
+
+    if not os.environ.get("DISPLAY"):
+        raise ValueError("--gui needs a display (DISPLAY is not set)")
+    gui = shutil.which("sumo-gui")
+    if gui is None:
+        raise FileNotFoundError("sumo-gui is not on PATH")
+    from .sumo_compare import plant_config  # noqa: PLC0415
+    from sumo_net.network import build_network  # noqa: PLC0415
+
+    net = build_network(plant_config().network, case / "gui")
+    subprocess.Popen([gui, "-n", str(net)])
+
+
+def cmd_compare(args) -> int:
+    from .sumo_compare import compare, format_table, write_report  # noqa: PLC0415
+
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    out = Path(args.out or "out/sumo-compare")
+    rep = compare(names, _seeds(args.seeds), out, T=args.duration, dt=args.dt, workers=args.workers,
+                  calibration=args.calibration, resume=not args.no_resume, progress=not args.json)
+    report = write_report(rep, out)
+    rep["report"] = str(report)
+    if args.json:
+        print(json.dumps(rep, default=float))
+    else:
+        print(format_table(rep))
+        print(f"report: {report}")
+    return 0 if not rep["errors"] else 1
+
+
+def cmd_calibrate(args) -> int:
+    from .sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
+
+    res = calibrate_segment(seed=args.seed, T=args.duration, out=args.out)
+    print(json.dumps(res, default=float) if args.json else json.dumps(res, indent=1, default=float))
+    return 0

@@ -1,0 +1,75 @@
+"""Plots of SUMO runs: space-time speed and density, commanded/achieved outflow, metering rate."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    return plt
+
+
+def _load(npz: Path) -> dict:
+    with np.load(npz) as a:
+        return {k: a[k] for k in a.files if not k.startswith("traj_")}
+
+
+def case_plots(name: str, npz: str | Path, png: str | Path) -> Path:
+    plt = _plt()
+    d = _load(Path(npz))
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    x, tf = d["x"], d["t_fine"]
+    ext = [x[0] - 0.5 * (x[1] - x[0]), x[-1] + 0.5 * (x[1] - x[0]), tf[0], tf[-1]]
+    im = ax[0, 0].imshow(d["v_fine"] * 3.6, origin="lower", aspect="auto", extent=ext, cmap="RdYlGn", vmin=0, vmax=60)
+    fig.colorbar(im, ax=ax[0, 0], label="speed (km/h)")
+    im = ax[0, 1].imshow(d["rho_fine"] * 1e3, origin="lower", aspect="auto", extent=ext, cmap="viridis_r")
+    fig.colorbar(im, ax=ax[0, 1], label="density (veh/km, all lanes)")
+    for a in ax[0]:
+        a.set_xlabel("x (m)")
+        a.set_ylabel("t (s)")
+    t = d["t"][:-1]
+    ax[1, 0].step(t, d["q_cmd"] * 3600, where="post", label="commanded q_out")
+    ax[1, 0].step(t, d["q_out"] * 3600, where="post", label="achieved q(L)")
+    ax[1, 0].set_ylabel("veh/h")
+    ax[1, 0].legend(fontsize=8)
+    ax[1, 1].step(t, d["rate_cmd"] * 3600, where="post", label="metering rate r")
+    ax[1, 1].set_ylabel("veh/h")
+    a2 = ax[1, 1].twinx()
+    a2.plot(t, d["ramp_queue"], color="C3", label="ramp queue")
+    a2.set_ylabel("ramp queue (veh)")
+    for a in ax[1]:
+        a.set_xlabel("t (s)")
+    fig.suptitle(f"SUMO closed loop: {name}")
+    return _save(fig, png)
+
+
+def speed_panels(cases: list[tuple[str, Path]], png: str | Path) -> Path:
+    plt = _plt()
+    n = len(cases)
+    fig, axs = plt.subplots(1, n, figsize=(3.2 * n + 1.2, 3.8), constrained_layout=True, squeeze=False)
+    im = None
+    for a, (name, d) in zip(axs[0], cases):
+        r = _load(Path(d) / "sumo_result.npz")
+        x, tf = r["x"], r["t_fine"]
+        im = a.imshow(r["v_fine"] * 3.6, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0, vmax=60,
+                      extent=[x[0], x[-1], tf[0], tf[-1]])
+        a.set_title(name)
+        a.set_xlabel("x (m)")
+    axs[0][0].set_ylabel("t (s)")
+    fig.colorbar(im, ax=axs[0].tolist(), label="speed (km/h)")
+    return _save(fig, png)
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    _plt().close(fig)
+    return path

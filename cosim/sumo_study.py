@@ -1,0 +1,39 @@
+"""Study runs on the SUMO plant (plant = "sumo" in a study file): one closed loop per seed."""
+
+from __future__ import annotations
+
+import math
+
+SUMO_SCENARIO = "sumo-default"
+SUMO_DT = 30.0
+
+
+def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
+    """One SUMO run of a study point, in this process (each Dask worker is its own process)."""
+    from models.perturb import Quantized, SensorPerturbation  # noqa: PLC0415
+
+    from .sumo.runner import run_sumo  # noqa: PLC0415
+    from .sumo_compare import build_controller, design_scenario, plant_config  # noqa: PLC0415
+
+    design = design_scenario()
+    config = plant_config()
+    ctrl = build_controller(spec["controller"], design, config)
+    if spec["noise"] or spec["delay_s"]:
+        ctrl = SensorPerturbation(ctrl, spec["noise"], spec["delay_s"], seed=int(spec["seed"]))
+    if spec["quantization_veh_h"]:
+        ctrl = Quantized(ctrl, spec["quantization_veh_h"] / 3600.0)
+    T = float(spec["horizon"]) if not isinstance(spec["horizon"], str) else 900.0
+    out = run_sumo(config, ctrl, T=T, dt=SUMO_DT, seed=int(spec["seed"]))
+    s = out["summary"]
+    if artifacts_dir:
+        from .study import _save_artifact  # noqa: PLC0415
+
+        _save_artifact(artifacts_dir, spec["run_id"], t=out["t"], q_cmd=out["q_cmd"], q_out=out["q_out"],
+                       ramp_queue=out["ramp_queue"], v_fine=out["v_fine"])
+    return {"status": "ok", "T_s": T, "t_F_s": design.model.t_F, "lambda1": design.model.lambda1,
+            "lambda2": design.model.lambda2,
+            "speed_std_kmh": math.sqrt(s["speed_var"]) * 3.6 if math.isfinite(s["speed_var"]) else math.nan,
+            "waves_per_cell": s["waves_per_cell"], "ttt_net_veh_h": s["ttt_net_veh_h"],
+            "ttt_seg_veh_h": s["ttt_seg_veh_h"], "throughput_veh_h": s["throughput_veh_h"],
+            "ramp_queue_max": s["ramp_queue_max"], "teleports": s["teleports"],
+            "saturated_share": s["saturated_share"]}
