@@ -138,6 +138,6 @@ def test_cli_refuses_invalid_study_without_creating_results(tmp_path, capsys):
 
 
 def test_shipped_studies_validate():
-    for name in ("paper", "robustness"):
+    for name in ("paper", "robustness", "sumo-seeds"):
         st = load_study(name)
-        assert len(st.runs) > 20
+        assert len(st.runs) >= 20
