@@ -73,12 +73,54 @@ def run_bench(quick: bool = False) -> dict:
     simulate(s.with_(T=5.0), make_controller("backstepping", s))
     loops["linear_nx100"] = {"wall_s": simulate(s, make_controller("backstepping", s)).timings["wall_s"]}
     out["closed_loop_300s"] = loops
+    out["gain_acquisition_s"] = bench_gain_acquisition(sc)
     out["study_throughput"] = bench_study_throughput(12 if quick else 40)
+    out["sumo"] = bench_sumo(300.0 if quick else 900.0)
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
     }
     return out
+
+
+def bench_gain_acquisition(sc) -> dict:
+    """Cost to obtain the controller gains for a new parameter value: numerical kernel solve, closed
+    form, and (when shipped) operator inference, each building the controller and its gains on 100 cells."""
+    from cosim.controllers import controller_names, make_controller  # noqa: PLC0415
+    from cosim.simulate import initial_state, make_plant  # noqa: PLC0415
+
+    plant = make_plant(sc)
+    m = plant.measure(initial_state(sc, plant))
+    res = {}
+    for name in ("backstepping-numerical", "backstepping", "no-kernels", "pino-kernels"):
+        if name not in controller_names():
+            continue
+
+        def build(name=name):  # construct for this parameter value, gains on the grid, first command
+            make_controller(name, sc).command(0.0, m)
+
+        try:
+            build()
+        except Exception as e:  # noqa: BLE001  (an operator that cannot build is reported, not timed)
+            res[name] = f"unavailable: {e}"
+            continue
+        res[name] = _median_time(build, 10)
+    return res
+
+
+def bench_sumo(T: float = 900.0) -> dict:
+    """Real-time factor of the default SUMO scenario with exact backstepping in the loop (libsumo)."""
+    try:
+        from cosim.sumo_compare import run_case  # noqa: PLC0415
+
+        t0 = time.perf_counter()
+        r = run_case("backstepping", 1, T=T, keep_fields=False)
+        wall = time.perf_counter() - t0
+    except Exception as e:  # noqa: BLE001
+        return {"error": f"{type(e).__name__}: {e}"}
+    s = r["summary"]
+    return {"controlled_s": T, "warmup_s": r["meta"]["config"].get("warmup", None), "wall_s": wall,
+            "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"]}
 
 
 def bench_study_throughput(n_runs: int = 40) -> dict:
