@@ -40,7 +40,8 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
            "ablation", "evaluate")
 
 # Defaults of the shipped models (the training commands reproduce them with these settings).
-KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_steps": 800}
+KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_steps": 500, "lbfgs_rounds": 2, "hard_sample_weighting": True,
+                   "linear_loss_weight": 1.0, "net": {"skip": True}}
 PINO_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "data_fraction": 0.5}
 PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "batch_params": 1,
                  "batch_points": 1024, "lbfgs_params": 1, "lbfgs_points": 2000, "net": {"width": 48, "depth": 3}}
@@ -181,7 +182,7 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
     set_threads(args.threads)
     ds = _datasets(args)
     kw = dict(defaults)
-    for k in ("adam_steps", "lbfgs_steps", "physics_weight", "data_fraction"):
+    for k in ("adam_steps", "lbfgs_steps", "lbfgs_rounds", "physics_weight", "data_fraction"):
         v = getattr(args, k, None)
         if v is not None:
             kw[k] = v
@@ -472,6 +473,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one in models/weights)")
     p.add_argument("--adam-steps", type=int, default=None)
     p.add_argument("--lbfgs-steps", type=int, default=None)
+    p.add_argument("--lbfgs-rounds", type=int, default=None, help="L-BFGS rounds, each on a fresh random batch")
     p.add_argument("--physics-weight", type=float, default=None)
     p.add_argument("--data-fraction", type=float, default=None)
     p.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.5, 0.1, 0.02], help="ablation fractions")

@@ -32,8 +32,6 @@ def make_operator_controller(name, sc, *, fallback: bool = False, operator=None,
     if name.endswith("-kernels"):
         return oc.kernel_controller(name, model, operator=operator, fallback=fallback, N=N, device=device)
     if name == "no-control-paper":
-        c = oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device)
-        if c._inner is None and sc.ic.kind != "stop-and-go":
-            c = oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device)
-        return c
+        return oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device,
+                                          ic=sc.ic.kind, amplitude=sc.ic.amplitude)
     return oc.FeedbackOperatorController(model, operator=operator or name, fallback=fallback, device=device)

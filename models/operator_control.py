@@ -138,7 +138,8 @@ class PaperSequenceController:
     L = 500 m) and for the stop-and-go initial condition it was trained on; it ignores the measurement."""
 
     def __init__(self, model: DesignModel, operator: str | Path = "no-control-paper", fallback: bool = False,
-                 device: str = "cpu", name: str = "no-control-paper"):
+                 device: str = "cpu", name: str = "no-control-paper", ic: str = "stop-and-go",
+                 amplitude: float | None = None):
         self.model, self.name = model, name
         self.net, self.info = load_operator(operator, device)
         fam = self.info["meta"]["family"]
@@ -152,6 +153,9 @@ class PaperSequenceController:
                             f"(v_f = {fam['v_f']} m/s)")
         if abs(tau - fam["tau"]) > 1e-9 * tau or abs(model.L - fam["L"]) > 1e-9 * model.L:
             problems.append(f"tau = {tau:.6g} s, L = {model.L:.6g} m differ from the trained {fam['tau']} s, {fam['L']} m")
+        if ic != fam["ic"] or amplitude not in (None, 0.1):
+            problems.append(f"initial condition {ic!r} (amplitude {amplitude}) is not the trained {fam['ic']!r} "
+                            "(amplitude 0.1): an open-loop sequence cannot react to another one")
         self._inner = None
         if problems:
             err = OutOfBoxError("no-control-paper is trained on the paper's lambda2 family only: " + "; ".join(problems)

@@ -24,16 +24,22 @@ def save_checkpoint(path: str | Path, net, *, box: dict | None = None, train: di
                     metrics: dict | None = None, meta: dict | None = None, write_json: bool = True) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    box, train, metrics, meta = (_plain(d or {}) for d in (box, train, metrics, meta))
     ck = {"format_version": FORMAT_VERSION, "kind": net.kind, "config": dict(net.config),
           "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
-          "normalization": net.normalization(), "box": box or {}, "train": train or {},
-          "metrics": metrics or {}, "meta": meta or {}}
+          "normalization": net.normalization(), "box": box, "train": train,
+          "metrics": metrics, "meta": meta}
     torch.save(ck, path)
     if write_json:
         path.with_suffix(".json").write_text(json.dumps(
             {k: ck[k] for k in ("format_version", "kind", "config", "normalization", "box", "train", "metrics",
                                 "meta")}, indent=2, default=float))
     return path
+
+
+def _plain(d: dict) -> dict:
+    """Plain JSON-able Python values only (what weights_only=True accepts)."""
+    return json.loads(json.dumps(d, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", dtype=torch.float64):

@@ -46,17 +46,22 @@ class KernelDeepONet(nn.Module):
 
     def __init__(self, n_params: int = 3, n_basis: int = 48, branch_width: int = 96, branch_depth: int = 3,
                  trunk_width: int = 96, trunk_depth: int = 3, activation: str = "tanh",
-                 target: str = "log", amp_width: int = 64, amp_depth: int = 3):
+                 target: str = "log", amp_width: int = 64, amp_depth: int = 3, skip: bool = False):
         super().__init__()
         if target not in ("log", "linear"):
             raise ValueError(f"unknown target transform {target!r}; allowed: log, linear")
         self.config = dict(n_params=n_params, n_basis=n_basis, branch_width=branch_width,
                            branch_depth=branch_depth, trunk_width=trunk_width, trunk_depth=trunk_depth,
-                           activation=activation, target=target, amp_width=amp_width, amp_depth=amp_depth)
+                           activation=activation, target=target, amp_width=amp_width, amp_depth=amp_depth,
+                           skip=skip)
         self.target = target
         self.n_basis = n_basis
         self.branch = mlp(n_params, 2 * n_basis, branch_width, branch_depth, activation)
         self.amp = mlp(n_params, 1, amp_width, amp_depth, activation)
+        # skip=True: linear paths beside the amplitude and branch nets (log max|K| is close to linear in
+        # the log-parameters, so the nets only fit the remainder)
+        self.amp_lin = nn.Linear(n_params, 1) if skip else None
+        self.branch_lin = nn.Linear(n_params, 2 * n_basis) if skip else None
         self.trunk = mlp(2, 2 * n_basis, trunk_width, trunk_depth, activation)
         self.beta = nn.Parameter(torch.zeros(2))
         for nm, shape in (("p_mean", (n_params,)), ("p_std", (n_params,)), ("a_mean", ()), ("a_std", ()),
@@ -102,8 +107,14 @@ class KernelDeepONet(nn.Module):
         """Branch outputs: standardized log amplitude (B,), coefficients b_w, b_v (B, K)."""
         p = (torch.log(params) - self.p_mean) / self.p_std
         h = self.branch(p)
+        if self.branch_lin is not None:
+            h = h + self.branch_lin(p)
         K = self.n_basis
-        return self.amp(p)[:, 0], h[:, :K], h[:, K:]
+        return self._amp(p), h[:, :K], h[:, K:]
+
+    def _amp(self, p: torch.Tensor) -> torch.Tensor:
+        a = self.amp(p)[:, 0]
+        return a + self.amp_lin(p)[:, 0] if self.amp_lin is not None else a
 
     def basis(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         t = self.trunk(2.0 * pts - 1.0)
@@ -111,7 +122,7 @@ class KernelDeepONet(nn.Module):
 
     def log_amplitude(self, params: torch.Tensor) -> torch.Tensor:
         p = (torch.log(params) - self.p_mean) / self.p_std
-        return self.a_mean + self.a_std * self.amp(p)[:, 0]
+        return self.a_mean + self.a_std * self._amp(p)
 
     def shape_std(self, params: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Standardized log amplitude (B,) and standardized shapes (B, P, 2) at points pts (P, 2)."""

@@ -40,6 +40,10 @@ class KernelTrainConfig:
     lbfgs_steps: int = 400
     lbfgs_params: int = 384
     lbfgs_points: int = 1024
+    lbfgs_rounds: int = 1
+    amp_polish_steps: int = 500
+    hard_sample_weighting: bool = False
+    linear_loss_weight: float = 0.0
     physics_weight: float = 0.0
     physics_params: int = 32
     physics_points: int = 256
@@ -122,9 +126,27 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
             s = (net.shape(pts)[None] - net.y_mean) / net.y_std
             la_loss = torch.zeros((), dtype=dtype)
             g = (torch.stack([tw, tv], -1) - net.y_mean) / ys
-        return ((s - g) ** 2).mean() * 2.0 + la_loss
+        loss = ((s - g) ** 2).mean() * 2.0 + la_loss
+        if cfg.linear_loss_weight > 0 and pinn_params is None:
+            # the accuracy criterion is linear: |K - K_ref| / max|K| = |S - S_ref| (+ amplitude error)
+            S_pred = net.untransform(net.y_mean + net.y_std * s)
+            loss = loss + cfg.linear_loss_weight * (((S_pred[..., 0] - tw) / lin_sd[0]) ** 2).mean() \
+                + cfg.linear_loss_weight * (((S_pred[..., 1] - tv) / lin_sd[1]) ** 2).mean()
+        return loss
 
     n_data, n_nodes = P.shape[0], nodes.shape[0]
+    lin_sd = torch.stack([SW.std(), SV.std()]).clamp_min(0.1)
+    if cfg.hard_sample_weighting:
+        # data-driven emphasis: samples whose (transformed) shape varies most are drawn more often
+        if pinn_params is None:
+            G = net.transform(torch.stack([SW, SV], -1))
+            rng = (G.amax(1) - G.amin(1)).sum(-1)
+        else:
+            rng = torch.ones(n_data, dtype=dtype)
+        p_draw = (1.0 + rng / rng.mean()).cpu()
+        draw = lambda k: torch.multinomial(p_draw, k, replacement=True, generator=gen).to(device)  # noqa: E731
+    else:
+        draw = lambda k: torch.randint(n_data, (k,), generator=gen).to(device)  # noqa: E731
     hist = {"step": [], "loss": [], "data": [], "physics": [], "time_s": []}
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     t0 = time.perf_counter()
@@ -132,12 +154,13 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
     if progress:
         from tqdm import tqdm  # noqa: PLC0415
         bar = tqdm(total=cfg.adam_steps, desc="adam", unit="step", mininterval=2.0)
+    step = -1
     for step in range(cfg.adam_steps):
         frac = step / max(cfg.adam_steps - 1, 1)
         lr = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * frac))
         for g in opt.param_groups:
             g["lr"] = lr
-        bi = torch.randint(n_data, (min(cfg.batch_params, n_data),), generator=gen).to(device)
+        bi = draw(min(cfg.batch_params, n_data))
         pj = torch.randint(n_nodes, (min(cfg.batch_points, n_nodes),), generator=gen).to(device)
         ld = data_loss(bi, pj)
         loss = ld
@@ -165,8 +188,11 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
     if bar:
         bar.close()
     hist["adam_steps_done"] = step + 1
-    if cfg.lbfgs_steps > 0:
-        bi = torch.randperm(n_data, generator=gen)[:cfg.lbfgs_params].to(device)
+    for rnd in range(cfg.lbfgs_rounds if cfg.lbfgs_steps > 0 else 0):
+        if cfg.hard_sample_weighting:
+            bi = torch.multinomial(p_draw, min(cfg.lbfgs_params, n_data), replacement=False, generator=gen).to(device)
+        else:
+            bi = torch.randperm(n_data, generator=gen)[:cfg.lbfgs_params].to(device)
         pj = torch.randperm(n_nodes, generator=gen)[:cfg.lbfgs_points].to(device)
         if cfg.physics_weight > 0:
             pp = sample_phys(max(cfg.physics_params, 64) if pinn_params is None else 1)
@@ -184,9 +210,29 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
             loss.backward()
             return loss
 
-        lfinal = lb.step(closure)
-        hist["lbfgs_final_loss"] = float(closure().detach())
-        hist["lbfgs_start_loss"] = float(lfinal.detach())
+        lstart = lb.step(closure)
+        hist.setdefault("lbfgs_rounds", []).append({"start": float(lstart.detach()),
+                                                    "final": float(closure().detach())})
+    if pinn_params is None and cfg.amp_polish_steps > 0:
+        # the amplitude head alone, full batch: log max|K| is a smooth function of the parameters
+        amp_params = list(net.amp.parameters())
+        others = [q for q in net.parameters() if all(q is not a for a in amp_params)]
+        for q in others:
+            q.requires_grad_(False)
+        la = torch.optim.LBFGS(amp_params, lr=1.0, max_iter=cfg.amp_polish_steps, history_size=50,
+                               line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-18)
+
+        def amp_closure():
+            la.zero_grad(set_to_none=True)
+            loss = ((net.log_amplitude(P) - LA) / net.a_std).pow(2).mean()
+            loss.backward()
+            return loss
+
+        a0 = la.step(amp_closure)
+        hist["amp_polish"] = {"start": float(a0.detach()), "final": float(amp_closure().detach()),
+                              "max_abs_log_err": float((net.log_amplitude(P) - LA).abs().max().detach())}
+        for q in others:
+            q.requires_grad_(True)
     hist["train_time_s"] = time.perf_counter() - t0
     hist["n_data"] = int(n_data)
     net.eval()
