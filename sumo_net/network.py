@@ -109,6 +109,17 @@ class NetworkParams:
             )
         if self.segment_length < 100.0:
             raise ValueError(f"segment_length must be >= 100 m, got {self.segment_length}")
+        offset = self.ramp_offset()
+        if self.meter_to_merge < offset + 1.0:
+            raise ValueError(
+                f"impossible geometry: meter_to_merge = {self.meter_to_merge} m is shorter than the ramp's "
+                f"lateral offset from the mainline ((lanes + 3) x lane_width = {offset:.1f} m) plus 1 m; "
+                "lengthen meter_to_merge or narrow the lanes"
+            )
+
+    def ramp_offset(self) -> float:
+        """Lateral distance (m) of the parallel ramp approach from the mainline axis."""
+        return (self.lanes + 3) * self.lane_width
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -174,7 +185,7 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
     L = p.segment_length
     off = p.edge_offsets()
     x_end = off[EDGE_DOWN] + p.downstream_length
-    y_ramp = -(p.lanes + 3) * p.lane_width  # ramp runs parallel to the mainline, offset to the right
+    y_ramp = -p.ramp_offset()  # ramp runs parallel to the mainline, offset to the right
     # Ramp geometry: a straight approach parallel to the mainline ending at the meter, then a
     # diagonal to the merge node at x = L (length set explicitly below).
     dx_out = math.sqrt(max(p.meter_to_merge**2 - y_ramp**2, 1.0))
@@ -259,7 +270,9 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
 def build_network(params: NetworkParams, folder: Path | str, netconvert: str | None = None) -> NetworkFiles:
     """Write the plain XML into ``folder`` and run netconvert to produce ``onramp.net.xml``.
 
-    Raises RuntimeError with netconvert's messages if it fails.
+    netconvert: path of the binary (default: ``find_binary("netconvert")``). Raises FileNotFoundError
+    if the binary is missing or cannot be executed, RuntimeError with netconvert's messages if it
+    fails (exit status != 0 or no network written).
     """
     files = write_plain_xml(params, folder)
     exe = netconvert or find_binary("netconvert")
@@ -275,7 +288,13 @@ def build_network(params: NetworkParams, folder: Path | str, netconvert: str | N
         "--offset.disable-normalization", "true",
         "--no-warnings", "true",
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except OSError as e:  # missing or non-executable binary
+        raise FileNotFoundError(f"netconvert could not be run ({exe!r}): {e}") from e
+    except subprocess.TimeoutExpired as e:
+        raise RuntimeError(f"netconvert did not finish within {e.timeout} s ({exe!r})") from e
     if proc.returncode != 0 or not files.net.is_file():
-        raise RuntimeError(f"netconvert failed (exit {proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+        msg = "\n".join(m for m in (proc.stdout.strip(), proc.stderr.strip()) if m) or "(no message)"
+        raise RuntimeError(f"netconvert failed (exit {proc.returncode}) building {files.net}:\n{msg}")
     return files

@@ -33,8 +33,11 @@ libsumo is imported only inside methods, so importing this module needs no SUMO 
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
+import os
 import tempfile
+import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -44,6 +47,7 @@ from models.measurement import Measurement
 from sumo_net import network as netmod
 from sumo_net.config import SumoConfig, write_sumocfg
 from sumo_net.demand import DemandParams, generate_departures, write_routes
+from sumo_net.detectors import LoopData, read_loops, write_loops
 from sumo_net.network import NetworkParams, build_network, find_binary
 
 from .metering import MeterParams, RampMeter
@@ -51,6 +55,32 @@ from .metering import MeterParams, RampMeter
 # Lanes of the mainline edges relative to the mainline lanes: on ``acc`` SUMO lane 0 is the
 # acceleration lane, logged as lane -1; mainline lanes are 0 (rightmost) .. lanes - 1.
 _LANE_SHIFT = {netmod.EDGE_ACC: -1}
+
+
+class SumoStartError(RuntimeError):
+    """SUMO could not be started: libsumo missing, or SUMO refused the configuration or options
+    (the message holds SUMO's own error lines)."""
+
+
+@contextlib.contextmanager
+def _capture_stderr():
+    """Capture what C code (libsumo) writes to file descriptor 2 while the block runs; the text is
+    in the yielded list's first element afterwards."""
+    out = [""]
+    try:
+        fd = os.dup(2)
+    except OSError:  # no fd 2 (unusual embedding): nothing to capture
+        yield out
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        try:
+            os.dup2(tmp.fileno(), 2)
+            yield out
+        finally:
+            os.dup2(fd, 2)
+            os.close(fd)
+            tmp.seek(0)
+            out[0] = tmp.read().decode("utf-8", "replace")
 
 
 @dataclass(frozen=True)
@@ -78,6 +108,12 @@ class SumoPlantConfig:
     SUMO's jam teleport (s); -1 (default) disables it, so that ramp vehicles held by a long red are
     never teleported past the meter (teleports and collisions are counted in ``totals``).
     fcd: also write SUMO's FCD output (large).
+    loops: induction loops (SUMO e1 detectors) on every lane at x = 0 and x = L, SUMO's own counts
+    (``SumoPlant.loop_data`` after close; ``run_sumo`` reports them per control period).
+    loop_period: their aggregation interval (s); None: 60 s for a plant used directly; ``run_sumo``
+    sets the largest interval dividing both the warm-up and the control period.
+    sumo_args: extra SUMO command-line options (e.g. ("--threads", "1")).
+    netconvert: path of the netconvert binary (None: ``sumo_net.network.find_binary``).
     demand.horizon is extended to cover warmup + the run by the runner. The default mainline demand
     steps down at 600 s, the default warm-up: change the two together.
     """
@@ -92,6 +128,10 @@ class SumoPlantConfig:
     trajectory_range: tuple[float, float] | None = None
     time_to_teleport: float = -1.0
     fcd: bool = False
+    loops: bool = True
+    loop_period: float | None = None
+    sumo_args: tuple[str, ...] = ()
+    netconvert: str | None = None
 
     def __post_init__(self) -> None:
         L = self.network.segment_length
@@ -102,6 +142,10 @@ class SumoPlantConfig:
             raise ValueError(f"step_length must be in (0, 1] s, got {self.step_length!r}")
         if not (math.isfinite(self.warmup) and self.warmup >= 0):
             raise ValueError(f"warmup must be >= 0 (s), got {self.warmup!r}")
+        if self.loop_period is not None and not (math.isfinite(self.loop_period) and self.loop_period > 0):
+            raise ValueError(f"loop_period must be positive (s) or None, got {self.loop_period!r}")
+        if isinstance(self.sumo_args, str) or not all(isinstance(a, str) for a in self.sumo_args):
+            raise ValueError(f"sumo_args must be a tuple of strings, got {self.sumo_args!r}")
 
     @property
     def q_warmup(self) -> float:
@@ -120,6 +164,10 @@ class SumoPlantConfig:
             "trajectory_range": list(self.trajectory_range) if self.trajectory_range else None,
             "time_to_teleport": self.time_to_teleport,
             "fcd": self.fcd,
+            "loops": self.loops,
+            "loop_period": self.loop_period,
+            "sumo_args": list(self.sumo_args),
+            "netconvert": self.netconvert,
         }
 
 
@@ -178,16 +226,51 @@ class SumoPlant:
         }
         self._running = False
         self._ls = None
+        self.loop_data: LoopData | None = None
+        self.timings: dict[str, float] = {}
 
     # ----------------------------------------------------------------------------------- set-up
     def reset(self, seed: int = 0) -> None:
-        """(Re)start SUMO with this seed (demand draw and SUMO's --seed) and run the warm-up."""
+        """(Re)start SUMO with this seed (demand draw and SUMO's --seed) and run the warm-up.
+
+        Errors: SumoStartError (libsumo missing, SUMO refusing the configuration or options, with
+        SUMO's messages), FileNotFoundError (a SUMO binary missing), RuntimeError (netconvert
+        failing); the plant is closed (and a temporary work folder removed) before they propagate.
+        """
         if not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         seed = int(seed)
-        import libsumo  # only here: the SUMO plant is the only user of libsumo
+        try:
+            import libsumo  # only here: the SUMO plant is the only user of libsumo
+        except ImportError as e:
+            raise SumoStartError(
+                "libsumo is not installed (or does not load): pip install libsumo eclipse-sumo "
+                f"(same versions); {e}") from e
 
         self.close()
+        self.loop_data = None
+        try:
+            self._reset(libsumo, seed)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start_sumo(self, cmd: list[str]) -> None:
+        ls = self._ls
+        err = None
+        with _capture_stderr() as cap:
+            try:
+                ls.start(cmd)
+            except Exception as e:  # libsumo.TraCIException / FatalTraCIError
+                err = e
+        if err is not None:
+            lines = [ln for ln in cap[0].splitlines() if ln.strip()]
+            detail = "\n".join(lines[-20:]) or "(SUMO printed no message)"
+            raise SumoStartError(f"SUMO failed to start: {err}\ncommand: {' '.join(cmd)}\nSUMO said:\n{detail}") from err
+        self._running = True
+
+    def _reset(self, libsumo, seed: int) -> None:
+        t_start = time.perf_counter()
         self._ls = libsumo
         self._t0 = 0.0
         cfg = self.config
@@ -195,7 +278,7 @@ class SumoPlant:
             self._tmp = tempfile.TemporaryDirectory(prefix="sumo_plant_")
             self.work_dir = Path(self._tmp.name)
         self.work_dir.mkdir(parents=True, exist_ok=True)
-        files = build_network(cfg.network, self.work_dir / "net")
+        files = build_network(cfg.network, self.work_dir / "net", netconvert=cfg.netconvert)
         demand = replace(cfg.demand, seed=seed)
         routes = write_routes(demand, self.work_dir / "demand.rou.xml")
         # scheduled departure times per stream, to count vehicles waiting for insertion (SUMO's
@@ -211,10 +294,15 @@ class SumoPlant:
             fcd=cfg.fcd,
             emissions=True,
         )
+        additional = []
+        self._loop_file = None
+        if cfg.loops:
+            self._loop_file = self.work_dir / "output" / "loops.xml"
+            additional.append(write_loops(self.work_dir / "loops.add.xml", cfg.network,
+                                          cfg.loop_period or 60.0, self._loop_file))
         sumocfg = write_sumocfg(self.work_dir / "run.sumocfg", files.net, [routes], scfg,
-                                output_dir=self.work_dir / "output")
-        libsumo.start([find_binary("sumo"), "-c", str(sumocfg)])
-        self._running = True
+                                additional_files=additional, output_dir=self.work_dir / "output")
+        self._start_sumo([find_binary("sumo"), "-c", str(sumocfg), *cfg.sumo_args])
         self.seed = seed
         self.meter = RampMeter(cfg.meter)
         tc = libsumo.constants
@@ -237,8 +325,10 @@ class SumoPlant:
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, fuel_seg=0.0, co2_seg=0.0, fuel_net=0.0, co2_net=0.0,
                             tts_net=0.0, arrived=0, teleports=0, collisions=0)
         self._set_signal("G")
+        t_setup = time.perf_counter()
         if cfg.warmup > 0:
             self._advance(cfg.q_warmup, cfg.warmup, record=False)
+        self.timings = {"setup_s": t_setup - t_start, "warmup_s": time.perf_counter() - t_setup}
         self._t0 = self.sumo_time
         self._last_dt = None
         for k in self._totals:
@@ -250,10 +340,20 @@ class SumoPlant:
         return self.sumo_time - getattr(self, "_t0", 0.0)
 
     def close(self) -> None:
-        """Stop SUMO (idempotent); a temporary work folder (no work_dir given) is removed."""
-        if self._running and self._ls is not None:
-            self._ls.close()
+        """Stop SUMO (idempotent, also after SUMO failed or was closed elsewhere); SUMO's loop output
+        is read into ``loop_data``; a temporary work folder (no work_dir given) is removed."""
+        was_running = self._running
         self._running = False
+        if was_running and self._ls is not None:
+            try:
+                self._ls.close()
+            except Exception:  # SUMO already gone (crashed or closed elsewhere): nothing to stop
+                pass
+        if was_running and getattr(self, "_loop_file", None) is not None:
+            try:
+                self.loop_data = read_loops(self._loop_file)
+            except ValueError:
+                self.loop_data = None
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

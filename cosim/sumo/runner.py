@@ -8,6 +8,13 @@ and the ramp meter realizes it for dt seconds.
 libsumo runs one simulation per process; ``run_sumo_isolated`` runs ``run_sumo`` in a fresh spawned
 process (the controller and the config must be picklable) so that several runs, or a run inside a
 test session, do not share libsumo's global state.
+
+Failures (the contract, see ``run_sumo``): a failure before control starts (network, SUMO start,
+warm-up) propagates as it is (SumoStartError, FileNotFoundError, RuntimeError) with the plant
+closed; a failure after control has started (the controller raising, a SUMO/libsumo error) closes
+the plant, keeps every completed control period as a normal result marked
+``summary["complete"] = False`` with the error, saves it to out_dir if given, and raises
+``SumoRunError`` carrying it as ``.partial`` (or returns it with ``on_error="return"``).
 """
 
 from __future__ import annotations
@@ -17,13 +24,33 @@ import json
 import math
 import multiprocessing
 import time
+import traceback
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from .metering import tracking_error
-from .plant import SumoPlant, SumoPlantConfig
+from .plant import SumoPlant, SumoPlantConfig, SumoStartError
+
+__all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo",
+           "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "summarize", "save_result"]
+
+
+class SumoRunError(RuntimeError):
+    """A SUMO closed loop failed after control had started.
+
+    partial: the result of the completed control periods (the keys of a complete ``run_sumo``
+    result, summary["complete"] = False, summary["error"] = the failure); it was saved to out_dir
+    when one was given. The message names the original error (also chained as __cause__ in the
+    process where it happened)."""
+
+    def __init__(self, message: str, partial: dict | None = None):
+        super().__init__(message, partial)
+        self.partial = partial
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
 class ConstantOutflow:
@@ -106,10 +133,13 @@ def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) ->
     }
 
 
-def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float):
-    from calibration.edie import edie_fields
+def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, partial: bool = False):
+    from calibration.edie import EdieFields, edie_fields
 
-    n_t = max(int(round(T / dt_fine)), 1)
+    n_t = int(math.floor(T / dt_fine + 1e-9)) if partial else max(int(round(T / dt_fine)), 1)
+    if n_t < 1 or traj is None:  # a run interrupted before one fine cell was complete
+        z = np.zeros((0, x_edges.size - 1))
+        return EdieFields(x_edges=x_edges, t_edges=np.zeros(1), tts=z, ttd=z)
     t_edges = np.linspace(0.0, n_t * dt_fine, n_t + 1)
     return edie_fields(traj["vehicle_id"], traj["t"], traj["x"], x_edges, t_edges)
 
@@ -124,6 +154,7 @@ def run_sumo(
     *,
     dt_fine: float = 10.0,
     keep_trajectories: bool = False,
+    on_error: str = "raise",
 ) -> dict:
     """Run one SUMO closed loop for T seconds at control period dt (s) and summarize it.
 
@@ -140,63 +171,136 @@ def run_sumo(
         be inserted;
       t_fine (m,), rho_fine, v_fine, q_fine (m, nx): Edie fields from all trajectory samples on
         dt_fine cells (for space-time plots; v NaN where empty);
-      summary: scalar figures (see ``summarize``); meta: config, seed, controller, timings;
+      loop_q_in, loop_q_out (n,): SUMO's induction-loop counts per period at x = 0 and x = L, all
+        lanes (veh/s; with config.loops, the default);
+      summary: scalar figures (see ``summarize``) plus complete (bool), error (None or
+        "Type: message"), periods_done, periods_planned; meta: config, seed, controller, T_done,
+        timings (wall_s, setup_s, warmup_s, control_loop_s, controller_s, rtf = T_done /
+        control_loop_s, rtf_with_warmup, rtf_wall), error_traceback on failure;
       trajectories (if keep_trajectories): vehicle_id, t, x, v, lane samples.
+
+    Failures: before control starts (network build, SUMO start, warm-up) the error propagates as
+    it is (SumoStartError, FileNotFoundError, RuntimeError, ...), the plant closed. After control
+    has started (the controller raising, SUMO or libsumo failing, KeyboardInterrupt) the plant is
+    closed, the completed periods are assembled into the result above (the interrupted period is
+    dropped; summary["complete"] = False), saved to out_dir if given, and then
+    ``SumoRunError(message, partial)`` is raised from the original error (on_error="raise") or the
+    partial result is returned (on_error="return"); a KeyboardInterrupt is re-raised as it is after
+    saving.
     """
     if not (math.isfinite(T) and T > 0 and math.isfinite(dt) and dt > 0):
         raise ValueError(f"need positive T and dt (s), got T={T!r}, dt={dt!r}")
+    if on_error not in ("raise", "return"):
+        raise ValueError(f"on_error must be 'raise' or 'return', got {on_error!r}")
     n = int(round(T / dt))
     if abs(n * dt - T) > 1e-6 * max(T, 1.0):
         raise ValueError(f"T = {T} s is not a whole number of control periods dt = {dt} s")
     horizon = config.warmup + T + 60.0
     config = replace(config, demand=replace(config.demand, horizon=horizon))
+    if config.loops and config.loop_period is None:
+        config = replace(config, loop_period=_loop_period(config.warmup, dt, config.step_length))
     plant = SumoPlant(config, work_dir=out_dir)
     t_wall = time.perf_counter()
     ctrl_time = 0.0
+    ms = []
+    failure: BaseException | None = None
+    t_loop = None
     try:
         controller.reset()
-        plant.reset(seed)
-        ms = [plant.measure()]
+        plant.reset(seed)  # failures here propagate as they are (nothing measured yet)
+        t_loop = time.perf_counter()
+        ms.append(plant.measure())
         for _ in range(n):
             c0 = time.perf_counter()
             q = float(controller.command(plant.t, ms[-1]))
             ctrl_time += time.perf_counter() - c0
             plant.step(q, dt)
             ms.append(plant.measure())
-        traj = plant.trajectories()
-        totals = plant.totals()
+    except (Exception, KeyboardInterrupt) as e:
+        if t_loop is None:  # before control started
+            plant.close()
+            raise
+        failure = e
+    t_end = time.perf_counter()
+    try:
+        # periods with both the step and the measurement after it completed
+        n_done = min(len(plant.log.get("q_cmd", ())), len(ms) - 1)
+        ms = ms[: n_done + 1]
+        traj = plant.trajectories() if hasattr(plant, "_traj") else None
+        totals = plant.totals() if hasattr(plant, "_totals") else {}
         log = {k: np.asarray(v, dtype=float) for k, v in plant.log.items()}
     finally:
         plant.close()
     wall = time.perf_counter() - t_wall
-    fine = _fine_fields(traj, plant.x_edges, T, dt_fine)
+    T_done = n_done * dt
+    if failure is not None and traj is not None:
+        keep = traj["t"] <= T_done + 1e-9  # samples of the interrupted period are dropped
+        traj = {k: v[keep] for k, v in traj.items()}
+    fine = _fine_fields(traj, plant.x_edges, T_done if failure is not None else T, dt_fine,
+                        partial=failure is not None)
+    nx = plant.x.size
+    per = ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending")
     out = {
         "t": np.array([m.t for m in ms]),
         "x": plant.x.copy(),
-        "rho": np.stack([m.rho for m in ms]),
-        "v": np.stack([m.v for m in ms]),
-        "q": np.stack([m.q for m in ms]),
-        **{k: log[k] for k in ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow",
-                              "ramp_queue", "main_pending")},
+        "rho": np.stack([m.rho for m in ms]) if ms else np.zeros((0, nx)),
+        "v": np.stack([m.v for m in ms]) if ms else np.zeros((0, nx)),
+        "q": np.stack([m.q for m in ms]) if ms else np.zeros((0, nx)),
+        **{k: log.get(k, np.zeros(0))[:n_done] for k in per},
         "t_fine": fine.t_centres,
         "rho_fine": fine.density,
         "v_fine": fine.speed,
         "q_fine": fine.flow,
     }
-    out["summary"] = summarize(out, totals, config, T)
+    loops = plant.loop_data
+    if loops is not None:
+        out["loop_q_in"] = loops.per_period("in", plant._t0, dt, n_done) / dt
+        out["loop_q_out"] = loops.per_period("out", plant._t0, dt, n_done) / dt
+    out["summary"] = summarize(out, totals, config, T_done)
+    out["summary"]["complete"] = failure is None
+    out["summary"]["error"] = None if failure is None else f"{type(failure).__name__}: {failure}"
+    out["summary"]["periods_done"] = n_done
+    out["summary"]["periods_planned"] = n
+    t_setup = plant.timings.get("setup_s", math.nan)
+    t_warm = plant.timings.get("warmup_s", math.nan)
+    loop_s = t_end - t_loop
     out["meta"] = {
         "config": config.to_dict(),
         "seed": int(seed),
         "controller": getattr(controller, "name", type(controller).__name__),
         "T": T,
         "dt": dt,
-        "timings": {"wall_s": wall, "controller_s": ctrl_time, "per_step_controller_s": ctrl_time / max(n, 1)},
+        "T_done": T_done,
+        "timings": {
+            "wall_s": wall, "controller_s": ctrl_time, "per_step_controller_s": ctrl_time / max(n_done, 1),
+            "setup_s": t_setup, "warmup_s": t_warm, "control_loop_s": loop_s,
+            # real-time factors: simulated s per wall s, of the controlled run alone and with the warm-up
+            "rtf": T_done / loop_s if loop_s > 0 else math.nan,
+            "rtf_with_warmup": (config.warmup + T_done) / (t_warm + loop_s) if t_warm + loop_s > 0 else math.nan,
+            "rtf_wall": (config.warmup + T_done) / wall if wall > 0 else math.nan,
+        },
     }
-    if keep_trajectories:
+    if failure is not None:
+        out["meta"]["error_traceback"] = "".join(traceback.format_exception(failure))
+    if keep_trajectories and traj is not None:
         out["trajectories"] = traj
     if out_dir is not None:
         save_result(out, Path(out_dir))
+    if failure is not None:
+        if isinstance(failure, KeyboardInterrupt):
+            raise failure
+        if on_error == "raise":
+            where = f"; partial result saved in {out_dir}" if out_dir is not None else ""
+            raise SumoRunError(
+                f"SUMO run failed after {n_done} of {n} control periods (t = {T_done:g} s): "
+                f"{out['summary']['error']}{where}", out) from failure
     return out
+
+
+def _loop_period(warmup: float, dt: float, h: float) -> float:
+    """Largest whole number of SUMO steps h dividing both the warm-up and the control period."""
+    a, b = int(round(warmup / h)), int(round(dt / h))
+    return math.gcd(a, b) * h if b > 0 else dt
 
 
 def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dict:
@@ -209,7 +313,9 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     arrived: vehicles that left the network; teleports, collisions: SUMO's counts; fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
     the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
     achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
-    share of periods where C - q_cmd fell outside [r_min, r_max].
+    share of periods where C - q_cmd fell outside [r_min, r_max]; with induction loops:
+    loop_count_in / loop_count_out (SUMO's e1 counts over the run at x = 0 / x = L, all lanes),
+    count_in / count_out (the plant's crossing counts there), loop_period (s).
     """
     v = out["v_fine"]
     finite = v[np.isfinite(v)]
@@ -217,7 +323,23 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     m = config.meter
     raw = m.capacity - out["q_cmd"]
     sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
-    return {
+    totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "fuel_seg", "fuel_net", "co2_seg",
+                                             "co2_net", "arrived", "teleports", "collisions")}
+
+    def mean(a):
+        return float(np.mean(a)) if np.size(a) else math.nan
+
+    def amax(a):
+        return float(np.max(a)) if np.size(a) else math.nan
+
+    extra = {}
+    if "loop_q_in" in out:
+        extra = {"loop_count_in": int(round(np.sum(out["loop_q_in"]) * _period(out))),
+                 "loop_count_out": int(round(np.sum(out["loop_q_out"]) * _period(out))),
+                 "count_in": int(round(np.sum(out["q_in"]) * _period(out))),
+                 "count_out": int(round(np.sum(out["q_out"]) * _period(out))),
+                 "loop_period": float(config.loop_period or 0.0)}
+    return {**extra,
         "speed_var": float(np.var(finite)) if finite.size else math.nan,
         "v_min": float(finite.min()) if finite.size else math.nan,
         "v_mean": float(finite.mean()) if finite.size else math.nan,
@@ -227,9 +349,9 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "wave_amplitude_kmh": waves["amplitude"] * 3.6,
         "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
         "ttt_net_veh_h": totals["tts_net"] / 3600.0,
-        "throughput_veh_h": float(np.mean(out["q_out"]) * 3600.0),
-        "ramp_flow_veh_h": float(np.mean(out["ramp_flow"]) * 3600.0),
-        "bottleneck_veh_h": float(np.mean(out["q_bottleneck"]) * 3600.0),
+        "throughput_veh_h": mean(out["q_out"]) * 3600.0,
+        "ramp_flow_veh_h": mean(out["ramp_flow"]) * 3600.0,
+        "bottleneck_veh_h": mean(out["q_bottleneck"]) * 3600.0,
         "arrived": int(totals["arrived"]),
         "teleports": int(totals["teleports"]),
         "collisions": int(totals["collisions"]),
@@ -237,13 +359,19 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "fuel_net_g": totals["fuel_net"] / 1000.0,
         "co2_seg_g": totals["co2_seg"] / 1000.0,
         "co2_net_g": totals["co2_net"] / 1000.0,
-        "ramp_queue_mean": float(np.mean(out["ramp_queue"])),
-        "ramp_queue_max": float(np.max(out["ramp_queue"])),
+        "ramp_queue_mean": mean(out["ramp_queue"]),
+        "ramp_queue_max": amax(out["ramp_queue"]),
         "tracking": tracking_error(out["q_cmd"], out["q_out"]),
-        "tracking_total": {"bias": float(np.mean(out["q_out"]) - np.mean(out["q_cmd"]))},
-        "saturated_share": float(np.mean(sat)),
+        "tracking_total": {"bias": mean(out["q_out"]) - mean(out["q_cmd"])},
+        "saturated_share": mean(sat),
         "T": T,
     }
+
+
+def _period(out: dict) -> float:
+    """Control period (s) of a result, from its measurement times (0 if fewer than two)."""
+    t = out["t"]
+    return float(t[1] - t[0]) if t.size > 1 else 0.0
 
 
 def save_result(out: dict, folder: Path) -> tuple[Path, Path]:
@@ -256,8 +384,9 @@ def save_result(out: dict, folder: Path) -> tuple[Path, Path]:
     npz = folder / "sumo_result.npz"
     np.savez_compressed(npz, **arrays)
     js = folder / "sumo_result.json"
-    js.write_text(json.dumps({"format_version": 1, "summary": out["summary"], "meta": out["meta"]}, indent=2,
-                             default=float))
+    s = out["summary"]
+    js.write_text(json.dumps({"format_version": 1, "complete": s.get("complete", True), "error": s.get("error"),
+                              "summary": s, "meta": out["meta"]}, indent=2, default=float))
     return npz, js
 
 

@@ -1,0 +1,108 @@
+"""Induction loops (SUMO e1 detectors) at the ends of the controlled segment, and their output.
+
+``write_loops`` writes an additional file with one ``<inductionLoop>`` per mainline lane of the
+segment edge ``seg`` at x = 0 (ids ``in_<lane>``) and at x = L (ids ``out_<lane>``), aggregated by
+SUMO every ``period`` seconds into one output file. ``read_loops`` parses SUMO's output
+(``<interval begin end id nVehContrib ...>``) into arrays. These are SUMO's own counts, independent
+of the plant's sensing (which samples vehicle positions through libsumo): the integration tests
+compare the two.
+
+SUMO counts a vehicle at an e1 loop when its front passes the loop's position during a step
+(``nVehContrib``); a loop at the very end of the lane (pos = L) still counts the vehicles that leave
+the lane in that step.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .network import EDGE_SEG, NetworkParams
+
+LOOP_IN = "in"
+LOOP_OUT = "out"
+
+
+def loop_ids(lanes: int) -> dict[str, list[str]]:
+    """{"in": ["in_0", ...], "out": ["out_0", ...]}: one loop per lane (0 = rightmost)."""
+    return {end: [f"{end}_{i}" for i in range(lanes)] for end in (LOOP_IN, LOOP_OUT)}
+
+
+def write_loops(path: Path | str, params: NetworkParams, period: float, output_file: Path | str) -> Path:
+    """Write e1 loops on every lane of ``seg`` at x = 0 and x = L into the additional file ``path``.
+
+    period: aggregation interval (s) of SUMO's detector output; output_file: where SUMO writes it.
+    """
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+        raise ValueError(f"loop period must be positive (s), got {period!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = str(Path(output_file).resolve())
+    L = params.segment_length
+    rows = []
+    for end, pos in ((LOOP_IN, 0.0), (LOOP_OUT, L)):
+        for i in range(params.lanes):
+            attrs = dict(id=f"{end}_{i}", lane=f"{EDGE_SEG}_{i}", pos=f"{pos:.3f}", period=f"{period:g}",
+                         file=out, friendlyPos="true")
+            rows.append("    <inductionLoop " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>")
+    path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + "\n".join(rows) + "\n</additional>\n")
+    return path
+
+
+@dataclass(frozen=True)
+class LoopData:
+    """Parsed e1 output: per detector id, interval begin/end (s, SUMO time) and vehicle counts."""
+
+    begin: dict[str, np.ndarray]
+    end: dict[str, np.ndarray]
+    count: dict[str, np.ndarray]
+
+    def ids(self) -> list[str]:
+        return sorted(self.count)
+
+    def total(self, prefix: str, t0: float = -math.inf, t1: float = math.inf) -> int:
+        """Vehicles counted by all loops whose id starts with ``prefix + '_'`` (e.g. "out": every lane
+        at x = L) over the intervals lying inside [t0, t1] (SUMO time, s)."""
+        n = 0
+        for k, c in self.count.items():
+            if k.startswith(prefix + "_"):
+                m = (self.begin[k] >= t0 - 1e-6) & (self.end[k] <= t1 + 1e-6)
+                n += int(c[m].sum())
+        return n
+
+    def per_period(self, prefix: str, t0: float, dt: float, n: int) -> np.ndarray:
+        """Vehicles per period [t0 + k dt, t0 + (k + 1) dt), k < n, summed over the lanes; an interval
+        counts in the period holding its begin (exact when the loop period divides dt and t0)."""
+        out = np.zeros(n)
+        for k, c in self.count.items():
+            if not k.startswith(prefix + "_"):
+                continue
+            idx = np.floor((self.begin[k] - t0) / dt + 1e-9).astype(int)
+            inside = (idx >= 0) & (idx < n) & (self.end[k] <= t0 + n * dt + 1e-6)
+            np.add.at(out, idx[inside], c[inside])
+        return out
+
+
+def read_loops(path: Path | str) -> LoopData:
+    """Parse SUMO's e1 detector output file (an empty or missing file gives no intervals)."""
+    path = Path(path)
+    begin: dict[str, list] = {}
+    end: dict[str, list] = {}
+    count: dict[str, list] = {}
+    if path.is_file() and path.stat().st_size > 0:
+        try:
+            root = ET.parse(path).getroot()
+        except ET.ParseError as e:  # a run killed before SUMO closed the file
+            raise ValueError(f"{path}: unreadable SUMO detector output ({e})") from None
+        for iv in root.iter("interval"):
+            k = iv.get("id")
+            begin.setdefault(k, []).append(float(iv.get("begin")))
+            end.setdefault(k, []).append(float(iv.get("end")))
+            count.setdefault(k, []).append(int(float(iv.get("nVehContrib"))))
+    return LoopData({k: np.asarray(v) for k, v in begin.items()}, {k: np.asarray(v) for k, v in end.items()},
+                    {k: np.asarray(v, dtype=np.int64) for k, v in count.items()})
