@@ -133,8 +133,12 @@ def _describe(e: BaseException) -> dict:
 def _error_scenarios(folder: str) -> dict:
     """Runs in a fresh process: each failure in turn, then a normal run in the same process."""
     res = {}
+    corrupt = os.path.join(folder, "corrupt.add.xml")
+    with open(corrupt, "w") as f:
+        f.write('<additional>\n    <inductionLoop id="x" lane="seg_0" pos="10"\n')  # truncated XML
     for name, cfg in (("bad_option", tiny_config(sumo_args=("--no-such-option", "1"))),
-                      ("missing_additional", tiny_config(sumo_args=("--additional-files", "/nonexistent/x.add.xml")))):
+                      ("missing_additional", tiny_config(sumo_args=("--additional-files", "/nonexistent/x.add.xml"))),
+                      ("corrupt_additional", tiny_config(sumo_args=("--additional-files", corrupt)))):
         try:
             run_sumo(cfg, ConstantOutflow(0.75), T=60.0, dt=30.0, seed=0)
             res[name] = None
@@ -168,6 +172,8 @@ def test_sumo_refusing_to_start_is_a_clear_error(scenarios):
     assert "SUMO failed to start" in e["message"] and "no-such-option" in e["message"]  # SUMO's own words
     e = scenarios["missing_additional"]
     assert e["type"] == "SumoStartError" and "/nonexistent/x.add.xml" in e["message"]
+    e = scenarios["corrupt_additional"]
+    assert e["type"] == "SumoStartError" and "corrupt.add.xml'" in e["message"]  # SUMO's message quotes the file
 
 
 @needs_sumo

@@ -7,9 +7,11 @@ Two 600 s open-loop runs (300 s warm-up) with commanded outflows 0.75 and 0.85 v
   x = 0 and x = L, aggregated by SUMO per control period) equal the plant's crossing counts, and the
   Edie flow of the first / last 25 m cell integrated over the run (the controller's measurement)
   equals them within 3 %;
-- actuation: the achieved mean outflow at x = L differs between the two runs by the commanded
+- actuation: the achieved mean outflow at x = L differs between the two runs by about the commanded
   difference (0.10 veh/s) and the ramp flow by the opposite amount, with the bottleneck discharge
-  unchanged.
+  unchanged. Over 600 s the mean outflow of a run scatters by about 0.03 veh/s around the command
+  (stop-and-go waves crossing x = L, the merge's capacity varying): for seeds 4, 5, 6 the outflow
+  difference was 0.127, 0.067 and 0.112 veh/s, the ramp-flow difference -0.100 each time.
 """
 
 from __future__ import annotations
@@ -28,13 +30,15 @@ from cosim.sumo.runner import ConstantOutflow, run_sumo  # noqa: E402
 from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
 
 WARMUP, T, DT = 300.0, 600.0, 30.0
-COMMANDS = (0.75, 0.80)
+COMMANDS = (0.75, 0.85)
 
 pytestmark = pytest.mark.slow
 
 
 def config() -> SumoPlantConfig:
-    demand = DemandParams(mainline=DemandProfile.step(1.0, 0.77, WARMUP), ramp=DemandProfile.constant(0.22))
+    # a deep queue (4320 veh/h for the warm-up): the segment end stays congested at both commands, so the
+    # merge, not the supply of the segment, limits the outflow
+    demand = DemandParams(mainline=DemandProfile.step(1.2, 0.77, WARMUP), ramp=DemandProfile.constant(0.22))
     return SumoPlantConfig(demand=demand, warmup=WARMUP, meter=MeterParams(capacity=0.95))
 
 
@@ -79,10 +83,11 @@ def test_outflow_responds_to_the_metering_rate_with_the_commanded_sign_and_size(
     d_cmd = 0.10
     d_out = hi["q_out"].mean() - lo["q_out"].mean()
     d_ramp = hi["ramp_flow"].mean() - lo["ramp_flow"].mean()
-    assert d_out == pytest.approx(d_cmd, abs=0.03)  # more mainline outflow for the higher command
-    assert d_ramp == pytest.approx(-d_cmd, abs=0.015)  # paid for by the ramp
+    assert d_out == pytest.approx(d_cmd, abs=0.04)  # more mainline outflow for the higher command
+    assert d_ramp == pytest.approx(-d_cmd, abs=0.01)  # paid for by the ramp
     # the bottleneck discharges the same either way: outflow + ramp flow = C
     assert hi["q_bottleneck"].mean() == pytest.approx(lo["q_bottleneck"].mean(), abs=0.03)
     for out in (lo, hi):
-        assert out["summary"]["tracking_total"]["bias"] == pytest.approx(0.0, abs=0.03)
+        assert out["summary"]["tracking_total"]["bias"] == pytest.approx(0.0, abs=0.04)
+        assert out["v"][1:, -4:].mean() < 8.0  # the segment end congested: the merge limits the outflow
         assert out["ramp_queue"].mean() > 5  # the meter, not the ramp demand, sets the ramp flow
