@@ -453,13 +453,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--q-out", type=float, default=0.75, help="constant commanded outflow (veh/s)")
     ap.add_argument("--capacity", action="store_true", help="measure the bottleneck capacity instead")
+    ap.add_argument("--backstepping", action="store_true",
+                    help="closed loop: models.control.Backstepping designed from cosim/sumo/default_calibration.json")
     ap.add_argument("--out", default=None, help="folder for SUMO's files and sumo_result.npz/json")
     a = ap.parse_args(argv)
     if a.capacity:
         res = measure_capacity(seed=a.seed, T=a.T)
     else:
-        res = run_sumo(SumoPlantConfig(), ConstantOutflow(a.q_out), T=a.T, dt=a.dt, seed=a.seed,
-                       out_dir=a.out)["summary"]
+        ctrl = ConstantOutflow(a.q_out)
+        if a.backstepping:
+            from models.control import Backstepping
+            from models.fd import DesignModel, Equilibrium
+
+            from .calibrate_segment import load_default
+
+            fd, rho_star, d = load_default()
+            eq = d["equilibrium"]
+            ctrl = Backstepping(DesignModel(Equilibrium(fd, rho_star), tau=eq["tau"], L=eq["L"]))
+        out = run_sumo(SumoPlantConfig(), ctrl, T=a.T, dt=a.dt, seed=a.seed, out_dir=a.out)
+        res = {**out["summary"], "timings": out["meta"]["timings"], "controller": out["meta"]["controller"],
+               "q_cmd_min": float(out["q_cmd"].min()), "q_cmd_max": float(out["q_cmd"].max())}
     print(json.dumps(res, indent=1, default=float))
     return 0
 
