@@ -40,8 +40,10 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
            "ablation", "evaluate")
 
 # Defaults of the shipped models (the training commands reproduce them with these settings).
-KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_steps": 500, "lbfgs_rounds": 2, "hard_sample_weighting": True,
-                   "linear_loss_weight": 1.0, "net": {"skip": True}}
+KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_schedule": (800, 400, 400), "amp_polish_steps": 500}
+# The ablation's recipe (reduced budget; with the skip paths, hard-sample weighting and linear loss term).
+ABLATION_DEFAULTS = {"lbfgs_rounds": 1, "amp_polish_steps": 200, "hard_sample_weighting": True,
+                     "linear_loss_weight": 1.0, "net": {"skip": True}}
 PINO_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "data_fraction": 0.5}
 PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "batch_params": 1,
                  "batch_points": 1024, "lbfgs_params": 1, "lbfgs_points": 2000, "net": {"width": 48, "depth": 3}}
@@ -186,6 +188,8 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
         v = getattr(args, k, None)
         if v is not None:
             kw[k] = v
+            if k in ("lbfgs_steps", "lbfgs_rounds"):
+                kw.pop("lbfgs_schedule", None)
     cfg = KernelTrainConfig(seed=args.seed, **kw)
     out = Path(args.out or WEIGHTS_DIR / f"{name.replace('-', '_')}.pt")
     init = None
@@ -337,8 +341,9 @@ def ablation(args) -> list[dict]:
     rows = []
     for frac in args.fractions:
         for pw in (0.0, 1.0):
-            cfg = KernelTrainConfig(seed=args.seed, adam_steps=args.adam_steps or 1500,
-                                    lbfgs_steps=args.lbfgs_steps or 200, data_fraction=frac, physics_weight=pw)
+            kw = dict(ABLATION_DEFAULTS, adam_steps=args.adam_steps or 1500, lbfgs_steps=args.lbfgs_steps or 200,
+                      data_fraction=frac, physics_weight=pw)
+            cfg = KernelTrainConfig(seed=args.seed, **kw)
             net, hist = train_kernel_operator(ds["box-train"], cfg, PAPER_BOX, progress=not args.no_progress)
             m = evaluate_kernel_operator(net, ds["box-test"])
             rows.append({"data_fraction": frac, "n_data": hist["n_data"], "physics_weight": pw,

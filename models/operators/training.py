@@ -41,6 +41,7 @@ class KernelTrainConfig:
     lbfgs_params: int = 384
     lbfgs_points: int = 1024
     lbfgs_rounds: int = 1
+    lbfgs_schedule: tuple = ()  # if given: iterations of each L-BFGS round (overrides steps x rounds)
     amp_polish_steps: int = 500
     hard_sample_weighting: bool = False
     linear_loss_weight: float = 0.0
@@ -188,7 +189,8 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
     if bar:
         bar.close()
     hist["adam_steps_done"] = step + 1
-    for rnd in range(cfg.lbfgs_rounds if cfg.lbfgs_steps > 0 else 0):
+    schedule = list(cfg.lbfgs_schedule) or ([cfg.lbfgs_steps] * cfg.lbfgs_rounds if cfg.lbfgs_steps > 0 else [])
+    for n_iter in schedule:
         if cfg.hard_sample_weighting:
             bi = torch.multinomial(p_draw, min(cfg.lbfgs_params, n_data), replacement=False, generator=gen).to(device)
         else:
@@ -197,7 +199,7 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
         if cfg.physics_weight > 0:
             pp = sample_phys(max(cfg.physics_params, 64) if pinn_params is None else 1)
             cp = triangle_points(max(cfg.physics_points, 512), gen, dtype).to(device)
-        lb = torch.optim.LBFGS(net.parameters(), lr=1.0, max_iter=cfg.lbfgs_steps, history_size=50,
+        lb = torch.optim.LBFGS(net.parameters(), lr=1.0, max_iter=int(n_iter), history_size=50,
                                line_search_fn="strong_wolfe", tolerance_grad=1e-12, tolerance_change=1e-16)
 
         def closure():
