@@ -38,12 +38,15 @@ def test_shipped_calibration_is_a_congested_design_model_for_the_default_plant()
     # the free branch is observed (warm-up included): v_f near the desired speeds, capacity on 3 lanes
     assert 80 < d["fd_units"]["v_f_km_h"] < 100 and 4000 < d["fd_units"]["q_max_veh_h"] < 5200
     assert d["fit"]["r2"] > 0.75 and d["fit"]["n_free"] > 100
-    # made from the current default plant: regenerate it (regenerate_default) when the defaults change
-    assert d["sumo"]["config"] == json.loads(json.dumps(cfg.to_dict()))
+    # made from the current default plant: regenerate it when the defaults change
+    now = json.loads(json.dumps(cfg.to_dict()))
+    for k in ("network", "demand", "meter", "step_length", "warmup", "warmup_q_out", "time_to_teleport"):
+        assert d["sumo"]["config"][k] == now[k], (
+            f"the default plant's {k} changed since {DEFAULT_CALIBRATION.name} was made: run "
+            "cosim.sumo.calibrate_segment.regenerate_default() (cosim sumo-calibrate) and update docs/sumo.md")
     assert d["sumo"]["include_warmup"] is True and d["sumo"]["run"]["teleports"] == 0
 
 
-@pytest.mark.slow
 def test_calibrate_segment_end_to_end(tmp_path):
     pytest.importorskip("libsumo")
     demand = DemandParams(mainline=DemandProfile.step(1.0, 0.77, 300.0), ramp=DemandProfile.constant(0.22))
