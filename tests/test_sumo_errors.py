@@ -208,3 +208,22 @@ def test_partial_result_can_be_returned_and_the_process_runs_sumo_again(scenario
     ok = scenarios["after"]  # every failed plant was closed: libsumo starts a new simulation
     assert ok["summary"]["complete"] is True and ok["summary"]["error"] is None
     assert ok["t"].shape == (3,) and ok["q_out"].shape == (2,)
+
+
+def test_sumo_run_error_pickles_with_its_partial_result():
+    import pickle
+
+    e = pickle.loads(pickle.dumps(SumoRunError("failed after 1 of 3", {"t": np.arange(2.0)})))
+    assert str(e) == "failed after 1 of 3" and isinstance(e, RuntimeError)
+    np.testing.assert_array_equal(e.partial["t"], [0.0, 1.0])
+
+
+@needs_sumo
+def test_partial_result_crosses_the_process_boundary_of_run_sumo_isolated():
+    from cosim.sumo.runner import run_sumo_isolated
+
+    with pytest.raises(SumoRunError, match=r"after 1 of 3 control periods.*ZeroDivisionError") as e:
+        run_sumo_isolated(tiny_config(), FailingController(30.0), T=90.0, dt=30.0, seed=0)
+    p = e.value.partial
+    assert p["summary"]["complete"] is False and p["summary"]["periods_done"] == 1
+    assert p["q_out"].shape == (1,) and p["t"].shape == (2,)
