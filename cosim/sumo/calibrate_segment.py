@@ -19,8 +19,9 @@ Choices (docs/sumo.md, "Design model"):
   the density of a standing W99 queue (``w99_jam_density``); the lanes / (5 m x 1.5) = 0.4 veh/m
   rule is exceeded by the data. On 25 m x 30 s cells the densest cell is about 0.41 veh/m.
 - equilibrium: the demand q* = the open-loop outflow command (0.75 veh/s) on the congested branch.
-- tau = 60 s (not identified from these data: the relaxation time would need a dynamic fit; the
-  SPEC's value), L = the segment length.
+- tau = 60 s (the SPEC's value; a regression of the ARZ relaxation y_t + v y_x = -y/tau on Edie
+  cells gave 40-350 s depending on the cells, correlation below 0.25: not identified), L = the
+  segment length.
 
 The simulation runs in a spawned process (libsumo: one simulation per process), so the function can
 be called from any process, repeatedly.
