@@ -11,8 +11,15 @@ and turned into an outflow through the outlet relation q~(L) = kappa_L w(L) + (l
     q_out = q* + kappa_L w(L) + (lambda2/lambda1) z_L_target,
 
 where z_L_target is I(t) (backstepping) or kp z(0) + ki int z(0) (PI). Since kappa_L w(L) =
-q~(L) - a v~(L) with a = rho* + v*/V'(rho*), every law is affine in the measured (q~, v~) fields;
+q~(L) - a v~(L) with a = rho* + v*/V'(rho*), every law is affine in the deviation fields;
 backstepping is one dot product with gain vectors precomputed per measurement grid.
+
+The flow deviation the laws use is the linearized one, q~ = v* rho~ + rho* v~, from the measured
+density and speed (equal to first order to the measured q - q*). With it the backstepping integral is
+exactly (v*/(tau (lambda1 + lambda2))) times the excess vehicles on the road for the closed-form
+kernels: the speed enters only at the boundaries. On a microscopic plant, whose cell speeds are
+biased by the stop-and-go waves (the mean of cell speeds exceeds mean flow / mean density), this keeps
+the speed bias out of the integral; on the linearized plant the two forms coincide exactly.
 """
 
 from __future__ import annotations
@@ -161,9 +168,18 @@ class Backstepping(_RiemannOutflowLaw):
         return self._gq, self._gv
 
     def command(self, t: float, m: Measurement) -> float:
-        gq, gv = self.gains(m.x)
+        gr, gv = self._gains_rho_v(m.x)
         eq = self.model.eq
-        return eq.q_star + float(gq @ (m.q - eq.q_star) + gv @ (m.v - eq.v_star))
+        return eq.q_star + float(gr @ (m.rho - eq.rho_star) + gv @ (m.v - eq.v_star))
+
+    def _gains_rho_v(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The gains on (rho~, v~) with q~ = v* rho~ + rho* v~, cached with the grid."""
+        key = (x.shape[0], float(x[0]), float(x[-1]))
+        if key != getattr(self, "_rv_key", None):
+            gq, gv = self.gains(x)
+            eq = self.model.eq
+            self._gr, self._gv2, self._rv_key = eq.v_star * gq, gv + eq.rho_star * gq, key
+        return self._gr, self._gv2
 
 
 class PI(_RiemannOutflowLaw):
@@ -187,7 +203,8 @@ class PI(_RiemannOutflowLaw):
 
     def command(self, t: float, m: Measurement) -> float:
         eq = self.model.eq
-        qd, vd = m.q - eq.q_star, m.v - eq.v_star
+        vd = m.v - eq.v_star
+        qd = eq.v_star * (m.rho - eq.rho_star) + eq.rho_star * vd  # linearized flow deviation
         i, j, wi, wj = _edge_weights(m.x, 0.0)
         z0 = self._b * (wi * vd[i] + wj * vd[j])
         if self._t_last is not None:
