@@ -55,7 +55,7 @@ def register(sub) -> None:
     p = sub.add_parser("sumo-calibrate", help="calibrate the SUMO segment's FD from its own open-loop trajectories")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=1800.0)
-    p.add_argument("--out", default=None, help="where to write calibration.json (default: replace the shipped one)")
+    p.add_argument("--out", default=None, help="folder for calibration.json (default: replace the shipped design model)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 
@@ -122,8 +122,10 @@ def cmd_compare(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
+    from .sumo.calibrate_segment import DEFAULT_CALIBRATION, calibrate_segment  # noqa: PLC0415
 
-    res = calibrate_segment(seed=args.seed, T=args.duration, out=args.out)
-    print(json.dumps(res, default=float) if args.json else json.dumps(res, indent=1, default=float))
+    out = Path(args.out) / "calibration.json" if args.out else DEFAULT_CALIBRATION
+    res = calibrate_segment(seed=args.seed, T=args.duration, out=out)
+    s = {**res.summary(), "written": str(out)}
+    print(json.dumps(s, default=float) if args.json else json.dumps(s, indent=1, default=float))
     return 0
