@@ -361,13 +361,14 @@ def ablation(args) -> list[dict]:
 
 
 def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
-    """Seconds to obtain the outlet gains for a new parameter value: numerical kernel solve (N nodes),
-    closed form, and each kernel operator's inference (on the same N grid), best of `repeat`."""
+    """Seconds to obtain the gains for a new parameter value: numerical kernel solve (N grid, whole
+    triangle), closed form (whole triangle), and each kernel operator's inference at the N + 1 outlet
+    points (what the controller uses) and on the whole triangle; best of `repeat`."""
     from models.kernels import closed_form, numerical_kernels  # noqa: PLC0415
 
-    def best(f):
+    def best(f, n=repeat):
         ts = []
-        for _ in range(repeat):
+        for _ in range(n):
             t0 = time.perf_counter()
             f()
             ts.append(time.perf_counter() - t0)
@@ -375,9 +376,15 @@ def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
 
     out = {"numerical_solve_s": best(lambda: numerical_kernels(model, N)),
            "closed_form_s": best(lambda: closed_form(model, N))}
+    s = np.linspace(0.0, model.L, N + 1)
     for name, op in operators.items():
-        out[f"{name}_inference_s"] = best(lambda op=op: op.for_model(model, N))
+        out[f"{name}_outlet_inference_s"] = best(lambda op=op: op.outlet(*_params(model), s, L=model.L))
+        out[f"{name}_triangle_inference_s"] = best(lambda op=op: op.for_model(model, N), max(3, repeat // 4))
     return out
+
+
+def _params(model):
+    return model.lambda1, model.lambda2, model.tau
 
 
 def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=None, N: int = 100) -> dict:
@@ -440,6 +447,9 @@ def format_evaluation(rep: dict) -> str:
 
 def run(args) -> int:
     if args.target == "evaluate":
+        from models.operators.training import set_threads  # noqa: PLC0415
+
+        set_threads(args.threads)
         rep = evaluate_operators()
         txt = format_evaluation(rep)
         print(txt)

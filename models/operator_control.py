@@ -12,8 +12,6 @@ fallback=True, served by exact backstepping (numerical kernels) with a warning.
 
 from __future__ import annotations
 
-import math
-import time
 import warnings
 from functools import lru_cache
 from pathlib import Path
@@ -109,6 +107,18 @@ class KernelOperator:
         return self.kernels(*model_params(model), N=N, L=model.L)
 
 
+class OperatorOutlet:
+    """Outlet kernels Kw(L, s), Kv(L, s) evaluated by the operator at whatever points the controller asks
+    (the measurement cell centres): what models.control.Backstepping needs of a Kernels object."""
+
+    def __init__(self, op: KernelOperator, model: DesignModel):
+        op.check(*model_params(model), model.L)
+        self.op, self.model, self.L = op, model, float(model.L)
+
+    def at_outlet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.op.outlet(*model_params(self.model), s, L=self.L, check=False)
+
+
 def _fallback(name: str, model: DesignModel, err: Exception, N: int) -> Backstepping:
     warnings.warn(f"{name}: {err} -> falling back to exact backstepping (numerical kernels)", stacklevel=3)
     return Backstepping(model, "numerical", N=N, name=f"{name}(fallback)")
@@ -116,19 +126,17 @@ def _fallback(name: str, model: DesignModel, err: Exception, N: int) -> Backstep
 
 def kernel_controller(name: str, model: DesignModel, operator: str | Path | KernelOperator | None = None,
                       fallback: bool = False, N: int = 200, device: str = "cpu") -> Backstepping:
-    """Backstepping with operator kernels (on the grid x_i = i L/N, then interpolated on the measurement cells)."""
+    """Backstepping with operator kernels: the operator gives Kw(L, s), Kv(L, s) directly at the
+    measurement cell centres (discretization-free), once per measurement grid. N: grid of the exact
+    fallback solver."""
     op = operator if isinstance(operator, KernelOperator) else KernelOperator.load(operator or name, device)
     try:
-        t0 = time.perf_counter()
-        k = op.for_model(model, N)
-        dt = time.perf_counter() - t0
+        k = OperatorOutlet(op, model)
     except OutOfBoxError as e:
         if not fallback:
             raise
         return _fallback(name, model, e, N)
-    c = Backstepping(model, kernels=k, name=name)
-    c.gain_time_s = dt
-    return c
+    return Backstepping(model, kernels=k, name=name)
 
 
 class PaperSequenceController:
