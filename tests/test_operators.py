@@ -24,7 +24,7 @@ from models.operators.physics import kernel_residuals  # noqa: E402
 from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: E402
                                        train_kernel_operator)
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # small networks: threads cost more than they give on a busy 2-core machine
 
 # Accuracy the shipped operators are held to on fresh held-out points (max abs error / max|K| per sample,
 # worst sample); the measured values on the 200-point held-out set are in docs/operators.md.

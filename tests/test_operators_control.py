@@ -15,7 +15,7 @@ from cosim.scenarios import get_scenario  # noqa: E402
 from cosim.simulate import simulate  # noqa: E402
 from models.operators.box import OutOfBoxError  # noqa: E402
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # small networks, one sample per control step
 T = 150.0  # s
 
 
@@ -55,18 +55,23 @@ def test_paper_sequence_reproduces_the_nominal_closed_loop_roughly():
     assert r.rel_norm[-1] < 0.1
 
 
-def test_feedback_operator_stabilizes_nominal_and_presets():
+def test_feedback_operator_tracks_backstepping_nominal():
     need("no-control-feedback")
     sc = get_scenario("paper-nominal", T=T)
     ref = simulate(sc, make_controller("backstepping", sc))
     r = simulate(sc, make_controller("no-control-feedback", sc))
     e = metrics.errors_vs(r, ref)
     assert e["mse_rho"] < 3e-6 and e["mse_v"] < 1e-5, e  # measured at T = 150 s: 1.2e-6, 4.0e-6
-    for name in ("demand-medium", "ngsim-calibrated"):
-        sc = get_scenario(name, T=300.0)
-        r = simulate(sc, make_controller("no-control-feedback", sc))
-        ol = simulate(sc, make_controller("open-loop", sc))
-        assert r.rel_norm[-1] < 0.05 < ol.rel_norm[-1], (name, r.rel_norm[-1], ol.rel_norm[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["demand-medium", "ngsim-calibrated"])
+def test_feedback_operator_stabilizes_presets(name):
+    need("no-control-feedback")
+    sc = get_scenario(name, T=300.0)
+    r = simulate(sc, make_controller("no-control-feedback", sc))
+    ol = simulate(sc, make_controller("open-loop", sc))
+    assert r.rel_norm[-1] < 0.05 < ol.rel_norm[-1], (name, r.rel_norm[-1], ol.rel_norm[-1])
 
 
 def test_feedback_operator_refuses_out_of_box():
