@@ -29,6 +29,8 @@ def summarize(df):
     d["failed"] = d["status"] == "failed"
     d["ct_over_tF"] = d["convergence_time_s"] / d["t_F_s"]
     keys = ["sweep", "plant", "controller"] + _varied_axes(d)
+    if "ic" in d and d["ic"].nunique() > 1:
+        keys.insert(1, "ic")
     if "scenario" in d:
         keys.insert(1, "scenario")
     g = d.groupby(keys, dropna=False)
