@@ -198,8 +198,22 @@ def _plots(df, out: Path) -> list[Path]:
                 x.set_title(ctrl)
             fig.colorbar(sc, ax=axs[0].tolist(), label="convergence time / t_F (x: not converged)")
             fig.suptitle(f"{sweep} ({plant}) over the parameter box")
-        else:
-            continue
+        else:  # no perturbation axis: convergence time / t_F per case (rows) and controller (columns)
+            rows = g["scenario"].astype(str) + " / " + g["ic"].astype(str)
+            piv = (g.assign(case=rows, r=g["convergence_time_s"] / g["t_F_s"])
+                   .pivot_table(index="case", columns="controller", values="r", aggfunc="median", dropna=False))
+            piv = piv.reindex(index=sorted(set(rows)), columns=sorted(g["controller"].unique()))
+            fig, x = plt.subplots(figsize=(1.3 * piv.shape[1] + 4, 0.42 * piv.shape[0] + 1.8), constrained_layout=True)
+            im = x.imshow(piv.values, aspect="auto", cmap="viridis_r", vmin=0.8, vmax=3.0)
+            x.set_xticks(range(piv.shape[1]), list(piv.columns), rotation=30, ha="right")
+            x.set_yticks(range(piv.shape[0]), list(piv.index))
+            for i in range(piv.shape[0]):
+                for j in range(piv.shape[1]):
+                    v = piv.values[i, j]
+                    x.text(j, i, "no conv." if not np.isfinite(v) else f"{v:.2f}", ha="center", va="center", fontsize=7,
+                           color="red" if not np.isfinite(v) else "black")
+            fig.colorbar(im, ax=x, label="convergence time / t_F")
+            x.set_title(f"{sweep} ({plant})")
         p = out / f"study_{sweep}_{plant}.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
