@@ -44,7 +44,7 @@ KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_schedule": (800, 400, 400), "amp_p
 # The ablation's recipe (reduced budget; with the skip paths, hard-sample weighting and linear loss term).
 ABLATION_DEFAULTS = {"lbfgs_rounds": 1, "amp_polish_steps": 200, "hard_sample_weighting": True,
                      "linear_loss_weight": 1.0, "net": {"skip": True}}
-PINO_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "data_fraction": 0.5}
+PINO_DEFAULTS = {"adam_steps": 8000, "lbfgs_steps": 500, "physics_weight": 1.0, "data_fraction": 0.5}
 PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "batch_params": 1,
                  "batch_points": 1024, "lbfgs_params": 1, "lbfgs_points": 2000, "net": {"width": 48, "depth": 3}}
 
