@@ -112,11 +112,19 @@ class OperatorOutlet:
     (the measurement cell centres): what models.control.Backstepping needs of a Kernels object."""
 
     def __init__(self, op: KernelOperator, model: DesignModel):
-        op.check(*model_params(model), model.L)
-        self.op, self.model, self.L = op, model, float(model.L)
+        # Scale invariance of the kernel equations: with x -> a x, s -> a s, tau -> a tau (speeds fixed),
+        # c scales by 1/a and K(a x, a s; a tau, a L) = K(x, s; tau, L) / a. A road of length L is served
+        # by the operator's length L0 at tau L0 / L, its kernels scaled by L0 / L (exact, tested).
+        l1, l2, tau = model_params(model)
+        L0 = float(op.box.L)
+        self.scale = L0 / float(model.L)
+        op.check(l1, l2, tau * self.scale, L0)
+        self.op, self.model, self.L, self.L0 = op, model, float(model.L), L0
+        self._p = (l1, l2, tau * self.scale)
 
     def at_outlet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.op.outlet(*model_params(self.model), s, L=self.L, check=False)
+        kw, kv = self.op.outlet(*self._p, np.asarray(s, dtype=float) * self.scale, L=self.L0, check=False)
+        return kw * self.scale, kv * self.scale
 
 
 def _fallback(name: str, model: DesignModel, err: Exception, N: int) -> Backstepping:
