@@ -40,7 +40,7 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
            "ablation", "evaluate")
 
 # Defaults of the shipped models (the training commands reproduce them with these settings).
-KERNEL_DEFAULTS = {"adam_steps": 8000, "lbfgs_schedule": (800, 400, 400), "amp_polish_steps": 500}
+KERNEL_DEFAULTS = {"adam_steps": 16000, "lbfgs_schedule": (800, 400, 400), "amp_polish_steps": 500}
 # The ablation's recipe (reduced budget; with the skip paths, hard-sample weighting and linear loss term).
 ABLATION_DEFAULTS = {"lbfgs_rounds": 1, "amp_polish_steps": 200, "hard_sample_weighting": True,
                      "linear_loss_weight": 1.0, "net": {"skip": True}}

@@ -81,8 +81,10 @@ def test_out_of_box_refused_with_clear_message_and_fallback():
     with pytest.warns(UserWarning, match="falling back"):
         c = make_controller("no-kernels", sc, fallback=True)
     assert c.name == "no-kernels(fallback)"
-    with pytest.raises(OutOfBoxError, match="L = 800"):
-        make_controller("no-kernels", get_scenario("paper-nominal", L=800.0))
+    # other road lengths are served through the scale invariance (tau -> tau L0/L); L = 100 m maps
+    # tau = 60 s to 300 s, outside the box
+    with pytest.raises(OutOfBoxError, match="tau = 300 outside"):
+        make_controller("no-kernels", get_scenario("paper-nominal", L=100.0))
     with pytest.raises(ValueError, match="unknown options"):
         make_operator_controller("no-kernels", sc, bogus=1)
 
