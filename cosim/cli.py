@@ -156,10 +156,10 @@ def _compare_table(rep: dict) -> str:
 
 def cmd_compare(args) -> int:
     from . import plots  # noqa: PLC0415
-    from .controllers import CORE_CONTROLLERS  # noqa: PLC0415
+    from .controllers import controller_names  # noqa: PLC0415
 
     sc = _scenario(args)
-    names = args.controllers.split(",") if args.controllers else list(CORE_CONTROLLERS)
+    names = args.controllers.split(",") if args.controllers else [n for n in controller_names() if n != "alinea"]
     results, rep = compare_runs(sc, names, N=args.N)
     table = _compare_table(rep)
     if args.out:
@@ -275,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="controllers against exact backstepping (paper-style table)")
     _scenario_args(p)
-    p.add_argument("--controllers", default=None, help="comma-separated names (default: the core controllers)")
+    p.add_argument("--controllers", default=None, help="comma-separated names (default: every controller but ALINEA)")
     p.add_argument("--N", type=int, default=100)
     p.set_defaults(func=cmd_compare)
 

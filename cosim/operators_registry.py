@@ -28,6 +28,8 @@ def make_operator_controller(name, sc, *, fallback: bool = False, operator=None,
         raise ValueError(f"unknown options for {name}: {', '.join(options)}")
     from models import operator_control as oc  # noqa: PLC0415  (torch)
 
+    _one_thread()
+
     model = sc.model
     if name.endswith("-kernels"):
         return oc.kernel_controller(name, model, operator=operator, fallback=fallback, N=N, device=device)
@@ -35,3 +37,15 @@ def make_operator_controller(name, sc, *, fallback: bool = False, operator=None,
         return oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device,
                                           ic=sc.ic.kind, amplitude=sc.ic.amplitude)
     return oc.FeedbackOperatorController(model, operator=operator or name, fallback=fallback, device=device)
+
+
+def _one_thread() -> None:
+    """Operators are small networks evaluated per control step: one intra-op thread is fastest and
+    leaves the other core to a parallel run. COSIM_TORCH_THREADS overrides it."""
+    import os  # noqa: PLC0415
+
+    import torch  # noqa: PLC0415
+
+    n = int(os.environ.get("COSIM_TORCH_THREADS", "1"))
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
