@@ -51,3 +51,31 @@ def test_sumo_cli_one_run_and_bad_names(tmp_path, calibration, capsys):
     assert rc == 2 and "--seeds" in capsys.readouterr().err
     rc = main(["sumo", "--duration", "60", "--calibration", str(tmp_path / "missing.json")])
     assert rc == 2 and "missing" in capsys.readouterr().err
+
+
+def test_study_runs_on_the_sumo_plant(tmp_path):
+    from cosim.study import ResultStore, StudyError, load_study, run_study
+
+    text = """
+[study]
+name = "sumo-tiny"
+horizon = 60.0
+[defaults]
+scenarios = ["sumo-default"]
+ics = ["stop-and-go"]
+plants = ["sumo"]
+controllers = ["backstepping"]
+[[sweep]]
+name = "seeds"
+seed = [1]
+"""
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    res = run_study(load_study(str(p)), tmp_path / "out", workers=1, progress=False)
+    df = ResultStore(tmp_path / "out").load()
+    assert res["failed"] == 0 and len(df) == 1, df.get("error")
+    row = df.iloc[0]
+    assert row["status"] == "ok" and row["throughput_veh_h"] > 1000 and row["speed_std_kmh"] > 0
+    p.write_text(text.replace('seed = [1]', 'seed = [1]\ntau_factor = [2.0]'))
+    with pytest.raises(StudyError, match="not available on the SUMO plant"):
+        load_study(str(p))
