@@ -141,7 +141,11 @@ class ARZPlant:
             raise ValueError(f"time step must be positive, got dt = {dt!r}")
         if not math.isfinite(q_out):
             raise ValueError(f"commanded outflow must be finite, got q_out = {q_out!r}")
-        courant = dt * self.max_speed(state) / self.dx
+        return self._step(state, q_out, dt, self.max_speed(state))
+
+    def _step(self, state: ARZState, q_out: float, dt: float, smax: float) -> ARZState:
+        """step() with the largest characteristic speed of `state` already known."""
+        courant = dt * smax / self.dx
         if not math.isfinite(courant):
             _check_admissible(state.rho, state.t)
             raise PlantBlowUp(f"ARZ state has non-finite speeds at t = {state.t:.4g} s")
@@ -218,12 +222,15 @@ class ARZPlant:
 
     def advance(self, state: ARZState, q_out: float, dt: float, cfl: float = 0.9) -> ARZState:
         """Advance by dt with as many equal CFL-safe substeps as needed (same q_out)."""
-        n = max(1, math.ceil(dt / self.stable_dt(state, cfl)))
+        if not (dt > 0 and math.isfinite(dt) and math.isfinite(q_out)):
+            return self.step(state, q_out, dt)  # raises the clear error
+        smax = self.max_speed(state)
+        n = max(1, math.ceil(dt * smax / (cfl * self.dx))) if math.isfinite(smax) else 1
         h = dt / n
         mass_out = 0.0
         sat = False
-        for _ in range(n):
-            state = self.step(state, q_out, h)
+        for k in range(n):
+            state = self._step(state, q_out, h, smax if k == 0 else self.max_speed(state))
             mass_out += state.q_out * h
             sat = sat or state.saturated
         if n > 1:
