@@ -74,7 +74,7 @@ def run_bench(quick: bool = False) -> dict:
     loops["linear_nx100"] = {"wall_s": simulate(s, make_controller("backstepping", s)).timings["wall_s"]}
     out["closed_loop_300s"] = loops
     out["gain_acquisition_s"] = bench_gain_acquisition(sc)
-    out["study_throughput"] = bench_study_throughput(12 if quick else 40)
+    out["study_throughput"] = bench_study_throughput(12 if quick else 120)
     out["sumo"] = bench_sumo(300.0 if quick else 900.0)
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],

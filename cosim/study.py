@@ -332,6 +332,14 @@ def _run_pde(spec: dict, artifacts_dir: str | None) -> dict:
     return out
 
 
+def run_and_store(spec: dict, out: str) -> dict:
+    """run_one, its row written to the store by the worker itself (local clusters share the disk), so
+    the client only counts; returns the run_id and status."""
+    row = run_one(spec, str(Path(out) / "runs"))
+    ResultStore(out).write(row)
+    return {"run_id": row["run_id"], "status": row["status"]}
+
+
 def _run_sumo(spec: dict, artifacts_dir: str | None) -> dict:
     from .sumo_study import run_sumo_point  # noqa: PLC0415
 
@@ -361,11 +369,13 @@ class ResultStore:
         return {p.stem for p in self.results.glob("*.parquet")}
 
     def write(self, row: dict) -> None:
-        import pandas as pd  # noqa: PLC0415
+        import pyarrow as pa  # noqa: PLC0415
+        import pyarrow.parquet as pq  # noqa: PLC0415
 
         self.results.mkdir(parents=True, exist_ok=True)
         tmp = self.results / f".{row['run_id']}.tmp"
-        pd.DataFrame([row]).to_parquet(tmp, index=False)
+        clean = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in row.items()}
+        pq.write_table(pa.Table.from_pylist([clean]), tmp)  # pyarrow directly: ~10x cheaper than pandas
         os.replace(tmp, self.results / f"{row['run_id']}.parquet")
 
     def load(self):
@@ -419,16 +429,25 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
             client = Client(cluster)
         else:
             client = Client(scheduler)
+        # workers of a local cluster (ours, or a caller's client) write their rows themselves on the shared
+        # disk; the workers of a remote scheduler return them to be written here
+        local = scheduler is None
+        by_key = {f"run-{s['run_id']}": s for s in pending}
         try:
-            futures = [client.submit(run_one, spec, art, key=f"run-{spec['run_id']}", pure=False) for spec in pending]
+            if local:
+                futures = [client.submit(run_and_store, s, str(store.out), key=k, pure=False) for k, s in by_key.items()]
+            else:
+                futures = [client.submit(run_one, s, art, key=k, pure=False) for k, s in by_key.items()]
             for fut in as_completed(futures):
                 try:
                     row = fut.result()
+                    if not local:
+                        store.write(row)
                 except Exception as e:  # noqa: BLE001  (a worker died: record, continue)
-                    spec = next(s for s in pending if f"run-{s['run_id']}" == fut.key)
+                    spec = by_key[fut.key]
                     row = {**{k: (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in spec.items()},
                            "status": "failed", "error": f"worker: {type(e).__name__}: {e}"}
-                store.write(row)
+                    store.write(row)
                 n_failed += row["status"] == "failed"
                 bar.update()
         finally:
