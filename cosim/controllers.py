@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -83,7 +82,3 @@ def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None =
     if name in OPERATOR_CONTROLLERS:
         return make_operator_controller(name, sc, **operator_options)
     raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
-
-
-def with_plant(sc: Scenario, plant: str) -> Scenario:
-    return replace(sc, plant=plant)

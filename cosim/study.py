@@ -421,13 +421,11 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
 
         cluster = None
         own_client = client is None
-        if client is not None:
-            pass
-        elif scheduler is None:
+        if client is None and scheduler is None:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=40)
             client = Client(cluster)
-        else:
+        elif client is None:
             client = Client(scheduler)
         # workers of a local cluster (ours, or a caller's client) write their rows themselves on the shared
         # disk; the workers of a remote scheduler return them to be written here

@@ -140,7 +140,7 @@ class Backstepping(_RiemannOutflowLaw):
             self._kernels = kernels
             default = "backstepping-kernels"
         self.name = name or default
-        self._gq = self._gv = None
+        self._g = None
 
     def _outlet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._kernels is None:
@@ -148,15 +148,17 @@ class Backstepping(_RiemannOutflowLaw):
         return self._kernels.at_outlet(s)
 
     def gains(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gain vectors (g_q, g_v) on cell centres x with q_out = q* + g_q . q~ + g_v . v~ (+ edge terms)."""
+        """Gain vectors (g_rho, g_v) on cell centres x, cached per grid, with
+        q_out = q* + g_rho . rho~ + g_v . v~ (edge terms included; q~ = v* rho~ + rho* v~)."""
         key = (x.shape[0], float(x[0]), float(x[-1]))
         if key != self._grid_key:
             m = self.model
+            eq = m.eq
             edges = np.concatenate(([0.0], 0.5 * (x[1:] + x[:-1]), [m.L]))
             dx = np.diff(edges)
             kw, kv = self._outlet(x)
-            ex = np.exp(x / (m.tau * m.eq.v_star))
-            # I = sum dx [Kw e^{x/(tau v*)} (q~ - a v~) + Kv b v~]
+            ex = np.exp(x / (m.tau * eq.v_star))
+            # on (q~, v~): I = sum dx [Kw e^{x/(tau v*)} (q~ - a v~) + Kv b v~], plus kappa_L w(L) at the edge
             gq = self._ratio * kw * ex * dx
             gv = self._ratio * (-kw * ex * self._a + kv * self._b) * dx
             i, j, wi, wj = _edge_weights(x, m.L)
@@ -164,22 +166,13 @@ class Backstepping(_RiemannOutflowLaw):
             gq[j] += wj
             gv[i] -= self._a * wi
             gv[j] -= self._a * wj
-            self._gq, self._gv, self._grid_key = gq, gv, key
-        return self._gq, self._gv
+            self._g, self._grid_key = (eq.v_star * gq, gv + eq.rho_star * gq), key
+        return self._g
 
     def command(self, t: float, m: Measurement) -> float:
-        gr, gv = self._gains_rho_v(m.x)
+        gr, gv = self.gains(m.x)
         eq = self.model.eq
         return eq.q_star + float(gr @ (m.rho - eq.rho_star) + gv @ (m.v - eq.v_star))
-
-    def _gains_rho_v(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The gains on (rho~, v~) with q~ = v* rho~ + rho* v~, cached with the grid."""
-        key = (x.shape[0], float(x[0]), float(x[-1]))
-        if key != getattr(self, "_rv_key", None):
-            gq, gv = self.gains(x)
-            eq = self.model.eq
-            self._gr, self._gv2, self._rv_key = eq.v_star * gq, gv + eq.rho_star * gq, key
-        return self._gr, self._gv2
 
 
 class PI(_RiemannOutflowLaw):

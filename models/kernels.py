@@ -15,7 +15,6 @@ vectorized over the nodes of the triangle.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Callable, Union
@@ -250,9 +249,3 @@ def kernel_residuals(k: Kernels, lambda1: Coef, lambda2: Coef, c: Coef, q_bc: fl
     bc2 = Kv[:, 0] - (l1[0] * q_bc / l2[0]) * Kw[:, 0]
     return {"pde_w": float(np.abs(r1).max()), "pde_v": float(np.abs(r2).max()),
             "bc_diag": float(np.abs(bc1).max()), "bc_inlet": float(np.abs(bc2).max())}
-
-
-def timed_numerical_kernels(model: DesignModel, N: int = 100) -> tuple[Kernels, float]:
-    t0 = time.perf_counter()
-    k = numerical_kernels(model, N)
-    return k, time.perf_counter() - t0
