@@ -106,3 +106,63 @@ def read_loops(path: Path | str) -> LoopData:
             count.setdefault(k, []).append(int(float(iv.get("nVehContrib"))))
     return LoopData({k: np.asarray(v) for k, v in begin.items()}, {k: np.asarray(v) for k, v in end.items()},
                     {k: np.asarray(v, dtype=np.int64) for k, v in count.items()})
+
+
+# ---------------------------------------------------------------------------------------- emissions
+EMISSIONS_ID = "emissions"
+
+
+def write_emissions(path: Path | str, period: float, output_file: Path | str) -> Path:
+    """Write SUMO's emission edge data (``<edgeData type="emissions">``, internal edges included) into
+    the additional file ``path``: per edge and interval of ``period`` seconds, the fuel and CO2 (mg) of
+    every vehicle on it by the vehicle's emission class (SUMO's HBEFA4 model), one evaluation per
+    vehicle and step inside SUMO (no emissions device and no per-vehicle query is needed)."""
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+        raise ValueError(f"emission period must be positive (s), got {period!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    attrs = dict(id=EMISSIONS_ID, type="emissions", file=str(Path(output_file).resolve()), period=f"{period:g}",
+                 withInternal="true", excludeEmpty="true")
+    row = "    <edgeData " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>"
+    path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + row + "\n</additional>\n")
+    return path
+
+
+@dataclass(frozen=True)
+class EmissionData:
+    """Parsed emission edge data: one row per (interval, edge): begin, end (s, SUMO time), edge id,
+    fuel and CO2 (mg)."""
+
+    begin: np.ndarray
+    end: np.ndarray
+    edge: np.ndarray
+    fuel: np.ndarray
+    co2: np.ndarray
+
+    def total(self, t0: float = -math.inf, t1: float = math.inf, edges=None) -> tuple[float, float]:
+        """(fuel, CO2) in mg over the intervals lying inside [t0, t1] (SUMO time), on the edges whose id
+        is in ``edges`` or starts with one of its entries followed by "_" (internal lanes such as
+        ":n_seg_0"), or on every edge (edges=None)."""
+        m = (self.begin >= t0 - 1e-6) & (self.end <= t1 + 1e-6)
+        if edges is not None:
+            edges = tuple(edges)
+            m &= np.array([e in edges or e.startswith(tuple(x + "_" for x in edges)) for e in self.edge], bool)
+        return float(self.fuel[m].sum()), float(self.co2[m].sum())
+
+
+def read_emissions(path: Path | str) -> EmissionData:
+    """Parse SUMO's emission edge data output (an empty or missing file gives no rows)."""
+    path = Path(path)
+    rows = []
+    if path.is_file() and path.stat().st_size > 0:
+        try:
+            root = ET.parse(path).getroot()
+        except ET.ParseError as e:  # a run killed before SUMO closed the file
+            raise ValueError(f"{path}: unreadable SUMO emission output ({e})") from None
+        for iv in root.iter("interval"):
+            b, e = float(iv.get("begin")), float(iv.get("end"))
+            for ed in iv.iter("edge"):
+                rows.append((b, e, ed.get("id"), float(ed.get("fuel_abs", 0.0)), float(ed.get("CO2_abs", 0.0))))
+    cols = list(zip(*rows)) if rows else [(), (), (), (), ()]
+    return EmissionData(np.asarray(cols[0], float), np.asarray(cols[1], float), np.asarray(cols[2], dtype=object),
+                        np.asarray(cols[3], float), np.asarray(cols[4], float))

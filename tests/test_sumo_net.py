@@ -299,3 +299,29 @@ def test_scheduled_outflow_controller():
         ScheduledOutflow([5.0], [0.7])
     with pytest.raises(ValueError):
         ScheduledOutflow([0.0, 10.0], [0.7, -1.0])
+
+
+def test_emission_edge_data_file_and_totals(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from sumo_net.detectors import read_emissions, write_emissions
+
+    add = write_emissions(tmp_path / "em.add.xml", 60.0, tmp_path / "em.xml")
+    el = ET.parse(add).getroot().find("edgeData")
+    assert el.get("type") == "emissions" and el.get("withInternal") == "true" and el.get("period") == "60"
+    with pytest.raises(ValueError, match="period"):
+        write_emissions(tmp_path / "bad.add.xml", 0.0, tmp_path / "em.xml")
+    (tmp_path / "em.xml").write_text(
+        '<meandata><interval begin="0.00" end="60.00" id="emissions">'
+        '<edge id="seg" fuel_abs="10" CO2_abs="30"/><edge id=":n_seg_0" fuel_abs="1" CO2_abs="3"/>'
+        '<edge id="up" fuel_abs="5" CO2_abs="15"/></interval>'
+        '<interval begin="60.00" end="90.00" id="emissions"><edge id="seg" fuel_abs="2" CO2_abs="6"/></interval>'
+        '</meandata>')
+    em = read_emissions(tmp_path / "em.xml")
+    assert em.total() == (18.0, 54.0)
+    assert em.total(60.0) == (2.0, 6.0)
+    assert em.total(edges=("seg", ":n_seg")) == (13.0, 39.0)
+    assert read_emissions(tmp_path / "missing.xml").total() == (0.0, 0.0)
+    (tmp_path / "cut.xml").write_text('<meandata><interval begin="0"')
+    with pytest.raises(ValueError, match="unreadable"):
+        read_emissions(tmp_path / "cut.xml")

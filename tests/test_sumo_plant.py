@@ -143,3 +143,40 @@ def test_a_models_controller_runs_on_the_sumo_plant():
     assert np.all(np.isfinite(out["q_cmd"])) and np.ptp(out["q_cmd"]) > 0
     np.testing.assert_allclose(out["rate_cmd"], np.clip(0.95 - out["q_cmd"], 0.05, 0.25))
     assert out["meta"]["controller"] == "backstepping"
+
+
+def _emission_totals_vs_vehicle_queries(seed: int) -> tuple[dict, dict, float, float]:
+    """In a child process: a short plant run stepped one SUMO step at a time, summing SUMO's
+    per-vehicle fuel and CO2 rates over the whole network after every step."""
+    import dataclasses
+
+    import libsumo
+
+    from cosim.sumo.plant import SumoPlant
+
+    cfg = dataclasses.replace(short_config(), warmup=60.0)
+    plant = SumoPlant(cfg)
+    plant.reset(seed)
+    h = cfg.step_length
+    fuel = co2 = 0.0
+    for _ in range(int(120.0 / h)):
+        plant.step(0.75, h)
+        for vid in libsumo.vehicle.getIDList():
+            fuel += libsumo.vehicle.getFuelConsumption(vid) * h
+            co2 += libsumo.vehicle.getCO2Emission(vid) * h
+    before = plant.totals()
+    plant.close()
+    return before, plant.totals(), fuel, co2
+
+
+def test_fuel_and_co2_from_sumo_edge_data_equal_the_per_vehicle_sums():
+    import concurrent.futures
+    import multiprocessing
+
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
+        before, after, fuel, co2 = ex.submit(_emission_totals_vs_vehicle_queries, 2).result()
+    assert math.isnan(before["fuel_net"]) and math.isnan(before["co2_seg"])  # complete only after close
+    assert fuel > 0 and co2 > 0
+    assert after["fuel_net"] == pytest.approx(fuel, rel=5e-3)
+    assert after["co2_net"] == pytest.approx(co2, rel=5e-3)
+    assert 0 < after["fuel_seg"] < after["fuel_net"] and 0 < after["co2_seg"] < after["co2_net"]

@@ -23,9 +23,14 @@ Logged per control period (``log``): commanded outflow and metering rate, achiev
 (vehicles crossing x = L, the segment end), bottleneck discharge (all vehicles crossing a point
 100 m into the lane-drop edge), ramp flow (vehicles crossing the meter's stop line),
 ramp queue (vehicles on the ramp edge plus ramp vehicles waiting for insertion), mainline vehicles
-waiting for insertion, and SUMO's own fuel and CO2 emissions (HBEFA4 model, emissions device) summed
-over the segment and the network. Trajectory samples (vehicle id, t, x along the mainline with x = 0 at
-the segment start, speed, lane) are kept for x in ``trajectory_range`` for an NGSIM-style export.
+waiting for insertion. SUMO's own fuel and CO2 emissions (HBEFA4 model) come from its emission edge
+data (``sumo_net.detectors.write_emissions``), summed over the segment and the network after ``close``.
+Trajectory samples (vehicle id, t, x along the mainline with x = 0 at the segment start, speed, lane)
+are kept for x in ``trajectory_range`` for an NGSIM-style export.
+
+Per SUMO step the plant reads three subscribed variables per vehicle (lane id, lane position, speed)
+into arrays; everything else (crossing counts, meter passages, sensing and trajectory samples) is
+array arithmetic on vehicle indices assigned at departure.
 
 libsumo is imported only inside methods, so importing this module needs no SUMO installation.
 """
@@ -35,6 +40,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import math
+import operator
 import os
 import tempfile
 import time
@@ -47,7 +53,7 @@ from models.measurement import Measurement
 from sumo_net import network as netmod
 from sumo_net.config import SumoConfig, write_sumocfg
 from sumo_net.demand import DemandParams, generate_departures, write_routes
-from sumo_net.detectors import LoopData, read_loops, write_loops
+from sumo_net.detectors import EmissionData, LoopData, read_emissions, read_loops, write_emissions, write_loops
 from sumo_net.network import NetworkParams, build_network, find_binary
 
 from .metering import MeterParams, RampMeter
@@ -55,6 +61,35 @@ from .metering import MeterParams, RampMeter
 # Lanes of the mainline edges relative to the mainline lanes: on ``acc`` SUMO lane 0 is the
 # acceleration lane, logged as lane -1; mainline lanes are 0 (rightmost) .. lanes - 1.
 _LANE_SHIFT = {netmod.EDGE_ACC: -1}
+
+
+# Lane kinds of the per-step classification (``_LaneTable``)
+_MAIN, _RAMP, _PAST_METER, _OTHER = 0, 1, 2, 3
+
+
+class _LaneTable(dict):
+    """SUMO lane id -> small integer code, filled on first sight; per code: kind (mainline, ramp
+    edge, past the meter, other), mainline offset (x = offset + lane position) and logged lane index.
+
+    Each lane id is classified once by ``classify(edge_id) -> (kind, offset)``; the per-step work
+    is then a dict look-up per vehicle and array indexing."""
+
+    def __init__(self, classify) -> None:
+        super().__init__()
+        self._classify = classify
+        self.kind = np.zeros(0, np.int8)
+        self.offset = np.zeros(0)
+        self.lane = np.zeros(0, np.int16)
+
+    def __missing__(self, lane_id: str) -> int:
+        edge, _, index = lane_id.rpartition("_")
+        kind, offset = self._classify(edge)
+        code = len(self)
+        self[lane_id] = code
+        self.kind = np.append(self.kind, np.int8(kind))
+        self.offset = np.append(self.offset, offset)
+        self.lane = np.append(self.lane, np.int16(int(index) + _LANE_SHIFT.get(edge, 0)))
+        return code
 
 
 class SumoStartError(RuntimeError):
@@ -227,6 +262,7 @@ class SumoPlant:
         self._running = False
         self._ls = None
         self.loop_data: LoopData | None = None
+        self.emission_data: EmissionData | None = None
         self.timings: dict[str, float] = {}
 
     # ----------------------------------------------------------------------------------- set-up
@@ -292,9 +328,12 @@ class SumoPlant:
             end=demand.horizon + 3600.0,
             time_to_teleport=cfg.time_to_teleport,
             fcd=cfg.fcd,
-            emissions=True,
+            emissions=False,  # fuel and CO2 from the emission edge data below (one evaluation per vehicle)
         )
-        additional = []
+        self._emission_file = self.work_dir / "output" / "emissions.xml"
+        self.emission_data = None
+        additional = [write_emissions(self.work_dir / "emissions.add.xml", cfg.loop_period or 60.0,
+                                      self._emission_file)]
         self._loop_file = None
         if cfg.loops:
             self._loop_file = self.work_dir / "output" / "loops.xml"
@@ -306,12 +345,17 @@ class SumoPlant:
         self.seed = seed
         self.meter = RampMeter(cfg.meter)
         tc = libsumo.constants
-        self._vars = (tc.VAR_ROAD_ID, tc.VAR_LANE_INDEX, tc.VAR_LANEPOSITION, tc.VAR_SPEED,
-                      tc.VAR_FUELCONSUMPTION, tc.VAR_CO2EMISSION)
-        self._K_ROAD, self._K_LANE, self._K_POS, self._K_SPEED, self._K_FUEL, self._K_CO2 = self._vars
+        # three subscribed variables per vehicle: the lane id gives edge and lane index at once;
+        # fuel and CO2 come from SUMO's emission edge data (sumo_net.detectors), not per vehicle
+        self._vars = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED)
+        self._getters = tuple(operator.itemgetter(k) for k in self._vars)
+        self._lanes = _LaneTable(self._classify_edge)
         self._names: dict[str, int] = {}
-        self._prev_x: dict[str, float] = {}
-        self._past_meter: set[str] = set()
+        n_veh = max(1024, sum(v.size for v in self._scheduled.values()) + 64)
+        self._prev_x = np.full(n_veh, np.nan)
+        self._prev_idx = np.zeros(0, np.intp)
+        self._past_meter = np.zeros(n_veh, bool)
+        self._is_main = np.zeros(n_veh, bool)
         self._sense: collections.deque = collections.deque()
         self._traj = _TrajectoryLog()
         lo, hi = cfg.trajectory_range or (0.0, self.L)
@@ -322,8 +366,7 @@ class SumoPlant:
         self._counts = dict(out=0, inn=0, ramp=0, bn=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
-        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, fuel_seg=0.0, co2_seg=0.0, fuel_net=0.0, co2_net=0.0,
-                            tts_net=0.0, arrived=0, teleports=0, collisions=0)
+        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0)
         self._set_signal("G")
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
@@ -341,7 +384,8 @@ class SumoPlant:
 
     def close(self) -> None:
         """Stop SUMO (idempotent, also after SUMO failed or was closed elsewhere); SUMO's loop output
-        is read into ``loop_data``; a temporary work folder (no work_dir given) is removed."""
+        is read into ``loop_data`` and its emission edge data into ``emission_data``; a temporary work
+        folder (no work_dir given) is removed."""
         was_running = self._running
         self._running = False
         if was_running and self._ls is not None:
@@ -354,6 +398,11 @@ class SumoPlant:
                 self.loop_data = read_loops(self._loop_file)
             except ValueError:
                 self.loop_data = None
+        if was_running and getattr(self, "_emission_file", None) is not None:
+            try:  # SUMO writes the last (partial) interval when it closes
+                self.emission_data = read_emissions(self._emission_file)
+            except ValueError:
+                self.emission_data = None
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -369,15 +418,21 @@ class SumoPlant:
         self._ls.trafficlight.setRedYellowGreenState(netmod.METER_TLS, state)
         self._signal = state
 
-    def _x_of(self, road: str, pos: float) -> float:
+    def _classify_edge(self, road: str) -> tuple[int, float]:
+        """(kind, mainline offset) of an edge id: the ramp edge, the roads past the meter, mainline
+        edges and internal junction lanes (x = offset + lane position), anything else."""
+        if road == netmod.EDGE_RAMP:
+            return _RAMP, math.nan
+        if road.startswith((netmod.EDGE_RAMP_OUT, ":meter_0")):
+            return _PAST_METER, math.nan
         off = self._offsets.get(road)
         if off is not None:
-            return off + pos
+            return _MAIN, off
         if road.startswith(":"):
             for prefix, x0 in self._internal.items():
                 if road.startswith(prefix + "_"):
-                    return x0 + pos
-        return math.nan
+                    return _MAIN, x0
+        return _OTHER, math.nan
 
     def _waiting(self, stream: str) -> int:
         """Vehicles of a stream whose departure time has come but that SUMO has not inserted yet."""
@@ -406,85 +461,53 @@ class SumoPlant:
         tot = self._totals
         L = self.L
         lo, hi = self._traj_range
-        ramp_edges = (netmod.EDGE_RAMP,)
-        past_meter_roads = (netmod.EDGE_RAMP_OUT, ":meter_0")
+        lanes = self._lanes
+        names = self._names
+        get_lane, get_pos, get_speed = self._getters
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
             for vid in ls.simulation.getDepartedIDList():
                 ls.vehicle.subscribe(vid, self._vars)
-                self._departed["ramp" if vid.startswith("ramp") else "main"] += 1
+                self._register(vid)
             res = ls.vehicle.getAllSubscriptionResults()
-            crossed_meter = 0
-            ramp_count = 0
-            sid, sx, sv, sl = [], [], [], []
-            tid, tx, tv, tl = [], [], [], []
-            fuel_net = co2_net = fuel_seg = co2_seg = 0.0
-            n_seg = 0
-            ttd_seg = 0.0
-            prev_x = self._prev_x
-            new_prev = {}
-            for vid, d in res.items():
-                road = d[self._K_ROAD]
-                pos = d[self._K_POS]
-                speed = d[self._K_SPEED]
-                fuel_net += d[self._K_FUEL]
-                co2_net += d[self._K_CO2]
-                if road in ramp_edges:
-                    ramp_count += 1
-                    continue
-                if road.startswith(past_meter_roads):
-                    if vid not in self._past_meter:
-                        self._past_meter.add(vid)
-                        crossed_meter += 1
-                    continue
-                x = self._x_of(road, pos)
-                if math.isnan(x):
-                    continue
-                new_prev[vid] = x
-                xp = prev_x.get(vid)
-                if xp is not None:
-                    if xp < L <= x and vid.startswith("main"):
-                        self._counts["out"] += 1
-                    if xp < 0.0 <= x:
-                        self._counts["inn"] += 1
-                    if xp < self._x_bn <= x:
-                        self._counts["bn"] += 1
-                lane = d[self._K_LANE] + _LANE_SHIFT.get(road, 0)
-                if -50.0 <= x <= L + 50.0:
-                    idx = self._names.setdefault(vid, len(self._names))
-                    sid.append(idx)
-                    sx.append(x)
-                    sv.append(speed)
-                    sl.append(lane)
-                    if 0.0 <= x < L:
-                        n_seg += 1
-                        ttd_seg += speed * h
-                        fuel_seg += d[self._K_FUEL]
-                        co2_seg += d[self._K_CO2]
-                if record and lo <= x <= hi:
-                    tid.append(self._names.setdefault(vid, len(self._names)))
-                    tx.append(x)
-                    tv.append(speed)
-                    tl.append(lane)
-            self._prev_x = new_prev
+            nv = len(res)
+            vals = res.values()
+            # one pass per variable (C-level iteration); lanes are classified once per lane id
+            code = np.fromiter(map(lanes.__getitem__, map(get_lane, vals)), np.intp, nv)
+            pos = np.fromiter(map(get_pos, vals), float, nv)
+            speed = np.fromiter(map(get_speed, vals), float, nv)
+            idx = np.fromiter(map(names.__getitem__, res), np.intp, nv)
+            kind = lanes.kind[code]
+            ramp_count = int(np.count_nonzero(kind == _RAMP))
+            at_meter = idx[kind == _PAST_METER]
+            fresh = at_meter[~self._past_meter[at_meter]]
+            self._past_meter[fresh] = True
+            crossed_meter = int(fresh.size)
+            m = kind == _MAIN
+            im, x, v, lane = idx[m], lanes.offset[code[m]] + pos[m], speed[m], lanes.lane[code[m]]
+            xp = self._prev_x[im]  # NaN for vehicles not on the mainline in the previous step
+            self._prev_x[self._prev_idx] = np.nan
+            self._prev_x[im] = x
+            self._prev_idx = im
+            self._counts["out"] += int(np.count_nonzero((xp < L) & (x >= L) & self._is_main[im]))
+            self._counts["inn"] += int(np.count_nonzero((xp < 0.0) & (x >= 0.0)))
+            self._counts["bn"] += int(np.count_nonzero((xp < self._x_bn) & (x >= self._x_bn)))
             self._counts["ramp"] += crossed_meter
             # ramp vehicles not yet inserted (queue spilled back over the ramp entrance)
             pend_ramp = self._waiting("ramp")
             queue_sum += ramp_count + pend_ramp
-            self._sense.append((self.sumo_time, np.asarray(sid, np.int64), np.asarray(sx), np.asarray(sv),
-                                np.asarray(sl, np.int16)))
+            s = (x >= -50.0) & (x <= L + 50.0)
+            self._sense.append((self.sumo_time, im[s], x[s], v[s], lane[s]))
             while self._sense and self._sense[0][0] < self.sumo_time - keep:
                 self._sense.popleft()
             if record:
-                self._traj.add(tid, self.t, tx, tv, tl)
-                tot["tts_seg"] += n_seg * h
-                tot["ttd_seg"] += ttd_seg
-                tot["fuel_seg"] += fuel_seg * h
-                tot["co2_seg"] += co2_seg * h
-                tot["fuel_net"] += fuel_net * h
-                tot["co2_net"] += co2_net * h
-                tot["tts_net"] += (len(res) + pend_ramp + self._waiting("main")) * h
+                r = (x >= lo) & (x <= hi)
+                self._traj.add(im[r], self.t, x[r], v[r], lane[r])
+                g = (x >= 0.0) & (x < L)
+                tot["tts_seg"] += np.count_nonzero(g) * h
+                tot["ttd_seg"] += float(v[g].sum()) * h
+                tot["tts_net"] += (nv + pend_ramp + self._waiting("main")) * h
                 tot["arrived"] += ls.simulation.getArrivedNumber()
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
@@ -503,6 +526,18 @@ class SumoPlant:
             lg["q_bottleneck"].append((self._counts["bn"] - c0["bn"]) / dt)
             lg["ramp_queue"].append(queue_sum / n)
             lg["main_pending"].append(self._waiting("main"))
+
+    def _register(self, vid: str) -> None:
+        """A new vehicle index (departure order) and its per-vehicle state slots."""
+        k = len(self._names)
+        self._names[vid] = k
+        self._departed["ramp" if vid.startswith("ramp") else "main"] += 1
+        if k >= self._prev_x.size:  # grow the per-vehicle arrays (amortized doubling)
+            grow = self._prev_x.size
+            self._prev_x = np.concatenate([self._prev_x, np.full(grow, np.nan)])
+            self._past_meter = np.concatenate([self._past_meter, np.zeros(grow, bool)])
+            self._is_main = np.concatenate([self._is_main, np.zeros(grow, bool)])
+        self._is_main[k] = vid.startswith("main")
 
     # ----------------------------------------------------------------------------------- sensing
     def sensing_samples(self, window: float | None = None) -> tuple[np.ndarray, ...]:
@@ -552,8 +587,20 @@ class SumoPlant:
         """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, fuel_* (mg) and
         co2_* (mg) from SUMO's emission model on the segment and the whole network, tts_net (veh s,
         including vehicles waiting for insertion), arrived (vehicles that left the network),
-        teleports and collisions (SUMO's counts; both 0 in a healthy run)."""
-        return dict(self._totals)
+        teleports and collisions (SUMO's counts; both 0 in a healthy run).
+
+        The fuel and CO2 totals come from SUMO's emission edge data, which SUMO completes when it
+        closes: they are NaN before ``close`` (or if the output is unreadable). The segment is the
+        edge ``seg`` with the junction lanes at its start; the network is every edge, ramp included."""
+        out = dict(self._totals)
+        em: EmissionData | None = self.emission_data
+        t0 = getattr(self, "_t0", 0.0)
+        if em is None:
+            out.update(fuel_seg=math.nan, co2_seg=math.nan, fuel_net=math.nan, co2_net=math.nan)
+        else:
+            out["fuel_net"], out["co2_net"] = em.total(t0)
+            out["fuel_seg"], out["co2_seg"] = em.total(t0, edges=(netmod.EDGE_SEG, ":n_seg"))
+        return out
 
     @property
     def state(self) -> dict:

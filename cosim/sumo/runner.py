@@ -227,10 +227,10 @@ def run_sumo(
         n_done = min(len(plant.log.get("q_cmd", ())), len(ms) - 1)
         ms = ms[: n_done + 1]
         traj = plant.trajectories() if hasattr(plant, "_traj") else None
-        totals = plant.totals() if hasattr(plant, "_totals") else {}
         log = {k: np.asarray(v, dtype=float) for k, v in plant.log.items()}
     finally:
         plant.close()
+    totals = plant.totals() if hasattr(plant, "_totals") else {}  # emissions are complete after close
     wall = time.perf_counter() - t_wall
     T_done = n_done * dt
     if failure is not None and traj is not None:
