@@ -12,6 +12,7 @@ import platform
 import statistics
 import sys
 import time
+from pathlib import Path
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -109,18 +110,33 @@ def bench_gain_acquisition(sc) -> dict:
 
 
 def bench_sumo(T: float = 900.0) -> dict:
-    """Real-time factor of the default SUMO scenario with exact backstepping in the loop (libsumo)."""
+    """Real-time factor of the default SUMO scenario with exact backstepping in the loop (libsumo),
+    and, as this machine's reference in the same run, the SUMO binary alone on the configuration that
+    run wrote (same network, demand, detectors and emission output; no TraCI, the meter on its fixed
+    signal program): the ratio of the two is the cost of the closed loop over SUMO itself."""
+    import subprocess  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
     try:
         from cosim.sumo_compare import run_case  # noqa: PLC0415
+        from sumo_net.network import find_binary  # noqa: PLC0415
 
-        t0 = time.perf_counter()
-        r = run_case("backstepping", 1, T=T, keep_fields=False)
-        wall = time.perf_counter() - t0
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=d)
+            wall = time.perf_counter() - t0
+            horizon = r["meta"]["config"]["warmup"] + T
+            t1 = time.perf_counter()
+            subprocess.run([find_binary("sumo"), "-c", str(Path(d) / "run.sumocfg"), "--end", f"{horizon:g}"],
+                           check=True, capture_output=True)
+            alone = time.perf_counter() - t1
     except Exception as e:  # noqa: BLE001
         return {"error": f"{type(e).__name__}: {e}"}
     s = r["summary"]
     return {"controlled_s": T, "warmup_s": r["meta"]["config"].get("warmup", None), "wall_s": wall,
-            "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"]}
+            "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"],
+            "sumo_alone_s": alone, "sumo_alone_real_time_factor": horizon / alone,
+            "closed_loop_over_sumo_alone": wall / alone}
 
 
 def bench_study_throughput(n_runs: int = 40) -> dict:

@@ -112,17 +112,20 @@ def read_loops(path: Path | str) -> LoopData:
 EMISSIONS_ID = "emissions"
 
 
-def write_emissions(path: Path | str, period: float, output_file: Path | str) -> Path:
+def write_emissions(path: Path | str, period: float, output_file: Path | str, begin: float = 0.0) -> Path:
     """Write SUMO's emission edge data (``<edgeData type="emissions">``, internal edges included) into
     the additional file ``path``: per edge and interval of ``period`` seconds, the fuel and CO2 (mg) of
     every vehicle on it by the vehicle's emission class (SUMO's HBEFA4 model), one evaluation per
-    vehicle and step inside SUMO (no emissions device and no per-vehicle query is needed)."""
+    vehicle and step inside SUMO (no emissions device and no per-vehicle query is needed). Nothing is
+    computed before ``begin`` (s, SUMO time; the plant's control start)."""
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
         raise ValueError(f"emission period must be positive (s), got {period!r}")
+    if not (isinstance(begin, (int, float)) and math.isfinite(begin) and begin >= 0):
+        raise ValueError(f"emission begin must be >= 0 (s), got {begin!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     attrs = dict(id=EMISSIONS_ID, type="emissions", file=str(Path(output_file).resolve()), period=f"{period:g}",
-                 withInternal="true", excludeEmpty="true")
+                 begin=f"{begin:g}", withInternal="true", excludeEmpty="true")
     row = "    <edgeData " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>"
     path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + row + "\n</additional>\n")
     return path

@@ -91,6 +91,19 @@ def test_same_seed_same_numbers_and_other_seed_differs(base):
     assert not np.array_equal(other["rho"], base["rho"])
 
 
+def test_sampling_the_whole_warmup_changes_nothing(base):
+    # the plant samples only the last sensing window of the warm-up; sampling all of it is slower
+    # and must give the same fields, counts and totals
+    import dataclasses
+
+    full = run_sumo_isolated(dataclasses.replace(short_config(), sample_warmup=True), ConstantOutflow(0.75),
+                             T=T, dt=DT, seed=0)
+    for k in ("rho", "v", "q", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue"):
+        np.testing.assert_array_equal(full[k], base[k], err_msg=k)
+    for k in ("fuel_net_g", "co2_seg_g", "ttt_seg_veh_h", "speed_var"):
+        assert full["summary"][k] == base["summary"][k], k
+
+
 @pytest.mark.slow
 def test_meter_realizes_the_commanded_rates(base):
     # r = clip(C - q_out): a lower commanded outflow gives a higher ramp rate; with a ramp queue the

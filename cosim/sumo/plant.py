@@ -63,30 +63,27 @@ from .metering import MeterParams, RampMeter
 _LANE_SHIFT = {netmod.EDGE_ACC: -1}
 
 
-# Lane kinds of the per-step classification (``_LaneTable``)
-_MAIN, _RAMP, _PAST_METER, _OTHER = 0, 1, 2, 3
-
-
 class _LaneTable(dict):
-    """SUMO lane id -> small integer code, filled on first sight; per code: kind (mainline, ramp
-    edge, past the meter, other), mainline offset (x = offset + lane position) and logged lane index.
+    """SUMO lane id -> small integer code, filled on first sight; per code: on the mainline or not
+    (the ramp before and after the meter), mainline offset (x = offset + lane position) and the
+    logged lane index.
 
-    Each lane id is classified once by ``classify(edge_id) -> (kind, offset)``; the per-step work
-    is then a dict look-up per vehicle and array indexing."""
+    Each lane id is classified once by ``classify(edge_id) -> offset`` (NaN: not on the mainline);
+    the per-step work is then a dict look-up per vehicle and array indexing."""
 
     def __init__(self, classify) -> None:
         super().__init__()
         self._classify = classify
-        self.kind = np.zeros(0, np.int8)
+        self.main = np.zeros(0, bool)
         self.offset = np.zeros(0)
         self.lane = np.zeros(0, np.int16)
 
     def __missing__(self, lane_id: str) -> int:
         edge, _, index = lane_id.rpartition("_")
-        kind, offset = self._classify(edge)
+        offset = self._classify(edge)
         code = len(self)
         self[lane_id] = code
-        self.kind = np.append(self.kind, np.int8(kind))
+        self.main = np.append(self.main, math.isfinite(offset))
         self.offset = np.append(self.offset, offset)
         self.lane = np.append(self.lane, np.int16(int(index) + _LANE_SHIFT.get(edge, 0)))
         return code
@@ -143,6 +140,8 @@ class SumoPlantConfig:
     SUMO's jam teleport (s); -1 (default) disables it, so that ramp vehicles held by a long red are
     never teleported past the meter (teleports and collisions are counted in ``totals``).
     fcd: also write SUMO's FCD output (large).
+    sample_warmup: sample the vehicles during the whole warm-up (default: only its last sensing window
+    plus two steps, which is all the first measurement needs; the results are the same, tested).
     loops: induction loops (SUMO e1 detectors) on every lane at x = 0 and x = L, SUMO's own counts
     (``SumoPlant.loop_data`` after close; ``run_sumo`` reports them per control period).
     loop_period: their aggregation interval (s); None: 60 s for a plant used directly; ``run_sumo``
@@ -163,6 +162,7 @@ class SumoPlantConfig:
     trajectory_range: tuple[float, float] | None = None
     time_to_teleport: float = -1.0
     fcd: bool = False
+    sample_warmup: bool = False
     loops: bool = True
     loop_period: float | None = None
     sumo_args: tuple[str, ...] = ()
@@ -199,6 +199,7 @@ class SumoPlantConfig:
             "trajectory_range": list(self.trajectory_range) if self.trajectory_range else None,
             "time_to_teleport": self.time_to_teleport,
             "fcd": self.fcd,
+            "sample_warmup": self.sample_warmup,
             "loops": self.loops,
             "loop_period": self.loop_period,
             "sumo_args": list(self.sumo_args),
@@ -333,7 +334,7 @@ class SumoPlant:
         self._emission_file = self.work_dir / "output" / "emissions.xml"
         self.emission_data = None
         additional = [write_emissions(self.work_dir / "emissions.add.xml", cfg.loop_period or 60.0,
-                                      self._emission_file)]
+                                      self._emission_file, begin=cfg.warmup)]
         self._loop_file = None
         if cfg.loops:
             self._loop_file = self.work_dir / "output" / "loops.xml"
@@ -350,6 +351,9 @@ class SumoPlant:
         self._vars = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED)
         self._getters = tuple(operator.itemgetter(k) for k in self._vars)
         self._lanes = _LaneTable(self._classify_edge)
+        self._sampling = False
+        # the meter's stop line: the junction lane behind it and the edge to the merge
+        self._meter_edges = (":" + netmod.METER_TLS + "_0", netmod.EDGE_RAMP_OUT)
         self._names: dict[str, int] = {}
         n_veh = max(1024, sum(v.size for v in self._scheduled.values()) + 64)
         self._prev_x = np.full(n_veh, np.nan)
@@ -370,7 +374,17 @@ class SumoPlant:
         self._set_signal("G")
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
-            self._advance(cfg.q_warmup, cfg.warmup, record=False)
+            # no vehicle is sampled before the last sensing window of the warm-up (nothing of the
+            # warm-up is recorded; the first measurement at control start needs that window)
+            h = cfg.step_length
+            lead = max(cfg.sensing.window or 0.0, 60.0) + 2 * h
+            quiet = 0.0 if cfg.sample_warmup else math.floor(max(cfg.warmup - lead, 0.0) / h) * h
+            if quiet > 0:
+                self._advance(cfg.q_warmup, quiet, record=False, sample=False)
+            if cfg.warmup - quiet > 1e-9:
+                self._advance(cfg.q_warmup, cfg.warmup - quiet, record=False)
+        else:
+            self._start_sampling()
         self.timings = {"setup_s": t_setup - t_start, "warmup_s": time.perf_counter() - t_setup}
         self._t0 = self.sumo_time
         self._last_dt = None
@@ -418,21 +432,17 @@ class SumoPlant:
         self._ls.trafficlight.setRedYellowGreenState(netmod.METER_TLS, state)
         self._signal = state
 
-    def _classify_edge(self, road: str) -> tuple[int, float]:
-        """(kind, mainline offset) of an edge id: the ramp edge, the roads past the meter, mainline
-        edges and internal junction lanes (x = offset + lane position), anything else."""
-        if road == netmod.EDGE_RAMP:
-            return _RAMP, math.nan
-        if road.startswith((netmod.EDGE_RAMP_OUT, ":meter_0")):
-            return _PAST_METER, math.nan
+    def _classify_edge(self, road: str) -> float:
+        """Mainline offset of an edge id (x = offset + lane position): mainline edges and their
+        internal junction lanes; NaN for anything else (the ramp, before or past the meter)."""
         off = self._offsets.get(road)
         if off is not None:
-            return _MAIN, off
+            return off
         if road.startswith(":"):
             for prefix, x0 in self._internal.items():
                 if road.startswith(prefix + "_"):
-                    return _MAIN, x0
-        return _OTHER, math.nan
+                    return x0
+        return math.nan
 
     def _waiting(self, stream: str) -> int:
         """Vehicles of a stream whose departure time has come but that SUMO has not inserted yet."""
@@ -447,13 +457,19 @@ class SumoPlant:
             raise ValueError(f"dt must be positive (s), got {dt!r}")
         self._advance(float(q_out), float(dt), record=True)
 
-    def _advance(self, q_out: float, dt: float, record: bool) -> None:
+    def _advance(self, q_out: float, dt: float, record: bool, sample: bool = True) -> None:
+        """dt seconds of SUMO steps at the metering rate of q_out. record: log the period and add to
+        the totals; sample: read the subscribed vehicles (sensing, trajectories, crossing counts).
+        Without sampling (the early warm-up) only the meter runs: no vehicle is subscribed."""
         cfg = self.config
         ls = self._ls
         h = cfg.step_length
         n = int(round(dt / h))
         if n < 1 or abs(n * h - dt) > 1e-6:
             raise ValueError(f"dt = {dt} s is not a whole number of SUMO steps of {h} s")
+        sample = sample or record  # a recorded period needs the samples
+        if sample and not self._sampling:
+            self._start_sampling()
         rate = cfg.meter.rate(q_out)
         keep = max(cfg.sensing.window or dt, 60.0) + 2 * h  # sensing history kept (s)
         c0 = dict(self._counts)
@@ -463,51 +479,62 @@ class SumoPlant:
         lo, hi = self._traj_range
         lanes = self._lanes
         names = self._names
+        past = self._past_meter
         get_lane, get_pos, get_speed = self._getters
+        subscribe, variables = ls.vehicle.subscribe, self._vars
+        meter_ids = ls.edge.getLastStepVehicleIDs
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
             for vid in ls.simulation.getDepartedIDList():
-                ls.vehicle.subscribe(vid, self._vars)
-                self._register(vid)
-            res = ls.vehicle.getAllSubscriptionResults()
-            nv = len(res)
-            vals = res.values()
-            # one pass per variable (C-level iteration); lanes are classified once per lane id
-            code = np.fromiter(map(lanes.__getitem__, map(get_lane, vals)), np.intp, nv)
-            pos = np.fromiter(map(get_pos, vals), float, nv)
-            speed = np.fromiter(map(get_speed, vals), float, nv)
-            idx = np.fromiter(map(names.__getitem__, res), np.intp, nv)
-            kind = lanes.kind[code]
-            ramp_count = int(np.count_nonzero(kind == _RAMP))
-            at_meter = idx[kind == _PAST_METER]
-            fresh = at_meter[~self._past_meter[at_meter]]
-            self._past_meter[fresh] = True
-            crossed_meter = int(fresh.size)
-            m = kind == _MAIN
-            im, x, v, lane = idx[m], lanes.offset[code[m]] + pos[m], speed[m], lanes.lane[code[m]]
-            xp = self._prev_x[im]  # NaN for vehicles not on the mainline in the previous step
-            self._prev_x[self._prev_idx] = np.nan
-            self._prev_x[im] = x
-            self._prev_idx = im
-            self._counts["out"] += int(np.count_nonzero((xp < L) & (x >= L) & self._is_main[im]))
-            self._counts["inn"] += int(np.count_nonzero((xp < 0.0) & (x >= 0.0)))
-            self._counts["bn"] += int(np.count_nonzero((xp < self._x_bn) & (x >= self._x_bn)))
+                k = self._register(vid)
+                if sample and self._is_main[k]:
+                    subscribe(vid, variables)
+            # ramp vehicles passing the meter's stop line (first seen on the junction lane or beyond);
+            # they are subscribed from there on, as mainline vehicles are from their departure
+            crossed_meter = 0
+            for edge in self._meter_edges:
+                for vid in meter_ids(edge):
+                    k = names[vid]
+                    if not past[k]:
+                        past[k] = True
+                        crossed_meter += 1
+                        if sample:
+                            subscribe(vid, variables)
             self._counts["ramp"] += crossed_meter
-            # ramp vehicles not yet inserted (queue spilled back over the ramp entrance)
-            pend_ramp = self._waiting("ramp")
-            queue_sum += ramp_count + pend_ramp
-            s = (x >= -50.0) & (x <= L + 50.0)
-            self._sense.append((self.sumo_time, im[s], x[s], v[s], lane[s]))
-            while self._sense and self._sense[0][0] < self.sumo_time - keep:
-                self._sense.popleft()
+            if sample:
+                res = ls.vehicle.getAllSubscriptionResults()
+                nv = len(res)
+                vals = res.values()
+                # one pass per variable (C-level iteration); lanes are classified once per lane id
+                code = np.fromiter(map(lanes.__getitem__, map(get_lane, vals)), np.intp, nv)
+                pos = np.fromiter(map(get_pos, vals), float, nv)
+                speed = np.fromiter(map(get_speed, vals), float, nv)
+                idx = np.fromiter(map(names.__getitem__, res), np.intp, nv)
+                m = lanes.main[code]
+                im, x, v, lane = idx[m], lanes.offset[code[m]] + pos[m], speed[m], lanes.lane[code[m]]
+                xp = self._prev_x[im]  # NaN for vehicles not on the mainline in the previous step
+                self._prev_x[self._prev_idx] = np.nan
+                self._prev_x[im] = x
+                self._prev_idx = im
+                self._counts["out"] += int(np.count_nonzero((xp < L) & (x >= L) & self._is_main[im]))
+                self._counts["inn"] += int(np.count_nonzero((xp < 0.0) & (x >= 0.0)))
+                self._counts["bn"] += int(np.count_nonzero((xp < self._x_bn) & (x >= self._x_bn)))
+                s = (x >= -50.0) & (x <= L + 50.0)
+                self._sense.append((self.sumo_time, im[s], x[s], v[s], lane[s]))
+                while self._sense and self._sense[0][0] < self.sumo_time - keep:
+                    self._sense.popleft()
             if record:
+                # ramp queue: vehicles on the ramp edge plus ramp vehicles not yet inserted (a queue
+                # spilled back over the ramp entrance)
+                pend_ramp = self._waiting("ramp")
+                queue_sum += ls.edge.getLastStepVehicleNumber(netmod.EDGE_RAMP) + pend_ramp
                 r = (x >= lo) & (x <= hi)
                 self._traj.add(im[r], self.t, x[r], v[r], lane[r])
                 g = (x >= 0.0) & (x < L)
                 tot["tts_seg"] += np.count_nonzero(g) * h
                 tot["ttd_seg"] += float(v[g].sum()) * h
-                tot["tts_net"] += (nv + pend_ramp + self._waiting("main")) * h
+                tot["tts_net"] += (ls.vehicle.getIDCount() + pend_ramp + self._waiting("main")) * h
                 tot["arrived"] += ls.simulation.getArrivedNumber()
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
@@ -527,7 +554,7 @@ class SumoPlant:
             lg["ramp_queue"].append(queue_sum / n)
             lg["main_pending"].append(self._waiting("main"))
 
-    def _register(self, vid: str) -> None:
+    def _register(self, vid: str) -> int:
         """A new vehicle index (departure order) and its per-vehicle state slots."""
         k = len(self._names)
         self._names[vid] = k
@@ -538,6 +565,16 @@ class SumoPlant:
             self._past_meter = np.concatenate([self._past_meter, np.zeros(grow, bool)])
             self._is_main = np.concatenate([self._is_main, np.zeros(grow, bool)])
         self._is_main[k] = vid.startswith("main")
+        return k
+
+    def _start_sampling(self) -> None:
+        """Subscribe every vehicle on the mainline or past the meter (the late warm-up switches the
+        sampling on so that the first measurement has its full window)."""
+        for vid in self._ls.vehicle.getIDList():
+            k = self._names[vid]
+            if self._is_main[k] or self._past_meter[k]:
+                self._ls.vehicle.subscribe(vid, self._vars)
+        self._sampling = True
 
     # ----------------------------------------------------------------------------------- sensing
     def sensing_samples(self, window: float | None = None) -> tuple[np.ndarray, ...]:
