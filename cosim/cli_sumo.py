@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 from pathlib import Path
 
 
@@ -35,7 +33,9 @@ def register(sub) -> None:
     p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period = Edie window (s)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--calibration", default=None, help="design model: a calibration .json (default: shipped)")
-    p.add_argument("--gui", action="store_true", help="open sumo-gui on the generated network (needs a display)")
+    p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
+                   help="SUMO client: libsumo in this process (fast) or traci over a socket")
+    p.add_argument("--gui", action="store_true", help="run sumo-gui in the loop (traci; needs a display)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None)
     p.set_defaults(func=cmd_sumo)
@@ -68,9 +68,11 @@ def cmd_sumo(args) -> int:
         raise ValueError(f"unknown controller {args.controller!r}; allowed: {', '.join(controller_names())}")
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
+    plant = {"backend": args.backend}
     if args.gui:
-        _gui(case)
-    res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False)
+        plant = _gui()
+    res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
+                   plant=plant)
     rep = {"T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
            "errors": {}, "table": []}
     from .sumo_compare import aggregate  # noqa: PLC0415
@@ -89,19 +91,16 @@ def cmd_sumo(args) -> int:
     return 0
 
 
-def _gui(case: Path) -> None:
+def _gui() -> dict:
+    """Plant options for sumo-gui in the loop, after checking that a display and sumo-gui exist."""
     import os  # noqa: PLC0415
 
-    if not os.environ.get("DISPLAY"):
-        raise ValueError("--gui needs a display (DISPLAY is not set)")
-    gui = shutil.which("sumo-gui")
-    if gui is None:
-        raise FileNotFoundError("sumo-gui is not on PATH")
-    from .sumo_compare import plant_config  # noqa: PLC0415
-    from sumo_net.network import build_network  # noqa: PLC0415
+    from sumo_net.network import find_binary  # noqa: PLC0415
 
-    net = build_network(plant_config().network, case / "gui")
-    subprocess.Popen([gui, "-n", str(net)])
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("--gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set)")
+    find_binary("sumo-gui")  # FileNotFoundError naming the binary if it is missing
+    return {"backend": "traci", "gui": True}
 
 
 def cmd_compare(args) -> int:

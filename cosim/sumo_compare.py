@@ -52,12 +52,13 @@ def build_controller(name: str, design, config):
 
 
 def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT, out_dir: str | None = None,
-             calibration: str | None = None, keep_fields: bool = True) -> dict:
-    """One SUMO closed loop (in this process). Returns summary, meta and, with keep_fields, arrays."""
+             calibration: str | None = None, keep_fields: bool = True, plant: dict | None = None) -> dict:
+    """One SUMO closed loop (in this process). Returns summary, meta and, with keep_fields, arrays.
+    plant: SumoPlantConfig fields to override (e.g. backend="traci", gui=True)."""
     from .sumo.runner import run_sumo  # noqa: PLC0415
 
     design = design_scenario(calibration)
-    config = plant_config()
+    config = plant_config(**(plant or {}))
     ctrl = build_controller(name, design, config)
     t0 = time.perf_counter()
     out = run_sumo(config, ctrl, T=T, dt=dt, seed=seed, out_dir=out_dir)

@@ -227,3 +227,14 @@ def test_partial_result_crosses_the_process_boundary_of_run_sumo_isolated():
     p = e.value.partial
     assert p["summary"]["complete"] is False and p["summary"]["periods_done"] == 1
     assert p["q_out"].shape == (1,) and p["t"].shape == (2,)
+
+
+def test_gui_without_a_display_is_refused(monkeypatch):
+    from cosim.cli_sumo import _gui
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ValueError, match="--gui needs a display"):
+        _gui()
+    monkeypatch.setenv("DISPLAY", ":99")
+    assert _gui() == {"backend": "traci", "gui": True}  # the wheel ships sumo-gui

@@ -91,6 +91,28 @@ def test_same_seed_same_numbers_and_other_seed_differs(base):
     assert not np.array_equal(other["rho"], base["rho"])
 
 
+def test_traci_backend_gives_the_same_run_as_libsumo(base):
+    # the same SUMO driven through a socket (SUMO in a child process) instead of in-process
+    import dataclasses
+
+    pytest.importorskip("traci")
+    via = run_sumo_isolated(dataclasses.replace(short_config(), backend="traci"), ConstantOutflow(0.75),
+                            T=T, dt=DT, seed=0)
+    for k in ("rho", "v", "q", "q_out", "q_in", "ramp_flow", "ramp_queue"):
+        np.testing.assert_array_equal(via[k], base[k], err_msg=k)
+    assert via["summary"]["fuel_net_g"] == base["summary"]["fuel_net_g"]
+    assert via["meta"]["config"]["backend"] == "traci"
+
+
+def test_backend_and_gui_options_are_checked():
+    import dataclasses
+
+    with pytest.raises(ValueError, match="backend must be one of libsumo, traci"):
+        dataclasses.replace(short_config(), backend="sumo")
+    with pytest.raises(ValueError, match="gui=True needs backend='traci'"):
+        dataclasses.replace(short_config(), gui=True)
+
+
 def test_sampling_the_whole_warmup_changes_nothing(base):
     # the plant samples only the last sensing window of the warm-up; sampling all of it is slower
     # and must give the same fields, counts and totals

@@ -90,8 +90,25 @@ class _LaneTable(dict):
 
 
 class SumoStartError(RuntimeError):
-    """SUMO could not be started: libsumo missing, or SUMO refused the configuration or options
-    (the message holds SUMO's own error lines)."""
+    """SUMO could not be started: libsumo (or traci) missing, or SUMO refused the configuration or
+    options (the message holds SUMO's own error lines)."""
+
+
+BACKENDS = ("libsumo", "traci")
+
+
+def _import_backend(name: str):
+    """The SUMO client module: libsumo (SUMO in this process, the default and the fast one) or traci
+    (SUMO in a child process over a socket: slower, but it can drive sumo-gui). Both have the same API."""
+    try:
+        if name == "libsumo":
+            import libsumo  # only here: the SUMO plant is the only user of libsumo
+            return libsumo
+        import traci
+        return traci
+    except ImportError as e:
+        raise SumoStartError(f"{name} is not installed (or does not load): pip install {name} eclipse-sumo "
+                             f"(same versions); {e}") from e
 
 
 @contextlib.contextmanager
@@ -147,6 +164,9 @@ class SumoPlantConfig:
     loop_period: their aggregation interval (s); None: 60 s for a plant used directly; ``run_sumo``
     sets the largest interval dividing both the warm-up and the control period.
     sumo_args: extra SUMO command-line options (e.g. ("--threads", "1")).
+    backend: "libsumo" (SUMO in this process; one simulation per process) or "traci" (SUMO in a
+    child process, over a socket; slower). gui: run sumo-gui in the loop (needs backend "traci" and a
+    display; the simulation starts at once and the window closes at the end).
     netconvert: path of the netconvert binary (None: ``sumo_net.network.find_binary``).
     demand.horizon is extended to cover warmup + the run by the runner. The default mainline demand
     steps down at 600 s, the default warm-up: change the two together.
@@ -167,6 +187,8 @@ class SumoPlantConfig:
     loop_period: float | None = None
     sumo_args: tuple[str, ...] = ()
     netconvert: str | None = None
+    backend: str = "libsumo"
+    gui: bool = False
 
     def __post_init__(self) -> None:
         L = self.network.segment_length
@@ -181,6 +203,10 @@ class SumoPlantConfig:
             raise ValueError(f"loop_period must be positive (s) or None, got {self.loop_period!r}")
         if isinstance(self.sumo_args, str) or not all(isinstance(a, str) for a in self.sumo_args):
             raise ValueError(f"sumo_args must be a tuple of strings, got {self.sumo_args!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.gui and self.backend != "traci":
+            raise ValueError("gui=True needs backend='traci' (libsumo has no GUI)")
 
     @property
     def q_warmup(self) -> float:
@@ -204,6 +230,8 @@ class SumoPlantConfig:
             "loop_period": self.loop_period,
             "sumo_args": list(self.sumo_args),
             "netconvert": self.netconvert,
+            "backend": self.backend,
+            "gui": self.gui,
         }
 
 
@@ -277,12 +305,7 @@ class SumoPlant:
         if not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         seed = int(seed)
-        try:
-            import libsumo  # only here: the SUMO plant is the only user of libsumo
-        except ImportError as e:
-            raise SumoStartError(
-                "libsumo is not installed (or does not load): pip install libsumo eclipse-sumo "
-                f"(same versions); {e}") from e
+        libsumo = _import_backend(self.config.backend)
 
         self.close()
         self.loop_data = None
@@ -342,7 +365,9 @@ class SumoPlant:
                                           cfg.loop_period or 60.0, self._loop_file))
         sumocfg = write_sumocfg(self.work_dir / "run.sumocfg", files.net, [routes], scfg,
                                 additional_files=additional, output_dir=self.work_dir / "output")
-        self._start_sumo([find_binary("sumo"), "-c", str(sumocfg), *cfg.sumo_args])
+        binary = find_binary("sumo-gui" if cfg.gui else "sumo")
+        gui_args = ["--start", "--quit-on-end"] if cfg.gui else []
+        self._start_sumo([binary, "-c", str(sumocfg), *gui_args, *cfg.sumo_args])
         self.seed = seed
         self.meter = RampMeter(cfg.meter)
         tc = libsumo.constants
