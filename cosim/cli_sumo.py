@@ -36,6 +36,8 @@ def register(sub) -> None:
     p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
                    help="SUMO client: libsumo in this process (fast) or traci over a socket")
     p.add_argument("--gui", action="store_true", help="run sumo-gui in the loop (traci; needs a display)")
+    p.add_argument("--queue-max", type=int, default=None,
+                   help="spill-back limit: meter at r_max while the ramp queue reaches this many vehicles (default: none)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None)
     p.set_defaults(func=cmd_sumo)
@@ -46,6 +48,7 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=DEFAULT_T)
     p.add_argument("--dt", type=float, default=DEFAULT_DT)
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
+    p.add_argument("--queue-max", type=int, default=None, help="spill-back limit of the meter (vehicles; default: none)")
     p.add_argument("--calibration", default=None)
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true")
@@ -68,9 +71,12 @@ def cmd_sumo(args) -> int:
         raise ValueError(f"unknown controller {args.controller!r}; allowed: {', '.join(controller_names())}")
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
+    from .sumo_compare import meter_overrides  # noqa: PLC0415
+
     plant = {"backend": args.backend}
     if args.gui:
         plant = _gui()
+    plant.update(meter_overrides(args.queue_max))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
                    plant=plant)
     rep = {"T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
@@ -109,7 +115,8 @@ def cmd_compare(args) -> int:
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     out = Path(args.out or "out/sumo-compare")
     rep = compare(names, _seeds(args.seeds), out, T=args.duration, dt=args.dt, workers=args.workers,
-                  calibration=args.calibration, resume=not args.no_resume, progress=not args.json)
+                  calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
+                  queue_max=args.queue_max)
     report = write_report(rep, out)
     rep["report"] = str(report)
     if args.json:

@@ -49,3 +49,9 @@ def _one_thread() -> None:
     n = int(os.environ.get("COSIM_TORCH_THREADS", "1"))
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
+
+
+def weights_file(name: str) -> Path | None:
+    """The shipped checkpoint of operator controller `name` (None for other controllers)."""
+    f = _FILES.get(name)
+    return _WEIGHTS / f"{f}.pt" if f else None

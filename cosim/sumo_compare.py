@@ -14,6 +14,7 @@ import json
 import math
 import multiprocessing
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,15 @@ def plant_config(**overrides):
     from .sumo.plant import SumoPlantConfig  # noqa: PLC0415
 
     return SumoPlantConfig(**overrides)
+
+
+def meter_overrides(queue_max: int | None = None) -> dict:
+    """Plant overrides for a spill-back limit of queue_max vehicles on the default meter ({} for none)."""
+    if queue_max is None:
+        return {}
+    from .sumo.metering import MeterParams  # noqa: PLC0415
+
+    return {"meter": replace(MeterParams(), queue_max=int(queue_max))}
 
 
 def build_controller(name: str, design, config):
@@ -65,6 +75,7 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     wall = time.perf_counter() - t0
     s = dict(out["summary"])
     s.update(controller=name, seed=seed, wall_s=wall, rtf=(config.warmup + T) / wall,
+             queue_max=config.meter.queue_max, weights=_weights_digest(name),
              per_step_controller_s=out["meta"]["timings"]["per_step_controller_s"],
              speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
              design={"rho_star": design.rho_star, "lambda1": design.model.lambda1, "lambda2": design.model.lambda2,
@@ -76,6 +87,17 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
         res.update({k: out[k] for k in ("t", "x", "q_cmd", "q_out", "rate_cmd", "ramp_queue", "t_fine", "rho_fine",
                                         "v_fine") if k in out})
     return res
+
+
+def _weights_digest(name: str) -> str | None:
+    """sha256 of an operator controller's shipped checkpoint (None for the others): a finished case is
+    reused only with the same weights."""
+    import hashlib  # noqa: PLC0415
+
+    from .operators_registry import weights_file  # noqa: PLC0415
+
+    f = weights_file(name)
+    return hashlib.sha256(f.read_bytes()).hexdigest() if f is not None and f.is_file() else None
 
 
 def _jsonable(o):
@@ -91,8 +113,10 @@ def _case_dir(out: Path, name: str, seed: int) -> Path:
 
 
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
-            workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True) -> dict:
-    """Run every (controller, seed) in fresh processes, `workers` at a time; aggregate over seeds."""
+            workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True,
+            queue_max: int | None = None) -> dict:
+    """Run every (controller, seed) in fresh processes, `workers` at a time; aggregate over seeds.
+    queue_max: the meter's spill-back limit (vehicles; None: none)."""
     from tqdm import tqdm  # noqa: PLC0415
 
     from .controllers import controller_names  # noqa: PLC0415
@@ -111,8 +135,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
         if resume and f.is_file():
             prev = json.loads(f.read_text())
             same = (prev.get("T") == T and prev.get("design", {}).get("rho_star") == design.rho_star
-                    and prev.get("design", {}).get("lambda2") == design.model.lambda2)
-            if same:  # a finished run of the same horizon and design model: reuse it
+                    and prev.get("design", {}).get("lambda2") == design.model.lambda2
+                    and prev.get("queue_max") == queue_max and prev.get("weights") == _weights_digest(n))
+            if same:  # a finished run of the same horizon, design model, meter and weights: reuse it
                 done[(n, s)] = prev
     todo = [c for c in cases if c not in done]
     bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
@@ -121,7 +146,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
                                                 max_tasks_per_child=1) as ex:
-        futs = {ex.submit(run_case, n, s, T, dt, str(_case_dir(out, n, s)), calibration, False): (n, s)
+        plant = meter_overrides(queue_max)
+        futs = {ex.submit(run_case, n, s, T, dt, str(_case_dir(out, n, s)), calibration, False, plant): (n, s)
                 for n, s in todo}
         for fut in concurrent.futures.as_completed(futs):
             key = futs[fut]
@@ -132,7 +158,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
             bar.update()
     bar.close()
     table = aggregate([done[c] for c in cases if c in done], names)
-    rep = {"T_s": T, "dt_s": dt, "seeds": seeds, "controllers": names, "table": table, "errors": errors,
+    rep = {"T_s": T, "dt_s": dt, "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
+           "errors": errors,
            "wall_s": time.perf_counter() - t0, "out": str(out)}
     (out / "compare.json").write_text(json.dumps(rep, indent=1, default=_jsonable))
     return rep

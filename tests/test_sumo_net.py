@@ -248,6 +248,43 @@ def test_one_car_per_green_realizes_the_rate_with_a_queue(rate):
     assert _simulate_meter(rate) == pytest.approx(rate, rel=0.02)
 
 
+def _queue_with_override(arrivals: float, rate: float, params: MeterParams, T: float = 3600.0,
+                         h: float = 0.5) -> tuple[int, float]:
+    """Ramp queue model: cars arrive at `arrivals` veh/s, the head car crosses 1.5 s after green.
+    Returns the largest queue and the ramp flow."""
+    meter = RampMeter(params)
+    queue, credit_in, green_for, crossed, out, qmax = 0, 0.0, 0.0, 0, 0, 0
+    for _ in range(int(T / h)):
+        credit_in += arrivals * h
+        while credit_in >= 1.0:
+            queue, credit_in = queue + 1, credit_in - 1.0
+        state = meter.advance(h, rate, crossed, queue)
+        crossed = 0
+        if state == "G" and queue > 0:
+            green_for += h
+            if green_for >= 1.5:
+                crossed, green_for, queue, out = 1, 0.0, queue - 1, out + 1
+        else:
+            green_for = 0.0
+        qmax = max(qmax, queue)
+    return qmax, out / T
+
+
+def test_spill_back_limit_holds_the_queue_with_the_fastest_rate():
+    # 0.15 veh/s arriving, commanded 0.05 veh/s: without the limit the queue grows without bound
+    qmax, flow = _queue_with_override(0.15, 0.05, MeterParams())
+    assert qmax > 300 and flow == pytest.approx(0.05, rel=0.05)
+    qmax, flow = _queue_with_override(0.15, 0.05, MeterParams(queue_max=20, queue_release=5))
+    assert 20 <= qmax <= 21 and flow == pytest.approx(0.15, rel=0.05)
+    # below the limit the command is realized as before
+    qmax, flow = _queue_with_override(0.04, 0.05, MeterParams(queue_max=20))
+    assert qmax < 20 and flow == pytest.approx(0.04, rel=0.05)
+    with pytest.raises(ValueError, match="queue_max"):
+        MeterParams(queue_max=0)
+    with pytest.raises(ValueError, match="queue_release"):
+        MeterParams(queue_max=3, queue_release=5)
+
+
 def test_tracking_error():
     e = tracking_error(np.array([1.0, 1.0, 1.0, 1.0]), np.array([1.1, 0.9, 1.2, 1.0]))
     assert e["bias"] == pytest.approx(0.05)

@@ -113,6 +113,18 @@ def test_backend_and_gui_options_are_checked():
         dataclasses.replace(short_config(), gui=True)
 
 
+def test_spill_back_limit_releases_the_ramp_queue(base):
+    import dataclasses
+
+    cfg = short_config()
+    limited = run_sumo_isolated(dataclasses.replace(cfg, meter=dataclasses.replace(cfg.meter, queue_max=4)),
+                                ConstantOutflow(0.75), T=T, dt=DT, seed=0)
+    s, b = limited["summary"], base["summary"]
+    assert b["override_share"] == 0.0 and s["override_share"] > 0.3
+    assert s["ramp_queue_mean"] < b["ramp_queue_mean"]
+    assert limited["ramp_flow"].mean() > base["ramp_flow"].mean() + 0.01  # r_max 0.25 instead of 0.20 veh/s
+
+
 def test_sampling_the_whole_warmup_changes_nothing(base):
     # the plant samples only the last sensing window of the warm-up; sampling all of it is slower
     # and must give the same fields, counts and totals

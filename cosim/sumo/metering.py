@@ -19,8 +19,14 @@ credit is there, the light turns green; it turns red as soon as one vehicle has 
 line, and the crossing uses up one car of credit. With a
 queue on the ramp the cycle length is then 1/r on average, so the ramp flow equals r. Without a
 queue the light rests green, and the next arriving car passes at once: the ramp flow is then
-min(r, ramp demand) (after an empty spell at most two cars pass in quick succession). r_max is bounded by the shortest cycle, min_red plus the time a car
-needs to cross from standstill (about 2 s).
+min(r, ramp demand) (after an empty spell at most two cars pass in quick succession). r_max is
+bounded by the shortest cycle, min_red plus the time a car needs to cross from standstill (about 2 s).
+
+Spill-back limit (queue override, ``MeterParams.queue_max``): when the ramp queue (vehicles on the
+ramp edge plus ramp vehicles due but not yet inserted, i.e. queued back beyond the ramp entrance)
+reaches queue_max vehicles, the meter runs at r_max whatever the command, until the queue has fallen
+to queue_max - queue_release (default min(5, queue_max)). Off by default (queue_max = None): the controllers' commands are then
+realized as computed, and the ramp queue is reported.
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ class MeterParams:
     r_min: float = 0.05  # 180 veh/h
     r_max: float = 0.25  # 900 veh/h
     min_red: float = 2.0
+    queue_max: int | None = None  # vehicles; None: no spill-back limit
+    queue_release: int | None = None  # vehicles below queue_max at which it ends; None: min(5, queue_max)
 
     def __post_init__(self) -> None:
         for name in ("capacity", "r_max", "min_red"):
@@ -49,6 +57,12 @@ class MeterParams:
             raise ValueError(f"need 0 <= r_min <= r_max (veh/s), got r_min={self.r_min}, r_max={self.r_max}")
         if self.capacity > 3.0:
             raise ValueError(f"capacity {self.capacity} veh/s is implausible: pass veh/s, not veh/h")
+        if self.queue_max is not None and not (isinstance(self.queue_max, int) and self.queue_max >= 1):
+            raise ValueError(f"meter queue_max must be a positive whole number of vehicles or None, got {self.queue_max!r}")
+        if self.queue_release is not None and not (
+                isinstance(self.queue_release, int) and self.queue_release >= 1
+                and (self.queue_max is None or self.queue_release <= self.queue_max)):
+            raise ValueError(f"meter queue_release must be a whole number in [1, queue_max], got {self.queue_release!r}")
         if self.r_max > 1.0 / self.min_red:
             raise ValueError(
                 f"r_max = {self.r_max} veh/s needs cycles shorter than min_red = {self.min_red} s")
@@ -58,6 +72,13 @@ class MeterParams:
         if not math.isfinite(q_out):
             raise ValueError(f"commanded outflow must be finite, got {q_out!r}")
         return float(np.clip(self.capacity - q_out, self.r_min, self.r_max))
+
+    @property
+    def release(self) -> int:
+        """Vehicles below queue_max at which the spill-back override ends."""
+        if self.queue_release is not None:
+            return self.queue_release
+        return min(5, self.queue_max) if self.queue_max is not None else 5
 
     def outflow_range(self) -> tuple[float, float]:
         """The commanded outflows (veh/s) the meter can realize without saturating: [C - r_max, C - r_min]."""
@@ -87,10 +108,19 @@ class RampMeter:
         self.credit = 1.0  # cars
         self.time_in_state = math.inf
         self.released = 0
+        self.override = False
 
-    def advance(self, dt: float, rate: float, crossed: int) -> str:
+    def advance(self, dt: float, rate: float, crossed: int, queue: int = 0) -> str:
+        """queue: the ramp queue (vehicles) after the step, for the spill-back limit."""
         p = self.params
         self.released += crossed
+        if p.queue_max is not None:
+            if queue >= p.queue_max:
+                self.override = True
+            elif queue <= p.queue_max - p.release:
+                self.override = False
+            if self.override:
+                rate = p.r_max
         # the credit keeps growing during a green (a car needs a moment to cross from standstill;
         # capping it there would lengthen every cycle by that moment); at most CREDIT_CAP cars are banked
         self.credit = min(CREDIT_CAP, self.credit + rate * dt) - crossed

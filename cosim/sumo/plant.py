@@ -499,6 +499,7 @@ class SumoPlant:
         keep = max(cfg.sensing.window or dt, 60.0) + 2 * h  # sensing history kept (s)
         c0 = dict(self._counts)
         queue_sum = 0.0
+        override_steps = 0
         tot = self._totals
         L = self.L
         lo, hi = self._traj_range
@@ -549,11 +550,12 @@ class SumoPlant:
                 self._sense.append((self.sumo_time, im[s], x[s], v[s], lane[s]))
                 while self._sense and self._sense[0][0] < self.sumo_time - keep:
                     self._sense.popleft()
+            # ramp queue: vehicles on the ramp edge plus ramp vehicles not yet inserted (a queue
+            # spilled back over the ramp entrance)
+            pend_ramp = self._waiting("ramp")
+            queue = ls.edge.getLastStepVehicleNumber(netmod.EDGE_RAMP) + pend_ramp
             if record:
-                # ramp queue: vehicles on the ramp edge plus ramp vehicles not yet inserted (a queue
-                # spilled back over the ramp entrance)
-                pend_ramp = self._waiting("ramp")
-                queue_sum += ls.edge.getLastStepVehicleNumber(netmod.EDGE_RAMP) + pend_ramp
+                queue_sum += queue
                 r = (x >= lo) & (x <= hi)
                 self._traj.add(im[r], self.t, x[r], v[r], lane[r])
                 g = (x >= 0.0) & (x < L)
@@ -563,7 +565,8 @@ class SumoPlant:
                 tot["arrived"] += ls.simulation.getArrivedNumber()
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
-            state = self.meter.advance(h, rate, crossed_meter)
+            state = self.meter.advance(h, rate, crossed_meter, queue)
+            override_steps += self.meter.override
             if state != self._signal:
                 self._set_signal(state)
         self._last_dt = dt
@@ -577,6 +580,7 @@ class SumoPlant:
             lg["ramp_flow"].append((self._counts["ramp"] - c0["ramp"]) / dt)
             lg["q_bottleneck"].append((self._counts["bn"] - c0["bn"]) / dt)
             lg["ramp_queue"].append(queue_sum / n)
+            lg["override_share"].append(override_steps / n)
             lg["main_pending"].append(self._waiting("main"))
 
     def _register(self, vid: str) -> int:

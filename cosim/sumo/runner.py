@@ -239,7 +239,8 @@ def run_sumo(
     fine = _fine_fields(traj, plant.x_edges, T_done if failure is not None else T, dt_fine,
                         partial=failure is not None)
     nx = plant.x.size
-    per = ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending")
+    per = ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending",
+           "override_share")
     out = {
         "t": np.array([m.t for m in ms]),
         "x": plant.x.copy(),
@@ -313,7 +314,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     arrived: vehicles that left the network; teleports, collisions: SUMO's counts; fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
     the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
     achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
-    share of periods where C - q_cmd fell outside [r_min, r_max]; with induction loops:
+    share of periods where C - q_cmd fell outside [r_min, r_max]; override_share: share of SUMO steps
+    with the spill-back limit (``MeterParams.queue_max``) holding the meter at r_max; with induction loops:
     loop_count_in / loop_count_out (SUMO's e1 counts over the run at x = 0 / x = L, all lanes),
     count_in / count_out (the plant's crossing counts there), loop_period (s).
     """
@@ -364,6 +366,7 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "tracking": tracking_error(out["q_cmd"], out["q_out"]),
         "tracking_total": {"bias": mean(out["q_out"]) - mean(out["q_cmd"])},
         "saturated_share": mean(sat),
+        "override_share": mean(out["override_share"]) if "override_share" in out else math.nan,
         "T": T,
     }
 
