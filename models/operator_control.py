@@ -46,6 +46,13 @@ def load_operator(name_or_path: str | Path, device: str = "cpu"):
     return _load(str(p), str(device))
 
 
+@lru_cache(maxsize=8)
+def _triangle(N: int, device: str):
+    """Indices (i, j), j <= i, of the (N+1) x (N+1) grid and the points (i/N, j/N) as a tensor."""
+    i, j = np.tril_indices(N + 1)
+    return i, j, torch.as_tensor(np.stack([i / N, j / N], 1), dtype=torch.float64, device=device)
+
+
 def model_params(model: DesignModel) -> tuple[float, float, float]:
     return float(model.lambda1), float(model.lambda2), float(model.tau)
 
@@ -83,9 +90,17 @@ class KernelOperator:
             self.check(lambda1, lambda2, tau, L)
         s = np.asarray(s, dtype=float)
         pts = torch.as_tensor(np.stack([np.ones_like(s), s / L], 1), dtype=torch.float64, device=self.device)
-        k = self.net(torch.tensor([[lambda1, lambda2, tau]], dtype=torch.float64, device=self.device), pts)[0]
-        k = k.cpu().numpy()
+        k = self._infer(lambda1, lambda2, tau, pts, ("outlet", float(L), s.tobytes()))
         return k[:, 0], k[:, 1]
+
+    def _infer(self, lambda1: float, lambda2: float, tau: float, pts: torch.Tensor, key) -> np.ndarray:
+        """Kernels (P, 2) at pts for one parameter value; a DeepONet reuses its cached trunk basis."""
+        p = torch.tensor([[lambda1, lambda2, tau]], dtype=torch.float64, device=self.device)
+        if hasattr(self.net, "basis_cached"):
+            k = self.net(p, pts, basis=self.net.basis_cached(key, pts))[0]
+        else:
+            k = self.net(p, pts)[0]
+        return k.cpu().numpy()
 
     @torch.no_grad()
     def kernels(self, lambda1: float, lambda2: float, tau: float, N: int = 100, L: float | None = None,
@@ -94,10 +109,8 @@ class KernelOperator:
         L = self.box.L if L is None else L
         if check:
             self.check(lambda1, lambda2, tau, L)
-        i, j = np.tril_indices(N + 1)
-        pts = torch.as_tensor(np.stack([i / N, j / N], 1), dtype=torch.float64, device=self.device)
-        k = self.net(torch.tensor([[lambda1, lambda2, tau]], dtype=torch.float64, device=self.device), pts)[0]
-        k = k.cpu().numpy()
+        i, j, pts = _triangle(int(N), str(self.device))
+        k = self._infer(lambda1, lambda2, tau, pts, ("triangle", int(N)))
         Kw = np.full((N + 1, N + 1), np.nan)
         Kv = np.full((N + 1, N + 1), np.nan)
         Kw[i, j], Kv[i, j] = k[:, 0], k[:, 1]

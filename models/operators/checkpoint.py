@@ -47,7 +47,13 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", dtype=
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    ck = torch.load(path, map_location=device, weights_only=True)
+    try:
+        ck = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # noqa: BLE001  (truncated, corrupted or not a torch file)
+        raise ValueError(f"{path}: not a readable checkpoint (corrupted or truncated file?): "
+                         f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from e
+    if not isinstance(ck, dict):
+        raise ValueError(f"{path}: not a checkpoint dict (got {type(ck).__name__})")
     if ck.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: checkpoint format {ck.get('format_version')!r}, this code reads {FORMAT_VERSION}")
     kind = ck.get("kind")

@@ -124,17 +124,37 @@ class KernelDeepONet(nn.Module):
         p = (torch.log(params) - self.p_mean) / self.p_std
         return self.a_mean + self.a_std * self._amp(p)
 
-    def shape_std(self, params: torch.Tensor, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Standardized log amplitude (B,) and standardized shapes (B, P, 2) at points pts (P, 2)."""
-        a, bw, bv = self.encode(params)
+    def basis_cached(self, key, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The trunk basis at pts, cached under `key` (the caller's name for that point set, e.g. a grid).
+
+        The trunk does not depend on the parameters, so inference for a new parameter value on a known
+        grid is the branch and amplitude nets plus one matrix product. The cache is only used without
+        autograd and is invalidated when any trunk weight changes (in-place version counters)."""
+        if torch.is_grad_enabled() or self.training:
+            return self.basis(pts)
+        versions = tuple(p._version for p in self.trunk.parameters())
+        cache = self.__dict__.setdefault("_basis_cache", {})
+        hit = cache.get(key)
+        if hit is not None and hit[0] == versions and hit[1].dtype == pts.dtype and hit[1].device == pts.device:
+            return hit[1], hit[2]
         tw, tv = self.basis(pts)
+        if len(cache) >= 32:
+            cache.pop(next(iter(cache)))
+        cache[key] = (versions, tw, tv)
+        return tw, tv
+
+    def shape_std(self, params: torch.Tensor, pts: torch.Tensor, basis=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Standardized log amplitude (B,) and standardized shapes (B, P, 2) at points pts (P, 2);
+        basis: the trunk basis (tw, tv) at pts if already known (basis_cached)."""
+        a, bw, bv = self.encode(params)
+        tw, tv = self.basis(pts) if basis is None else basis
         sw = bw @ tw.T + self.beta[0]
         sv = bv @ tv.T + self.beta[1]
         return a, torch.stack([sw, sv], dim=-1)
 
-    def forward(self, params: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    def forward(self, params: torch.Tensor, pts: torch.Tensor, basis=None) -> torch.Tensor:
         """Kernels (B, P, 2) = (Kw, Kv) in 1/m at the points pts = (x/L, s/L) (P, 2) for params (B, 3)."""
-        a, s = self.shape_std(params, pts)
+        a, s = self.shape_std(params, pts, basis)
         amp = torch.exp(self.a_mean + self.a_std * a)
         return amp[:, None, None] * self.untransform(self.y_mean + self.y_std * s)
 
