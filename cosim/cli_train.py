@@ -40,11 +40,29 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
            "ablation", "evaluate")
 
 # Defaults of the shipped models (the training commands reproduce them with these settings).
-KERNEL_DEFAULTS = {"adam_steps": 16000, "lbfgs_schedule": (800, 400, 400), "amp_polish_steps": 500}
-# The ablation's recipe (reduced budget; with the skip paths, hard-sample weighting and linear loss term).
-ABLATION_DEFAULTS = {"lbfgs_rounds": 1, "amp_polish_steps": 200, "hard_sample_weighting": True,
-                     "linear_loss_weight": 1.0, "net": {"skip": True}}
-PINO_DEFAULTS = {"adam_steps": 8000, "lbfgs_steps": 500, "physics_weight": 1.0, "data_fraction": 0.5}
+# NO- and PINO-kernels: two-step (POD) training (models.operators.training.train_kernel_two_step): the
+# trunk is fitted to the POD modes of the standardized log-shape data, then the branch to the
+# least-squares coefficients and the amplitude head to log max|K|, each by Levenberg-Marquardt
+# (float64, full batch). Small tanh nets: trunk 2 -> 24 x 2 -> 2 x 4, branch 3 -> 24 x 2 -> 2 x 4,
+# amplitude 3 -> 24 x 2 -> 1.
+KERNEL_NET = {"n_basis": 4, "trunk_width": 24, "trunk_depth": 2, "branch_width": 24, "branch_depth": 2,
+              "amp_width": 24, "amp_depth": 2}
+KERNEL_DEFAULTS = {"method": "two-step", "trunk_steps": 60, "branch_steps": 100, "amp_polish_steps": 100,
+                   "net": KERNEL_NET}
+# The earlier recipe (Adam 16000 steps + L-BFGS rounds, 65 k-parameter nets; 1199 s on 2 threads,
+# held-out worst 3.2e-3): `cosim train no-kernels --method adam`.
+ADAM_KERNEL_DEFAULTS = {"method": "adam", "adam_steps": 16000, "lbfgs_schedule": (800, 400, 400),
+                        "amp_polish_steps": 500}
+# PINO: the same two-step fits on half the data, then a joint L-BFGS fine-tune of all weights on the data
+# loss + physics_weight x the physics loss (parameters drawn uniformly in the box, not only the data's).
+# The fine-tune updates the branch and amplitude nets (the POD-fitted trunk stays fixed), 600 L-BFGS
+# iterations; physics on 64 parameter points (half of them on the faces of the box) x 512 collocation
+# points, physics_weight 1 (each residual is dimensionless and of order one).
+ABLATION_PHYSICS = {"physics_weight": 1.0, "finetune_steps": 600, "physics_params": 64, "physics_points": 512,
+                    "physics_face_fraction": 0.5, "finetune_trunk": False}
+PINO_DEFAULTS = dict(KERNEL_DEFAULTS, data_fraction=0.5, **ABLATION_PHYSICS)
+# The ablation: the shipped two-step recipe at every data fraction, without / with the physics fine-tune.
+ABLATION_DEFAULTS = dict(KERNEL_DEFAULTS)
 PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, "batch_params": 1,
                  "batch_points": 1024, "lbfgs_params": 1, "lbfgs_points": 2000, "net": {"width": 48, "depth": 3}}
 
@@ -179,12 +197,14 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
     from models.operators.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
     from models.operators.datasets import KernelDataset, kernel_sample  # noqa: PLC0415
     from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
-                                           set_threads, train_kernel_operator)
+                                           set_threads, train_kernel_operator, train_kernel_two_step)
 
     set_threads(args.threads)
     ds = _datasets(args)
     kw = dict(defaults)
-    for k in ("adam_steps", "lbfgs_steps", "lbfgs_rounds", "physics_weight", "data_fraction"):
+    if getattr(args, "method", None) == "adam" and kw.get("method") == "two-step":
+        kw = dict(ADAM_KERNEL_DEFAULTS, **{k: v for k, v in kw.items() if k in ("data_fraction", "physics_weight")})
+    for k in ("adam_steps", "lbfgs_steps", "lbfgs_rounds", "physics_weight", "data_fraction", "finetune_steps"):
         v = getattr(args, k, None)
         if v is not None:
             kw[k] = v
@@ -203,7 +223,8 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
         net, hist = train_kernel_operator(train, cfg, PAPER_BOX, net=init, progress=not args.no_progress,
                                           pinn_params=np.array(NOMINAL))
     else:
-        net, hist = train_kernel_operator(ds["box-train"], cfg, PAPER_BOX, net=init, progress=not args.no_progress)
+        fit = train_kernel_two_step if cfg.method == "two-step" else train_kernel_operator
+        net, hist = fit(ds["box-train"], cfg, PAPER_BOX, net=init, progress=not args.no_progress)
     metrics = {"held_out_box": evaluate_kernel_operator(net, ds["box-test"]),
                "held_out_paper_lambda2": evaluate_kernel_operator(net, ds["paper-lambda2-test"])}
     Kw, Kv, _ = kernel_sample(*NOMINAL, 500.0, 100)
@@ -334,17 +355,16 @@ def ablation(args) -> list[dict]:
     """Data fraction x physics loss, each run with the same reduced budget; table to JSON and stdout."""
     from models.operators.box import PAPER_BOX  # noqa: PLC0415
     from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
-                                           set_threads, train_kernel_operator)
+                                           set_threads, train_kernel_two_step)
 
     set_threads(args.threads)
     ds = _datasets(args)
     rows = []
     for frac in args.fractions:
         for pw in (0.0, 1.0):
-            kw = dict(ABLATION_DEFAULTS, adam_steps=args.adam_steps or 1500, lbfgs_steps=args.lbfgs_steps or 200,
-                      data_fraction=frac, physics_weight=pw)
+            kw = dict(ABLATION_DEFAULTS, data_fraction=frac, **(ABLATION_PHYSICS if pw > 0 else {}))
             cfg = KernelTrainConfig(seed=args.seed, **kw)
-            net, hist = train_kernel_operator(ds["box-train"], cfg, PAPER_BOX, progress=not args.no_progress)
+            net, hist = train_kernel_two_step(ds["box-train"], cfg, PAPER_BOX, progress=not args.no_progress)
             m = evaluate_kernel_operator(net, ds["box-test"])
             rows.append({"data_fraction": frac, "n_data": hist["n_data"], "physics_weight": pw,
                          "max_rel_err": m["max_rel_err"], "median_rel_err": m["median_rel_err"],
@@ -354,8 +374,8 @@ def ablation(args) -> list[dict]:
                   f"median_rel {m['median_rel_err']:.3e} ({hist['train_time_s']:.0f} s)", flush=True)
     out = Path(args.out or WEIGHTS_DIR / "ablation.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"budget": {"adam_steps": args.adam_steps or 1500, "lbfgs_steps": args.lbfgs_steps or 200},
-                               "seed": args.seed, "rows": rows}, indent=2))
+    out.write_text(json.dumps({"recipe": {"no_physics": ABLATION_DEFAULTS, "physics": ABLATION_PHYSICS},
+                               "seed": args.seed, "threads": args.threads, "rows": rows}, indent=2))
     print(f"wrote {out}")
     return rows
 
@@ -378,6 +398,13 @@ def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
            "closed_form_s": best(lambda: closed_form(model, N))}
     s = np.linspace(0.0, model.L, N + 1)
     for name, op in operators.items():
+        # DeepONets cache their trunk basis per point set: the first call on a new grid also evaluates
+        # the trunk (timed apart, cache cleared); the repeats are the cost for a new parameter value
+        if hasattr(op.net, "basis_cached"):
+            op.net.__dict__.pop("_basis_cache", None)
+            t0 = time.perf_counter()
+            op.for_model(model, N)
+            out[f"{name}_triangle_first_call_on_grid_s"] = time.perf_counter() - t0
         out[f"{name}_outlet_inference_s"] = best(lambda op=op: op.outlet(*_params(model), s, L=model.L))
         out[f"{name}_triangle_inference_s"] = best(lambda op=op: op.for_model(model, N), max(3, repeat // 4))
     return out
@@ -489,6 +516,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--adam-steps", type=int, default=None)
     p.add_argument("--lbfgs-steps", type=int, default=None)
     p.add_argument("--lbfgs-rounds", type=int, default=None, help="L-BFGS rounds, each on a fresh random batch")
+    p.add_argument("--method", choices=("two-step", "adam"), default=None,
+                   help="no-/pino-kernels: two-step POD fits (default) or the earlier Adam + L-BFGS recipe")
+    p.add_argument("--finetune-steps", type=int, default=None, help="two-step: joint L-BFGS fine-tune iterations")
     p.add_argument("--physics-weight", type=float, default=None)
     p.add_argument("--data-fraction", type=float, default=None)
     p.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.5, 0.1, 0.02], help="ablation fractions")

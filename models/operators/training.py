@@ -10,6 +10,11 @@ Recipe (float64, CPU by default, device an argument, seeded torch.Generator):
    `physics_points` random collocation points of the triangle.
 2. L-BFGS polish (strong Wolfe) on a fixed large batch of data (and collocation) points.
 
+Two-step (POD) recipe (method="two-step", the shipped default; train_kernel_two_step): trunk fitted
+to the POD modes of the standardized log-shape data, branch to the least-squares coefficients of the
+fitted trunk, amplitude head to log max|K|, each by Levenberg-Marquardt (lm_fit_mlp, float64, full
+batch), then optionally a joint L-BFGS fine-tune with the physics loss (PINO).
+
 Evaluation: the kernels on the full (N+1)(N+2)/2 node triangle of each held-out sample; per sample
 the max abs error relative to that sample's max|K| (the accuracy criterion), plus absolute errors.
 """
@@ -51,6 +56,19 @@ class KernelTrainConfig:
     data_fraction: float = 1.0
     time_limit_s: float | None = None
     net: dict = field(default_factory=dict)
+    # method="two-step": POD trunk fit, then branch / amplitude fits, then a joint fine-tune (see
+    # train_kernel_two_step); the Adam / L-BFGS fields above are not used by it
+    method: str = "adam"
+    pod_tol: float = 1e-6
+    trunk_steps: int = 2000
+    branch_steps: int = 2000
+    finetune_steps: int = 0
+    finetune_points: int = 1024
+    fit: str = "lm"  # two-step fits: "lm" (Levenberg-Marquardt, tanh nets) or "lbfgs"
+    trunk_points: int = 1500  # triangle nodes (seeded random subset) for the trunk fit
+    pad_weight: float = 0.1  # weight of the padding functions in the trunk fit
+    physics_face_fraction: float = 0.0  # two-step fine-tune: share of physics parameter points on the box faces
+    finetune_trunk: bool = True  # two-step fine-tune: also the trunk (False: branch and amplitude nets only)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -276,3 +294,312 @@ def evaluate_kernel_operator(net, ds: KernelDataset, device: str = "cpu") -> dic
             "max_abs_K": float(kmax.max()), "min_max_abs_K": float(kmax.min()),
             "worst_params": [float(v) for v in ds.params[worst]],
             "inference_s_per_sample": infer_s}
+
+
+# ---- two-step (POD) training of the kernel DeepONet ------------------------------------------------
+def _lbfgs_fit(params, loss_fn, max_iter: int, history: int = 50) -> dict:
+    """Full-batch L-BFGS (strong Wolfe) of loss_fn over params; start and final loss."""
+    params = list(params)
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=int(max_iter), max_eval=int(1.25 * max_iter) + 1,
+                            history_size=history, line_search_fn="strong_wolfe", tolerance_grad=1e-15,
+                            tolerance_change=1e-20)
+
+    def closure():
+        opt.zero_grad(set_to_none=True)
+        loss = loss_fn()
+        loss.backward()
+        return loss
+
+    l0 = float(opt.step(closure).detach()) if max_iter > 0 else float("nan")
+    with torch.no_grad():
+        l1 = float(loss_fn())
+    return {"start": l0, "final": l1, "evals": int(opt.state[opt._params[0]].get("func_evals", 0))}
+
+
+def _legendre_products(xi: torch.Tensor, si: torch.Tensor, n: int) -> torch.Tensor:
+    """The first n products P_a(2 x/L - 1) P_b(2 s/L - 1), by total degree a + b: smooth padding
+    functions for the trunk targets beyond the significant POD modes."""
+    from numpy.polynomial import legendre  # noqa: PLC0415
+
+    u, v = (2.0 * xi - 1.0).cpu().numpy(), (2.0 * si - 1.0).cpu().numpy()
+    cols, deg = [], 0
+    while len(cols) < n:
+        for a in range(deg, -1, -1):
+            b = deg - a
+            ca, cb = np.zeros(a + 1), np.zeros(b + 1)
+            ca[a], cb[b] = 1.0, 1.0
+            cols.append(legendre.legval(u, ca) * legendre.legval(v, cb))
+        deg += 1
+    return torch.as_tensor(np.stack(cols[:n], 1), dtype=xi.dtype, device=xi.device)
+
+
+def pod_trunk_targets(G: torch.Tensor, nodes: torch.Tensor, n_basis: int, tol: float = 1e-6):
+    """Trunk targets from the POD of the standardized (log-)shape data G (n, M, 2).
+
+    Per channel: the modes whose singular value exceeds tol x the largest singular value of either
+    channel (at most n_basis), completed to n_basis functions by smooth Legendre products
+    orthogonalized against them (QR); the functions are scaled to RMS one over the nodes and then by
+    the RMS of their coefficients in the data, so that the branch targets are of order one.
+    Returns (targets (M, 2 n_basis), ranks [r_w, r_v], singular values of each channel (leading 8))."""
+    n, M, _ = G.shape
+    sig_all, V_all = [], []
+    for c in range(2):
+        Gc = G[..., c]
+        if n <= M:
+            lam, U = torch.linalg.eigh(Gc @ Gc.T)
+            lam, U = lam.flip(0), U.flip(1)
+            sig = lam.clamp_min(0.0).sqrt()
+            k = min(n_basis, n)
+            V = (Gc.T @ U[:, :k]) / sig[:k].clamp_min(1e-300)
+        else:
+            lam, V = torch.linalg.eigh(Gc.T @ Gc)
+            lam, V = lam.flip(0), V.flip(1)[:, :n_basis]
+            sig = lam.clamp_min(0.0).sqrt()
+        sig_all.append(sig)
+        V_all.append(V)
+    ref = max(float(s[0]) for s in sig_all)
+    targets, ranks = [], []
+    pads = _legendre_products(nodes[:, 0], nodes[:, 1], 2 * n_basis + 2)
+    for c in range(2):
+        r = int(min(n_basis, int((sig_all[c] > tol * ref).sum())))
+        Q = torch.linalg.qr(V_all[c][:, :r])[0] if r > 0 else nodes[:, :0]
+        for j in range(pads.shape[1]):  # Gram-Schmidt (twice) of the pads; dependent ones dropped
+            if Q.shape[1] >= n_basis:
+                break
+            q = pads[:, j] / pads[:, j].norm()
+            for _ in range(2):
+                q = q - Q @ (Q.T @ q)
+            if q.norm() > 1e-6:
+                Q = torch.cat([Q, (q / q.norm())[:, None]], 1)
+        Phi = Q[:, :n_basis] * math.sqrt(M)
+        B = G[..., c] @ Phi / M
+        s = B.pow(2).mean(0).sqrt()
+        s = torch.where(torch.arange(n_basis, device=G.device) < r, s.clamp_min(1e-12), torch.ones_like(s))
+        targets.append(Phi * s)
+        ranks.append(r)
+    return torch.cat(targets, 1), ranks, [(s[:8] / ref).tolist() for s in sig_all]
+
+
+def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: ParameterBox,
+                          net: KernelDeepONet | None = None, device: str = "cpu", dtype=torch.float64,
+                          progress: bool = True):
+    """Two-step (POD) training of a KernelDeepONet, float64, full batch, deterministic given the seed.
+
+    1. Targets: per sample the amplitude max|K| and the shape S = K / max|K| from the data; the
+       standardized transformed shapes G (log |S| for target="log") on all triangle nodes.
+    2. Trunk: fitted (L-BFGS, all nodes) to the leading POD modes of G (pod_trunk_targets).
+    3. Branch: with the fitted trunk T fixed, the best coefficients of each sample B = argmin |T b - G|
+       (least squares); the branch net is fitted to them by L-BFGS in the metric of the trunk's Gram
+       matrix, i.e. on the mean squared error of G itself.
+    4. Amplitude head: L-BFGS on the standardized log amplitude of every sample.
+    5. Optional joint fine-tune of all weights (finetune_steps of L-BFGS): the data loss of the Adam
+       recipe on every sample and finetune_points fixed random nodes, plus physics_weight x the
+       physics loss on physics_params x physics_points fixed points (parameters uniform in the box).
+    Returns (net, history)."""
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    t0 = time.perf_counter()
+    idx = data_subset(train.n, cfg.data_fraction, cfg.seed)
+    P, LA, SW, SV = _tensors(train.subset(idx), dtype, device)
+    xi, si = train.nodes
+    nodes = torch.as_tensor(np.stack([xi, si], 1), dtype=dtype, device=device)
+    M = nodes.shape[0]
+    net = (net or KernelDeepONet(**cfg.net)).to(device=device, dtype=dtype)
+    net.set_normalization(P, LA, SW, SV)
+    with torch.no_grad():
+        net.beta.zero_()
+    K = net.n_basis
+    G = (net.transform(torch.stack([SW, SV], -1)) - net.y_mean) / net.y_std  # (n, M, 2)
+    hist: dict = {"method": "two-step", "n_data": int(P.shape[0])}
+    bar = None
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+        bar = tqdm(total=4 + (cfg.finetune_steps > 0), desc="two-step", unit="phase")
+
+    def tick(name):
+        hist.setdefault("phase_end_s", {})[name] = time.perf_counter() - t0
+        if bar:
+            bar.update()
+            bar.set_postfix_str(name)
+
+    # 1-2: POD trunk targets and trunk fit
+    Y, ranks, sv = pod_trunk_targets(G, nodes, K, cfg.pod_tol)
+    hist["pod"] = {"ranks": ranks, "singular_values_rel": sv}
+    tick("pod")
+    z = 2.0 * nodes - 1.0
+    wts = torch.ones(2 * K, dtype=dtype, device=device)
+    for c in range(2):
+        wts[c * K + ranks[c]:(c + 1) * K] = cfg.pad_weight
+    tj = torch.randperm(M, generator=gen)[:min(cfg.trunk_points, M)].to(device)
+    if cfg.fit == "lm":
+        hist["trunk_fit"] = lm_fit_mlp(net.trunk, z[tj], Y[tj], torch.diag(wts), cfg.trunk_steps)
+    else:
+        hist["trunk_fit"] = _lbfgs_fit(net.trunk.parameters(),
+                                       lambda: ((net.trunk(z[tj]) - Y[tj]) * wts).pow(2).mean(), cfg.trunk_steps)
+    with torch.no_grad():
+        hist["trunk_fit"]["all_nodes_rms"] = float(((net.trunk(z) - Y) * wts).pow(2).mean().sqrt())
+    tick("trunk")
+    # 3: branch on the least-squares coefficients of the fitted trunk
+    with torch.no_grad():
+        T = net.trunk(z)
+        Tc = (T[:, :K], T[:, K:])
+        gram = [t.T @ t / M for t in Tc]
+        Bs = [torch.linalg.solve(gram[c], Tc[c].T @ G[..., c].T / M).T for c in range(2)]  # (n, K)
+        resid = [float(((Bs[c] @ Tc[c].T - G[..., c]) ** 2).mean()) for c in range(2)]
+    hist["trunk_residual_mse"] = resid
+    ptil = (torch.log(P) - net.p_mean) / net.p_std
+    bparams = list(net.branch.parameters()) + (list(net.branch_lin.parameters()) if net.branch_lin is not None else [])
+
+    def branch_loss():
+        h = net.branch(ptil)
+        if net.branch_lin is not None:
+            h = h + net.branch_lin(ptil)
+        loss = 0.0
+        for c in range(2):
+            d = h[:, c * K:(c + 1) * K] - Bs[c]
+            loss = loss + ((d @ gram[c]) * d).sum(1).mean()
+        return loss
+
+    if cfg.fit == "lm" and net.branch_lin is None:
+        Wb = torch.block_diag(*(torch.linalg.cholesky(gm) for gm in gram))
+        hist["branch_fit"] = lm_fit_mlp(net.branch, ptil, torch.cat(Bs, 1), Wb, cfg.branch_steps)
+    else:
+        hist["branch_fit"] = _lbfgs_fit(bparams, branch_loss, cfg.branch_steps)
+    tick("branch")
+    # 4: amplitude head
+    aparams = list(net.amp.parameters()) + (list(net.amp_lin.parameters()) if net.amp_lin is not None else [])
+    if cfg.fit == "lm" and net.amp_lin is None:
+        hist["amp_fit"] = lm_fit_mlp(net.amp, ptil, ((LA - net.a_mean) / net.a_std)[:, None], None,
+                                     cfg.amp_polish_steps)
+    else:
+        hist["amp_fit"] = _lbfgs_fit(aparams, lambda: ((net.log_amplitude(P) - LA) / net.a_std).pow(2).mean(),
+                                     cfg.amp_polish_steps)
+    with torch.no_grad():
+        hist["amp_fit"]["max_abs_log_err"] = float((net.log_amplitude(P) - LA).abs().max())
+    tick("amplitude")
+    # 5: joint fine-tune (data + optional physics)
+    if cfg.finetune_steps > 0:
+        pj = torch.randperm(M, generator=gen)[:min(cfg.finetune_points, M)].to(device)
+        la_n = (LA - net.a_mean) / net.a_std
+        Gj = G[:, pj]
+        if cfg.physics_weight > 0:
+            pp = _box_sampler(box, gen, dtype, device)(cfg.physics_params)
+            nf = int(round(cfg.physics_face_fraction * cfg.physics_params))
+            if nf > 0:  # these points: one coordinate pinned to a face of the box (where data are sparsest)
+                lo = torch.as_tensor(box.lo, dtype=dtype, device=device)
+                hi = torch.as_tensor(box.hi, dtype=dtype, device=device)
+                dim = torch.randint(3, (nf,), generator=gen).to(device)
+                side = torch.randint(2, (nf,), generator=gen).to(device).to(dtype)
+                rows = torch.arange(nf, device=device)
+                pp[rows, dim] = lo[dim] + side * (hi - lo)[dim]
+            cp = triangle_points(cfg.physics_points, gen, dtype).to(device)
+
+        def ft_loss():
+            a, s = net.shape_std(P, nodes[pj])
+            loss = ((s - Gj) ** 2).mean() * 2.0 + ((a - la_n) ** 2).mean()
+            if cfg.physics_weight > 0:
+                loss = loss + cfg.physics_weight * physics_loss(net, pp, cp, train.L)[0]
+            return loss
+
+        ft_params = list(net.parameters()) if cfg.finetune_trunk else bparams + aparams
+        hist["finetune"] = _lbfgs_fit(ft_params, ft_loss, cfg.finetune_steps)
+        if cfg.physics_weight > 0:
+            with torch.no_grad():
+                hist["finetune"]["physics_parts"] = physics_loss(net, pp, cp, train.L)[1]
+        tick("finetune")
+    if bar:
+        bar.close()
+    hist["train_time_s"] = time.perf_counter() - t0
+    net.eval()
+    return net, hist
+
+
+def _mlp_jacobian(seq: torch.nn.Sequential, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outputs (n, o) of a tanh MLP (Linear, Tanh, ..., Linear) at X (n, d) and the Jacobian of every
+    output with respect to every parameter, (n, o, P), in the order of seq.parameters()."""
+    layers = [m for m in seq if isinstance(m, torch.nn.Linear)]
+    if not all(isinstance(m, (torch.nn.Linear, torch.nn.Tanh)) for m in seq):
+        raise ValueError("the Levenberg-Marquardt fit supports tanh MLPs only")
+    hs, h = [X], X
+    for i, lin in enumerate(layers):
+        h = lin(h)
+        if i < len(layers) - 1:
+            h = torch.tanh(h)
+            hs.append(h)
+    out = h
+    n, o = out.shape
+    D = torch.eye(o, dtype=X.dtype, device=X.device).expand(n, o, o)
+    blocks = []
+    for i in reversed(range(len(layers))):
+        hin = hs[i]
+        blocks.append(D)  # bias
+        blocks.append((D[:, :, :, None] * hin[:, None, None, :]).reshape(n, o, -1))  # weight (out, in)
+        if i > 0:
+            D = (D @ layers[i].weight) * (1.0 - hs[i] ** 2)[:, None, :]
+    return out, torch.cat(blocks[::-1], 2)
+
+
+@torch.no_grad()
+def lm_fit_mlp(seq: torch.nn.Sequential, X: torch.Tensor, Y: torch.Tensor, W: torch.Tensor | None = None,
+               iters: int = 100, lam: float = 1e-3, chunk: int = 4096) -> dict:
+    """Levenberg-Marquardt (Marquardt scaling) least squares of a tanh MLP: minimize
+    mean_n |(seq(X_n) - Y_n) W|^2 over the weights of seq (W: (o, q) output metric, identity if None).
+    Deterministic; stops after `iters` accepted steps or when no step decreases the loss."""
+    params = list(seq.parameters())
+    n = X.shape[0]
+
+    def residual_and_normal(with_jac: bool):
+        A = g = None
+        f = 0.0
+        for c in range(0, n, chunk):
+            if with_jac:
+                out, J = _mlp_jacobian(seq, X[c:c + chunk])
+            else:
+                out, J = seq(X[c:c + chunk]), None
+            r = out - Y[c:c + chunk]
+            if W is not None:
+                r = r @ W
+                if J is not None:
+                    J = torch.einsum("nop,oq->nqp", J, W)
+            f += float((r ** 2).sum())
+            if J is not None:
+                J = J.reshape(-1, J.shape[-1])
+                r = r.reshape(-1)
+                A = J.T @ J if A is None else A + J.T @ J
+                g = J.T @ r if g is None else g + J.T @ r
+        return f / n, A, g
+
+    def get():
+        return torch.cat([p.flatten() for p in params])
+
+    def put(th):
+        o = 0
+        for p in params:
+            p.copy_(th[o:o + p.numel()].view_as(p))
+            o += p.numel()
+
+    f0, A, g = residual_and_normal(True)
+    f, theta, steps, evals = f0, get(), 0, 1
+    while steps < iters:
+        d = A.diagonal().clamp_min(1e-14)
+        accepted = False
+        while lam < 1e14:
+            try:
+                delta = torch.linalg.solve(A + lam * torch.diag(d), -g)
+            except RuntimeError:
+                lam *= 10.0
+                continue
+            put(theta + delta)
+            f2 = residual_and_normal(False)[0]
+            evals += 1
+            if f2 < f:
+                theta, f, lam, accepted = theta + delta, f2, max(lam / 3.0, 1e-15), True
+                break
+            lam *= 4.0
+        put(theta)
+        if not accepted:
+            break
+        steps += 1
+        if steps < iters:
+            _, A, g = residual_and_normal(True)
+    return {"start": f0, "final": f, "steps": steps, "evals": evals, "lambda": lam}
