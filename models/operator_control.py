@@ -232,14 +232,19 @@ class FeedbackOperatorController:
         self.net, self.info = load_operator(operator, device)
         self.box = ParameterBox.from_dict(self.info["box"])
         self._inner = None
+        # a road of length L is served at the training length L0 with tau L0 / L: under x -> a x,
+        # t -> a t, tau -> a tau the Riemann fields at the relative sensor positions and the
+        # backstepping law (kernel integrals of 1/m kernels over m) are unchanged (as for the kernels)
+        l1, l2, tau = model_params(model)
+        p = (l1, l2, tau * float(self.box.L) / float(model.L))
         try:
-            self.box.check(*model_params(model), model.L, what="feedback operator")
+            self.box.check(*p, what="feedback operator")
         except OutOfBoxError as e:
             if not fallback:
                 raise
             self._inner = _fallback(name, model, e, 200)
             self.name = self._inner.name
-        self._p = torch.tensor([model_params(model)], dtype=torch.float64, device=device)
+        self._p = torch.tensor([p], dtype=torch.float64, device=device)
         self._n = int(self.info["config"]["n_sensors"])
 
     @torch.no_grad()

@@ -33,3 +33,23 @@ def test_no_kernels_on_a_1000_m_road_match_the_solver():
     assert np.abs(kv - ev).max() < 5e-3 * np.abs(ev).max()
     with pytest.raises(ValueError, match="box"):
         make_controller("no-kernels", sc.with_(tau=300.0))  # tau L0/L = 150 s: outside [20, 120] s
+
+
+def test_feedback_operator_on_a_1000_m_road_follows_exact_backstepping():
+    # the state-feedback law at L = 1000 m through the scaling tau -> tau L0 / L, in closed loop on the
+    # nonlinear plant against exact backstepping on the same road
+    from cosim.controllers import controller_names, make_controller
+    from cosim.scenarios import Scenario
+    from cosim.simulate import simulate
+
+    if "no-control-feedback" not in controller_names():
+        pytest.skip("no shipped no-control-feedback weights")
+    fd = Greenshields(40.0, 0.16)
+    sc = Scenario("long", fd, 0.12, tau=60.0, L=1000.0, T=400.0)
+    exact = simulate(sc, make_controller("backstepping", sc))
+    op = simulate(sc, make_controller("no-control-feedback", sc))
+    ref = np.abs(exact.rho[0] - sc.eq.rho_star).max()
+    assert np.abs(op.rho[-1] - sc.eq.rho_star).max() < 0.05 * ref  # stabilized
+    assert np.abs(op.rho - exact.rho).max() < 0.1 * ref
+    with pytest.raises(ValueError, match="box"):
+        make_controller("no-control-feedback", sc.with_(tau=300.0))  # tau L0/L = 150 s: outside the box
