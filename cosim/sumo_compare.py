@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_CALIBRATION = Path(__file__).resolve().parent / "sumo" / "default_calibration.json"
-DEFAULT_CONTROLLERS = ("open-loop", "alinea", "pi", "backstepping", "no-kernels")
+DEFAULT_CONTROLLERS = ("open-loop", "alinea", "pi", "backstepping", "no-kernels", "pino-kernels", "no-control-feedback")
 DEFAULT_T = 900.0  # controlled horizon of the default scenario (15 minutes, after warm-up)
 DEFAULT_DT = 30.0  # control period = Edie sensing window (s)
 
