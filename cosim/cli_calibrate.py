@@ -1,6 +1,6 @@
 """`cosim calibrate`: fit the three-parameter fundamental diagram to trajectories or aggregates.
 
-    cosim calibrate ../shared/data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz --lanes 1-6 \\
+    cosim calibrate data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz --lanes 1-6 \\
         --x0 380 --x1 460 --t0 15 --t1 990 --dx 20 --dt 15 --rho-star 320 --out out/calibration
 
 User units on the command line: x in m, t in s, densities in veh/km, flows in veh/h. Prints a

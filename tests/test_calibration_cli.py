@@ -15,8 +15,8 @@ from cosim.cli_calibrate import build_parser
 from models.fd import ThreeParameter
 
 ROOT = Path(__file__).resolve().parents[1]
-I80 = ROOT / ".." / "shared" / "data" / "ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
-needs_i80 = pytest.mark.skipif(not I80.exists(), reason=f"real NGSIM I-80 file not found at {I80}")
+I80 = ROOT / "data" / "ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"  # shipped (data/README.md)
+needs_i80 = pytest.mark.skipif(not I80.exists(), reason=f"shipped NGSIM I-80 file missing at {I80}")
 
 
 def _run(argv, capsys):
