@@ -128,6 +128,19 @@ def test_bad_checkpoint_refused(tmp_path):
         load_checkpoint(tmp_path / "bad.pt")
 
 
+def test_checkpoint_for_another_sensor_grid_refused(tmp_path):
+    # a feedback-operator checkpoint whose weights were made for 10 sensors but whose config says 20
+    from models.operators.deeponet import FeedbackOperator
+
+    net = FeedbackOperator(n_sensors=10, width=8, depth=1).double()
+    p = save_checkpoint(tmp_path / "fb.pt", net, box=PAPER_BOX.to_dict())
+    ck = torch.load(p, weights_only=True)
+    ck["config"]["n_sensors"] = 20
+    torch.save(ck, p)
+    with pytest.raises(ValueError, match="another sensor grid"):
+        load_checkpoint(p)
+
+
 def _tiny_train(seed):
     P = sample_box(PAPER_BOX, 8, 3, "lhs")
     out = [kernel_sample(*p, 500.0, 10) for p in P]

@@ -60,7 +60,14 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", dtype=
     if kind not in NETWORKS:
         raise ValueError(f"{path}: unknown network kind {kind!r}; known: {', '.join(NETWORKS)}")
     net = NETWORKS[kind](**ck["config"]).to(device=device, dtype=dtype)
-    net.load_state_dict(ck["state_dict"])
+    try:
+        net.load_state_dict(ck["state_dict"])
+    except RuntimeError as e:  # weights of another shape than the config says (another sensor grid, width...)
+        lines = [ln.strip() for ln in str(e).splitlines() if "size mismatch" in ln or "Missing" in ln
+                 or "Unexpected" in ln]
+        raise ValueError(f"{path}: the weights do not fit the {kind} network its config describes "
+                         f"({ck['config']}), e.g. a checkpoint for another sensor grid or width: "
+                         f"{'; '.join(lines[:3]) or str(e).splitlines()[0]}") from None
     net.eval()
     return net, {k: v for k, v in ck.items() if k != "state_dict"}
 
