@@ -8,7 +8,8 @@
     cosim train no-control-feedback  (parameters, w, z) -> q_out (state feedback)
     cosim train ablation             data-size x physics-loss ablation of the kernel operator
     cosim train evaluate             paper-style tables of every shipped operator (paper nominal,
-                                     nonlinear and linearized plants; kernel errors; gain cost)
+                                     nonlinear and linearized plants; kernel errors; gain cost) and a
+                                     markdown report with plots (--report-dir, default out/evaluation)
 
 Every command is seeded (--seed), shows progress bars, writes a versioned checkpoint (constructor
 arguments, normalization, training box, metrics; torch.load(weights_only=True)) and a JSON of its
@@ -414,9 +415,12 @@ def _params(model):
     return model.lambda1, model.lambda2, model.tau
 
 
-def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=None, N: int = 100) -> dict:
+def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=None, N: int = 100,
+                       keep: dict | None = None) -> dict:
     """Paper-style tables on the paper nominal scenario: closed-loop errors against exact backstepping,
-    traffic indices in % of backstepping, per-step cost; kernel errors; gain acquisition cost."""
+    traffic indices in % of backstepping, per-step cost; kernel errors; gain acquisition cost.
+    keep: if given, filled with the kernels ("kernels": name -> Kernels, "exact") and the closed-loop
+    results ("results": plant -> [Result, ...], the reference first) for the plots."""
     from models.kernels import kernel_errors, numerical_kernels  # noqa: PLC0415
     from models.operator_control import KernelOperator  # noqa: PLC0415
 
@@ -430,15 +434,19 @@ def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=N
     base = get_scenario("paper-nominal", T=T)
     exact = numerical_kernels(base.model, N)
     ops = {n: KernelOperator.load(n) for n in names if n.endswith("-kernels")}
+    kept = {"exact": exact, "kernels": {}, "results": {}}
     for n, op in ops.items():
-        rep["kernels"][n] = kernel_errors(op.for_model(base.model, N), exact)
+        kept["kernels"][n] = op.for_model(base.model, N)
+        rep["kernels"][n] = kernel_errors(kept["kernels"][n], exact)
     rep["gain_cost"] = gain_costs(base.model, ops, N)
     for plant in plants:
         sc = base.with_(plant=plant)
         ref = simulate(sc, make_controller("backstepping", sc))
         rows = []
+        kept["results"][plant] = [ref]
         for n in names:
             r = simulate(sc, make_controller(n, sc))
+            kept["results"][plant].append(r)
             rows.append({"controller": n, **metrics.errors_vs(r, ref), **metrics.indices_percent(r, ref),
                          "per_step_us": r.timings["per_step_controller_s"] * 1e6,
                          "rel_norm_final": float(r.rel_norm[-1]), "convergence_time_s": metrics.convergence_time(r)})
@@ -446,7 +454,49 @@ def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=N
                      **metrics.indices_percent(ref, ref), "per_step_us": ref.timings["per_step_controller_s"] * 1e6,
                      "rel_norm_final": float(ref.rel_norm[-1]), "convergence_time_s": metrics.convergence_time(ref)})
         rep["closed_loop"][plant] = rows
+    if keep is not None:
+        keep.update(kept)
     return rep
+
+
+def write_evaluation_report(rep: dict, kept: dict, out: Path) -> Path:
+    """out/report.md: the evaluation tables and plots of the kernels, the kernel errors against the
+    numerical solver, the closed-loop density fields, q_out(t) and the relative norms."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    from . import plots  # noqa: PLC0415
+
+    out.mkdir(parents=True, exist_ok=True)
+    exact = kept["exact"]
+    figs = [plots.kernels_plot(exact.Kw, exact.Kv, exact.L, out / "kernels_exact.png",
+                               "exact kernels (numerical solver), paper nominal")]
+    for n, k in kept["kernels"].items():
+        figs.append(plots.kernels_plot(k.Kw, k.Kv, k.L, out / f"kernels_{n}.png", f"{n}, paper nominal"))
+    if kept["kernels"]:
+        names = list(kept["kernels"])
+        fig, axes = plt.subplots(len(names), 2, figsize=(10, 3.6 * len(names)), constrained_layout=True, squeeze=False)
+        for row, n in zip(axes, names):
+            k = kept["kernels"][n]
+            scale = max(np.nanmax(np.abs(exact.Kw)), np.nanmax(np.abs(exact.Kv)))
+            for ax, e, nm in ((row[0], k.Kw - exact.Kw, "Kw"), (row[1], k.Kv - exact.Kv, "Kv")):
+                im = ax.imshow(np.abs(e) / scale, origin="lower", extent=[0, exact.L, 0, exact.L], cmap="magma")
+                ax.set_title(f"{n}: |{nm} - exact| / max|K|")
+                ax.set_xlabel("s (m)")
+                ax.set_ylabel("x (m)")
+                fig.colorbar(im, ax=ax)
+        figs.append(plots._save(fig, out / "kernel_errors.png"))
+    for plant, results in kept["results"].items():
+        figs.append(plots.comparison_fields(results, out / f"closed_loop_{plant}_fields.png"))
+        figs.append(plots.comparison(results, out / f"closed_loop_{plant}_outflow_norm.png"))
+    text = format_evaluation(rep)
+    body = ["# Operator evaluation (paper nominal)", "", "Made by `cosim train evaluate`.", "", "```", text, "```", ""]
+    body += [f"![{f.stem}]({f.name})" for f in figs]
+    path = out / "report.md"
+    path.write_text("\n".join(body) + "\n")
+    return path
 
 
 def format_evaluation(rep: dict) -> str:
@@ -477,13 +527,16 @@ def run(args) -> int:
         from models.operators.training import set_threads  # noqa: PLC0415
 
         set_threads(args.threads)
-        rep = evaluate_operators()
+        kept: dict = {}
+        rep = evaluate_operators(keep=kept)
         txt = format_evaluation(rep)
         print(txt)
         out = Path(args.out or WEIGHTS_DIR / "evaluation.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)))
         out.with_suffix(".md").write_text("```\n" + txt + "\n```\n")
-        print(f"wrote {out} and {out.with_suffix('.md')}")
+        report = write_evaluation_report(rep, kept, Path(args.report_dir))
+        print(f"wrote {out}, {out.with_suffix('.md')} and the report with plots {report}")
         return 0
     if args.target == "dataset":
         ds = _datasets(args)
@@ -513,6 +566,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--data-dir", default=str(DATA_DIR), help="dataset folder (default out/datasets)")
     p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one in models/weights)")
+    p.add_argument("--report-dir", default="out/evaluation",
+                   help="evaluate: folder of the markdown report with plots (default out/evaluation)")
     p.add_argument("--adam-steps", type=int, default=None)
     p.add_argument("--lbfgs-steps", type=int, default=None)
     p.add_argument("--lbfgs-rounds", type=int, default=None, help="L-BFGS rounds, each on a fresh random batch")

@@ -78,3 +78,20 @@ def test_feedback_operator_refuses_out_of_box():
     need("no-control-feedback")
     with pytest.raises(OutOfBoxError, match="tau = 10 outside"):
         make_controller("no-control-feedback", get_scenario("paper-nominal", tau=10.0))
+
+
+def test_evaluation_report_with_plots(tmp_path):
+    from cosim.cli_train import evaluate_operators, write_evaluation_report
+    from cosim.operators_registry import OPERATOR_CONTROLLERS
+
+    if "no-kernels" not in OPERATOR_CONTROLLERS:
+        pytest.skip("no-kernels weights not shipped")
+    kept: dict = {}
+    rep = evaluate_operators(T=30.0, plants=("nonlinear",), names=["no-kernels"], N=40, keep=kept)
+    assert rep["kernels"]["no-kernels"]["max_rel_err"] < 2e-3
+    path = write_evaluation_report(rep, kept, tmp_path / "ev")
+    text = path.read_text()
+    for f in ("kernels_exact.png", "kernels_no-kernels.png", "kernel_errors.png",
+              "closed_loop_nonlinear_fields.png", "closed_loop_nonlinear_outflow_norm.png"):
+        assert (tmp_path / "ev" / f).stat().st_size > 1000 and f"({f})" in text
+    assert "MSE_rho" in text
