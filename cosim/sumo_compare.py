@@ -171,7 +171,8 @@ METRICS = (  # key in the case summary, label, scale
     ("ttt_seg_veh_h", "TTT segment (veh h)", 1.0), ("ttt_net_veh_h", "TTT incl. ramp queue (veh h)", 1.0),
     ("throughput_veh_h", "throughput (veh/h)", 1.0), ("fuel_net_g", "fuel (kg)", 1e-3), ("co2_net_g", "CO2 (kg)", 1e-3),
     ("ramp_queue_mean", "ramp queue mean (veh)", 1.0), ("ramp_queue_max", "ramp queue max (veh)", 1.0),
-    ("saturated_share", "meter saturated share", 1.0), ("teleports", "teleports", 1.0),
+    ("saturated_share", "meter saturated share", 1.0), ("emergency_braking", "emergency braking (events)", 1.0),
+    ("emergency_braking_ramp", "of which on the ramp", 1.0), ("teleports", "teleports", 1.0),
     ("collisions", "collisions", 1.0), ("rtf", "real-time factor", 1.0),
 )
 

@@ -58,6 +58,9 @@ def test_open_loop_run_gives_finite_fields_of_the_right_shape(base):
         assert math.isfinite(s[k]) and s[k] >= 0, k
     assert s["fuel_net_g"] > s["fuel_seg_g"] > 0
     assert s["ramp_queue_mean"] > 0
+    # braking counts (vehicle-steps): emergency braking is a part of hard braking
+    assert 0 <= s["emergency_braking_ramp"] <= s["emergency_braking"] <= s["hard_braking"]
+    assert s["emergency_stops"] >= 0
     assert s["teleports"] == 0 and s["collisions"] == 0
 
 
@@ -227,3 +230,37 @@ def test_fuel_and_co2_from_sumo_edge_data_equal_the_per_vehicle_sums():
     assert after["fuel_net"] == pytest.approx(fuel, rel=5e-3)
     assert after["co2_net"] == pytest.approx(co2, rel=5e-3)
     assert 0 < after["fuel_seg"] < after["fuel_net"] and 0 < after["co2_seg"] < after["co2_net"]
+
+
+def _braking_vs_sumo_warnings(seed: int) -> tuple[dict, int]:
+    """In a child process: a short run with SUMO's emergency-braking warnings written to a log; the
+    plant's count against the warnings issued after the control start."""
+    import dataclasses
+    import re
+    import tempfile
+    from pathlib import Path
+
+    from cosim.sumo.plant import SumoPlant
+
+    with tempfile.TemporaryDirectory() as d:
+        log = Path(d) / "warnings.log"
+        cfg = dataclasses.replace(short_config(), warmup=120.0,
+                                  sumo_args=("--no-warnings", "false", "--error-log", str(log)))
+        plant = SumoPlant(cfg)
+        plant.reset(seed)
+        for _ in range(6):
+            plant.step(0.75, 30.0)
+        t0 = plant._t0
+        plant.close()
+        times = [float(m) for m in re.findall(r"performs emergency braking.*time=([0-9]+(?:\.[0-9]+)?)", log.read_text())]
+    return plant.totals(), sum(1 for t in times if t >= t0 - 1e-9)  # SUMO stamps a step with its begin
+
+
+def test_emergency_braking_count_matches_sumos_own_warnings():
+    import concurrent.futures
+    import multiprocessing
+
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
+        totals, warnings = ex.submit(_braking_vs_sumo_warnings, 0).result()
+    assert warnings > 0  # W99 with cc2 = 8 m brakes hard in the stop-and-go queue
+    assert totals["emergency_braking"] == warnings  # one warning per braking episode, as counted by the plant

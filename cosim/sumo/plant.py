@@ -29,8 +29,8 @@ Trajectory samples (vehicle id, t, x along the mainline with x = 0 at the segmen
 are kept for x in ``trajectory_range`` for an NGSIM-style export.
 
 Per SUMO step the plant reads three subscribed variables per vehicle (lane id, lane position, speed)
-into arrays; everything else (crossing counts, meter passages, sensing and trajectory samples) is
-array arithmetic on vehicle indices assigned at departure.
+into arrays; everything else (crossing counts, meter passages, braking, sensing and trajectory samples)
+is array arithmetic on vehicle indices assigned at departure.
 
 libsumo is imported only inside methods, so importing this module needs no SUMO installation.
 """
@@ -385,6 +385,11 @@ class SumoPlant:
         self._prev_idx = np.zeros(0, np.intp)
         self._past_meter = np.zeros(n_veh, bool)
         self._is_main = np.zeros(n_veh, bool)
+        self._prev_v = np.full(n_veh, np.nan)  # speed in the previous sampled step
+        self._braking = np.zeros((n_veh, 2), bool)  # hard / emergency braking in the previous step
+        self._decel = np.full(n_veh, np.inf)  # the vehicle's vType decel / emergencyDecel (m/s^2)
+        self._edecel = np.full(n_veh, np.inf)
+        self._vtype_decel = {vt.id: (vt.decel, vt.emergencyDecel) for vt in demand.mix.types()}
         self._sense: collections.deque = collections.deque()
         self._traj = _TrajectoryLog()
         lo, hi = cfg.trajectory_range or (0.0, self.L)
@@ -395,7 +400,8 @@ class SumoPlant:
         self._counts = dict(out=0, inn=0, ramp=0, bn=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
-        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0)
+        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
+                            hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
         self._set_signal("G")
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
@@ -414,7 +420,7 @@ class SumoPlant:
         self._t0 = self.sumo_time
         self._last_dt = None
         for k in self._totals:
-            self._totals[k] = 0 if k in ("arrived", "teleports", "collisions") else 0.0
+            self._totals[k] = 0 if isinstance(self._totals[k], int) else 0.0
 
     @property
     def t(self) -> float:
@@ -513,11 +519,10 @@ class SumoPlant:
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
             for vid in ls.simulation.getDepartedIDList():
-                k = self._register(vid)
-                if sample and self._is_main[k]:
+                self._register(vid)
+                if sample:
                     subscribe(vid, variables)
-            # ramp vehicles passing the meter's stop line (first seen on the junction lane or beyond);
-            # they are subscribed from there on, as mainline vehicles are from their departure
+            # ramp vehicles passing the meter's stop line (first seen on the junction lane or beyond)
             crossed_meter = 0
             for edge in self._meter_edges:
                 for vid in meter_ids(edge):
@@ -525,8 +530,6 @@ class SumoPlant:
                     if not past[k]:
                         past[k] = True
                         crossed_meter += 1
-                        if sample:
-                            subscribe(vid, variables)
             self._counts["ramp"] += crossed_meter
             if sample:
                 res = ls.vehicle.getAllSubscriptionResults()
@@ -537,6 +540,22 @@ class SumoPlant:
                 pos = np.fromiter(map(get_pos, vals), float, nv)
                 speed = np.fromiter(map(get_speed, vals), float, nv)
                 idx = np.fromiter(map(names.__getitem__, res), np.intp, nv)
+                if record:
+                    # braking: the deceleration of the step is exactly (v_prev - v) / h (SUMO's Euler
+                    # update); above the vType's decel is hard braking, at its emergencyDecel emergency
+                    # braking (what SUMO warns about at its default threshold, once per episode)
+                    # events: a run of consecutive such steps of one vehicle counts once
+                    decel = (self._prev_v[idx] - speed) / h
+                    hard = decel > self._decel[idx] + 1e-6
+                    emerg = decel >= self._edecel[idx] - 1e-6
+                    new_hard = hard & ~self._braking[idx, 0]
+                    new_emerg = emerg & ~self._braking[idx, 1]
+                    self._braking[idx, 0], self._braking[idx, 1] = hard, emerg
+                    tot["hard_braking"] += int(np.count_nonzero(new_hard))
+                    tot["emergency_braking"] += int(np.count_nonzero(new_emerg))
+                    tot["emergency_braking_ramp"] += int(np.count_nonzero(new_emerg & ~self._is_main[idx]))
+                    tot["emergency_stops"] += ls.simulation.getEmergencyStoppingVehiclesNumber()
+                self._prev_v[idx] = speed
                 m = lanes.main[code]
                 im, x, v, lane = idx[m], lanes.offset[code[m]] + pos[m], speed[m], lanes.lane[code[m]]
                 xp = self._prev_x[im]  # NaN for vehicles not on the mainline in the previous step
@@ -593,16 +612,19 @@ class SumoPlant:
             self._prev_x = np.concatenate([self._prev_x, np.full(grow, np.nan)])
             self._past_meter = np.concatenate([self._past_meter, np.zeros(grow, bool)])
             self._is_main = np.concatenate([self._is_main, np.zeros(grow, bool)])
+            self._prev_v = np.concatenate([self._prev_v, np.full(grow, np.nan)])
+            self._braking = np.concatenate([self._braking, np.zeros((grow, 2), bool)])
+            self._decel = np.concatenate([self._decel, np.full(grow, np.inf)])
+            self._edecel = np.concatenate([self._edecel, np.full(grow, np.inf)])
         self._is_main[k] = vid.startswith("main")
+        self._decel[k], self._edecel[k] = self._vtype_decel.get(self._ls.vehicle.getTypeID(vid), (np.inf, np.inf))
         return k
 
     def _start_sampling(self) -> None:
-        """Subscribe every vehicle on the mainline or past the meter (the late warm-up switches the
-        sampling on so that the first measurement has its full window)."""
+        """Subscribe every vehicle in the network (the late warm-up switches the sampling on so that
+        the first measurement has its full window)."""
         for vid in self._ls.vehicle.getIDList():
-            k = self._names[vid]
-            if self._is_main[k] or self._past_meter[k]:
-                self._ls.vehicle.subscribe(vid, self._vars)
+            self._ls.vehicle.subscribe(vid, self._vars)
         self._sampling = True
 
     # ----------------------------------------------------------------------------------- sensing
@@ -653,7 +675,10 @@ class SumoPlant:
         """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, fuel_* (mg) and
         co2_* (mg) from SUMO's emission model on the segment and the whole network, tts_net (veh s,
         including vehicles waiting for insertion), arrived (vehicles that left the network),
-        teleports and collisions (SUMO's counts; both 0 in a healthy run).
+        teleports and collisions (SUMO's counts; both 0 in a healthy run), hard_braking and
+        emergency_braking (events: a vehicle decelerating beyond its vType's decel, and at its
+        emergencyDecel, consecutive steps counted once; emergency_braking_ramp: those of ramp
+        vehicles), emergency_stops (SUMO's count).
 
         The fuel and CO2 totals come from SUMO's emission edge data, which SUMO completes when it
         closes: they are NaN before ``close`` (or if the output is unreadable). The segment is the

@@ -311,7 +311,10 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     v_min, v_mean: its minimum and mean (m/s); waves: ``stop_and_go_waves`` of the fine field;
     ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
     including vehicles waiting for insertion; throughput_veh_h: mean achieved outflow at x = L;
-    arrived: vehicles that left the network; teleports, collisions: SUMO's counts; fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
+    arrived: vehicles that left the network; teleports, collisions: SUMO's counts; hard_braking /
+    emergency_braking: events of a vehicle decelerating beyond its vType's decel / at its
+    emergencyDecel (emergency_braking_ramp: those of ramp vehicles), emergency_stops: SUMO's count;
+    fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
     the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
     achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
     share of periods where C - q_cmd fell outside [r_min, r_max]; override_share: share of SUMO steps
@@ -326,7 +329,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     raw = m.capacity - out["q_cmd"]
     sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
     totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "fuel_seg", "fuel_net", "co2_seg",
-                                             "co2_net", "arrived", "teleports", "collisions")}
+                                             "co2_net", "arrived", "teleports", "collisions", "hard_braking",
+                                             "emergency_braking", "emergency_braking_ramp", "emergency_stops")}
 
     def mean(a):
         return float(np.mean(a)) if np.size(a) else math.nan
@@ -357,6 +361,10 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "arrived": int(totals["arrived"]),
         "teleports": int(totals["teleports"]),
         "collisions": int(totals["collisions"]),
+        "hard_braking": int(totals.get("hard_braking", 0)),
+        "emergency_braking": int(totals.get("emergency_braking", 0)),
+        "emergency_braking_ramp": int(totals.get("emergency_braking_ramp", 0)),
+        "emergency_stops": int(totals.get("emergency_stops", 0)),
         "fuel_seg_g": totals["fuel_seg"] / 1000.0,
         "fuel_net_g": totals["fuel_net"] / 1000.0,
         "co2_seg_g": totals["co2_seg"] / 1000.0,
