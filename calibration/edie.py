@@ -191,9 +191,16 @@ def edie_fields(vehicle_id, t, x, x_edges, t_edges, lane=None, *, max_gap: float
     if n < 2:
         return _finish(xe, te, empty, empty.copy(), lane_labels, 0, 0)
 
-    # Sort by vehicle then time (vehicle codes from np.unique work for any dtype).
-    _, vcode = np.unique(vid, return_inverse=True)
-    order = np.lexsort((t, vcode))
+    # Sort by vehicle then time (vehicle codes from np.unique work for any dtype; integer ids are their
+    # own codes). Samples already in time order (a simulator's per-step output) need one stable sort.
+    if np.issubdtype(vid.dtype, np.integer):
+        vcode = vid
+    else:
+        _, vcode = np.unique(vid, return_inverse=True)
+    if np.all(t[1:] >= t[:-1]):
+        order = np.argsort(vcode, kind="stable")
+    else:
+        order = np.lexsort((t, vcode))
     vcode, t, x = vcode[order], t[order], x[order]
     if lane_idx is not None:
         lane_idx = lane_idx[order]
