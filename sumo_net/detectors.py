@@ -28,6 +28,30 @@ LOOP_IN = "in"
 LOOP_OUT = "out"
 
 
+def _check_time(what: str, value, allow_zero: bool = False) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 or (allow_zero and value == 0))):
+        raise ValueError(f"{what} must be {'>= 0' if allow_zero else 'positive'} (s), got {value!r}")
+
+
+def _write_additional(path: Path | str, tag: str, rows: list[dict]) -> Path:
+    """An additional file holding one <tag .../> element per attribute dict."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = [f"    <{tag} " + " ".join(f"{k}={quoteattr(v)}" for k, v in r.items()) + "/>" for r in rows]
+    path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + "\n".join(lines) + "\n</additional>\n")
+    return path
+
+
+def _parse_output(path: Path, what: str):
+    """The root element of a SUMO output file, or None for a missing or empty file."""
+    if not (path.is_file() and path.stat().st_size > 0):
+        return None
+    try:
+        return ET.parse(path).getroot()
+    except ET.ParseError as e:  # a run killed before SUMO closed the file
+        raise ValueError(f"{path}: unreadable SUMO {what} output ({e})") from None
+
+
 def loop_ids(lanes: int) -> dict[str, list[str]]:
     """{"in": ["in_0", ...], "out": ["out_0", ...]}: one loop per lane (0 = rightmost)."""
     return {end: [f"{end}_{i}" for i in range(lanes)] for end in (LOOP_IN, LOOP_OUT)}
@@ -38,20 +62,12 @@ def write_loops(path: Path | str, params: NetworkParams, period: float, output_f
 
     period: aggregation interval (s) of SUMO's detector output; output_file: where SUMO writes it.
     """
-    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-        raise ValueError(f"loop period must be positive (s), got {period!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _check_time("loop period", period)
     out = str(Path(output_file).resolve())
-    L = params.segment_length
-    rows = []
-    for end, pos in ((LOOP_IN, 0.0), (LOOP_OUT, L)):
-        for i in range(params.lanes):
-            attrs = dict(id=f"{end}_{i}", lane=f"{EDGE_SEG}_{i}", pos=f"{pos:.3f}", period=f"{period:g}",
-                         file=out, friendlyPos="true")
-            rows.append("    <inductionLoop " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>")
-    path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + "\n".join(rows) + "\n</additional>\n")
-    return path
+    rows = [dict(id=f"{end}_{i}", lane=f"{EDGE_SEG}_{i}", pos=f"{pos:.3f}", period=f"{period:g}", file=out,
+                 friendlyPos="true")
+            for end, pos in ((LOOP_IN, 0.0), (LOOP_OUT, params.segment_length)) for i in range(params.lanes)]
+    return _write_additional(path, "inductionLoop", rows)
 
 
 @dataclass(frozen=True)
@@ -90,15 +106,11 @@ class LoopData:
 
 def read_loops(path: Path | str) -> LoopData:
     """Parse SUMO's e1 detector output file (an empty or missing file gives no intervals)."""
-    path = Path(path)
     begin: dict[str, list] = {}
     end: dict[str, list] = {}
     count: dict[str, list] = {}
-    if path.is_file() and path.stat().st_size > 0:
-        try:
-            root = ET.parse(path).getroot()
-        except ET.ParseError as e:  # a run killed before SUMO closed the file
-            raise ValueError(f"{path}: unreadable SUMO detector output ({e})") from None
+    root = _parse_output(Path(path), "detector")
+    if root is not None:
         for iv in root.iter("interval"):
             k = iv.get("id")
             begin.setdefault(k, []).append(float(iv.get("begin")))
@@ -118,17 +130,11 @@ def write_emissions(path: Path | str, period: float, output_file: Path | str, be
     every vehicle on it by the vehicle's emission class (SUMO's HBEFA4 model), one evaluation per
     vehicle and step inside SUMO (no emissions device and no per-vehicle query is needed). Nothing is
     computed before ``begin`` (s, SUMO time; the plant's control start)."""
-    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-        raise ValueError(f"emission period must be positive (s), got {period!r}")
-    if not (isinstance(begin, (int, float)) and math.isfinite(begin) and begin >= 0):
-        raise ValueError(f"emission begin must be >= 0 (s), got {begin!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _check_time("emission period", period)
+    _check_time("emission begin", begin, allow_zero=True)
     attrs = dict(id=EMISSIONS_ID, type="emissions", file=str(Path(output_file).resolve()), period=f"{period:g}",
                  begin=f"{begin:g}", withInternal="true", excludeEmpty="true")
-    row = "    <edgeData " + " ".join(f"{k}={quoteattr(v)}" for k, v in attrs.items()) + "/>"
-    path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + row + "\n</additional>\n")
-    return path
+    return _write_additional(path, "edgeData", [attrs])
 
 
 @dataclass(frozen=True)
@@ -155,13 +161,9 @@ class EmissionData:
 
 def read_emissions(path: Path | str) -> EmissionData:
     """Parse SUMO's emission edge data output (an empty or missing file gives no rows)."""
-    path = Path(path)
     rows = []
-    if path.is_file() and path.stat().st_size > 0:
-        try:
-            root = ET.parse(path).getroot()
-        except ET.ParseError as e:  # a run killed before SUMO closed the file
-            raise ValueError(f"{path}: unreadable SUMO emission output ({e})") from None
+    root = _parse_output(Path(path), "emission")
+    if root is not None:
         for iv in root.iter("interval"):
             b, e = float(iv.get("begin")), float(iv.get("end"))
             for ed in iv.iter("edge"):

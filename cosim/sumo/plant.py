@@ -63,6 +63,14 @@ from .metering import MeterParams, RampMeter
 _LANE_SHIFT = {netmod.EDGE_ACC: -1}
 
 
+# Per-vehicle state, indexed by the vehicle's departure number: (attribute, initial value, dtype, extra
+# shape). x and speed in the previous sampled step (NaN: not seen), passed the meter, a mainline vehicle,
+# hard / emergency braking in the previous step, the vType's decel and emergencyDecel (m/s^2).
+_PER_VEHICLE = (("_prev_x", np.nan, float, ()), ("_prev_v", np.nan, float, ()), ("_past_meter", False, bool, ()),
+                ("_is_main", False, bool, ()), ("_braking", False, bool, (2,)), ("_decel", np.inf, float, ()),
+                ("_edecel", np.inf, float, ()))
+
+
 class _LaneTable(dict):
     """SUMO lane id -> small integer code, filled on first sight; per code: on the mainline or not
     (the ramp before and after the meter), mainline offset (x = offset + lane position) and the
@@ -381,14 +389,9 @@ class SumoPlant:
         self._meter_edges = (":" + netmod.METER_TLS + "_0", netmod.EDGE_RAMP_OUT)
         self._names: dict[str, int] = {}
         n_veh = max(1024, sum(v.size for v in self._scheduled.values()) + 64)
-        self._prev_x = np.full(n_veh, np.nan)
+        for name, fill, dtype, width in _PER_VEHICLE:
+            setattr(self, name, np.full((n_veh, *width), fill, dtype))
         self._prev_idx = np.zeros(0, np.intp)
-        self._past_meter = np.zeros(n_veh, bool)
-        self._is_main = np.zeros(n_veh, bool)
-        self._prev_v = np.full(n_veh, np.nan)  # speed in the previous sampled step
-        self._braking = np.zeros((n_veh, 2), bool)  # hard / emergency braking in the previous step
-        self._decel = np.full(n_veh, np.inf)  # the vehicle's vType decel / emergencyDecel (m/s^2)
-        self._edecel = np.full(n_veh, np.inf)
         self._vtype_decel = {vt.id: (vt.decel, vt.emergencyDecel) for vt in demand.mix.types()}
         self._sense: collections.deque = collections.deque()
         self._traj = _TrajectoryLog()
@@ -543,8 +546,8 @@ class SumoPlant:
                 if record:
                     # braking: the deceleration of the step is exactly (v_prev - v) / h (SUMO's Euler
                     # update); above the vType's decel is hard braking, at its emergencyDecel emergency
-                    # braking (what SUMO warns about at its default threshold, once per episode)
-                    # events: a run of consecutive such steps of one vehicle counts once
+                    # braking (what SUMO warns about at its default threshold); a run of consecutive
+                    # such steps of one vehicle is one event
                     decel = (self._prev_v[idx] - speed) / h
                     hard = decel > self._decel[idx] + 1e-6
                     emerg = decel >= self._edecel[idx] - 1e-6
@@ -609,13 +612,8 @@ class SumoPlant:
         self._departed["ramp" if vid.startswith("ramp") else "main"] += 1
         if k >= self._prev_x.size:  # grow the per-vehicle arrays (amortized doubling)
             grow = self._prev_x.size
-            self._prev_x = np.concatenate([self._prev_x, np.full(grow, np.nan)])
-            self._past_meter = np.concatenate([self._past_meter, np.zeros(grow, bool)])
-            self._is_main = np.concatenate([self._is_main, np.zeros(grow, bool)])
-            self._prev_v = np.concatenate([self._prev_v, np.full(grow, np.nan)])
-            self._braking = np.concatenate([self._braking, np.zeros((grow, 2), bool)])
-            self._decel = np.concatenate([self._decel, np.full(grow, np.inf)])
-            self._edecel = np.concatenate([self._edecel, np.full(grow, np.inf)])
+            for name, fill, dtype, width in _PER_VEHICLE:
+                setattr(self, name, np.concatenate([getattr(self, name), np.full((grow, *width), fill, dtype)]))
         self._is_main[k] = vid.startswith("main")
         self._decel[k], self._edecel[k] = self._vtype_decel.get(self._ls.vehicle.getTypeID(vid), (np.inf, np.inf))
         return k
