@@ -386,6 +386,7 @@ def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
     triangle), closed form (whole triangle), and each kernel operator's inference at the N + 1 outlet
     points (what the controller uses) and on the whole triangle; best of `repeat`."""
     from models.kernels import closed_form, numerical_kernels  # noqa: PLC0415
+    from models.operator_control import model_params  # noqa: PLC0415
 
     def best(f, n=repeat):
         ts = []
@@ -401,18 +402,15 @@ def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
     for name, op in operators.items():
         # DeepONets cache their trunk basis per point set: the first call on a new grid also evaluates
         # the trunk (timed apart, cache cleared); the repeats are the cost for a new parameter value
-        if hasattr(op.net, "basis_cached"):
-            op.net.__dict__.pop("_basis_cache", None)
+        if hasattr(op.net, "clear_basis_cache"):
+            op.net.clear_basis_cache()
             t0 = time.perf_counter()
             op.for_model(model, N)
             out[f"{name}_triangle_first_call_on_grid_s"] = time.perf_counter() - t0
-        out[f"{name}_outlet_inference_s"] = best(lambda op=op: op.outlet(*_params(model), s, L=model.L))
+        out[f"{name}_outlet_inference_s"] = best(lambda op=op: op.outlet(*model_params(model), s, L=model.L))
         out[f"{name}_triangle_inference_s"] = best(lambda op=op: op.for_model(model, N), max(3, repeat // 4))
     return out
 
-
-def _params(model):
-    return model.lambda1, model.lambda2, model.tau
 
 
 def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=None, N: int = 100,
@@ -459,14 +457,10 @@ def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=N
     return rep
 
 
-def write_evaluation_report(rep: dict, kept: dict, out: Path) -> Path:
-    """out/report.md: the evaluation tables and plots of the kernels, the kernel errors against the
-    numerical solver, the closed-loop density fields, q_out(t) and the relative norms."""
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
+def write_evaluation_report(rep: dict, kept: dict, out: Path, text: str | None = None) -> Path:
+    """out/report.md: the evaluation tables (text: ``format_evaluation(rep)`` if not given) and plots of
+    the kernels, the kernel errors against the numerical solver, the closed-loop density fields, q_out(t)
+    and the relative norms."""
     from . import plots  # noqa: PLC0415
 
     out.mkdir(parents=True, exist_ok=True)
@@ -476,22 +470,11 @@ def write_evaluation_report(rep: dict, kept: dict, out: Path) -> Path:
     for n, k in kept["kernels"].items():
         figs.append(plots.kernels_plot(k.Kw, k.Kv, k.L, out / f"kernels_{n}.png", f"{n}, paper nominal"))
     if kept["kernels"]:
-        names = list(kept["kernels"])
-        fig, axes = plt.subplots(len(names), 2, figsize=(10, 3.6 * len(names)), constrained_layout=True, squeeze=False)
-        for row, n in zip(axes, names):
-            k = kept["kernels"][n]
-            scale = max(np.nanmax(np.abs(exact.Kw)), np.nanmax(np.abs(exact.Kv)))
-            for ax, e, nm in ((row[0], k.Kw - exact.Kw, "Kw"), (row[1], k.Kv - exact.Kv, "Kv")):
-                im = ax.imshow(np.abs(e) / scale, origin="lower", extent=[0, exact.L, 0, exact.L], cmap="magma")
-                ax.set_title(f"{n}: |{nm} - exact| / max|K|")
-                ax.set_xlabel("s (m)")
-                ax.set_ylabel("x (m)")
-                fig.colorbar(im, ax=ax)
-        figs.append(plots._save(fig, out / "kernel_errors.png"))
+        figs.append(plots.kernel_errors_plot(exact, kept["kernels"], out / "kernel_errors.png"))
     for plant, results in kept["results"].items():
         figs.append(plots.comparison_fields(results, out / f"closed_loop_{plant}_fields.png"))
         figs.append(plots.comparison(results, out / f"closed_loop_{plant}_outflow_norm.png"))
-    text = format_evaluation(rep)
+    text = format_evaluation(rep) if text is None else text
     body = ["# Operator evaluation (paper nominal)", "", "Made by `cosim train evaluate`.", "", "```", text, "```", ""]
     body += [f"![{f.stem}]({f.name})" for f in figs]
     path = out / "report.md"
@@ -535,7 +518,7 @@ def run(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)))
         out.with_suffix(".md").write_text("```\n" + txt + "\n```\n")
-        report = write_evaluation_report(rep, kept, Path(args.report_dir))
+        report = write_evaluation_report(rep, kept, Path(args.report_dir), txt)
         print(f"wrote {out}, {out.with_suffix('.md')} and the report with plots {report}")
         return 0
     if args.target == "dataset":

@@ -95,6 +95,22 @@ def kernels_plot(Kw: np.ndarray, Kv: np.ndarray, L: float, path: str | Path, tit
     return _save(fig, path)
 
 
+def kernel_errors_plot(exact, kernels: dict, path: str | Path) -> Path:
+    """|K - K_exact| / max|K_exact| on the triangle, one row per operator (kernels: name -> Kernels)."""
+    plt = _plt()
+    scale = exact.max_abs()
+    fig, axes = plt.subplots(len(kernels), 2, figsize=(10, 3.6 * len(kernels)), constrained_layout=True,
+                             squeeze=False)
+    for row, (n, k) in zip(axes, kernels.items()):
+        for ax, e, nm in ((row[0], k.Kw - exact.Kw, "Kw"), (row[1], k.Kv - exact.Kv, "Kv")):
+            im = ax.imshow(np.abs(e) / scale, origin="lower", extent=[0, exact.L, 0, exact.L], cmap="magma")
+            ax.set_title(f"{n}: |{nm} - exact| / max|K|")
+            ax.set_xlabel("s (m)")
+            ax.set_ylabel("x (m)")
+            fig.colorbar(im, ax=ax)
+    return _save(fig, path)
+
+
 def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

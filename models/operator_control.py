@@ -25,7 +25,7 @@ from .kernels import Kernels
 from .measurement import Measurement
 from .operators.box import OutOfBoxError, ParameterBox
 from .operators.checkpoint import load_checkpoint, shipped
-from .operators.datasets import paper_lambda1
+from .operators.datasets import paper_lambda1, triangle_nodes
 
 SHIPPED = {"no-kernels": "no_kernels", "pino-kernels": "pino_kernels", "pinn-kernels": "pinn_kernels",
            "no-control-paper": "no_control_paper", "no-control-feedback": "no_control_feedback"}
@@ -49,12 +49,23 @@ def load_operator(name_or_path: str | Path, device: str = "cpu"):
 @lru_cache(maxsize=8)
 def _triangle(N: int, device: str):
     """Indices (i, j), j <= i, of the (N+1) x (N+1) grid and the points (i/N, j/N) as a tensor."""
-    i, j = np.tril_indices(N + 1)
-    return i, j, torch.as_tensor(np.stack([i / N, j / N], 1), dtype=torch.float64, device=device)
+    i, j, x, s = triangle_nodes(N)
+    return i, j, torch.as_tensor(np.stack([x, s], 1), dtype=torch.float64, device=device)
 
 
 def model_params(model: DesignModel) -> tuple[float, float, float]:
     return float(model.lambda1), float(model.lambda2), float(model.tau)
+
+
+def at_training_length(model: DesignModel, L0: float) -> tuple[tuple[float, float, float], float]:
+    """((lambda1, lambda2, tau L0 / L), a = L0 / L): a road of length L served at an operator's length L0.
+
+    Scale invariance: with x -> a x, s -> a s, t -> a t, tau -> a tau (speeds fixed), c scales by 1/a and
+    K(a x, a s; a tau, a L) = K(x, s; tau, L) / a, while the Riemann fields at relative positions and the
+    backstepping law (integrals of 1/m kernels over m) are unchanged (exact, tested)."""
+    l1, l2, tau = model_params(model)
+    a = float(L0) / float(model.L)
+    return (l1, l2, tau * a), a
 
 
 class KernelOperator:
@@ -125,15 +136,10 @@ class OperatorOutlet:
     (the measurement cell centres): what models.control.Backstepping needs of a Kernels object."""
 
     def __init__(self, op: KernelOperator, model: DesignModel):
-        # Scale invariance of the kernel equations: with x -> a x, s -> a s, tau -> a tau (speeds fixed),
-        # c scales by 1/a and K(a x, a s; a tau, a L) = K(x, s; tau, L) / a. A road of length L is served
-        # by the operator's length L0 at tau L0 / L, its kernels scaled by L0 / L (exact, tested).
-        l1, l2, tau = model_params(model)
-        L0 = float(op.box.L)
-        self.scale = L0 / float(model.L)
-        op.check(l1, l2, tau * self.scale, L0)
-        self.op, self.model, self.L, self.L0 = op, model, float(model.L), L0
-        self._p = (l1, l2, tau * self.scale)
+        # served at the operator's length L0 (at_training_length), the kernels scaled by L0 / L
+        self.op, self.L0 = op, float(op.box.L)
+        self._p, self.scale = at_training_length(model, self.L0)
+        op.check(*self._p, self.L0)
 
     def at_outlet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         kw, kv = self.op.outlet(*self._p, np.asarray(s, dtype=float) * self.scale, L=self.L0, check=False)
@@ -232,11 +238,7 @@ class FeedbackOperatorController:
         self.net, self.info = load_operator(operator, device)
         self.box = ParameterBox.from_dict(self.info["box"])
         self._inner = None
-        # a road of length L is served at the training length L0 with tau L0 / L: under x -> a x,
-        # t -> a t, tau -> a tau the Riemann fields at the relative sensor positions and the
-        # backstepping law (kernel integrals of 1/m kernels over m) are unchanged (as for the kernels)
-        l1, l2, tau = model_params(model)
-        p = (l1, l2, tau * float(self.box.L) / float(model.L))
+        p, _ = at_training_length(model, self.box.L)  # the law is unchanged by the scaling
         try:
             self.box.check(*p, what="feedback operator")
         except OutOfBoxError as e:

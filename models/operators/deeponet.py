@@ -64,6 +64,7 @@ class KernelDeepONet(nn.Module):
         self.branch_lin = nn.Linear(n_params, 2 * n_basis) if skip else None
         self.trunk = mlp(2, 2 * n_basis, trunk_width, trunk_depth, activation)
         self.beta = nn.Parameter(torch.zeros(2))
+        self._basis_cache: dict = {}  # trunk basis per point set (basis_cached)
         for nm, shape in (("p_mean", (n_params,)), ("p_std", (n_params,)), ("a_mean", ()), ("a_std", ()),
                           ("y_mean", (2,)), ("y_std", (2,)), ("y_sign", (2,))):
             self.register_buffer(nm, torch.zeros(shape) if "mean" in nm else torch.ones(shape))
@@ -133,7 +134,7 @@ class KernelDeepONet(nn.Module):
         if torch.is_grad_enabled() or self.training:
             return self.basis(pts)
         versions = tuple(p._version for p in self.trunk.parameters())
-        cache = self.__dict__.setdefault("_basis_cache", {})
+        cache = self._basis_cache
         hit = cache.get(key)
         if hit is not None and hit[0] == versions and hit[1].dtype == pts.dtype and hit[1].device == pts.device:
             return hit[1], hit[2]
@@ -142,6 +143,9 @@ class KernelDeepONet(nn.Module):
             cache.pop(next(iter(cache)))
         cache[key] = (versions, tw, tv)
         return tw, tv
+
+    def clear_basis_cache(self) -> None:
+        self._basis_cache.clear()
 
     def shape_std(self, params: torch.Tensor, pts: torch.Tensor, basis=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Standardized log amplitude (B,) and standardized shapes (B, P, 2) at points pts (P, 2);
