@@ -528,7 +528,8 @@ def _write_table(path: Path, cols: dict, decimals: int) -> None:
 # ----------------------------------------------------------------------------------------------
 # aggregated tables
 
-_DENSITY_UNITS = {"veh/m": 1.0, "veh/km": 1e-3, "veh/mi": 1.0 / 1609.344}
+_DENSITY_UNITS = {"veh/m": 1.0, "veh/km": 1e-3, "veh/mi": 1.0 / 1609.344, "veh/mile": 1.0 / 1609.344,
+                  "veh/ft": 1.0 / FT, "veh/100ft": 1.0 / (100.0 * FT)}
 _FLOW_UNITS = {"veh/s": 1.0, "veh/min": 1.0 / 60.0, "veh/h": 1.0 / 3600.0}
 _SPEED_UNITS = {"m/s": 1.0, "km/h": 1.0 / 3.6, "mph": 0.44704, "mi/h": 0.44704, "ft/s": FT}
 _KINDS = {"density": _DENSITY_UNITS, "flow": _FLOW_UNITS, "speed": _SPEED_UNITS}
@@ -537,7 +538,7 @@ _KINDS = {"density": _DENSITY_UNITS, "flow": _FLOW_UNITS, "speed": _SPEED_UNITS}
 def parse_unit(kind: str, unit: str) -> tuple[float, bool]:
     """(factor to SI, per_lane) for a unit string such as 'veh/km', 'veh/h/lane', 'km/h'.
 
-    Densities: veh/m, veh/km, veh/mi; flows: veh/s, veh/min, veh/h (either with '/lane' or
+    Densities: veh/m, veh/km, veh/mi (veh/mile), veh/ft, veh/100ft (NGSIM grids); flows: veh/s, veh/min, veh/h (either with '/lane' or
     ' per lane' for per-lane values); speeds: m/s, km/h, mph (mi/h), ft/s. Raises ValueError on
     anything else: units are never guessed.
     """
@@ -667,7 +668,66 @@ def read_aggregated(path, *, density_unit: str | None = None, flow_unit: str | N
         k = np.divide(q, v, out=np.zeros_like(q), where=v > 0)
     if q is None:
         q = k * v
+    if found["density"] and found["flow"] and found["speed"]:
+        report.update(check_redundancy(path, k, q, v, lines, {r: found[r] for r in ("density", "flow", "speed")},
+                                       units, n_lanes))
     if k.size == 0:
         raise DataError(path, "no data rows left")
     return Aggregated(density=k, flow=q, speed=v, x=vals.get("x"), t=vals.get("t"),
                       source=str(path), report=report)
+
+
+# Factors by which a unit mistake scales q / (k v); each with the mistake it stands for.
+_UNIT_MISTAKES = ((3600.0, "a flow in veh/h declared as veh/s, or a speed in m/s declared as m/h"),
+                  (60.0, "a flow in veh/min declared as veh/s, or veh/h declared as veh/min"),
+                  (1000.0, "a density in veh/km declared as veh/m, or veh/m as veh/km"),
+                  (3.6, "a speed in km/h declared as m/s (or m/s as km/h)"),
+                  (1.609344, "miles against kilometres (veh/mi vs veh/km, or mph vs km/h)"),
+                  (FT * 1000.0, "a density in veh/km declared as veh/ft, or veh/ft as veh/km"),
+                  (1.0 / FT, "feet against metres (veh/ft vs veh/m, or ft/s vs m/s)"))
+
+REDUNDANCY_TOLERANCE = 0.15   # |median q / (k v) - 1| accepted (time-mean vs space-mean speeds)
+REDUNDANCY_CELL_TOLERANCE = 0.5   # a cell disagrees when q / (k v) is off by more than this factor - 1
+REDUNDANCY_CELL_SHARE = 0.05  # refused when more cells than this share disagree
+
+
+def check_redundancy(path, k, q, v, lines, columns: dict, units: dict, n_lanes) -> dict:
+    """Check q = k v cell by cell (SI arrays), where all three were given.
+
+    Refuses (DataError naming the three columns) when the median of q / (k v) over the cells with
+    k, q, v > 0 is off 1 by more than REDUNDANCY_TOLERANCE (then a unit is wrong: the message
+    names the factor and the unit mistake it matches, including per lane vs all lanes), or when more
+    than REDUNDANCY_CELL_SHARE of the cells disagree by over REDUNDANCY_CELL_TOLERANCE (the first
+    such line is named). Returns counts for the report.
+    """
+    use = (k > 0) & (q > 0) & (v > 0)
+    n = int(use.sum())
+    if n == 0:
+        return {"redundancy_cells": 0}
+    ratio = q[use] / (k[use] * v[use])
+    med = float(np.median(ratio))
+    cols = ", ".join(f"{r} {columns[r]!r} ({units[r]})" for r in ("density", "flow", "speed"))
+    if abs(med - 1.0) > REDUNDANCY_TOLERANCE:
+        mistakes = list(_UNIT_MISTAKES)
+        lanes = [int(n_lanes)] if n_lanes else list(range(2, 7))
+        for nl in lanes:
+            mistakes.append((float(nl), f"per-lane values against all {nl} lanes (a '/lane' unit missing "
+                                        "or wrongly given)"))
+        best = None
+        for f, why in mistakes:
+            for fac, direction in ((f, "smaller"), (1.0 / f, "larger")):
+                err = abs(math.log(med / fac))
+                if err < math.log(1.0 + REDUNDANCY_TOLERANCE) and (best is None or err < best[0]):
+                    best = (err, f, direction, why)
+        hint = (f"; flow {best[2]} by a factor of {best[1]:.4g} would reconcile them: {best[3]}" if best
+                else "; no single unit mistake explains it")
+        raise DataError(path, f"flow, density and speed disagree: median flow / (density x speed) = {med:.4g} "
+                        f"over {n} cells in the declared units ({cols}){hint}")
+    bad = np.abs(np.log(ratio)) > math.log(1.0 + REDUNDANCY_CELL_TOLERANCE)
+    if bad.mean() > REDUNDANCY_CELL_SHARE:
+        first = int(lines[np.flatnonzero(use)[np.flatnonzero(bad)[0]]])
+        raise DataError(path, f"flow != density x speed in {int(bad.sum())} of {n} cells (by more than "
+                        f"{REDUNDANCY_CELL_TOLERANCE:.0%}; first at this line: flow / (density x speed) = "
+                        f"{ratio[np.flatnonzero(bad)[0]]:.3g}); the columns ({cols}) are not one consistent "
+                        "measurement", line=first)
+    return {"redundancy_cells": n, "redundancy_median_ratio": med, "redundancy_cells_off": int(bad.sum())}

@@ -59,7 +59,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--min-tts", type=float, default=0.0,
                    help="cells with less total time spent (veh s) are not fitted")
     g = p.add_argument_group("aggregated tables")
-    g.add_argument("--density-unit", default=None, help="e.g. veh/km, veh/km/lane, veh/mi")
+    g.add_argument("--density-unit", default=None, help="e.g. veh/km, veh/km/lane, veh/mi, veh/ft")
     g.add_argument("--flow-unit", default=None, help="e.g. veh/h, veh/h/lane, veh/s")
     g.add_argument("--speed-unit", default=None, help="e.g. km/h, mph, m/s")
     for role in ("density", "flow", "speed", "x", "t"):

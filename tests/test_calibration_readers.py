@@ -275,3 +275,64 @@ def test_aggregated_bad_values(tmp_path):
     p = _write(tmp_path, "one.csv", ["100"], header="density")
     with pytest.raises(DataError, match="at least two of the columns"):
         read_aggregated(p, density_unit="veh/km")
+
+
+# ------------------------------------------------------------------ q = k v redundancy of aggregates
+
+
+def _kqv_rows(rng, n=60, q_scale=1.0, noise=0.03):
+    k = rng.uniform(20, 120, n)          # veh/km
+    v = rng.uniform(10, 90, n)           # km/h
+    q = k * v * q_scale * (1 + rng.normal(0, noise, n))  # veh/h
+    return [f"{a:.4f},{b:.4f},{c:.4f}" for a, b, c in zip(k, q, v)]
+
+
+def test_aggregated_consistent_units_pass_and_report(tmp_path):
+    rng = np.random.default_rng(3)
+    p = _write(tmp_path, "ok.csv", _kqv_rows(rng), header="density,flow,speed")
+    a = read_aggregated(p, density_unit="veh/km", flow_unit="veh/h", speed_unit="km/h")
+    assert a.report["redundancy_cells"] == 60
+    assert abs(a.report["redundancy_median_ratio"] - 1) < 0.02
+    assert a.report["redundancy_cells_off"] == 0
+
+
+@pytest.mark.parametrize("units, factor_text", [
+    (dict(density_unit="veh/km", flow_unit="veh/s", speed_unit="km/h"), "3600"),   # veh/h declared as veh/s
+    (dict(density_unit="veh/m", flow_unit="veh/h", speed_unit="km/h"), "1000"),    # veh/km declared as veh/m
+    (dict(density_unit="veh/km", flow_unit="veh/h", speed_unit="m/s"), "3.6"),     # km/h declared as m/s
+    (dict(density_unit="veh/mi", flow_unit="veh/h", speed_unit="km/h"), "1.609"),  # veh/km declared as veh/mi
+])
+def test_aggregated_wrong_unit_refused_with_the_factor(tmp_path, units, factor_text):
+    rng = np.random.default_rng(4)
+    p = _write(tmp_path, "bad.csv", _kqv_rows(rng), header="density,flow,speed")
+    with pytest.raises(DataError, match="flow, density and speed disagree") as e:
+        read_aggregated(p, **units)
+    msg = str(e.value)
+    assert factor_text in msg and "'density'" in msg and "'flow'" in msg and "'speed'" in msg
+
+
+def test_aggregated_per_lane_mistake_named(tmp_path):
+    rng = np.random.default_rng(5)
+    # flows are per lane, densities for all 3 lanes, both declared for all lanes
+    p = _write(tmp_path, "lanes.csv", _kqv_rows(rng, q_scale=1 / 3), header="density,flow,speed")
+    with pytest.raises(DataError, match="per-lane values against all 3 lanes"):
+        read_aggregated(p, density_unit="veh/km", flow_unit="veh/h", speed_unit="km/h", n_lanes=3)
+
+
+def test_aggregated_inconsistent_cells_refused_with_line(tmp_path):
+    rng = np.random.default_rng(6)
+    rows = _kqv_rows(rng, n=40)
+    for i in (5, 11, 23):  # three cells (7.5 %) with a flow 3x too large
+        k, q, v = (float(s) for s in rows[i].split(","))
+        rows[i] = f"{k},{3 * q},{v}"
+    p = _write(tmp_path, "cells.csv", rows, header="density,flow,speed")
+    with pytest.raises(DataError, match=r"line 7: flow != density x speed in 3 of 40 cells"):
+        read_aggregated(p, density_unit="veh/km", flow_unit="veh/h", speed_unit="km/h")
+
+
+def test_density_units_of_ngsim_grids(tmp_path):
+    p = _write(tmp_path, "ft.csv", ["0.01,1000", "0.02,1500"], header="density,flow")
+    a = read_aggregated(p, density_unit="veh/ft", flow_unit="veh/h")
+    np.testing.assert_allclose(a.density, [0.01 / 0.3048, 0.02 / 0.3048])
+    b = read_aggregated(p, density_unit="veh/100ft", flow_unit="veh/h")
+    np.testing.assert_allclose(b.density, a.density / 100)
