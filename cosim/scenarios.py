@@ -151,18 +151,28 @@ def get_scenario(name: str, ic: str | None = None, **overrides) -> Scenario:
     return replace(sc, **overrides) if overrides else sc
 
 
+def _positive_entry(path: Path, eq: dict, key: str, default: float, unit: str) -> float:
+    """eq[key] as a positive finite number (default when the key is absent); refuses 0, negative,
+    non-numeric or non-finite values naming the file and the key."""
+    if key not in eq or eq[key] is None:
+        return default
+    val = eq[key]
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+        raise ValueError(f"{path}: equilibrium.{key} = {val!r} must be a positive number ({unit})")
+    return float(val)
+
+
 def scenario_from_calibration(path: str | Path) -> Scenario:
-    """Scenario from a calibration result file (calibration/ writes it): FD, rho*, tau, L."""
+    """Scenario from a calibration result file (calibration/ writes it): FD, rho*, tau, L.
+
+    The file's format_version must be the calibration tool's; tau (s) and L (m) default to 60 s and
+    500 m only when absent, and are refused when present but not positive numbers."""
+    from calibration.calibrate import load_calibration  # noqa: PLC0415  (pulls in pandas: only when a file is read)
+
     path = Path(path)
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
-    if "fd" not in d:
-        raise ValueError(f"{path}: calibration file has no 'fd' entry")
-    fd = fd_from_dict(d["fd"])
+    fd, rho_star, d = load_calibration(path)
     eq = d.get("equilibrium") or {}
-    if not eq.get("rho_star"):
+    if rho_star is None or not eq.get("rho_star"):
         raise ValueError(f"{path}: calibration file has no equilibrium rho_star; calibrate with --rho-star")
-    return Scenario(path.stem, fd, float(eq["rho_star"]), tau=float(eq.get("tau") or 60.0),
-                    L=float(eq.get("L") or 500.0))
+    return Scenario(path.stem, fd, rho_star, tau=_positive_entry(path, eq, "tau", 60.0, "s"),
+                    L=_positive_entry(path, eq, "L", 500.0, "m"))

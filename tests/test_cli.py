@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -77,9 +78,35 @@ def test_calibration_json_scenario(tmp_path):
     p.write_text(json.dumps({"format_version": 1, "fd": fd.to_dict(), "equilibrium": {"rho_star": 0.32}}))
     sc = get_scenario(str(p))
     assert sc.model.lambda2 == pytest.approx(3.51, abs=0.01)
-    p.write_text(json.dumps({"fd": fd.to_dict(), "equilibrium": None}))
+    p.write_text(json.dumps({"format_version": 1, "fd": fd.to_dict(), "equilibrium": None}))
     with pytest.raises(ValueError, match="rho_star"):
         get_scenario(str(p))
+
+
+@pytest.mark.parametrize("change, msg", [
+    ({"format_version": 99}, "format_version 99 is not supported"),
+    ({"format_version": None}, "format_version None is not supported"),
+    ({"equilibrium": {"rho_star": 0.32, "tau": 0}}, "equilibrium.tau = 0 must be a positive number (s)"),
+    ({"equilibrium": {"rho_star": 0.32, "L": 0}}, "equilibrium.L = 0 must be a positive number (m)"),
+    ({"equilibrium": {"rho_star": 0.32, "tau": "sixty"}}, "equilibrium.tau = 'sixty'"),
+    ({"equilibrium": {"rho_star": 0.32, "L": -500}}, "equilibrium.L = -500"),
+])
+def test_calibration_json_bad_entries_refused(tmp_path, capsys, change, msg):
+    from models.fd import ThreeParameter
+
+    fd = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+    d = {"format_version": 1, "fd": fd.to_dict(), "equilibrium": {"rho_star": 0.32}}
+    d.update(change)
+    p = tmp_path / "cal.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=re.escape(msg)):
+        get_scenario(str(p))
+    rc, out, err = run_cli(capsys, "pde", "--scenario", str(p), "--T", "10")
+    assert rc == 2 and msg in err and out == "" and "Traceback" not in err
+    d = {"format_version": 1, "fd": fd.to_dict(), "equilibrium": {"rho_star": 0.32, "tau": 45, "L": 700}}
+    p.write_text(json.dumps(d))
+    sc = get_scenario(str(p))
+    assert (sc.tau, sc.L) == (45.0, 700.0)
 
 
 def test_console_script_entry_point():
