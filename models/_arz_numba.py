@@ -12,6 +12,9 @@ import numpy as np
 from numba import njit
 
 
+RHO_M_TOL = 1e-2  # densities more than 1 % above rho_m are inadmissible (overshoot at a jam front: 0.14 % measured)
+
+
 @njit(cache=True, inline="always")
 def _V(rho, kind, prm):
     if kind == 0:
@@ -49,10 +52,41 @@ def _slope(a, b):
 
 
 @njit(cache=True)
-def step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, faces):
-    """One step into out_rho, out_y. faces: work array (6, n). Returns (status, w_out).
+def eq_supply(v0, kind, prm):
+    """Equilibrium (LWR) supply of a cell whose speed is v0: Q(rho_e) with V(rho_e) = v0 on the
+    congested side, the capacity Q(rho_c) when rho_e lies on the free side. Bisections (V decreasing,
+    Q concave on [0, rho_m])."""
+    rho_m = prm[1] if kind == 0 else prm[3]
+    a, b = 0.0, rho_m
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        if _V(mid, kind, prm) > v0:
+            a = mid
+        else:
+            b = mid
+    rho_e = 0.5 * (a + b)
+    if _dQ(rho_e, kind, prm) <= 0.0:
+        return rho_e * _V(rho_e, kind, prm)
+    a, b = 0.0, rho_m
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        if _dQ(mid, kind, prm) > 0.0:
+            a = mid
+        else:
+            b = mid
+    rc = 0.5 * (a + b)
+    return rc * _V(rc, kind, prm)
+
+
+@njit(cache=True)
+def step(rho, y, dt, dx, tau, q_in, queue_rate, kind, prm, out_rho, out_y, faces):
+    """One step into out_rho, out_y. faces: work array (6, n). Returns (status, w_out, q_in_att).
 
     status 0: ok; 1: non-positive reconstructed density; 2: non-positive inlet speed.
+    q_in is the inlet demand; the admitted inflow q_in_att = min(q_in, v0 rho_m) (the boundary
+    density q/v0 cannot exceed the jam density; v0 the speed carried from the domain). queue_rate
+    (veh/s, the queue outside divided by dt) adds to the demand up to the larger of that and the
+    equilibrium supply of the first cell (eq_supply).
     The outlet flux is left to the caller (it needs the congested-branch solve): the caller
     passes it through out_rho[-1]/out_y[-1] updates via finish_outlet.
     """
@@ -81,7 +115,7 @@ def step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, faces):
         b_l = yi - 0.5 * sy
         b_r = yi + 0.5 * sy
         if a_l <= 0.0 or a_r <= 0.0:
-            return 1, 0.0
+            return 1, 0.0, 0.0
         v_l = b_l / a_l + _V(a_l, kind, prm)
         v_r = b_r / a_r + _V(a_r, kind, prm)
         dfr = a_r * v_r - a_l * v_l
@@ -91,7 +125,7 @@ def step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, faces):
         b_l -= 0.5 * lam * dfy
         b_r -= 0.5 * lam * dfy
         if a_l <= 0.0 or a_r <= 0.0:
-            return 1, 0.0
+            return 1, 0.0, 0.0
         rl[i] = a_l
         rr[i] = a_r
         yl[i] = b_l
@@ -100,10 +134,14 @@ def step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, faces):
         vr[i] = b_r / a_r + _V(a_r, kind, prm)
     v0 = vl[0]
     if v0 <= 0.0:
-        return 2, 0.0
-    rho_b = q_in / v0
-    f_r_prev = q_in
-    f_y_prev = q_in * (v0 - _V(rho_b, kind, prm))
+        return 2, 0.0, 0.0
+    rho_m = prm[1] if kind == 0 else prm[3]
+    q_adm = min(q_in, v0 * rho_m)
+    if queue_rate > 0.0:
+        q_adm = min(q_in + queue_rate, max(q_adm, eq_supply(v0, kind, prm)))
+    rho_b = q_adm / v0
+    f_r_prev = q_adm
+    f_y_prev = q_adm * (v0 - _V(rho_b, kind, prm))
     for i in range(n - 1):
         rL = rr[i]
         yL = yr[i]
@@ -125,7 +163,7 @@ def step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, faces):
     # last cell: outlet flux added by the caller
     out_rho[n - 1] = rho[n - 1] + lam * f_r_prev
     out_y[n - 1] = y[n - 1] * decay + lam * f_y_prev
-    return 0, yr[n - 1] / rr[n - 1]
+    return 0, yr[n - 1] / rr[n - 1], q_adm
 
 
 def fd_code(fd) -> tuple[int, np.ndarray]:
@@ -205,24 +243,26 @@ def congested_density(w, q, kind, prm):
 
 
 @njit(cache=True)
-def full_step(rho, y, dt, dx, tau, q_in, q_out, kind, prm, work):
-    """step + outlet flux + final relaxation half step. Returns (status, rho, y, q_attained).
+def full_step(rho, y, dt, dx, tau, q_in, queue_rate, q_out, kind, prm, work):
+    """step + outlet flux + final relaxation half step.
 
-    status 0 ok, 1 non-positive reconstructed density, 2 non-positive inlet speed, 3 inadmissible result.
+    Returns (status, rho, y, q_attained, q_in_admitted); status 0 ok, 1 non-positive reconstructed
+    density, 2 non-positive inlet speed, 3 inadmissible result (density not in (0, rho_m]).
     """
     n = rho.shape[0]
     out_rho = np.empty(n)
     out_y = np.empty(n)
-    status, w_out = step(rho, y, dt, dx, tau, q_in, kind, prm, out_rho, out_y, work)
+    status, w_out, q_adm = step(rho, y, dt, dx, tau, q_in, queue_rate, kind, prm, out_rho, out_y, work)
     if status != 0:
-        return status, out_rho, out_y, 0.0
+        return status, out_rho, out_y, 0.0, 0.0
     _, q_att = congested_density(w_out, q_out, kind, prm)
     lam = dt / dx
     out_rho[n - 1] -= lam * q_att
     out_y[n - 1] -= lam * q_att * w_out
     decay = math.exp(-0.5 * dt / tau)
+    rho_cap = (prm[1] if kind == 0 else prm[3]) * (1.0 + RHO_M_TOL)
     for i in range(n):
         out_y[i] *= decay
-        if not out_rho[i] > 0.0:
+        if not (0.0 < out_rho[i] <= rho_cap):
             status = 3
-    return status, out_rho, out_y, q_att
+    return status, out_rho, out_y, q_att, q_adm

@@ -3,8 +3,11 @@
     rho_t + (y + rho V(rho))_x = 0,     y_t + (y (y/rho + V(rho)))_x = -y / tau,
     y = rho (v - V(rho)).
 
-Inlet: prescribed inflow q(0, t) = q_in, the speed carried out of the domain by the upstream-moving
-wave taken from the first cell (rho_b = q_in / v). Outlet: prescribed outflow q(L, t) = q_out, the
+Inlet: prescribed inflow demand q_in, the speed v0 carried out of the domain by the upstream-moving
+wave taken from the first cell (rho_b = q / v0). The road takes at most v0 rho_m (the boundary
+density cannot exceed the jam density): demand above that supply is held in a point queue outside the
+domain (``ARZState.queue``, veh), which enters as soon as the supply allows; the admitted inflow
+is ``ARZState.q_in``. Outlet: prescribed outflow q(L, t) = q_out, the
 Lagrangian marker y/rho taken from the last cell and the boundary density on the congested branch;
 an unattainable q_out is saturated and reported. The relaxation source is integrated exactly by
 Strang splitting (half step before and after the hyperbolic step), so the scheme is second order.
@@ -39,7 +42,8 @@ class ARZState:
     """Cell averages of rho (veh/m) and y = rho (v - V(rho)) (veh/s), time t (s).
 
     q_out: the outflow actually applied in the last step (veh/s); saturated: whether the commanded
-    outflow had to be saturated in the last step.
+    outflow had to be saturated in the last step. q_in: the inflow admitted in the last step
+    (veh/s); queue: vehicles (veh) of the inlet demand waiting outside the road (supply-limited).
     """
 
     t: float
@@ -47,6 +51,8 @@ class ARZState:
     y: np.ndarray
     q_out: float = float("nan")
     saturated: bool = False
+    q_in: float = float("nan")
+    queue: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -99,7 +105,7 @@ class ARZPlant:
         v = np.asarray(v, dtype=float)
         if rho.shape != (self.nx,) or v.shape != (self.nx,):
             raise ValueError(f"fields must have shape ({self.nx},), got {rho.shape} and {v.shape}")
-        _check_admissible(rho, t)
+        _check_admissible(rho, t, self.fd.rho_m)
         return ARZState(t, rho, rho * (v - self.fd.V(rho)))
 
     def equilibrium_state(self, eq: Equilibrium) -> ARZState:
@@ -147,7 +153,7 @@ class ARZPlant:
         """step() with the largest characteristic speed of `state` already known."""
         courant = dt * smax / self.dx
         if not math.isfinite(courant):
-            _check_admissible(state.rho, state.t)
+            _check_admissible(state.rho, state.t, self.fd.rho_m)
             raise PlantBlowUp(f"ARZ state has non-finite speeds at t = {state.t:.4g} s")
         if courant > self.cfl_max:
             raise CFLError(
@@ -157,16 +163,32 @@ class ARZPlant:
             return self._step_compiled(state, q_out, dt)
         return self._step_numpy(state, q_out, dt)
 
+    def _admitted_inflow(self, state: ARZState, v0: float, dt: float) -> float:
+        """Inflow admitted in a step (veh/s), v0 the inlet speed carried from the domain: the demand
+        q_in up to v0 rho_m (the boundary density q/v0 at most the jam density); with vehicles queued
+        outside, their discharge state.queue / dt on top, up to the larger of that and the first cell's
+        equilibrium supply (``_arz_numba.eq_supply``: Q at the density whose equilibrium speed is v0, or
+        the capacity on the free side)."""
+        fd = self.fd
+        q_adm = min(self.q_in, v0 * fd.rho_m)
+        if state.queue > 0.0:
+            q_adm = min(self.q_in + state.queue / dt, max(q_adm, _equilibrium_supply(fd, v0)))
+        return q_adm
+
+    def _queue_after(self, state: ARZState, q_adm: float, dt: float) -> float:
+        return max(state.queue + (self.q_in - q_adm) * dt, 0.0)
+
     def _step_compiled(self, state: ARZState, q_out: float, dt: float) -> ARZState:
-        status, rho, y, q_att = _nb.full_step(state.rho, state.y, dt, self.dx, self.tau, self.q_in, q_out,
-                                              *self._compiled, self._work)
+        status, rho, y, q_att, q_adm = _nb.full_step(state.rho, state.y, dt, self.dx, self.tau, self.q_in,
+                                                     state.queue / dt, q_out, *self._compiled, self._work)
         if status == 1:
             raise PlantBlowUp(f"non-positive reconstructed density at t = {state.t:.4g} s")
         if status == 2:
             raise PlantBlowUp(f"non-positive speed at the inlet at t = {state.t:.4g} s")
         if status == 3:
-            _check_admissible(rho, state.t + dt)
-        return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)))
+            _check_admissible(rho, state.t + dt, self.fd.rho_m)
+        return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)),
+                        q_adm, self._queue_after(state, q_adm, dt))
 
     def _step_numpy(self, state: ARZState, q_out: float, dt: float) -> ARZState:
         fd = self.fd
@@ -207,9 +229,10 @@ class ARZPlant:
         v0 = float(vl[0])
         if v0 <= 0.0:
             raise PlantBlowUp(f"non-positive speed at the inlet at t = {state.t:.4g} s")
-        rho_b = self.q_in / v0
-        fr_flux[0] = self.q_in
-        fy_flux[0] = self.q_in * (v0 - float(fd.V(rho_b)))
+        q_adm = self._admitted_inflow(state, v0, dt)
+        rho_b = q_adm / v0
+        fr_flux[0] = q_adm
+        fy_flux[0] = q_adm * (v0 - float(fd.V(rho_b)))
         # outlet: prescribed outflow, Lagrangian marker from the domain
         w_out = float(yr[-1] / rr[-1])
         _, q_att = congested_density(fd, w_out, q_out)
@@ -217,8 +240,9 @@ class ARZPlant:
         fy_flux[-1] = q_att * w_out
         rho = rho - lam * (fr_flux[1:] - fr_flux[:-1])
         y = (y - lam * (fy_flux[1:] - fy_flux[:-1])) * decay
-        _check_admissible(rho, state.t + dt)
-        return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)))
+        _check_admissible(rho, state.t + dt, fd.rho_m)
+        return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)),
+                        q_adm, self._queue_after(state, q_adm, dt))
 
     def advance(self, state: ARZState, q_out: float, dt: float, cfl: float = 0.9) -> ARZState:
         """Advance by dt with as many equal CFL-safe substeps as needed (same q_out)."""
@@ -228,13 +252,15 @@ class ARZPlant:
         n = max(1, math.ceil(dt * smax / (cfl * self.dx))) if math.isfinite(smax) else 1
         h = dt / n
         mass_out = 0.0
+        mass_in = 0.0
         sat = False
         for k in range(n):
             state = self._step(state, q_out, h, smax if k == 0 else self.max_speed(state))
             mass_out += state.q_out * h
+            mass_in += state.q_in * h
             sat = sat or state.saturated
         if n > 1:
-            state = ARZState(state.t, state.rho, state.y, mass_out / dt, sat)
+            state = ARZState(state.t, state.rho, state.y, mass_out / dt, sat, mass_in / dt, state.queue)
         return state
 
 
@@ -249,9 +275,34 @@ def _slopes(u: np.ndarray) -> np.ndarray:
     return s
 
 
-def _check_admissible(rho: np.ndarray, t: float) -> None:
+def _equilibrium_supply(fd, v0: float) -> float:
+    """Numpy twin of ``_arz_numba.eq_supply`` (same bisections)."""
+    a, b = 0.0, fd.rho_m
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if float(fd.V(max(mid, 1e-12))) > v0 else (a, mid)
+    rho_e = 0.5 * (a + b)
+    if float(fd.dQ(rho_e)) <= 0.0:
+        return rho_e * float(fd.V(rho_e))
+    a, b = 0.0, fd.rho_m
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if float(fd.dQ(mid)) > 0.0 else (a, mid)
+    rc = 0.5 * (a + b)
+    return rc * float(fd.V(rc))
+
+
+RHO_M_TOL = 1e-2  # densities more than 1 % above rho_m are inadmissible (overshoot at a jam front: 0.14 % measured)
+
+
+def _check_admissible(rho: np.ndarray, t: float, rho_m: float | None = None) -> None:
     m = rho.min()
     if not (m > 0.0):  # catches NaN too
         bad = int(np.argmin(np.nan_to_num(rho, nan=-np.inf)))
         raise PlantBlowUp(
             f"ARZ solution left the admissible set at t = {t:.4g} s: density {float(rho[bad])!r} veh/m in cell {bad}")
+    if rho_m is not None and rho.max() > rho_m * (1.0 + RHO_M_TOL):
+        bad = int(np.argmax(rho))
+        raise PlantBlowUp(
+            f"ARZ solution left the admissible set at t = {t:.4g} s: density {float(rho[bad]) * 1e3:.1f} veh/km in "
+            f"cell {bad} above the jam density rho_m = {rho_m * 1e3:.1f} veh/km")

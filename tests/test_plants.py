@@ -57,6 +57,58 @@ def test_mass_conserved_with_boundary_fluxes(fd, rho):
     assert abs(p.mass(s) - expected) <= 1e-12 * m0
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_inlet_supply_queue_and_mass_balance_with_outlet_held_low(backend):
+    """Outlet held at 0.9 q* for 900 s: the road jams up to rho_m, the inlet admits only what the
+    jammed road takes, the rest queues outside the domain, and every vehicle is accounted for."""
+    eq = Equilibrium(PAPER, 0.12)
+    p = ARZPlant(PAPER, 60.0, 500.0, 100, eq.q_star, backend=backend)
+    s = p.equilibrium_state(eq)
+    m0, q_in, q_out, rho_max = p.mass(s), 0.0, 0.0, 0.0
+    for _ in range(900):
+        s = p.advance(s, 0.9 * eq.q_star, 1.0)
+        q_in += s.q_in
+        q_out += s.q_out
+        rho_max = max(rho_max, s.rho.max())
+    assert rho_max <= PAPER.rho_m * 1.01
+    assert s.rho.max() >= 0.99 * PAPER.rho_m  # jammed at the inlet end
+    assert s.q_in == pytest.approx(0.9 * eq.q_star, rel=1e-6)  # what the jammed road takes
+    assert s.queue > 80.0  # the rest waits outside (about 0.12 veh/s x 900 s less what the road stored)
+    assert abs(p.mass(s) - (m0 + q_in - q_out)) <= 1e-10 * m0  # road: admitted in - out
+    assert abs(eq.q_star * 900.0 - q_in - s.queue) <= 1e-8 * q_in  # demand = admitted + queued
+
+
+def test_inlet_queue_drains_when_supply_returns():
+    """After 600 s at 0.9 q* the outlet opens to 1.05 q*: the queue enters at the first cell's
+    equilibrium supply, numpy reference and compiled step alike."""
+    eq = Equilibrium(PAPER, 0.12)
+    ends = []
+    for backend in ("numpy", "numba"):
+        p = ARZPlant(PAPER, 60.0, 500.0, 100, eq.q_star, backend=backend)
+        s = p.equilibrium_state(eq)
+        for _ in range(600):
+            s = p.advance(s, 0.9 * eq.q_star, 1.0)
+        queued = s.queue
+        assert queued > 50.0
+        while s.t < 1800.0:
+            s = p.step(s, 1.05 * eq.q_star, 0.5 * p.stable_dt(s))
+        assert s.queue < 0.05 * queued
+        ends.append((s.rho, s.queue))
+    np.testing.assert_allclose(ends[0][0], ends[1][0], rtol=1e-9)
+    assert ends[0][1] == pytest.approx(ends[1][1], rel=1e-6)
+
+
+def test_density_above_jam_refused():
+    eq = Equilibrium(PAPER, 0.12)
+    p = ARZPlant(PAPER, 60.0, 500.0, 50, eq.q_star)
+    with pytest.raises(PlantBlowUp, match="above the jam density rho_m = 160.0 veh/km"):
+        p.state_from_fields(np.full(50, 0.17), np.full(50, 1.0))
+    s = p.equilibrium_state(eq)
+    with pytest.raises(PlantBlowUp, match="above the jam density"):  # an outlet wall: the model leaves its domain
+        for _ in range(50):
+            s = p.advance(s, 0.0, 0.2)
+
+
 def test_outflow_saturation_is_reported_and_conservative():
     eq = Equilibrium(PAPER, 0.12)
     p = ARZPlant(PAPER, 60.0, 500.0, 50, eq.q_star)
