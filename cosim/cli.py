@@ -50,14 +50,53 @@ def _scenario_args(p: argparse.ArgumentParser, T_default: float | None = None) -
     p.add_argument("--out", default=None, help="directory for results and plots")
 
 
+def _check_scenario_options(args) -> None:
+    """Refuse impossible numeric options naming the option, its value and the allowed range."""
+    T = getattr(args, "T", None)
+    if T is not None and not (math.isfinite(T) and T > 0):
+        raise ValueError(f"--T {T:g}: the horizon must be a positive number of seconds")
+    dt = getattr(args, "dt", None)
+    if dt is not None and not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"--dt {dt:g}: the control period must be a positive number of seconds")
+    if dt is not None and T is not None and dt > T:
+        raise ValueError(f"--dt {dt:g} s: the control period must not exceed the horizon --T {T:g} s")
+    nx = getattr(args, "nx", None)
+    if nx is not None and not 8 <= nx <= 20000:
+        raise ValueError(f"--nx {nx}: cells must be between 8 and 20000")
+    for name in ("q_min", "q_max"):
+        q = getattr(args, name, None)
+        if q is not None and not (q >= 0 and not math.isnan(q)):
+            raise ValueError(f"--{name.replace('_', '-')} {q:g} veh/h: an outflow limit must be >= 0 veh/h")
+    q_min, q_max = getattr(args, "q_min", None), getattr(args, "q_max", None)
+    if q_min is not None and q_max is not None and not q_min < q_max:
+        raise ValueError(f"--q-min {q_min:g} veh/h must be below --q-max {q_max:g} veh/h")
+
+
+def warn_unreachable_equilibrium(sc) -> str | None:
+    """A warning (printed before the run) when q* lies outside the actuator limits [q_min, q_max]."""
+    q = sc.eq.q_star
+    if sc.q_min <= q <= sc.q_max:
+        return None
+    hi = "inf" if math.isinf(sc.q_max) else f"{sc.q_max * 3600:.0f}"
+    return (f"warning: the equilibrium outflow q* = {q * 3600:.0f} veh/h lies outside the actuator limits "
+            f"[{sc.q_min * 3600:.0f}, {hi}] veh/h: the equilibrium cannot be reached and the command will "
+            "be pinned at a limit")
+
+
 def _scenario(args):
+    _check_scenario_options(args)
     sc = get_scenario(args.scenario, ic=args.ic, plant=args.plant, nx=args.nx, dt=args.dt,
                       q_min=None if args.q_min is None else args.q_min / 3600.0,
                       q_max=None if args.q_max is None else args.q_max / 3600.0)
     T = args.T if args.T is not None else max(300.0, 2.0 * sc.model.t_F)
+    if args.dt is not None and args.dt > T:
+        raise ValueError(f"--dt {args.dt:g} s: the control period must not exceed the horizon {T:g} s")
     sc = sc.with_(T=T)
     if getattr(args, "ic_file", None):
         sc = sc.with_(ic=load_ic_file(args.ic_file, sc.L))
+    msg = warn_unreachable_equilibrium(sc)
+    if msg:
+        print(msg, file=sys.stderr)
     return sc
 
 

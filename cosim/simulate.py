@@ -90,6 +90,18 @@ def relative_norm(rho: np.ndarray, v: np.ndarray, rho_star: float, v_star: float
     return n / n[0] if n[0] > 0 else n
 
 
+MAX_RECORD_BYTES = 4 * 2**30  # the recorded rho, v fields of one run
+
+
+def check_allocation(n_steps: int, nx: int, record_every: int = 1) -> None:
+    """Refuse, before allocating, a run whose recorded fields would not fit (MAX_RECORD_BYTES)."""
+    need = 2 * 8 * (n_steps // record_every + 1) * nx
+    if need > MAX_RECORD_BYTES:
+        raise ValueError(f"the run would record {n_steps} steps x {nx} cells = {need / 2**30:.1f} GiB of fields "
+                         f"(limit {MAX_RECORD_BYTES / 2**30:.0f} GiB): shorten --T, use fewer cells (--nx) or a "
+                         "longer control period (--dt)")
+
+
 def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Result:
     """Run the closed loop of scenario sc with the controller: every control period, measure the
     plant, command an outflow (clipped to the scenario's actuator limits), advance the plant."""
@@ -97,6 +109,7 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
     state = initial_state(sc, plant)
     dt = control_period(sc, plant, state)
     n = int(round(sc.T / dt))
+    check_allocation(n, sc.nx, record_every)
     limits = ActuatorLimits(sc.q_min, sc.q_max)
     controller.reset()
     nrec = n // record_every + 1
@@ -106,6 +119,7 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
     q_cmd = np.empty(n)
     q_out = np.empty(n)
     ctrl_s = 0.0
+    limited = 0
     advance = plant.advance
     t0 = time.perf_counter()
     pulse = None
@@ -123,8 +137,10 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
             rho_rec[r] = m.rho
             v_rec[r] = m.v
         c0 = time.perf_counter()
-        q = limits.apply(controller.command(m.t, m))
+        q_raw = controller.command(m.t, m)
+        q = limits.apply(q_raw)
         ctrl_s += time.perf_counter() - c0
+        limited += q != q_raw
         q_cmd[k] = q
         state = advance(state, q, dt)
         q_out[k] = state.q_out
@@ -141,4 +157,7 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
                   timings={"wall_s": wall, "controller_s": ctrl_s, "steps": n, "dt": dt,
                            "per_step_controller_s": ctrl_s / max(n, 1)},
                   meta={"record_every": record_every,
-                        "saturated_steps": int(np.sum(np.abs(q_out - q_cmd) > 1e-9 * max(1.0, eq.q_star)))})
+                        # commands the actuator limits changed, plus those the plant could not attain
+                        "saturated_steps": int(limited) + int(np.sum(np.abs(q_out - q_cmd) > 1e-9 * max(1.0, eq.q_star))),
+                        "limited_steps": int(limited),
+                        "inlet_queue_final_veh": float(getattr(state, "queue", 0.0))})

@@ -58,11 +58,39 @@ def test_kernels_command(capsys, tmp_path):
 @pytest.mark.parametrize("argv, msg", [
     (["pde", "--scenario", "nowhere"], "unknown scenario 'nowhere'"),
     (["pde", "--controller", "mpc"], "unknown controller 'mpc'"),
-    (["pde", "--nx", "3"], "nx must be"),
+    (["pde", "--nx", "3"], "--nx 3: cells must be between 8 and 20000"),
+    (["pde", "--nx", "100000"], "--nx 100000: cells must be between 8 and 20000"),
+    (["pde", "--dt", "100"], "--dt 100 s: the control period must not exceed the horizon --T 20 s"),
+    (["pde", "--dt", "inf"], "--dt inf: the control period must be a positive number of seconds"),
+    (["pde", "--dt", "nan"], "--dt nan: the control period must be a positive number of seconds"),
+    (["pde", "--dt", "-1"], "--dt -1: the control period must be a positive number of seconds"),
+    (["pde", "--q-min", "3000", "--q-max", "2000"], "--q-min 3000 veh/h must be below --q-max 2000 veh/h"),
+    (["pde", "--q-min", "-3"], "--q-min -3 veh/h: an outflow limit must be >= 0 veh/h"),
+    (["pde", "--q-max", "1000"], "above the jam density rho_m = 160.0 veh/km"),
 ])
 def test_bad_input_clear_errors(capsys, argv, msg):
-    rc, _, err = run_cli(capsys, *argv, "--T", "20")
-    assert rc == 2 and msg in err
+    rc, out, err = run_cli(capsys, *argv, "--T", "20")
+    assert rc == 2 and msg in err and "Traceback" not in err and out == ""
+
+
+@pytest.mark.parametrize("T", ["0", "-5", "inf"])
+def test_bad_horizon_refused(capsys, T):
+    rc, out, err = run_cli(capsys, "pde", "--T", T)
+    assert rc == 2 and f"--T {T}: the horizon must be a positive number of seconds" in err
+
+
+def test_allocation_refused_up_front(capsys):
+    rc, out, err = run_cli(capsys, "pde", "--T", "1e7")
+    assert rc == 2 and "GiB of fields (limit 4 GiB)" in err and "--T" in err
+
+
+def test_unreachable_equilibrium_warned_and_saturation_counted(capsys):
+    rc, out, err = run_cli(capsys, "pde", "--q-max", "4000", "--T", "60", "--json")
+    d = json.loads(out)
+    assert rc == 0 and "q* = 4320 veh/h lies outside the actuator limits [0, 4000] veh/h" in err
+    assert d["saturated_steps"] == d["steps"]  # the command is pinned at q_max every step
+    rc, out, err = run_cli(capsys, "pde", "--q-max", "5000", "--T", "60", "--json")
+    assert rc == 0 and "warning" not in err
 
 
 def test_free_flow_scenario_refused():
