@@ -26,7 +26,9 @@ def run(args) -> int:
     study = load_study(args.study)
     out = Path(args.out or f"out/study-{study.name}")
     if args.workers < 0:
-        raise ValueError(f"--workers must be >= 0, got {args.workers}")
+        raise ValueError(f"--workers {args.workers}: must be >= 0 (0 runs serially in this process)")
+    if args.max_runs is not None and args.max_runs < 1:
+        raise ValueError(f"--max-runs {args.max_runs}: must be >= 1 (leave it out to run every pending run)")
     res = {"study": study.name, "n_runs": len(study.runs), "out": str(out)}
     if not args.report_only:
         res.update(run_study(study, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,

@@ -403,6 +403,8 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
                                                       "n_runs": len(study.runs)}, indent=2))
     pending = [r for r in study.runs if r["run_id"] not in done]
     if max_runs is not None:
+        if not (isinstance(max_runs, int) and max_runs >= 1):
+            raise ValueError(f"max_runs must be an integer >= 1, got {max_runs!r}")
         pending = pending[:max_runs]
     from tqdm import tqdm  # noqa: PLC0415
 

@@ -141,3 +141,16 @@ def test_shipped_studies_validate():
     for name in ("paper", "robustness", "sumo-seeds"):
         st = load_study(name)
         assert len(st.runs) >= 20
+
+
+@pytest.mark.parametrize("argv, msg", [(["--max-runs", "-1"], "--max-runs -1: must be >= 1"),
+                                       (["--max-runs", "0"], "--max-runs 0: must be >= 1"),
+                                       (["--workers", "-2"], "--workers -2: must be >= 0")])
+def test_cli_refuses_bad_run_counts_before_any_run(tmp_path, capsys, argv, msg):
+    from cosim.cli import main
+
+    path = write(tmp_path, SMALL)
+    rc = main(["study", path, "--out", str(tmp_path / "out"), "--workers", "0", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and msg in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
