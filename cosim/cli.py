@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import math
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -350,10 +352,35 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def check_out_dir(path: str, option: str = "--out") -> None:
+    """Refuse an output folder that is a file or cannot be created or written, before any work.
+
+    Leaves nothing behind: folders created for the probe are removed again."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {path}: exists and is not a directory")
+    created = []
+    try:
+        missing = [q for q in [p, *p.parents] if not q.exists()]
+        for q in reversed(missing):
+            q.mkdir()
+            created.append(q)
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except OSError as e:
+        raise ValueError(f"{option} {path}: cannot write there ({e.strerror or e})") from None
+    finally:
+        for q in reversed(created):
+            with contextlib.suppress(OSError):
+                q.rmdir()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
+        if getattr(args, "out", None) and args.command != "train":  # train --out is a checkpoint file
+            check_out_dir(args.out)
         return args.func(args)
     except (ValueError, FileNotFoundError, FloatingPointError) as e:  # StudyError is a ValueError
         print(f"cosim {args.command}: error: {e}", file=sys.stderr)

@@ -162,3 +162,17 @@ def test_user_supplied_initial_field(capsys, tmp_path):
     np.savez(f, x=x, rho=x * 0)
     rc, _, err = run_cli(capsys, "pde", "--ic-file", str(f), "--T", "10")
     assert rc == 2 and "missing array(s) v" in err
+
+
+@pytest.mark.parametrize("argv", [["pde", "--T", "5"], ["compare", "--T", "5"], ["kernels"],
+                                  ["study", "paper"], ["calibrate", "data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"],
+                                  ["sumo", "--duration", "60"], ["sumo-compare"], ["sumo-calibrate"], ["main"]])
+def test_out_that_is_a_file_or_unwritable_refused_before_work(capsys, tmp_path, argv):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    rc, out, err = run_cli(capsys, *argv, "--out", str(f))
+    assert rc == 2 and f"--out {f}: exists and is not a directory" in err and "Traceback" not in err
+    rc, out, err = run_cli(capsys, *argv, "--out", "/proc/cosim-out")
+    assert rc == 2 and "--out /proc/cosim-out: cannot write there" in err
+    rc, out, err = run_cli(capsys, *argv, "--out", str(f / "sub"))
+    assert rc == 2 and "cannot write there" in err
