@@ -30,6 +30,7 @@ import io
 import math
 import os
 import re
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -147,10 +148,30 @@ def _open_text(path: Path):
     return open(path, "rt", encoding="utf-8", errors="replace"), None
 
 
+def _binary_share(block: bytes) -> float:
+    """Share of bytes in a block that are neither printable ASCII, whitespace nor valid UTF-8 text."""
+    if not block:
+        return 0.0
+    text = block.decode("utf-8", errors="replace")
+    bad = sum(1 for ch in text if ch == "\ufffd" or (ord(ch) < 32 and ch not in "\t\n\r\f\v"))
+    return bad / max(len(text), 1)
+
+
 def _sniff(path: Path) -> tuple[str, bool, list[str], str | None]:
     """(separator, has_header, column names, compression) from the first non-blank line."""
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
+    if path.is_dir():
+        raise DataError(path, "is a directory, not a data file")
+    try:
+        with open(path, "rb") as raw:
+            head = raw.read(2)
+            raw.seek(0)
+            block = gzip.GzipFile(fileobj=raw).read(8192) if head == b"\x1f\x8b" else raw.read(8192)
+    except (EOFError, OSError, zlib.error) as e:
+        raise DataError(path, f"the compressed file is truncated or corrupt ({e})") from None
+    if b"\x00" in block or _binary_share(block) > 0.1:
+        raise DataError(path, "binary content, not a text table (CSV or whitespace-separated, optionally .gz)")
     fh, compression = _open_text(path)
     with fh:
         first = ""
@@ -260,16 +281,15 @@ def read_trajectories(path, format: str = "ngsim", *, lanes=None, location: str 
     use = [c for c in (c_vid, c_time, c_y, c_lane, c_v, c_loc) if c is not None]
     header_lines = 1 if has_header else 0
 
-    reader = pd.read_csv(
-        path, sep=sep, header=0 if has_header else None, names=None if has_header else names,
-        usecols=use, chunksize=chunksize, compression=compression, skipinitialspace=True,
-        dtype={c_loc: str} if c_loc else None, low_memory=True)
-
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("vid", "time", "y", "lane", "v", "line")}
     locations: set[str] = set()
     rows_read = rows_lane = rows_loc = 0
     offset = 0
     try:
+        reader = pd.read_csv(
+            path, sep=sep, header=0 if has_header else None, names=None if has_header else names,
+            usecols=use, chunksize=chunksize, compression=compression, skipinitialspace=True,
+            dtype={c_loc: str} if c_loc else None, low_memory=True)
         for chunk in reader:
             n = len(chunk)
             line0 = offset + header_lines + 1
@@ -303,6 +323,9 @@ def read_trajectories(path, format: str = "ngsim", *, lanes=None, location: str 
             offset += n
     except pd.errors.ParserError as e:
         raise DataError(path, f"cannot parse the table: {e}") from None
+    except (EOFError, OSError, zlib.error) as e:  # truncated or corrupt gzip stream
+        raise DataError(path, f"the compressed file is truncated or corrupt ({e}): "
+                        "nothing was read from it") from None
     except ValueError as e:
         if isinstance(e, DataError):
             raise
@@ -637,6 +660,9 @@ def read_aggregated(path, *, density_unit: str | None = None, flow_unit: str | N
                          skipinitialspace=True)
     except (pd.errors.ParserError, ValueError) as e:
         raise DataError(path, f"cannot read the table: {e}") from None
+    except (EOFError, OSError, zlib.error) as e:  # truncated or corrupt gzip stream
+        raise DataError(path, f"the compressed file is truncated or corrupt ({e}): "
+                        "nothing was read from it") from None
     report = {"rows_read": len(df), "rows_missing_dropped": 0}
     if len(df) == 0:
         raise DataError(path, "the table has no data rows")

@@ -10,6 +10,7 @@ import math
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -106,16 +107,21 @@ def load_ic_file(path: str, L: float):
     from .scenarios import InitialCondition  # noqa: PLC0415
 
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"--ic-file {path}: is a directory, not an .npz file")
     if not p.is_file():
-        raise FileNotFoundError(f"initial-condition file {path} does not exist")
+        raise FileNotFoundError(f"--ic-file {path}: no such file")
+    with open(p, "rb") as fh:
+        if fh.read(4) != b"PK\x03\x04":
+            raise ValueError(f"--ic-file {path}: not an .npz file (numpy.savez writes one with arrays x, rho, v)")
     try:
         with np.load(p) as a:
             missing = [k for k in ("x", "rho", "v") if k not in a.files]
             if missing:
                 raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; need x (m), rho (veh/m), v (m/s)")
             x, rho, v = (np.asarray(a[k], dtype=float) for k in ("x", "rho", "v"))
-    except (OSError, EOFError) as e:
-        raise ValueError(f"{path}: not a readable .npz file ({e})") from None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"--ic-file {path}: not a readable .npz file, truncated or corrupt ({e})") from None
     if not (x.shape == rho.shape == v.shape and x.ndim == 1 and x.size >= 2):
         raise ValueError(f"{path}: x, rho, v must be 1-D arrays of one length >= 2, got {x.shape}, {rho.shape}, {v.shape}")
     for nm, arr in (("x", x), ("rho", rho), ("v", v)):

@@ -100,6 +100,20 @@ class Scenario:
         if int(self.nx) != self.nx or self.nx < 8:
             raise ValueError(f"nx must be an integer >= 8, got {self.nx!r}")
         self.model  # validates the equilibrium (congested) eagerly
+        if self.plant == "nonlinear":
+            self._check_initial_density()
+
+    def _check_initial_density(self) -> None:
+        """Refuse an initial condition whose density exceeds the jam density on the plant's cells."""
+        x = (np.arange(self.nx) + 0.5) * self.L / self.nx
+        rho = self.ic.deviations(self.eq, self.L, x)[0]
+        rho_m = self.fd.rho_m
+        if rho.max() > rho_m:
+            j = int(np.argmax(rho))
+            what = ("the initial field" if self.ic.kind == "field" else
+                    f"initial condition {self.ic.kind} (amplitude {self.ic.amplitude if self.ic.amplitude is not None else 'default'})")
+            raise ValueError(f"{what} reaches {rho[j] * 1e3:.1f} veh/km at x = {x[j]:.0f} m, above the jam density "
+                             f"rho_m = {rho_m * 1e3:.1f} veh/km of scenario {self.name}: lower the amplitude")
 
     @property
     def eq(self) -> Equilibrium:

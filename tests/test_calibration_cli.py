@@ -219,3 +219,29 @@ print('ok')
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "ok"
+
+
+def test_unreadable_inputs_refused_in_one_line(tmp_path, capsys):
+    import gzip as _gz
+
+    src = Path("data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz")
+    trunc = tmp_path / "trunc.csv.gz"
+    trunc.write_bytes(src.read_bytes()[:30000])
+    rand = tmp_path / "rand.bin"
+    rand.write_bytes(np.random.default_rng(0).bytes(4000))
+    gzbin = tmp_path / "bin.csv.gz"
+    gzbin.write_bytes(_gz.compress(np.random.default_rng(1).bytes(4000)))
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    rows = "density,flow\n" + "".join(f"{20 + i % 90},{1000 + i % 700}\n" for i in range(40000))
+    aggtrunc = tmp_path / "agg.csv.gz"
+    aggtrunc.write_bytes(_gz.compress(rows.encode())[:20000])
+    agg = ["--format", "aggregated", "--density-unit", "veh/km", "--flow-unit", "veh/h"]
+    for path, extra, msg in ((trunc, [], "the compressed file is truncated or corrupt"),
+                             (aggtrunc, agg, "the compressed file is truncated or corrupt"),
+                             (rand, [], "binary content, not a text table"), (rand, agg, "binary content"),
+                             (gzbin, [], "binary content, not a text table"), (gzbin, agg, "binary content"),
+                             (folder, [], "is a directory, not a data file"), (folder, agg, "is a directory")):
+        rc, out, err = _run([path, *extra], capsys)
+        assert rc == 2 and msg in err and "Traceback" not in err and out == "", (path, extra, err)
+        assert len(err.strip().splitlines()) == 1

@@ -176,3 +176,31 @@ def test_out_that_is_a_file_or_unwritable_refused_before_work(capsys, tmp_path, 
     assert rc == 2 and "--out /proc/cosim-out: cannot write there" in err
     rc, out, err = run_cli(capsys, *argv, "--out", str(f / "sub"))
     assert rc == 2 and "cannot write there" in err
+
+
+def test_ic_file_unreadable_inputs_refused(capsys, tmp_path):
+    good = tmp_path / "ic.npz"
+    x = np.linspace(0, 500, 51)
+    np.savez(good, x=x, rho=0.12 + 0 * x, v=10 + 0 * x)
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes(good.read_bytes()[:200])
+    rand = tmp_path / "rand.npz"
+    rand.write_bytes(np.random.default_rng(0).bytes(3000))
+    high = tmp_path / "high.npz"
+    np.savez(high, x=x, rho=0.12 * (1 + 0.4 * np.sin(np.pi * x / 500)), v=10 + 0 * x)
+    for path, msg in ((trunc, "not a readable .npz file, truncated or corrupt"),
+                      (rand, "not an .npz file"), (tmp_path, "is a directory"),
+                      (tmp_path / "none.npz", "no such file"),
+                      (high, "above the jam density rho_m = 160.0 veh/km")):
+        rc, out, err = run_cli(capsys, "pde", "--ic-file", str(path), "--T", "10")
+        assert rc == 2 and msg in err and "allow_pickle" not in err and "Traceback" not in err, err
+
+
+def test_initial_condition_above_jam_density_refused():
+    from cosim.scenarios import InitialCondition
+
+    sc = get_scenario("paper-nominal")
+    sc.with_(ic=InitialCondition("stop-and-go", 0.1))  # 0.1 fits under rho_m
+    with pytest.raises(ValueError, match=r"amplitude 0.2\) reaches 180.0 veh/km .* above the jam density"):
+        sc.with_(ic=InitialCondition("stop-and-go", 0.2))
+    get_scenario("paper-nominal", plant="linear").with_(ic=InitialCondition("stop-and-go", 0.2))  # linear: deviations only
