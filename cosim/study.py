@@ -387,6 +387,26 @@ class ResultStore:
         return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
 
 
+SCHEDULER_TIMEOUT_S = 5.0
+
+
+def connect_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
+    """A dask.distributed Client of the scheduler at `address` (tcp://host:port), or a ValueError
+    naming --scheduler within `timeout` seconds when none answers."""
+    import re  # noqa: PLC0415
+
+    from dask.distributed import Client  # noqa: PLC0415  (dask only when a cluster is used)
+
+    if not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://[^\s:/]+(:\d+)?/?|[^\s:/]+:\d+", address or ""):
+        raise ValueError(f"--scheduler {address!r}: not a scheduler address (e.g. tcp://127.0.0.1:8786)")
+    try:
+        return Client(address, timeout=f"{timeout}s")
+    except (OSError, TimeoutError) as e:
+        raise ValueError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
+                         f"({type(e).__name__}); start one (dask scheduler) or leave --scheduler out "
+                         "for a local cluster") from None
+
+
 def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | None = None,
               resume: bool = False, progress: bool = True, max_runs: int | None = None, client=None) -> dict:
     """Run every pending run of the study; returns counts and timing.
@@ -394,6 +414,13 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
     workers = 0 runs serially in this process; otherwise a local Dask cluster of `workers` process
     workers (one thread each), or the existing cluster at `scheduler`.
     """
+    if max_runs is not None and not (isinstance(max_runs, int) and max_runs >= 1):
+        raise ValueError(f"max_runs must be an integer >= 1, got {max_runs!r}")
+    if client is None and scheduler is not None:
+        client = connect_scheduler(scheduler)  # before anything is written; closed below like our own
+        own_remote = True
+    else:
+        own_remote = False
     store = ResultStore(out)
     done = store.done_ids()
     if done and not resume:
@@ -403,8 +430,6 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
                                                       "n_runs": len(study.runs)}, indent=2))
     pending = [r for r in study.runs if r["run_id"] not in done]
     if max_runs is not None:
-        if not (isinstance(max_runs, int) and max_runs >= 1):
-            raise ValueError(f"max_runs must be an integer >= 1, got {max_runs!r}")
         pending = pending[:max_runs]
     from tqdm import tqdm  # noqa: PLC0415
 
@@ -422,13 +447,11 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
         from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
         cluster = None
-        own_client = client is None
+        own_client = client is None or own_remote
         if client is None and scheduler is None:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=40)
             client = Client(cluster)
-        elif client is None:
-            client = Client(scheduler)
         # workers of a local cluster (ours, or a caller's client) write their rows themselves on the shared
         # disk; the workers of a remote scheduler return them to be written here
         local = scheduler is None

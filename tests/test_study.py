@@ -154,3 +154,17 @@ def test_cli_refuses_bad_run_counts_before_any_run(tmp_path, capsys, argv, msg):
     err = capsys.readouterr().err
     assert rc == 2 and msg in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("address, msg", [("tcp://127.0.0.1:1", "no Dask scheduler answered within 5 s"),
+                                          ("not an address", "not a scheduler address")])
+def test_unreachable_scheduler_answers_quickly_and_writes_nothing(tmp_path, capsys, address, msg):
+    from cosim.cli import main
+
+    path = write(tmp_path, SMALL)
+    t0 = time.perf_counter()
+    rc = main(["study", path, "--out", str(tmp_path / "out"), "--scheduler", address])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"--scheduler {address}" in err.replace("'", "") and msg in err
+    assert time.perf_counter() - t0 < 15.0
+    assert not (tmp_path / "out").exists()
