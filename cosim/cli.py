@@ -167,15 +167,28 @@ def cmd_pde(args) -> int:
     return 0
 
 
-def compare_runs(sc, names: list[str], N: int = 100) -> tuple[list, dict]:
+def compare_runs(sc, names: list[str], N: int = 100, skip_inapplicable: bool = False) -> tuple[list, dict]:
+    """Closed loops of the named controllers against exact backstepping on scenario sc. With
+    skip_inapplicable, a controller that does not apply to the scenario (an operator outside its
+    training box, the PINN away from its one point) is skipped and listed with the reason."""
     from . import metrics  # noqa: PLC0415
     from .controllers import make_controller  # noqa: PLC0415
     from .simulate import simulate  # noqa: PLC0415
 
     ref = simulate(sc, make_controller("backstepping", sc))
-    rows, results = [], [ref]
+    rows, results, skipped = [], [ref], []
     for name in names:
-        r = ref if name == "backstepping" else simulate(sc, make_controller(name, sc, N=N))
+        if name == "backstepping":
+            r = ref
+        else:
+            try:
+                ctrl = make_controller(name, sc, N=N)
+            except ValueError as e:
+                if not skip_inapplicable:
+                    raise
+                skipped.append({"controller": name, "reason": str(e)})
+                continue
+            r = simulate(sc, ctrl)
         if r is not ref:
             results.append(r)
         row = {"controller": name, **metrics.errors_vs(r, ref), **metrics.indices_percent(r, ref),
@@ -183,7 +196,7 @@ def compare_runs(sc, names: list[str], N: int = 100) -> tuple[list, dict]:
                "convergence_time_s": metrics.convergence_time(r), "rel_norm_final": float(r.rel_norm[-1])}
         rows.append(row)
     return results, {"scenario": sc.name, "plant": sc.plant, "T_s": sc.T, "nx": sc.nx, "t_F_s": sc.model.t_F,
-                     "reference": "backstepping", "rows": rows}
+                     "reference": "backstepping", "rows": rows, "skipped": skipped}
 
 
 def _compare_table(rep: dict) -> str:
@@ -198,6 +211,8 @@ def _compare_table(rep: dict) -> str:
             f"{r['mean_abs_rho_veh_km']:10.3g} {r['max_abs_v_km_h']:9.3g} {r['mean_abs_v_km_h']:9.3g} "
             f"{r['fuel_pct']:8.2f} {r['comfort_pct']:9.2f} {r['ttt_pct']:8.2f} {r['per_step_us']:8.2f} "
             f"{'never' if ct is None else f'{ct:.1f}':>8s}")
+    for sk in rep.get("skipped", []):
+        lines.append(f"skipped {sk['controller']}: does not apply to this scenario ({sk['reason']})")
     return "\n".join(lines)
 
 
@@ -207,7 +222,7 @@ def cmd_compare(args) -> int:
 
     sc = _scenario(args)
     names = args.controllers.split(",") if args.controllers else [n for n in controller_names() if n != "alinea"]
-    results, rep = compare_runs(sc, names, N=args.N)
+    results, rep = compare_runs(sc, names, N=args.N, skip_inapplicable=not args.controllers)
     table = _compare_table(rep)
     if args.out:
         d = Path(args.out)

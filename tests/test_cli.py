@@ -204,3 +204,15 @@ def test_initial_condition_above_jam_density_refused():
     with pytest.raises(ValueError, match=r"amplitude 0.2\) reaches 180.0 veh/km .* above the jam density"):
         sc.with_(ic=InitialCondition("stop-and-go", 0.2))
     get_scenario("paper-nominal", plant="linear").with_(ic=InitialCondition("stop-and-go", 0.2))  # linear: deviations only
+
+
+def test_compare_default_set_skips_what_does_not_apply(capsys):
+    rc, out, err = run_cli(capsys, "compare", "--scenario", "demand-high", "--T", "20", "--json")
+    d = json.loads(out)
+    assert rc == 0
+    skipped = {s["controller"] for s in d["skipped"]}
+    assert "pinn-kernels" in skipped and "backstepping" not in skipped
+    ran = {r["controller"] for r in d["rows"]}
+    assert {"backstepping", "no-kernels", "open-loop"} <= ran and not ran & skipped
+    rc, out, err = run_cli(capsys, "compare", "--scenario", "demand-high", "--T", "20", "--controllers", "pinn-kernels")
+    assert rc == 2 and "PINN was fitted for" in err  # named explicitly: refused, not skipped
