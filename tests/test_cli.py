@@ -39,9 +39,16 @@ def test_compare_table_and_json(capsys, tmp_path):
     assert rc == 0
     d = json.loads(out)
     rows = {r["controller"]: r for r in d["rows"]}
-    assert rows["backstepping"]["mse_rho"] == 0.0
+    assert rows["backstepping"]["convergence_time_s"] <= d["t_F_s"] + 15.0  # the reference itself converges
     assert rows["backstepping-numerical"]["mse_rho"] < 1e-12
-    assert rows["open-loop"]["mse_rho"] > 1e-4
+    # the open-loop row against its definition, recomputed from independent runs
+    from cosim.controllers import make_controller
+    from cosim.simulate import simulate
+
+    sc = get_scenario("paper-nominal").with_(T=100.0)
+    ref, ol = simulate(sc, make_controller("backstepping", sc)), simulate(sc, make_controller("open-loop", sc))
+    mse = float(np.mean(((ol.rho - ref.rho) / sc.rho_star) ** 2))
+    assert mse > 1e-4 and rows["open-loop"]["mse_rho"] == pytest.approx(mse, rel=1e-12)
     assert (tmp_path / "paper-nominal_nonlinear_compare.md").exists()
     rc, out, _ = run_cli(capsys, "compare", "--controllers", "backstepping,pi", "--T", "60")
     assert rc == 0 and "MSE_rho" in out and "pi" in out

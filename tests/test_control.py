@@ -88,10 +88,28 @@ def test_actuator_limits_clip_every_controller_identically():
     plant = make_plant(sc)
     meas = plant.measure(initial_state(sc, plant))
     lim = ActuatorLimits(1.0, 1.15)
-    for c in (OpenLoop(sc.model), Backstepping(sc.model), PI(sc.model, -0.3)):
+
+    class Fixed:
+        """A controller commanding a given value (veh/s)."""
+
+        name = "fixed"
+
+        def __init__(self, q):
+            self.q = q
+
+        def command(self, t, m):
+            return self.q
+
+        def reset(self):
+            pass
+
+    # hand-computed: below, inside and above [1.0, 1.15] veh/s, and the open loop's q* = 1.2 veh/s
+    for c, expected in ((Fixed(0.5), 1.0), (Fixed(1.1), 1.1), (Fixed(2.0), 1.15), (Fixed(-3.0), 1.0),
+                        (OpenLoop(sc.model), 1.15)):
+        assert Limited(c, lim).command(0.0, meas) == expected
+    for c in (Backstepping(sc.model), PI(sc.model, -0.3)):
         q = Limited(c, lim).command(0.0, meas)
         assert lim.q_min <= q <= lim.q_max
-        assert q == pytest.approx(min(max(c.command(0.0, meas), 1.0), 1.15))
     with pytest.raises(ValueError, match="actuator limits"):
         ActuatorLimits(2.0, 1.0)
     # the scenario limits act in simulate: outflow never exceeds q_max
