@@ -312,6 +312,7 @@ def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "hu
         boot = bootstrap_three_parameter(k, q, fit, groups=groups, n_boot=int(bootstrap),
                                          rng=np.random.default_rng(seed), derived=derived)
         boot["seed"] = int(seed)
+    data["notes"] = list(data.get("notes") or []) + result_notes(fit, design, boot, groups is None, data)
     ref = None
     if reference_fd is not None:
         ref = evaluate_fd(reference_fd, k, q,
@@ -320,6 +321,51 @@ def calibrate_arrays(density, flow, *, rho_m: float, speed=None, loss: str = "hu
                              used=None if used is None else np.asarray(used, dtype=bool),
                              greenshields=gs, design=design, equilibrium_ci=eq_ci, reference=ref,
                              bootstrap=boot)
+
+
+# Ranges seen on real freeways (per lane), outside which a fit is flagged: free-flow speed (km/h),
+# capacity (veh/h/lane), jam density (veh/km/lane). A result outside them usually means a unit or
+# lane-count mistake, or data that do not hold the branch in question.
+PLAUSIBLE = {"v_f_km_h": (50.0, 160.0), "q_max_veh_h_lane": (1000.0, 2800.0), "rho_m_veh_km_lane": (100.0, 250.0)}
+
+
+def result_notes(fit: FitResult, design, boot: dict | None, ungrouped: bool, data: dict) -> list[str]:
+    """Warnings about a calibration result: implausible diagram values (PLAUSIBLE, needs the lane
+    count), bootstrap resamples dropped (the intervals are then conditional on the others), a
+    bootstrap that resampled cells one by one, and rho* within the interval of rho_c (lambda2 near 0)."""
+    notes = []
+    fd = fit.fd
+    lanes = data.get("n_lanes") or (len(data["lanes"]) if isinstance(data.get("lanes"), (list, tuple))
+                                    and data["lanes"] else None)
+    vals = {"v_f_km_h": fd.v_f * 3.6}
+    if lanes:
+        vals["q_max_veh_h_lane"] = float(fd.Q(fd.rho_c)) * 3600.0 / lanes
+        vals["rho_m_veh_km_lane"] = fd.rho_m * 1e3 / lanes
+    names = {"v_f_km_h": ("free-flow speed", "km/h"), "q_max_veh_h_lane": ("capacity", "veh/h/lane"),
+             "rho_m_veh_km_lane": ("jam density", "veh/km/lane")}
+    for key, val in vals.items():
+        lo, hi = PLAUSIBLE[key]
+        if not lo <= val <= hi:
+            what, unit = names[key]
+            notes.append(f"implausible {what} {val:.0f} {unit} (real freeways: {lo:.0f}-{hi:.0f} {unit}): check the "
+                         "units, the lane count and whether the data hold that branch")
+    if boot is not None:
+        if boot.get("n_failed"):
+            kept = boot["n_boot"] - boot["n_failed"]
+            notes.append(f"bootstrap: {boot['n_failed']} of {boot['n_boot']} resamples were dropped (no fit, or no "
+                         f"congested equilibrium at the given rho*/q*): the intervals are conditional on the {kept} "
+                         "that remain")
+        if ungrouped:
+            notes.append("bootstrap without time blocks (no t column): cells resampled one by one as if independent, "
+                         "so the intervals are too narrow where cells share vehicles or waves")
+    if design is not None:
+        lo, hi = fit.derived["rho_c"]["ci"] if fit.derived else (None, None)
+        rs = design.eq.rho_star
+        if lo is not None and lo <= rs <= hi:
+            notes.append(f"rho* = {rs * 1e3:.1f} veh/km lies inside the interval of rho_c ({lo * 1e3:.1f}-{hi * 1e3:.1f} "
+                         f"veh/km): lambda2 = {design.eq.lambda2:.3g} "
+                         "m/s may be near 0 and t_F very long")
+    return notes
 
 
 def _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data) -> tuple[float,

@@ -172,3 +172,47 @@ def test_block_bootstrap_intervals():
     again = bootstrap_three_parameter(k, q, fit, groups=np.arange(k.size) // 4, n_boot=100,
                                       rng=np.random.default_rng(0))
     assert again["params"] == b["params"]  # same seed, same result
+
+
+def _synthetic(fd, n=400, seed=7, noise=0.02):
+    rng = np.random.default_rng(seed)
+    k = rng.uniform(0.02, 0.95, n) * fd.rho_m
+    return k, fd.Q(k) * (1 + rng.normal(0, noise, n))
+
+
+def test_result_notes_flag_implausible_values_dropped_resamples_and_rho_star_near_rho_c():
+    from calibration.calibrate import calibrate_arrays
+
+    fd = ThreeParameter.from_units(900.0, 25.0, 0.15, 461.5)  # 81 km/h, 1731 veh/h/lane, 3 lanes
+    k, q = _synthetic(fd)
+    ok = calibrate_arrays(k, q, rho_m=fd.rho_m, data={"n_lanes": 3}, greenshields=False)
+    assert not [n for n in ok.data["notes"] if "implausible" in n], ok.data["notes"]
+    # the same cells read as if they were one lane: capacity and jam density per lane far too high
+    one = calibrate_arrays(k, q, rho_m=fd.rho_m, data={"n_lanes": 1}, greenshields=False)
+    notes = " ".join(one.data["notes"])
+    assert "implausible capacity" in notes and "implausible jam density 462 veh/km/lane" in notes
+    # the paper's own NGSIM diagram has a free-flow speed of 39 km/h (fitted on congested data): flagged
+    paper = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+    kp, qp = _synthetic(paper)
+    fp = calibrate_arrays(kp, qp, rho_m=paper.rho_m, data={"n_lanes": 6}, greenshields=False)
+    assert any("implausible free-flow speed 39 km/h" in n for n in fp.data["notes"])
+    # bootstrap without time blocks
+    b = calibrate_arrays(k, q, rho_m=fd.rho_m, data={"n_lanes": 3}, greenshields=False, bootstrap=20, seed=1)
+    assert any("cells resampled one by one" in n for n in b.data["notes"])
+    # rho* at the critical density: inside the interval of rho_c
+    near = calibrate_arrays(k, q, rho_m=fd.rho_m, data={"n_lanes": 3}, greenshields=False,
+                            rho_star=ok.fit.fd.rho_c * 1.001)
+    assert any("lies inside the interval of rho_c" in n for n in near.data["notes"])
+    far = calibrate_arrays(k, q, rho_m=fd.rho_m, data={"n_lanes": 3}, greenshields=False, rho_star=0.3)
+    assert not any("interval of rho_c" in n for n in far.data["notes"])
+
+
+def test_result_notes_count_dropped_bootstrap_resamples():
+    from calibration.calibrate import result_notes
+
+    class Fit:
+        fd = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+        derived = {}
+
+    notes = result_notes(Fit(), None, {"n_boot": 200, "n_failed": 93}, False, {"n_lanes": 6})
+    assert any("93 of 200 resamples were dropped" in n and "conditional on the 107" in n for n in notes)
