@@ -48,14 +48,14 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--lenient", action="store_true",
                    help="sort out-of-order frames and keep the first of conflicting duplicate "
                         "rows (counted) instead of refusing the file")
-    g.add_argument("--max-gap", type=float, default=5.0,
+    g.add_argument("--max-gap", type=float, default=None,
                    help="segments over a longer time gap (s) are not credited (default 5)")
     g = p.add_argument_group("window and cells (Edie)")
     for name, unit in (("x0", "m"), ("x1", "m"), ("t0", "s"), ("t1", "s")):
         g.add_argument(f"--{name}", type=float, default=None,
                        help=f"window bound ({unit}; default: largest whole-cell window in the data)")
-    g.add_argument("--dx", type=float, default=20.0, help="cell length (m, default 20)")
-    g.add_argument("--dt", type=float, default=15.0, help="cell duration (s, default 15)")
+    g.add_argument("--dx", type=float, default=None, help="cell length (m, default 20; trajectories only)")
+    g.add_argument("--dt", type=float, default=None, help="cell duration (s, default 15; trajectories only)")
     g.add_argument("--min-tts", type=float, default=0.0,
                    help="cells with less total time spent (veh s) are not fitted")
     g = p.add_argument_group("aggregated tables")
@@ -118,6 +118,12 @@ def _calibrate(args):
     units = None
     columns = None
     if args.format == "aggregated":
+        for opt, val in (("--lanes", args.lanes), ("--dx", args.dx), ("--dt", args.dt), ("--location", args.location),
+                         ("--max-gap", args.max_gap), ("--lenient", args.lenient or None)):
+            if val is not None:
+                raise ValueError(f"{opt} {val if val is not True else ''}".rstrip() + " applies to trajectories, not to "
+                                 "an aggregated table (its rows are the cells already; it is pooled over its lanes: "
+                                 "give --n-lanes for rho_m and per-lane units)")
         units = {"density_unit": args.density_unit, "flow_unit": args.flow_unit,
                  "speed_unit": args.speed_unit, "n_lanes": args.n_lanes,
                  "x_unit": args.x_unit, "t_unit": args.t_unit,
@@ -126,12 +132,12 @@ def _calibrate(args):
                    if getattr(args, f"{r}_col")}
     return calibrate(
         args.path, args.format, lanes=args.lanes, x0=args.x0, x1=args.x1, t0=args.t0, t1=args.t1,
-        dx=args.dx, dt=args.dt, rho_m=None if args.rho_m is None else args.rho_m * 1e-3,
+        dx=20.0 if args.dx is None else args.dx, dt=15.0 if args.dt is None else args.dt, rho_m=None if args.rho_m is None else args.rho_m * 1e-3,
         n_lanes=args.n_lanes, vehicle_length=args.vehicle_length,
         safety_factor=args.safety_factor,
         rho_star=None if args.rho_star is None else args.rho_star * 1e-3,
         q_star=None if args.q_star is None else args.q_star / 3600.0, tau=args.tau, L=args.length,
-        loss=args.loss, greenshields=not args.no_greenshields, max_gap=args.max_gap,
+        loss=args.loss, greenshields=not args.no_greenshields, max_gap=5.0 if args.max_gap is None else args.max_gap,
         min_tts=args.min_tts, location=args.location, frame_dt=args.frame_dt,
         strict=not args.lenient, aggregated_units=units, aggregated_columns=columns or None,
         reference_fd=_reference(args.reference), ci_level=args.ci_level,

@@ -245,3 +245,11 @@ def test_unreadable_inputs_refused_in_one_line(tmp_path, capsys):
         rc, out, err = _run([path, *extra], capsys)
         assert rc == 2 and msg in err and "Traceback" not in err and out == "", (path, extra, err)
         assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("opt", [["--lanes", "1-3"], ["--dx", "50"], ["--dt", "30"], ["--max-gap", "2"], ["--lenient"]])
+def test_trajectory_options_refused_on_aggregated_tables(tmp_path, capsys, opt):
+    p = tmp_path / "agg.csv"
+    p.write_text("density,flow\n" + "".join(f"{20 + i},{900 + 10 * i}\n" for i in range(50)))
+    rc, out, err = _run([p, "--format", "aggregated", "--density-unit", "veh/km", "--flow-unit", "veh/h", *opt], capsys)
+    assert rc == 2 and f"{opt[0]}" in err and "applies to trajectories, not to an aggregated table" in err
