@@ -519,7 +519,14 @@ def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m
         pts["x"] = agg.x[keep]
     if agg.t is not None:
         pts["t"] = agg.t[keep]
-    data = {"source": str(path), "format": "aggregated",
+    notes = []
+    if agg.report.get("duplicate_rows"):
+        notes.append(f"{agg.report['duplicate_rows']} rows repeat an earlier row exactly: each is fitted as a separate "
+                     "observation (check the export)")
+    if agg.report.get("duplicate_cells"):
+        notes.append(f"{agg.report['duplicate_cells']} rows repeat the (x, t) of an earlier row: several detectors or "
+                     "lanes per cell? pool them first, or the cell is counted twice")
+    data = {"source": str(path), "format": "aggregated", "notes": notes,
             "units": {k: v for k, v in units.items() if k.endswith("_unit") or k == "n_lanes"},
             "window": {"x0": x0, "x1": x1, "t0": t0, "t1": t1}, "n_rows": len(agg),
             "n_cells": int(keep.sum()), "n_cells_used": int(keep.sum()), "reader": agg.report,

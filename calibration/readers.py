@@ -694,6 +694,10 @@ def read_aggregated(path, *, density_unit: str | None = None, flow_unit: str | N
         k = np.divide(q, v, out=np.zeros_like(q), where=v > 0)
     if q is None:
         q = k * v
+    report["duplicate_rows"] = int(df.duplicated().sum())
+    if vals.get("x") is not None and vals.get("t") is not None:
+        xt = pd.DataFrame({"x": vals["x"], "t": vals["t"]})
+        report["duplicate_cells"] = int(xt.duplicated().sum())
     if found["density"] and found["flow"] and found["speed"]:
         report.update(check_redundancy(path, k, q, v, lines, {r: found[r] for r in ("density", "flow", "speed")},
                                        units, n_lanes))

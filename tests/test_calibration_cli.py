@@ -253,3 +253,21 @@ def test_trajectory_options_refused_on_aggregated_tables(tmp_path, capsys, opt):
     p.write_text("density,flow\n" + "".join(f"{20 + i},{900 + 10 * i}\n" for i in range(50)))
     rc, out, err = _run([p, "--format", "aggregated", "--density-unit", "veh/km", "--flow-unit", "veh/h", *opt], capsys)
     assert rc == 2 and f"{opt[0]}" in err and "applies to trajectories, not to an aggregated table" in err
+
+
+def test_duplicated_rows_and_cells_warned(tmp_path, capsys):
+    fd = ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+    rng = np.random.default_rng(2)
+    rows = ["x,t,density,flow"]
+    for i in range(200):
+        k = rng.uniform(0.05, 0.7) * 0.8
+        rows.append(f"{50 * (i % 10)},{60 * (i // 10)},{k * 1e3:.4f},{fd.Q(k) * 3600:.3f}")
+    rows += rows[5:8]            # three exact duplicates
+    rows.append("0,0,100,5000")  # another row for the cell (0, 0)
+    p = tmp_path / "dup.csv"
+    p.write_text("\n".join(rows) + "\n")
+    rc, out, err = _run([p, "--format", "aggregated", "--density-unit", "veh/km", "--flow-unit", "veh/h",
+                         "--n-lanes", 6, "--json"], capsys)
+    notes = json.loads(out)["data"]["notes"]
+    assert rc == 0 and any("3 rows repeat an earlier row exactly" in n for n in notes)
+    assert any("4 rows repeat the (x, t) of an earlier row" in n for n in notes)
