@@ -162,7 +162,7 @@ def cmd_pde(args) -> int:
         "  relative norm: " + "  ".join(f"t={k}s: {v:.3e}" for k, v in out["rel_norm_at"].items()),
         f"  wall {out['wall_s']:.3f} s for {out['steps']} steps (dt {out['dt_s']:.4f} s), "
         f"controller {out['per_step_controller_s'] * 1e6:.2f} us/step",
-    ])
+    ] + [f"  wrote {f}" for f in out.get("files", [])])
     _print(out, args.json, table)
     return 0
 
@@ -234,7 +234,8 @@ def cmd_compare(args) -> int:
             f"# Controller comparison: {sc.name}, {sc.plant} plant\n\n```\n{table}\n```\n\n"
             + "".join(f"![{f.name}]({f.name})\n\n" for f in files)
             + "Fuel and TTT move together: the constant b0 term dominates the fuel model (SPEC section 4).\n")
-        rep["files"] = [str(f) for f in files]
+        rep["files"] = [str(f) for f in files] + [str(d / f"{sc.name}_{sc.plant}_compare.{ext}") for ext in ("json", "md")]
+        table += "".join(f"\nwrote {f}" for f in rep["files"])
     _print(rep, args.json, table)
     return 0
 
@@ -265,8 +266,13 @@ def cmd_kernels(args) -> int:
         np.savez_compressed(d / f"kernels_{sc.name}_{args.method}_N{args.n}.npz", Kw=k.Kw, Kv=k.Kv, grid=k.grid)
         plots.kernels_plot(k.Kw, k.Kv, sc.L, d / f"kernels_{sc.name}_{args.method}_N{args.n}.png",
                            f"{sc.name}: {args.method} kernels, N = {args.n}")
+        out["files"] = [str(d / f"kernels_{sc.name}_{args.method}_N{args.n}.{ext}") for ext in ("npz", "png")]
     table = (f"{sc.name}: {args.method} kernels at N = {args.n}: max abs err {out['max_abs_err']:.3e} 1/m, "
              f"max rel err {out['max_rel_err']:.3e} (of max|K| = {out['max_abs_K']:.4e}), solve {solve_s * 1e3:.3f} ms")
+    table += "".join(f"\n  wrote {f}" for f in out.get("files", []))
+    if args.method == "closed-form":
+        out["note"] = "the closed form is the oracle the other kernels are measured against: its error is 0 by definition"
+        table += "\n  (" + out["note"] + ")"
     _print(out, args.json, table)
     return 0
 

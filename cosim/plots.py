@@ -45,7 +45,7 @@ def surfaces(r: Result, path: str | Path, stride: int | None = None) -> Path:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("t (s)")
         ax.set_zlabel(label)
-    fig.suptitle(f"{r.scenario['name']} - {r.controller}")
+    fig.suptitle(f"{r.scenario['name']} - {r.controller} ({r.scenario['plant']} plant)")
     return _save(fig, path)
 
 
@@ -56,12 +56,19 @@ def comparison(results: list[Result], path: str | Path) -> Path:
     for r in results:
         axes[0].plot(r.t[:-1], r.q_out * 3600, label=r.controller)
         axes[1].semilogy(r.t, np.maximum(r.rel_norm, 1e-16), label=r.controller)
+    sc = results[0].scenario if results else {}
+    q_star = (sc.get("model") or {}).get("equilibrium", {}).get("q_star")
+    if q_star is not None:
+        axes[0].axhline(q_star * 3600, color="black", lw=0.8, ls=":", label="q* (equilibrium)")
     axes[0].set_xlabel("t (s)")
     axes[0].set_ylabel("outflow q(L, t) (veh/h)")
+    axes[0].legend()
     axes[1].set_xlabel("t (s)")
     axes[1].set_ylabel("relative L2 norm")
-    axes[1].axhline(1e-2, color="grey", lw=0.8, ls="--")
+    axes[1].axhline(1e-2, color="grey", lw=0.8, ls="--", label="1e-2 (convergence)")
     axes[1].legend()
+    if sc:
+        fig.suptitle(f"{sc.get('name', '')}, {sc.get('plant', '')} plant")
     return _save(fig, path)
 
 
@@ -78,6 +85,8 @@ def comparison_fields(results: list[Result], path: str | Path) -> Path:
         ax.set_title(r.controller)
         ax.set_xlabel("x (m)")
     axes[0][0].set_ylabel("t (s)")
+    if results:
+        fig.suptitle(f"{results[0].scenario.get('name', '')}, {results[0].scenario.get('plant', '')} plant: density")
     fig.colorbar(im, ax=axes[0].tolist(), label="density (veh/km)")
     return _save(fig, path)
 
