@@ -142,8 +142,12 @@ def cmd_pde(args) -> int:
     sc = _scenario(args)
     ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki)
     r = simulate(sc, ctrl)
+    from models.two_sided import convergence_times  # noqa: PLC0415
+
     out = {"scenario": sc.name, "plant": sc.plant, "ic": sc.ic.kind, "T_s": sc.T, "nx": sc.nx,
-           **metrics.summary(r, sc.model.t_F), "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2}
+           **metrics.summary(r, sc.model.t_F), "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2,
+           "t_two_sided_s": convergence_times(sc.model)["two_sided_s"],
+           "actuators": list(getattr(ctrl, "actuators", ("outlet",)))}
     if getattr(ctrl, "kp", None) is not None:
         out["pi_gains"] = {"kp": ctrl.kp, "ki": ctrl.ki}
     if args.out:
@@ -157,7 +161,8 @@ def cmd_pde(args) -> int:
     ct = out["convergence_time_s"]
     table = "\n".join([
         f"scenario {sc.name} ({sc.plant} plant, ic {sc.ic.kind}, nx {sc.nx}, T {sc.T:g} s), controller {r.controller}",
-        f"  t_F = {sc.model.t_F:.2f} s   convergence time (norm < 1e-2 for good) = "
+        f"  t_F = {sc.model.t_F:.2f} s (one-sided), {out['t_two_sided_s']:.2f} s (two-sided)   actuators "
+        f"{'+'.join(out['actuators'])}   convergence time (norm < 1e-2 for good) = "
         + ("never" if ct is None else f"{ct:.2f} s"),
         "  relative norm: " + "  ".join(f"t={k}s: {v:.3e}" for k, v in out["rel_norm_at"].items()),
         f"  wall {out['wall_s']:.3f} s for {out['steps']} steps (dt {out['dt_s']:.4f} s), "
@@ -176,6 +181,8 @@ def compare_runs(sc, names: list[str], N: int = 100, skip_inapplicable: bool = F
     from .simulate import simulate  # noqa: PLC0415
 
     ref = simulate(sc, make_controller("backstepping", sc))
+    if sc.dt is None:  # every run on the reference's grid (inlet controllers would default to a shorter period)
+        sc = sc.with_(dt=ref.timings["dt"])
     rows, results, skipped = [], [ref], []
     for name in names:
         if name == "backstepping":

@@ -8,11 +8,14 @@ import numpy as np
 
 from models.control import PI, Alinea, Backstepping, OpenLoop
 from models.fd import DesignModel
+from models.two_sided import TwoSidedBackstepping, VSLBackstepping
 
 from .scenarios import InitialCondition, Scenario
 
 CORE_CONTROLLERS = ("open-loop", "backstepping", "backstepping-numerical", "pi")
 BASELINES = ("alinea",)  # practitioners' baseline: integral feedback on the outlet density
+# controllers that command the inlet (PDE plants): the inlet law alone, and inlet + outlet
+INLET_CONTROLLERS = ("vsl-backstepping", "two-sided-backstepping", "two-sided-backstepping-numerical")
 
 # The PI gain rule (SPEC section 3): a grid search on the linearized plant of the same design model,
 # stop-and-go initial condition, nx = 100, over T = 4 t_F; the gains minimize the time integral of the
@@ -24,7 +27,7 @@ PI_KI_GRID = (0.0, -1e-3, 1e-3, -3e-3, 3e-3)
 def controller_names() -> list[str]:
     from .operators_registry import OPERATOR_CONTROLLERS  # noqa: PLC0415  (operators are optional)
 
-    return list(CORE_CONTROLLERS) + list(BASELINES) + list(OPERATOR_CONTROLLERS)
+    return list(CORE_CONTROLLERS) + list(BASELINES) + list(OPERATOR_CONTROLLERS) + list(INLET_CONTROLLERS)
 
 
 def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:
@@ -70,6 +73,12 @@ def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None =
         return Backstepping(model, "numerical", N=N)
     if name == "alinea":
         return Alinea(model)
+    if name == "vsl-backstepping":
+        return VSLBackstepping(model)
+    if name == "two-sided-backstepping":
+        return TwoSidedBackstepping(model, "closed-form")
+    if name == "two-sided-backstepping-numerical":
+        return TwoSidedBackstepping(model, "numerical", N=N)
     if name == "pi":
         if kp is None:
             kp_t, ki_t, _ = tune_pi(model)

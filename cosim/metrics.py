@@ -93,4 +93,9 @@ def summary(r: Result, t_F: float | None = None) -> dict:
     out["wz_norm_rel_final"] = float(wz[-1] / wz[0]) if wz[0] > 0 else 0.0
     if t_F is not None:
         out["t_F_s"] = t_F
+    for key in ("inlet_queue_final_veh", "inlet_held_max_veh", "inlet_held_min_veh", "upstream_delay_veh_s"):
+        if key in r.meta:
+            out[key] = r.meta[key]
+    if r.q_in_cmd is not None:
+        out["q_in_cmd_range_veh_h"] = [float(np.nanmin(r.q_in_cmd)) * 3600, float(np.nanmax(r.q_in_cmd)) * 3600]
     return out

@@ -67,6 +67,9 @@ class Scenario:
 
     dt: control period (s); None picks 0.9 of the CFL limit of the initial state.
     q_min/q_max: actuator limits on the commanded outflow (veh/s).
+    q_in_min/q_in_max: limits on the commanded inflow of an inlet actuator (veh/s); inlet_hold: the
+    shortest time (s) between two changes of the inlet command (a speed-limit gantry changes every few
+    seconds); used only by controllers that command the inlet.
     """
 
     name: str
@@ -82,6 +85,9 @@ class Scenario:
     q_min: float = 0.0
     q_max: float = math.inf
     inflow_pulse: tuple[float, float, float] | None = None  # (relative size, start s, duration s)
+    q_in_min: float = 0.0
+    q_in_max: float = math.inf
+    inlet_hold: float = 0.0
 
     def __post_init__(self) -> None:
         if self.inflow_pulse is not None:
@@ -95,6 +101,10 @@ class Scenario:
             v = getattr(self, nm)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"scenario {nm} must be positive, got {v!r}")
+        if not (0.0 <= self.q_in_min < self.q_in_max):
+            raise ValueError(f"inlet limits need 0 <= q_in_min < q_in_max (veh/s), got [{self.q_in_min}, {self.q_in_max}]")
+        if not (math.isfinite(self.inlet_hold) and self.inlet_hold >= 0):
+            raise ValueError(f"inlet hold must be >= 0 s, got {self.inlet_hold!r}")
         if self.dt is not None and not (self.dt > 0):
             raise ValueError(f"scenario dt must be positive, got {self.dt!r}")
         if int(self.nx) != self.nx or self.nx < 8:
@@ -131,6 +141,8 @@ class Scenario:
                 "L": self.L, "ic": {"kind": self.ic.kind, "amplitude": self.ic.amplitude}, "T": self.T,
                 "dt": self.dt, "nx": self.nx, "plant": self.plant, "q_min": self.q_min,
                 "q_max": None if math.isinf(self.q_max) else self.q_max, "inflow_pulse": self.inflow_pulse,
+                "q_in_min": self.q_in_min, "q_in_max": None if math.isinf(self.q_in_max) else self.q_in_max,
+                "inlet_hold": self.inlet_hold,
                 "model": self.model.to_dict()}
 
 

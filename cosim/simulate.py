@@ -30,11 +30,18 @@ def initial_state(sc: Scenario, plant):
     return plant.state_from_deviations(q_lin, v - sc.eq.v_star)
 
 
-def control_period(sc: Scenario, plant, state) -> float:
-    """The scenario's dt, or 0.9 of the CFL limit of the initial state, so that T/dt is an integer."""
+INLET_CFL = 0.4  # default control period of controllers that command the inlet, as a fraction of the CFL limit
+
+
+def control_period(sc: Scenario, plant, state, cfl: float = 0.9) -> float:
+    """The scenario's dt, or `cfl` of the CFL limit of the initial state, so that T/dt is an integer.
+
+    Controllers that command the inlet get INLET_CFL by default: the inlet law cancels the reflection
+    w(0) = -r z(0) + U0 only as well as its held command follows z(0); at 0.9 of the CFL limit the
+    linearized two-sided loop reaches 1e-2 at 59 s instead of 49 s (theory 50 s, paper nominal)."""
     if sc.dt is not None:
         return sc.dt
-    dt = plant.stable_dt(state, 0.9)
+    dt = plant.stable_dt(state, cfl)
     return sc.T / math.ceil(sc.T / dt)
 
 
@@ -54,6 +61,7 @@ class Result:
     rel_norm: np.ndarray
     timings: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    q_in_cmd: np.ndarray | None = None  # commanded inflow (veh/s) on [t_k, t_k+1) when an inlet actuator acts
 
     @property
     def rho_star(self) -> float:
@@ -68,8 +76,9 @@ class Result:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         npz = path.with_suffix(".npz")
+        extra = {} if self.q_in_cmd is None else {"q_in_cmd": self.q_in_cmd}
         np.savez_compressed(npz, t=self.t, x=self.x, rho=self.rho, v=self.v, q_cmd=self.q_cmd,
-                            q_out=self.q_out, rel_norm=self.rel_norm)
+                            q_out=self.q_out, rel_norm=self.rel_norm, **extra)
         js = path.with_suffix(".json")
         js.write_text(json.dumps({"format_version": 1, "scenario": self.scenario, "controller": self.controller,
                                   "timings": self.timings, "meta": self.meta}, indent=2))
@@ -90,6 +99,17 @@ def relative_norm(rho: np.ndarray, v: np.ndarray, rho_star: float, v_star: float
     return n / n[0] if n[0] > 0 else n
 
 
+def inlet_cost(q_in: np.ndarray, dt: float, q_star: float) -> dict:
+    """What an inlet actuator holds back: with arrivals at q*, the vehicles held upstream
+    H(t) = int (q* - q_in) dt (negative: more let in than arrived), its maximum (veh) and the upstream
+    delay int max(H, 0) dt (veh s). Empty when no inlet command was given."""
+    if np.isnan(q_in).all():
+        return {}
+    held = np.cumsum((q_star - np.nan_to_num(q_in, nan=q_star)) * dt)
+    return {"inlet_held_max_veh": float(max(held.max(), 0.0)), "inlet_held_min_veh": float(min(held.min(), 0.0)),
+            "upstream_delay_veh_s": float(np.sum(np.maximum(held, 0.0)) * dt)}
+
+
 MAX_RECORD_BYTES = 4 * 2**30  # the recorded rho, v fields of one run
 
 
@@ -107,7 +127,8 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
     plant, command an outflow (clipped to the scenario's actuator limits), advance the plant."""
     plant = make_plant(sc)
     state = initial_state(sc, plant)
-    dt = control_period(sc, plant, state)
+    inlet = "inlet" in getattr(controller, "actuators", ())
+    dt = control_period(sc, plant, state, INLET_CFL if inlet else 0.9)
     n = int(round(sc.T / dt))
     check_allocation(n, sc.nx, record_every)
     limits = ActuatorLimits(sc.q_min, sc.q_max)
@@ -120,6 +141,9 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
     q_out = np.empty(n)
     ctrl_s = 0.0
     limited = 0
+    eq = sc.eq
+    q_in_k, t_in_change = None, -math.inf  # inlet command held for sc.inlet_hold s
+    q_in_rec = np.full(n, np.nan)
     advance = plant.advance
     t0 = time.perf_counter()
     pulse = None
@@ -138,11 +162,21 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
             v_rec[r] = m.v
         c0 = time.perf_counter()
         q_raw = controller.command(m.t, m)
+        if isinstance(q_raw, dict):  # named actuators (models.two_sided.ACTUATORS)
+            q_in_raw = q_raw.get("inlet")
+            q_raw = q_raw.get("outlet", eq.q_star)
+            if q_in_raw is not None and (q_in_k is None or k * dt >= t_in_change + sc.inlet_hold - 1e-9):
+                q_in_k = min(max(float(q_in_raw), sc.q_in_min), sc.q_in_max)
+                t_in_change = k * dt
         q = limits.apply(q_raw)
         ctrl_s += time.perf_counter() - c0
         limited += q != q_raw
         q_cmd[k] = q
-        state = advance(state, q, dt)
+        if q_in_k is None:
+            state = advance(state, q, dt)
+        else:
+            state = advance(state, q, dt, q_in=q_in_k)
+            q_in_rec[k] = q_in_k
         q_out[k] = state.q_out
     wall = time.perf_counter() - t0
     m = plant.measure(state)
@@ -160,4 +194,6 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
                         # commands the actuator limits changed, plus those the plant could not attain
                         "saturated_steps": int(limited) + int(np.sum(np.abs(q_out - q_cmd) > 1e-9 * max(1.0, eq.q_star))),
                         "limited_steps": int(limited),
-                        "inlet_queue_final_veh": float(getattr(state, "queue", 0.0))})
+                        "inlet_queue_final_veh": float(getattr(state, "queue", 0.0)),
+                        **inlet_cost(q_in_rec, dt, eq.q_star)},
+                  q_in_cmd=None if np.isnan(q_in_rec).all() else q_in_rec)

@@ -138,8 +138,9 @@ class ARZPlant:
         return cfl * self.dx / self.max_speed(state)
 
     # ---- time stepping --------------------------------------------------------------------
-    def step(self, state: ARZState, q_out: float, dt: float) -> ARZState:
-        """One MUSCL-Hancock step of length dt (s) with commanded outflow q_out (veh/s).
+    def step(self, state: ARZState, q_out: float, dt: float, q_in: float | None = None) -> ARZState:
+        """One MUSCL-Hancock step of length dt (s) with commanded outflow q_out (veh/s) and, when
+        given, a commanded inflow demand q_in (veh/s; default the plant's q_in: an inlet actuator).
 
         Raises CFLError if dt exceeds the CFL limit, PlantBlowUp on NaN or non-positive density.
         """
@@ -147,9 +148,11 @@ class ARZPlant:
             raise ValueError(f"time step must be positive, got dt = {dt!r}")
         if not math.isfinite(q_out):
             raise ValueError(f"commanded outflow must be finite, got q_out = {q_out!r}")
-        return self._step(state, q_out, dt, self.max_speed(state))
+        if q_in is not None and not (math.isfinite(q_in) and q_in >= 0):
+            raise ValueError(f"commanded inflow must be finite and >= 0, got q_in = {q_in!r}")
+        return self._step(state, q_out, dt, self.max_speed(state), q_in)
 
-    def _step(self, state: ARZState, q_out: float, dt: float, smax: float) -> ARZState:
+    def _step(self, state: ARZState, q_out: float, dt: float, smax: float, q_in: float | None = None) -> ARZState:
         """step() with the largest characteristic speed of `state` already known."""
         courant = dt * smax / self.dx
         if not math.isfinite(courant):
@@ -159,27 +162,29 @@ class ARZPlant:
             raise CFLError(
                 f"CFL violation: dt = {dt:.4g} s gives Courant number {courant:.3f} > "
                 f"{self.cfl_max} at dx = {self.dx:.4g} m; use dt <= {self.cfl_max * dt / courant:.4g} s")
+        q_dem = self.q_in if q_in is None else float(q_in)
         if self._compiled is not None:
-            return self._step_compiled(state, q_out, dt)
-        return self._step_numpy(state, q_out, dt)
+            return self._step_compiled(state, q_out, dt, q_dem)
+        return self._step_numpy(state, q_out, dt, q_dem)
 
-    def _admitted_inflow(self, state: ARZState, v0: float, dt: float) -> float:
+    def _admitted_inflow(self, state: ARZState, v0: float, dt: float, q_in: float) -> float:
         """Inflow admitted in a step (veh/s), v0 the inlet speed carried from the domain: the demand
         q_in up to v0 rho_m (the boundary density q/v0 at most the jam density); with vehicles queued
         outside, their discharge state.queue / dt on top, up to the larger of that and the first cell's
         equilibrium supply (``_arz_numba.eq_supply``: Q at the density whose equilibrium speed is v0, or
         the capacity on the free side)."""
         fd = self.fd
-        q_adm = min(self.q_in, v0 * fd.rho_m)
+        q_adm = min(q_in, v0 * fd.rho_m)
         if state.queue > 0.0:
-            q_adm = min(self.q_in + state.queue / dt, max(q_adm, _equilibrium_supply(fd, v0)))
+            q_adm = min(q_in + state.queue / dt, max(q_adm, _equilibrium_supply(fd, v0)))
         return q_adm
 
-    def _queue_after(self, state: ARZState, q_adm: float, dt: float) -> float:
-        return max(state.queue + (self.q_in - q_adm) * dt, 0.0)
+    @staticmethod
+    def _queue_after(state: ARZState, q_in: float, q_adm: float, dt: float) -> float:
+        return max(state.queue + (q_in - q_adm) * dt, 0.0)
 
-    def _step_compiled(self, state: ARZState, q_out: float, dt: float) -> ARZState:
-        status, rho, y, q_att, q_adm = _nb.full_step(state.rho, state.y, dt, self.dx, self.tau, self.q_in,
+    def _step_compiled(self, state: ARZState, q_out: float, dt: float, q_in: float) -> ARZState:
+        status, rho, y, q_att, q_adm = _nb.full_step(state.rho, state.y, dt, self.dx, self.tau, q_in,
                                                      state.queue / dt, q_out, *self._compiled, self._work)
         if status == 1:
             raise PlantBlowUp(f"non-positive reconstructed density at t = {state.t:.4g} s")
@@ -188,9 +193,9 @@ class ARZPlant:
         if status == 3:
             _check_admissible(rho, state.t + dt, self.fd.rho_m)
         return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)),
-                        q_adm, self._queue_after(state, q_adm, dt))
+                        q_adm, self._queue_after(state, q_in, q_adm, dt))
 
-    def _step_numpy(self, state: ARZState, q_out: float, dt: float) -> ARZState:
+    def _step_numpy(self, state: ARZState, q_out: float, dt: float, q_in: float) -> ARZState:
         fd = self.fd
         rho, y = state.rho, state.y
         decay = math.exp(-0.5 * dt / self.tau)
@@ -229,7 +234,7 @@ class ARZPlant:
         v0 = float(vl[0])
         if v0 <= 0.0:
             raise PlantBlowUp(f"non-positive speed at the inlet at t = {state.t:.4g} s")
-        q_adm = self._admitted_inflow(state, v0, dt)
+        q_adm = self._admitted_inflow(state, v0, dt, q_in)
         rho_b = q_adm / v0
         fr_flux[0] = q_adm
         fy_flux[0] = q_adm * (v0 - float(fd.V(rho_b)))
@@ -242,12 +247,14 @@ class ARZPlant:
         y = (y - lam * (fy_flux[1:] - fy_flux[:-1])) * decay
         _check_admissible(rho, state.t + dt, fd.rho_m)
         return ARZState(state.t + dt, rho, y, q_att, abs(q_att - q_out) > 1e-12 * max(1.0, abs(q_out)),
-                        q_adm, self._queue_after(state, q_adm, dt))
+                        q_adm, self._queue_after(state, q_in, q_adm, dt))
 
-    def advance(self, state: ARZState, q_out: float, dt: float, cfl: float = 0.9) -> ARZState:
-        """Advance by dt with as many equal CFL-safe substeps as needed (same q_out)."""
-        if not (dt > 0 and math.isfinite(dt) and math.isfinite(q_out)):
-            return self.step(state, q_out, dt)  # raises the clear error
+    def advance(self, state: ARZState, q_out: float, dt: float, cfl: float = 0.9,
+                q_in: float | None = None) -> ARZState:
+        """Advance by dt with as many equal CFL-safe substeps as needed (same q_out, and q_in when given)."""
+        if not (dt > 0 and math.isfinite(dt) and math.isfinite(q_out)) or (
+                q_in is not None and not (math.isfinite(q_in) and q_in >= 0)):
+            return self.step(state, q_out, dt, q_in)  # raises the clear error
         smax = self.max_speed(state)
         n = max(1, math.ceil(dt * smax / (cfl * self.dx))) if math.isfinite(smax) else 1
         h = dt / n
@@ -255,7 +262,7 @@ class ARZPlant:
         mass_in = 0.0
         sat = False
         for k in range(n):
-            state = self._step(state, q_out, h, smax if k == 0 else self.max_speed(state))
+            state = self._step(state, q_out, h, smax if k == 0 else self.max_speed(state), q_in)
             mass_out += state.q_out * h
             mass_in += state.q_in * h
             sat = sat or state.saturated

@@ -115,7 +115,9 @@ class LinearPlant:
         return cfl * self.dx / self.max_speed()
 
     # ---- time stepping ------------------------------------------------------------------------
-    def step(self, state: LinearState, q_out: float, dt: float) -> LinearState:
+    def step(self, state: LinearState, q_out: float, dt: float, q_in: float | None = None) -> LinearState:
+        """One step with commanded outflow q_out and, when given, commanded inflow q_in (veh/s; default
+        the plant's inflow): w(0) = (q_in - q*) - r z(0)."""
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"time step must be positive, got dt = {dt!r}")
         if not math.isfinite(q_out):
@@ -137,7 +139,7 @@ class LinearPlant:
         w_L = float(w_face[-1])
         z_0 = float(z_face[0])
         z_L = (l1 / l2) * (q_out - m.eq.q_star - m.kappa_L * w_L)
-        w_0 = (self.q_in - m.eq.q_star) - m.r * z_0  # q~(0) = w(0) + a v~(0), a v~ = r z
+        w_0 = ((self.q_in if q_in is None else q_in) - m.eq.q_star) - m.r * z_0  # q~(0) = w(0) + a v~(0), a v~ = r z
         w_new = w - n1 * (w_face - np.concatenate(([w_0], w_face[:-1])))
         z_new = z + n2 * (np.concatenate((z_face[1:], [z_L])) - z_face)
         z_new = z_new + 0.5 * dt * self._c * w_new
@@ -145,8 +147,9 @@ class LinearPlant:
             raise FloatingPointError(f"linear plant produced non-finite values at t = {state.t + dt:.4g} s")
         return LinearState(state.t + dt, w_new, z_new, q_out, False)
 
-    def advance(self, state: LinearState, q_out: float, dt: float, cfl: float = 0.9) -> LinearState:
+    def advance(self, state: LinearState, q_out: float, dt: float, cfl: float = 0.9,
+                q_in: float | None = None) -> LinearState:
         n = max(1, math.ceil(dt / self.stable_dt(state, cfl)))
         for _ in range(n):
-            state = self.step(state, q_out, dt / n)
+            state = self.step(state, q_out, dt / n, q_in)
         return state
