@@ -240,7 +240,7 @@ def cmd_compare(args) -> int:
         (d / f"{sc.name}_{sc.plant}_compare.md").write_text(
             f"# Controller comparison: {sc.name}, {sc.plant} plant\n\n```\n{table}\n```\n\n"
             + "".join(f"![{f.name}]({f.name})\n\n" for f in files)
-            + "Fuel and TTT move together: the constant b0 term dominates the fuel model (SPEC section 4).\n")
+            + "Fuel and TTT move together: the constant b0 term dominates the fuel model (docs/theory.md, section 6).\n")
         rep["files"] = [str(f) for f in files] + [str(d / f"{sc.name}_{sc.plant}_compare.{ext}") for ext in ("json", "md")]
         table += "".join(f"\nwrote {f}" for f in rep["files"])
     _print(rep, args.json, table)

@@ -17,7 +17,7 @@ BASELINES = ("alinea",)  # practitioners' baseline: integral feedback on the out
 # controllers that command the inlet (PDE plants): the inlet law alone, and inlet + outlet
 INLET_CONTROLLERS = ("vsl-backstepping", "two-sided-backstepping", "two-sided-backstepping-numerical")
 
-# The PI gain rule (SPEC section 3): a grid search on the linearized plant of the same design model,
+# The PI gain rule (docs/theory.md, section 3): a grid search on the linearized plant of the same design model,
 # stop-and-go initial condition, nx = 100, over T = 4 t_F; the gains minimize the time integral of the
 # relative state norm. kp from -1 to 0.2 in steps of 0.1, then ki in {0, +-1e-3, +-3e-3} 1/s at the best kp.
 PI_KP_GRID = tuple(np.round(np.arange(-1.0, 0.21, 0.1), 10))

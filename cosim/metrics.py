@@ -1,4 +1,4 @@
-"""Measures of SPEC section 4, each a function of a Result (and a reference Result for errors)."""
+"""Measures of docs/theory.md section 6, each a function of a Result (and a reference Result for errors)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 from .simulate import Result
 
 REL_NORM_TIMES = (50.0, 75.0, 100.0, 150.0, 300.0)
-# fuel model coefficients (SPEC section 4): b0 1/s, b1 1/m, b2 s^2/m^2, b3 s^3/m^2
+# fuel model coefficients (docs/theory.md, section 6): b0 1/s, b1 1/m, b2 s^2/m^2, b3 s^3/m^2
 FUEL_B = (2.5e-3, 2.45e-7, 1.25e-8, 9.5e-5)
 
 
@@ -26,7 +26,7 @@ def rel_norm_at(r: Result, times=REL_NORM_TIMES) -> dict:
 
 
 def wz_norm(r: Result) -> np.ndarray:
-    """||w||_L2 + ||z||_L2 over time, Riemann coordinates of SPEC section 2 from the fields."""
+    """||w||_L2 + ||z||_L2 over time, Riemann coordinates (docs/theory.md, section 2) from the fields."""
     from models.fd import fd_from_dict  # noqa: PLC0415
 
     sc = r.scenario
@@ -58,7 +58,7 @@ def _integrate(f: np.ndarray, r: Result) -> float:
 
 
 def traffic_indices(r: Result) -> dict:
-    """Fuel (veh, model of SPEC 4), comfort ((m/s^2)^2 veh s... integrated) and total travel time (veh s)."""
+    """Fuel (veh, model of docs/theory.md section 6), comfort ((m/s^2)^2 veh s... integrated) and total travel time (veh s)."""
     a = acceleration(r)
     at = np.gradient(a, r.t, axis=0)
     b0, b1, b2, b3 = FUEL_B

@@ -1,4 +1,4 @@
-"""Scenarios as data: parameter sets and initial conditions of SPEC section 1."""
+"""Scenarios as data: parameter sets and initial conditions (docs/theory.md, section 1)."""
 
 from __future__ import annotations
 

@@ -121,7 +121,7 @@ def write_report(out: str | Path) -> dict:
         fails = df[df["status"] == "failed"][["run_id", "sweep", "controller", "error"]].head(30)
         parts += ["## Failed runs (first 30)", "", _md_table(fails, list(fails.columns)), ""]
     parts += ["## Plots", ""] + [f"![{f.name}]({f.name})" for f in files]
-    parts += ["", "Fuel and TTT move together: the constant b0 term dominates the fuel model (SPEC section 4)."]
+    parts += ["", "Fuel and TTT move together: the constant b0 term dominates the fuel model (docs/theory.md, section 6)."]
     (out / "report.md").write_text("\n".join(parts) + "\n")
     summary = {"runs": len(df), "failed": n_fail, "thresholds": thr,
                "groups": json.loads(summ.to_json(orient="records"))}

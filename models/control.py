@@ -5,7 +5,7 @@ Every controller is built from a DesignModel (equilibrium, tau, L) and implement
     command(t, m: Measurement) -> float      # commanded outflow at x = L, veh/s
     reset() -> None                          # clear internal state (integrators, caches stay)
 
-Feedback laws of SPEC sections 2-3 are written in the Riemann coordinates of the linearization
+Feedback laws of docs/theory.md sections 2-3 are written in the Riemann coordinates of the linearization
 and turned into an outflow through the outlet relation q~(L) = kappa_L w(L) + (lambda2/lambda1) z(L):
 
     q_out = q* + kappa_L w(L) + (lambda2/lambda1) z_L_target,

@@ -7,7 +7,7 @@ General kernel equations (spatially varying speeds lambda1(s) > 0, lambda2(x) > 
     Kw(x, x) = -c(x) / (lambda1(x) + lambda2(x))
     Kv(x, 0) = (lambda1(0) q_bc / lambda2(0)) Kw(x, 0)
 
-(uniform coefficients reduce them to SPEC section 2; q_bc = -r = -lambda2/v* gives Kv(x, 0) = -Kw(x, 0)).
+(uniform coefficients reduce them to docs/theory.md section 3; q_bc = -r = -lambda2/v* gives Kv(x, 0) = -Kw(x, 0)).
 The numerical solver (solve_kernels) integrates along both characteristic families, which reduces the
 problem to one Volterra equation on the boundary s = 0, solved as a sparse linear system; all steps are
 vectorized over the nodes of the triangle.

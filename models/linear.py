@@ -1,4 +1,4 @@
-"""Linearized ARZ plant in Riemann coordinates (w, z) (SPEC section 2).
+"""Linearized ARZ plant in Riemann coordinates (w, z) (docs/theory.md, section 2).
 
     w_t + lambda1 w_x = 0,                 w(0, t) = -r z(0, t)
     z_t - lambda2 z_x = c(x) w,            z(L, t) from the commanded outflow

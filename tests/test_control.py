@@ -1,4 +1,4 @@
-"""Closed-loop behaviour of the core controllers (SPEC sections 2-3)."""
+"""Closed-loop behaviour of the core controllers (docs/theory.md, sections 2-3)."""
 
 import numpy as np
 import pytest
