@@ -43,7 +43,8 @@ def _scenario_args(p: argparse.ArgumentParser, T_default: float | None = None) -
     p.add_argument("--ic", default=None, choices=IC_NAMES, help="initial condition (default stop-and-go)")
     p.add_argument("--ic-file", default=None,
                    help="user-supplied initial fields: .npz with arrays x (m), rho (veh/m), v (m/s)")
-    p.add_argument("--plant", default="nonlinear", choices=PLANTS)
+    p.add_argument("--plant", default="nonlinear", choices=PLANTS,
+                   help="nonlinear ARZ finite volumes or the linearized Riemann system (default nonlinear)")
     p.add_argument("--T", type=float, default=T_default, help="horizon (s); default 300 s or 2 t_F if longer")
     p.add_argument("--nx", type=int, default=None, help="cells (default 100)")
     p.add_argument("--dt", type=float, default=None, help="control period (s); default 0.9 of the CFL limit")
@@ -351,21 +352,23 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="controllers against exact backstepping (paper-style table)")
     _scenario_args(p)
     p.add_argument("--controllers", default=None, help="comma-separated names (default: every controller but ALINEA)")
-    p.add_argument("--N", type=int, default=100)
+    p.add_argument("--N", type=int, default=100, help="nodes of the numerical kernel solver (default 100)")
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("kernels", help="backstepping kernels and their error against the closed form")
-    p.add_argument("--scenario", default="paper-nominal")
-    p.add_argument("--method", default="numerical", choices=("closed-form", "numerical"))
-    p.add_argument("--n", type=int, default=100)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default=None)
+    p.add_argument("--scenario", default="paper-nominal",
+                   help="preset or calibration .json whose design model the kernels are for (default paper-nominal)")
+    p.add_argument("--method", default="numerical", choices=("closed-form", "numerical"),
+                   help="numerical solver (measured against the closed form) or the closed form itself (default numerical)")
+    p.add_argument("--n", type=int, default=100, help="grid intervals N of the (N+1) x (N+1) triangle (default 100)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="directory for the kernels (.npz) and their plot")
     p.set_defaults(func=cmd_kernels)
 
     p = sub.add_parser("bench", help="performance benchmarks (machine-readable with --json)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default=None)
+    p.add_argument("--json", action="store_true", help="print the benchmark report as one JSON object")
+    p.add_argument("--out", default=None, help="directory for bench.json")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("main", help="the main job on embedded defaults (SUMO comparison + PDE comparison)")

@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("path", help="trajectory table (NGSIM native or SUMO export) or aggregated table")
-    p.add_argument("--format", default="ngsim", choices=("ngsim", "sumo", "aggregated"))
+    p.add_argument("--format", default="ngsim", choices=("ngsim", "sumo", "aggregated"),
+                   help="NGSIM native trajectories, the SUMO export of them, or an aggregated table (default ngsim)")
     g = p.add_argument_group("trajectories")
     g.add_argument("--lanes", default=None, help="lane selection, e.g. 1-6 or 1,2,5 (default all)")
     g.add_argument("--location", default=None, help="Location value to keep (NGSIM portal file)")
@@ -64,8 +65,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--speed-unit", default=None, help="e.g. km/h, mph, m/s")
     for role in ("density", "flow", "speed", "x", "t"):
         g.add_argument(f"--{role}-col", default=None, help=f"column holding {role}")
-    g.add_argument("--x-unit", default="m", choices=("m", "km", "ft", "mi"))
-    g.add_argument("--t-unit", default="s", choices=("s", "min", "h"))
+    g.add_argument("--x-unit", default="m", choices=("m", "km", "ft", "mi"), help="unit of the x column (default m)")
+    g.add_argument("--t-unit", default="s", choices=("s", "min", "h"), help="unit of the t column (default s)")
     g.add_argument("--drop-missing", action="store_true", help="drop rows with empty values")
     g = p.add_argument_group("fundamental diagram")
     g.add_argument("--rho-m", type=float, default=None, help="jam density (veh/km, all lanes); "
@@ -74,7 +75,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="lanes for rho_m and for pooling per-lane aggregates (default: selected)")
     g.add_argument("--vehicle-length", type=float, default=5.0, help="m (default 5)")
     g.add_argument("--safety-factor", type=float, default=1.5, help="(default 1.5)")
-    g.add_argument("--loss", default="huber", choices=("huber", "soft_l1", "cauchy", "linear"))
+    g.add_argument("--loss", default="huber", choices=("huber", "soft_l1", "cauchy", "linear"),
+                   help="robust loss of the least-squares fit (default huber)")
     g.add_argument("--no-greenshields", action="store_true", help="skip the Greenshields fit")
     g.add_argument("--reference", default=None,
                    help="diagram to compare on the same cells: 'paper' (zeta 1339.38 veh/h, kappa "

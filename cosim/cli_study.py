@@ -15,7 +15,7 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue a study: skip every run already in the store")
     p.add_argument("--max-runs", type=int, default=None, help="run at most this many pending runs")
     p.add_argument("--report-only", action="store_true", help="only (re)write the report from the store")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object (no progress bar)")
     p.set_defaults(func=run)
 
 
