@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import contextlib
 import json
 import math
 import os
@@ -437,6 +438,29 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
     t0 = time.perf_counter()
     n_failed = 0
     art = str(store.runs)
+    try:
+        n_failed = _run_pending(study, store, pending, art, bar, workers, scheduler, client, own_remote)
+    except KeyboardInterrupt:
+        bar.close()
+        kept = len(store.done_ids() & {r["run_id"] for r in study.runs})
+        raise StudyInterrupted(f"interrupted: {kept} of {len(study.runs)} runs are kept in {store.out} (each finished run "
+                               "is stored as it completes); rerun the same command with --resume to do the "
+                               f"{len(study.runs) - kept} others") from None
+    bar.close()
+    wall = time.perf_counter() - t0
+    return {"study": study.name, "n_runs": len(study.runs), "skipped_done": len(done & {r["run_id"] for r in study.runs}),
+            "ran": len(pending), "failed": n_failed, "wall_s": wall,
+            "runs_per_minute": 60.0 * len(pending) / wall if wall > 0 and pending else 0.0, "out": str(store.out)}
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a study: the message says what was kept and how to resume."""
+
+
+def _run_pending(study, store, pending, art, bar, workers, scheduler, client, own_remote) -> int:
+    """Run the pending runs serially or on Dask; each finished row is stored at once. Returns the
+    number of failed runs."""
+    n_failed = 0
     if workers == 0 and scheduler is None and client is None:
         for spec in pending:
             row = run_one(spec, art)
@@ -475,11 +499,9 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
                 bar.update()
         finally:
             if own_client:
-                client.close()
+                with contextlib.suppress(Exception):
+                    client.close()
             if cluster is not None:
-                cluster.close()
-    bar.close()
-    wall = time.perf_counter() - t0
-    return {"study": study.name, "n_runs": len(study.runs), "skipped_done": len(done & {r["run_id"] for r in study.runs}),
-            "ran": len(pending), "failed": n_failed, "wall_s": wall,
-            "runs_per_minute": 60.0 * len(pending) / wall if wall > 0 and pending else 0.0, "out": str(store.out)}
+                with contextlib.suppress(Exception):
+                    cluster.close()
+    return n_failed

@@ -168,3 +168,29 @@ def test_unreachable_scheduler_answers_quickly_and_writes_nothing(tmp_path, caps
     assert rc == 2 and f"--scheduler {address}" in err.replace("'", "") and msg in err
     assert time.perf_counter() - t0 < 15.0
     assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_keeps_finished_runs_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
+    from cosim import study as study_mod
+    from cosim.cli import main
+
+    path = write(tmp_path, SMALL)
+    calls = {"n": 0}
+    real = study_mod.run_one
+
+    def interrupt_on_third(spec, art):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(spec, art)
+
+    monkeypatch.setattr(study_mod, "run_one", interrupt_on_third)
+    out = tmp_path / "out"
+    rc = main(["study", path, "--out", str(out), "--workers", "0", "--json"])
+    err = capsys.readouterr().err
+    assert rc == 130 and "Traceback" not in err
+    assert f"interrupted: 2 of" in err and str(out) in err and "--resume" in err
+    monkeypatch.setattr(study_mod, "run_one", real)
+    rc = main(["study", path, "--out", str(out), "--workers", "0", "--resume", "--json"])
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 0 and res["skipped_done"] == 2 and res["ran"] == res["n_runs"] - 2
