@@ -1,0 +1,162 @@
+"""Paired comparison of controllers on common random numbers.
+
+Every controller runs on the same seeds (same demand draw, same SUMO seed). For a metric m, a
+controller c and a seed s the paired difference against the baseline b (the fixed-rate meter,
+``open-loop``) is, in % of the baseline,
+
+    d_s = 100 (m(c, s) - m(b, s)) / m(b, s),
+
+and the report gives the mean of d_s over the seeds with a 95 % Student-t interval
+mean +- t_{0.975, n-1} sd(d) / sqrt(n) (sd with n - 1 in the denominator), optionally a seeded
+percentile bootstrap interval beside it. ``significant`` is False when the interval holds 0.
+Seeds whose baseline value is 0 or not finite, or whose controller value is not finite, give no
+difference and are left out of n (e.g. a wave amplitude where no wave was counted).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+BASELINE = "open-loop"
+LEVEL = 0.95
+# metrics of the paired table: key in the case summary -> label (the difference is unit-free, in %)
+PAIRED_METRICS = {
+    "speed_std": "speed std",
+    "waves_per_cell": "waves/cell",
+    "wave_amplitude_kmh": "wave amplitude",
+    "slow_share": "time < 20 km/h",
+    "inlet_speed_std": "inlet speed std",
+    "inlet_waves_per_cell": "inlet waves/cell",
+    "inlet_wave_amplitude_kmh": "inlet wave amp.",
+    "inlet_slow_share": "inlet time < 20 km/h",
+    "ttt_net_veh_h": "TTT network incl. ramp queue",
+    "ttt_seg_veh_h": "TTT segment",
+    "throughput_veh_h": "throughput",
+    "fuel_net_g": "fuel network",
+}
+
+
+class PairingError(ValueError):
+    """The runs of the controllers are not on one common set of seeds."""
+
+
+def pct_differences(values: Mapping[int, float], base: Mapping[int, float]) -> np.ndarray:
+    """Per-seed differences 100 (values[s] - base[s]) / base[s] (%), in sorted seed order, for the
+    seeds where both are finite and base[s] != 0. The two mappings must have the same seeds."""
+    if set(values) != set(base):
+        raise PairingError(f"seeds differ: {sorted(values)} against the baseline's {sorted(base)}")
+    out = []
+    for s in sorted(base):
+        b, v = float(base[s]), float(values[s])
+        if math.isfinite(b) and math.isfinite(v) and b != 0.0:
+            out.append(100.0 * (v - b) / b)
+    return np.asarray(out, dtype=float)
+
+
+def t_interval(d: Iterable[float], level: float = LEVEL) -> tuple[float, float, float]:
+    """(mean, lo, hi): the mean of d and its two-sided Student-t interval at ``level``; the interval
+    is (nan, nan) for fewer than two values, (mean, mean) when they are all equal."""
+    from scipy.stats import t as student_t  # noqa: PLC0415
+
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    d = np.asarray(list(d), dtype=float)
+    n = d.size
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    m = float(d.mean())
+    if n < 2:
+        return m, math.nan, math.nan
+    half = float(student_t.ppf(0.5 + level / 2.0, n - 1)) * float(d.std(ddof=1)) / math.sqrt(n)
+    return m, m - half, m + half
+
+
+def bootstrap_interval(d: Iterable[float], level: float = LEVEL, n_boot: int = 2000,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of d (resampling the seeds, ``n_boot`` times, seeded)."""
+    d = np.asarray(list(d), dtype=float)
+    if d.size < 2:
+        return math.nan, math.nan
+    if n_boot < 100:
+        raise ValueError(f"n_boot must be >= 100, got {n_boot!r}")
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(axis=1)
+    a = (1.0 - level) / 2.0
+    lo, hi = np.quantile(means, [a, 1.0 - a])
+    return float(lo), float(hi)
+
+
+def paired_stats(d: Iterable[float], level: float = LEVEL, n_boot: int = 0, seed: int = 0) -> dict:
+    """mean_diff_pct, ci95_pct [lo, hi], significant (the interval excludes 0), n; with n_boot > 0
+    also boot95_pct (percentile bootstrap interval)."""
+    d = np.asarray(list(d), dtype=float)
+    m, lo, hi = t_interval(d, level)
+    out = {"mean_diff_pct": m, "ci95_pct": [lo, hi],
+           "significant": bool(math.isfinite(lo) and math.isfinite(hi) and (lo > 0.0 or hi < 0.0)),
+           "n": int(d.size)}
+    if n_boot:
+        out["boot95_pct"] = list(bootstrap_interval(d, level, n_boot, seed))
+    return out
+
+
+def by_seed(rows: Iterable[Mapping], controller: str, key: str) -> dict[int, float]:
+    """{seed: value of key} of one controller's run summaries (refuses a seed that appears twice)."""
+    out: dict[int, float] = {}
+    for r in rows:
+        if r["controller"] != controller:
+            continue
+        s = int(r["seed"])
+        if s in out:
+            raise PairingError(f"{controller}: seed {s} appears twice")
+        v = r.get(key, math.nan)
+        out[s] = float(v) if v is not None else math.nan
+    return out
+
+
+def paired_table(rows: list[Mapping], names: list[str], baseline: str = BASELINE,
+                 metrics: Iterable[str] = tuple(PAIRED_METRICS), level: float = LEVEL, n_boot: int = 0,
+                 seed: int = 0) -> dict:
+    """{controller: {metric: paired_stats}} of every controller but the baseline against the baseline.
+
+    rows: run summaries (keys controller, seed and the metrics). Refuses (PairingError) when the
+    baseline has no runs or a controller's seeds are not exactly the baseline's."""
+    base_seeds = set(by_seed(rows, baseline, "seed"))
+    if not base_seeds:
+        raise PairingError(f"no runs of the baseline {baseline!r}")
+    out = {}
+    for c in names:
+        if c == baseline:
+            continue
+        seeds = set(by_seed(rows, c, "seed"))
+        if seeds != base_seeds:
+            raise PairingError(f"{c} ran on seeds {sorted(seeds)}, the baseline {baseline} on {sorted(base_seeds)}: "
+                               "a paired comparison needs the same seeds for every controller")
+        out[c] = {k: paired_stats(pct_differences(by_seed(rows, c, k), by_seed(rows, baseline, k)), level, n_boot, seed)
+                  for k in metrics}
+    return out
+
+
+def fmt_cell(st: Mapping) -> str:
+    """'-3.1 % [-5.0, -1.2]', with ' n.s.' where the interval holds 0; '-' without a value."""
+    m = st["mean_diff_pct"]
+    lo, hi = st["ci95_pct"]
+    if not math.isfinite(m):
+        return "-"
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"{m:+.1f} % (n = {st['n']})"
+    return f"{m:+.1f} % [{lo:+.1f}, {hi:+.1f}]" + ("" if st["significant"] else " n.s.")
+
+
+def format_paired(paired: Mapping, metrics: Iterable[str] = tuple(PAIRED_METRICS), labels=None) -> str:
+    """Markdown table: one row per controller, one column per metric, mean paired difference in %
+    of the baseline with its 95 % t interval, 'n.s.' where the interval holds 0."""
+    labels = labels or PAIRED_METRICS
+    metrics = [k for k in metrics if any(k in v for v in paired.values())]
+    lines = ["| controller | " + " | ".join(labels.get(k, k) for k in metrics) + " |",
+             "|" + "---|" * (len(metrics) + 1)]
+    for c, st in paired.items():
+        lines.append(f"| {c} | " + " | ".join(fmt_cell(st[k]) if k in st else "-" for k in metrics) + " |")
+    return "\n".join(lines)
