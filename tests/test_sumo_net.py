@@ -362,3 +362,31 @@ def test_emission_edge_data_file_and_totals(tmp_path):
     (tmp_path / "cut.xml").write_text('<meandata><interval begin="0"')
     with pytest.raises(ValueError, match="unreadable"):
         read_emissions(tmp_path / "cut.xml")
+
+
+def test_wave_metrics_known_field_and_inlet():
+    from cosim.sumo.runner import wave_metrics
+
+    # 40 cells of 25 m; 60 time steps. Cells of the first 200 m (8 cells) carry 3 square waves between
+    # 15 m/s and 2 m/s (amplitude 13 m/s), the rest stays at 12 m/s (no wave, never slow).
+    x = 12.5 + 25.0 * np.arange(40)
+    v = np.full((60, 40), 12.0)
+    one = np.r_[np.full(10, 15.0), np.full(10, 2.0)]  # 20 steps: half of them below 20 km/h
+    v[:, :8] = np.tile(one, 3)[:, None]
+    w = wave_metrics(v, x)
+    assert w["inlet_waves_per_cell"] == 3.0 and w["inlet_wave_amplitude"] == pytest.approx(13.0)
+    assert w["inlet_wave_amplitude_kmh"] == pytest.approx(46.8)
+    assert w["inlet_slow_share"] == pytest.approx(0.5)
+    assert w["inlet_speed_std"] == pytest.approx(6.5)  # two values 15 and 2, equal shares
+    assert w["waves_per_cell"] == pytest.approx(3.0 * 8 / 40)
+    assert w["wave_amplitude"] == pytest.approx(13.0)
+    assert w["slow_share"] == pytest.approx(0.5 * 8 / 40)
+    assert w["inlet_length_m"] == 200.0
+    # NaN cells (no vehicle in the cell) are left out of the shares and the spread
+    v2 = v.copy()
+    v2[:10, :8] = np.nan  # the first 10 steps (at 15 m/s) become empty
+    w2 = wave_metrics(v2, x, inlet_length=100.0)  # the inlet is now the first 4 cells
+    assert w2["inlet_slow_share"] == pytest.approx(30 / 50)  # 30 of the 50 finite steps at 2 m/s
+    assert w2["inlet_waves_per_cell"] == 2.0  # the first stop has no "go" before it any more
+    with pytest.raises(ValueError, match="cells"):
+        wave_metrics(v[:, :5], x)

@@ -34,7 +34,10 @@ from .metering import tracking_error
 from .plant import SumoPlant, SumoPlantConfig, SumoStartError
 
 __all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo",
-           "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "summarize", "save_result"]
+           "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "wave_metrics", "summarize", "save_result"]
+
+V_SLOW = 20.0 / 3.6  # m/s: "slow" threshold of the time-share metrics (20 km/h)
+INLET_LENGTH = 200.0  # m: the inlet part of the segment, what the waves leave upstream
 
 
 class SumoRunError(RuntimeError):
@@ -131,6 +134,38 @@ def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) ->
         "amplitude": float(np.mean(amps)) if amps else math.nan,
         "total": total,
     }
+
+
+def wave_metrics(v: np.ndarray, x: np.ndarray, inlet_length: float = INLET_LENGTH, v_slow: float = V_SLOW,
+                 prefix: str = "") -> dict:
+    """Wave figures of a speed field v[t, x] (m/s) on cells centred at x (m, 0 = segment start), on
+    the whole field and on its inlet (cells with centre x < inlet_length: what leaves the segment
+    upstream; the fine fields start at x = 0, the buffer edge before it is not sampled).
+
+    Keys (with ``prefix``): speed_std (m/s, over all finite cells), waves_per_cell, wave_amplitude
+    (m/s) and wave_amplitude_kmh (``stop_and_go_waves``), slow_share (share of finite cells with
+    v < v_slow: the share of time below 20 km/h, averaged over the cells); the same with ``inlet_``
+    in front for the inlet cells, and inlet_length_m."""
+    v = np.asarray(v, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if v.ndim != 2 or v.shape[1] != x.size:
+        raise ValueError(f"speed field must be [t, x] with {x.size} cells, got shape {v.shape}")
+    if not (inlet_length > 0 and v_slow > 0):
+        raise ValueError(f"need inlet_length > 0 (m) and v_slow > 0 (m/s), got {inlet_length!r}, {v_slow!r}")
+
+    def figures(f):
+        fin = f[np.isfinite(f)]
+        w = stop_and_go_waves(f) if f.shape[1] else {"count": math.nan, "amplitude": math.nan}
+        return {"speed_std": float(np.std(fin)) if fin.size else math.nan,
+                "waves_per_cell": float(w["count"]),
+                "wave_amplitude": float(w["amplitude"]),
+                "wave_amplitude_kmh": float(w["amplitude"]) * 3.6,
+                "slow_share": float(np.mean(fin < v_slow)) if fin.size else math.nan}
+
+    out = figures(v)
+    out.update({f"inlet_{k}": val for k, val in figures(v[:, x < inlet_length]).items()})
+    out["inlet_length_m"] = float(inlet_length)
+    return {f"{prefix}{k}": val for k, val in out.items()}
 
 
 def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, partial: bool = False):
@@ -308,7 +343,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     """Scalar figures of a run (SI units, plus veh/h and km/h copies where useful).
 
     speed_var: variance (m^2/s^2) of the fine Edie speed field over the segment and the run;
-    v_min, v_mean: its minimum and mean (m/s); waves: ``stop_and_go_waves`` of the fine field;
+    v_min, v_mean: its minimum and mean (m/s); waves_per_cell, wave_amplitude(_kmh), slow_share (share
+    of time below 20 km/h) and their inlet_* copies on the first 200 m: ``wave_metrics`` of the fine field;
     ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
     including vehicles waiting for insertion; throughput_veh_h: mean achieved outflow at x = L;
     arrived: vehicles that left the network; teleports, collisions: SUMO's counts; hard_braking /
@@ -324,7 +360,7 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     """
     v = out["v_fine"]
     finite = v[np.isfinite(v)]
-    waves = stop_and_go_waves(v)
+    waves = wave_metrics(v, out["x"])
     m = config.meter
     raw = m.capacity - out["q_cmd"]
     sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
@@ -350,9 +386,9 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "v_min": float(finite.min()) if finite.size else math.nan,
         "v_mean": float(finite.mean()) if finite.size else math.nan,
         "v_mean_kmh": float(finite.mean() * 3.6) if finite.size else math.nan,
-        "waves_per_cell": waves["count"],
-        "wave_amplitude": waves["amplitude"],
-        "wave_amplitude_kmh": waves["amplitude"] * 3.6,
+        **{k: waves[k] for k in ("waves_per_cell", "wave_amplitude", "wave_amplitude_kmh", "slow_share",
+                                 "inlet_speed_std", "inlet_waves_per_cell", "inlet_wave_amplitude",
+                                 "inlet_wave_amplitude_kmh", "inlet_slow_share", "inlet_length_m")},
         "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
         "ttt_net_veh_h": totals["tts_net"] / 3600.0,
         "throughput_veh_h": mean(out["q_out"]) * 3600.0,
