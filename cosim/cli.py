@@ -220,23 +220,36 @@ def cmd_bench(args) -> int:
     return 0
 
 
+MAIN_SEEDS_NOTE = ("The main job runs {n} seeds to stay near 10 minutes on 2 cores; the intervals narrow with "
+                   "more seeds: `cosim sumo-compare --seeds 1-20`.")
+
+
 def cmd_main(args) -> int:
-    """The main job on embedded defaults: every controller on the SUMO freeway (5 seeds, 15 minutes of
-    control) and on the paper nominal case of both PDE plants; one report."""
+    """The main job on embedded defaults: every controller on the SUMO freeway (paired over 5 seeds,
+    3 t_F of control after the warm-up) and on the paper nominal case of both PDE plants; one report."""
     from . import plots  # noqa: PLC0415
     from .controllers import CORE_CONTROLLERS, controller_names  # noqa: PLC0415
-    from .sumo_compare import DEFAULT_CONTROLLERS, compare, format_table, write_report  # noqa: PLC0415
+    from .sumo_compare import (DEFAULT_CONTROLLERS, compare, default_horizon, design_scenario,  # noqa: PLC0415
+                               format_paired_table, format_table, write_report)
 
     out = Path(args.out or "out/main")
     out.mkdir(parents=True, exist_ok=True)
     available = controller_names()
     sumo_names = [n for n in DEFAULT_CONTROLLERS if n in available]
+    if args.seeds < 2:
+        raise ValueError(f"--seeds {args.seeds}: need at least 2 seeds for the paired intervals")
     seeds = list(range(1, args.seeds + 1))
-    print(f"SUMO freeway: {', '.join(sumo_names)} x seeds {seeds[0]}-{seeds[-1]}, {args.duration:g} s of control "
+    T = args.duration if args.duration is not None else default_horizon(design_scenario())
+    if not T > 0:
+        raise ValueError(f"--duration {T:g}: must be > 0 s")
+    print(f"SUMO freeway: {', '.join(sumo_names)} x seeds {seeds[0]}-{seeds[-1]} (paired), {T:g} s of control "
           "each (runs already in the output folder are reused) ...", flush=True)
     rep = compare(sumo_names, seeds, out / "sumo", T=args.duration, workers=args.workers)
+    if rep.get("interrupted"):
+        return 130
     sumo_report = write_report(rep, out / "sumo")
-    sumo_table = format_table(rep)
+    sumo_table = (format_paired_table(rep) + "\n\n" + MAIN_SEEDS_NOTE.format(n=len(seeds)) + "\n\n"
+                  "Means ± standard deviations over the seeds:\n\n" + format_table(rep))
     print(sumo_table + "\n")
     pde_names = list(CORE_CONTROLLERS) + [n for n in available if n not in CORE_CONTROLLERS and n != "alinea"]
     sections = [("SUMO freeway with ramp meter", f"{sumo_table}\n\nDetails and plots: [sumo/report.md](sumo/report.md)")]
@@ -295,8 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("main", help="the main job on embedded defaults (SUMO comparison + PDE comparison)")
     p.add_argument("--out", default=None, help="output directory (default out/main)")
-    p.add_argument("--seeds", type=int, default=5, help="SUMO seeds 1..N")
-    p.add_argument("--duration", type=float, default=900.0, help="SUMO controlled horizon (s)")
+    p.add_argument("--seeds", type=int, default=5, help="SUMO seeds 1..N (paired: the same for every controller)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="SUMO controlled horizon (s); default 3 t_F of the segment's design model")
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
     p.set_defaults(func=cmd_main)
 

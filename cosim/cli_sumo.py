@@ -7,24 +7,29 @@ from pathlib import Path
 
 
 def _seeds(text: str) -> list[int]:
+    """Seeds from ranges and lists ('1-20', '1,3,7', '1-5,9'); one line naming --seeds on bad input."""
+    bad = ValueError(f"--seeds {text!r}: need distinct integers >= 0 as ranges and lists, e.g. 1-20 or 1,3,7 or 1-5,9")
     out = []
     for part in text.split(","):
         part = part.strip()
-        if "-" in part:
-            a, b = part.split("-", 1)
-            lo, hi = int(a), int(b)
-            if hi < lo:
-                raise ValueError(f"--seeds range {part!r} is empty")
-            out += list(range(lo, hi + 1))
-        elif part:
-            out.append(int(part))
-    if not out or any(s < 0 for s in out):
-        raise ValueError(f"--seeds must list integers >= 0 (e.g. 1-5 or 1,3,7), got {text!r}")
+        if not part:
+            raise bad
+        a, sep, b = part.partition("-")
+        try:
+            lo = int(a)
+            hi = int(b) if sep else lo
+        except ValueError:
+            raise bad from None
+        if hi < lo:
+            raise ValueError(f"--seeds range {part!r} is empty (write it low-high, e.g. 1-20)")
+        out += list(range(lo, hi + 1))
+    if not out or any(s < 0 for s in out) or len(set(out)) != len(out):
+        raise bad
     return out
 
 
 def register(sub) -> None:
-    from .sumo_compare import DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T  # noqa: PLC0415
+    from .sumo_compare import DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T, HORIZON_T_F  # noqa: PLC0415
 
     p = sub.add_parser("sumo", help="one controller in closed loop with the SUMO freeway (ramp meter)")
     p.add_argument("--scenario", default="default", choices=("default",), help="SUMO scenario (network+demand)")
@@ -44,10 +49,15 @@ def register(sub) -> None:
 
     p = sub.add_parser("sumo-compare", help="controllers on SUMO over several seeds: table with means and spreads")
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
-    p.add_argument("--seeds", default="1-5")
-    p.add_argument("--duration", type=float, default=DEFAULT_T)
+    p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-20 or 1,3,7); the same for "
+                   "every controller (paired comparison)")
+    p.add_argument("--duration", type=float, default=None,
+                   help=f"controlled horizon after warm-up (s); default {HORIZON_T_F:g} t_F of the design model")
     p.add_argument("--dt", type=float, default=DEFAULT_DT)
-    p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
+    p.add_argument("--workers", type=int, default=2, help="Dask process workers of a local cluster (SUMO runs at a time)")
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler (instead of --workers)")
+    p.add_argument("--bootstrap", type=int, default=0,
+                   help="also a percentile bootstrap interval of the paired means with this many resamples (>= 100)")
     p.add_argument("--queue-max", type=int, default=None, help="spill-back limit of the meter (vehicles; default: none)")
     p.add_argument("--calibration", default=None)
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
@@ -110,21 +120,32 @@ def _gui() -> dict:
 
 
 def cmd_compare(args) -> int:
-    from .sumo_compare import compare, format_table, write_report  # noqa: PLC0415
+    from .sumo_compare import compare, format_paired_table, format_table, write_report  # noqa: PLC0415
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"--controllers {args.controllers!r}: name at least one controller")
+    seeds = _seeds(args.seeds)
+    if args.bootstrap and args.bootstrap < 100:
+        raise ValueError(f"--bootstrap {args.bootstrap}: need 0 (none) or >= 100 resamples")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     out = Path(args.out or "out/sumo-compare")
-    rep = compare(names, _seeds(args.seeds), out, T=args.duration, dt=args.dt, workers=args.workers,
+    rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
-                  queue_max=args.queue_max)
+                  queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap)
     report = write_report(rep, out)
     rep["report"] = str(report)
     if args.json:
         print(json.dumps(rep, default=float))
     else:
+        print(format_paired_table(rep) + "\n")
         print(format_table(rep))
         print(f"report: {report}")
+    if rep.get("interrupted"):
+        return 130
     return 0 if not rep["errors"] else 1
+
 
 
 def cmd_calibrate(args) -> int:
