@@ -190,15 +190,15 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     interrupted = False
     t0 = time.perf_counter()
     if todo:
-        from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
-
         bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
         cluster = client = None
         plant = meter_overrides(queue_max)
         try:
+            from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
+
             if scheduler is None:
                 cluster = LocalCluster(n_workers=min(workers, len(todo)), threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+                                       dashboard_address=None, silence_logs=50)
                 client = Client(cluster)
             else:
                 client = Client(scheduler)
@@ -221,10 +221,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
             interrupted = True
         finally:
             bar.close()
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
+            _close_quietly(client, cluster)
     rows = [done[c] for c in cases if c in done]
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
@@ -242,6 +239,21 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
               f"{len(done) - reused} new); rerun the same command to run the other {len(cases) - len(done)}",
               file=sys.stderr, flush=True)
     return rep
+
+
+def _close_quietly(*objs) -> None:
+    """Close the Dask client and cluster; a second Ctrl-C during the shutdown does not stop it."""
+    for o in objs:
+        if o is None:
+            continue
+        for _ in range(3):
+            try:
+                o.close()
+                break
+            except KeyboardInterrupt:
+                continue
+            except Exception:  # noqa: BLE001  (workers killed by the same Ctrl-C: nothing left to close)
+                break
 
 
 def _paired(rows: list[dict], names: list[str], seeds: list[int], n_boot: int) -> tuple[dict, list[int], str]:

@@ -1,6 +1,7 @@
 """The controllers in closed loop with SUMO through the CLI layer (short horizons)."""
 
 import json
+import math
 
 import pytest
 
@@ -21,23 +22,64 @@ def calibration(tmp_path):
     return str(p)
 
 
-def test_compare_two_controllers_resumes(tmp_path, calibration):
+def test_compare_two_controllers_paired_and_resumes(tmp_path, calibration):
+    from cosim.paired import paired_table
+    from cosim.sumo_compare import PAIRED_METRICS
+
     out = tmp_path / "cmp"
-    rep = compare(["open-loop", "backstepping"], [1], out, T=90.0, dt=30.0, workers=2, calibration=calibration,
+    rep = compare(["open-loop", "backstepping"], [1, 2], out, T=90.0, dt=30.0, workers=2, calibration=calibration,
                   progress=False)
-    assert not rep["errors"]
+    assert not rep["errors"] and not rep["interrupted"] and rep["ran"] == 4
     rows = {r["controller"]: r for r in rep["table"]}
     assert set(rows) == {"open-loop", "backstepping"}
     for r in rows.values():
-        assert r["runs"] == 1 and r["throughput_veh_h"]["mean"] > 1000 and r["rtf"]["mean"] > 1
-    assert "| open-loop | 1 |" in format_table(rep)
+        assert r["runs"] == 2 and r["throughput_veh_h"]["mean"] > 1000 and r["rtf"]["mean"] > 1
+        assert 0.0 <= r["slow_share"]["mean"] <= 1.0 and r["inlet_speed_std"]["mean"] > 0
+    assert "| open-loop | 2 |" in format_table(rep)
+    # paired against the fixed-rate meter on the common seeds, recomputed here from the cases on disk
+    assert rep["paired_seeds"] == [1, 2] and set(rep["paired"]) == {"backstepping"}
+    cases = [json.loads((out / "runs" / f"{c}_seed{s}" / "case.json").read_text())
+             for c in ("open-loop", "backstepping") for s in (1, 2)]
+    again = paired_table(cases, ["open-loop", "backstepping"], metrics=PAIRED_METRICS)
+    for k in ("speed_std", "waves_per_cell", "ttt_net_veh_h", "throughput_veh_h", "fuel_net_g", "inlet_slow_share"):
+        a, b = rep["paired"]["backstepping"][k]["mean_diff_pct"], again["backstepping"][k]["mean_diff_pct"]
+        assert rep["paired"]["backstepping"][k]["n"] <= 2 and (a == b or (math.isnan(a) and math.isnan(b)))
+    assert rep["horizon"]["T_s"] == 90.0 and rep["horizon"]["rule"] == "set by --duration"
     report = write_report(rep, out)
-    assert report.read_text().count(".png") >= 2
+    text = report.read_text()
+    assert text.count(".png") >= 2 and "Paired differences against the fixed-rate meter" in text
+    assert "| backstepping |" in text and "95 %" in text
     first = (out / "runs" / "open-loop_seed1" / "case.json").stat().st_mtime_ns
-    rep2 = compare(["open-loop", "backstepping"], [1], out, T=90.0, dt=30.0, workers=2, calibration=calibration,
+    rep2 = compare(["open-loop", "backstepping"], [1, 2], out, T=90.0, dt=30.0, workers=2, calibration=calibration,
                    progress=False)
     assert (out / "runs" / "open-loop_seed1" / "case.json").stat().st_mtime_ns == first  # reused
-    assert rep2["table"] == rep["table"]
+    assert rep2["table"] == rep["table"] and rep2["reused"] == 4 and rep2["ran"] == 0
+
+
+def test_compare_ctrl_c_keeps_finished_runs(tmp_path, calibration):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "int"
+    cmd = [sys.executable, "-m", "cosim.cli", "sumo-compare", "--controllers", "open-loop,pi", "--seeds", "1-3",
+           "--duration", "60", "--workers", "1", "--calibration", calibration, "--out", str(out), "--json"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    t0 = time.time()
+    while not list(out.glob("runs/*/case.json")) and time.time() - t0 < 240 and p.poll() is None:
+        time.sleep(0.2)
+    os.killpg(p.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
+    so, se = p.communicate(timeout=120)
+    kept = len(list(out.glob("runs/*/case.json")))
+    assert p.returncode == 130, se[-2000:]
+    lines = [ln for ln in se.splitlines() if ln.strip()]
+    assert lines[-1].startswith("interrupted: kept ") and f"kept {kept} of 6" in lines[-1], se[-2000:]
+    assert "Traceback" not in se
+    rep = json.loads(so)
+    assert rep["interrupted"] and sum(r["runs"] for r in rep["table"]) == kept
 
 
 def test_sumo_cli_one_run_and_bad_names(tmp_path, calibration, capsys):
@@ -47,8 +89,10 @@ def test_sumo_cli_one_run_and_bad_names(tmp_path, calibration, capsys):
     assert rc == 0 and d["controller"] == "pi" and d["seed"] == 2 and (tmp_path / "one" / "report.md").exists()
     rc = main(["sumo", "--controller", "mpc", "--duration", "60", "--calibration", calibration])
     assert rc == 2 and "unknown controller 'mpc'" in capsys.readouterr().err
-    rc = main(["sumo-compare", "--seeds", "5-1", "--calibration", calibration])
-    assert rc == 2 and "--seeds" in capsys.readouterr().err
+    for bad in ("5-1", "1,x", "1,1", "-2", ""):
+        rc = main(["sumo-compare", "--seeds", bad, "--calibration", calibration])
+        err = capsys.readouterr().err
+        assert rc == 2 and "--seeds" in err and len(err.strip().splitlines()) == 1, err
     rc = main(["sumo", "--duration", "60", "--calibration", str(tmp_path / "missing.json")])
     assert rc == 2 and "missing" in capsys.readouterr().err
 
