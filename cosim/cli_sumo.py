@@ -65,6 +65,20 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, help="default out/sumo-compare")
     p.set_defaults(func=cmd_compare)
 
+    p = sub.add_parser("sumo-frontier", help="the paired protocol (fixed-rate meter vs one controller) over a grid "
+                       "of plant/controller knobs (r_max, dt, W99 cc2) given in a TOML/JSON file")
+    p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, cc2_m")
+    p.add_argument("--controller", default="backstepping")
+    p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-10), the same at every point")
+    p.add_argument("--duration", type=float, default=None,
+                   help=f"controlled horizon after warm-up (s); default {HORIZON_T_F:g} t_F of the design model")
+    p.add_argument("--workers", type=int, default=2, help="Dask process workers of a local cluster")
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    p.add_argument("--calibration", default=None)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="default out/sumo-frontier")
+    p.set_defaults(func=cmd_frontier)
+
     p = sub.add_parser("sumo-calibrate", help="calibrate the SUMO segment's FD from its own open-loop trajectories")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=1800.0)
@@ -146,6 +160,29 @@ def cmd_compare(args) -> int:
         return 130
     return 0 if not rep["errors"] else 1
 
+
+
+def cmd_frontier(args) -> int:
+    from .controllers import controller_names  # noqa: PLC0415
+    from .sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
+
+    if args.controller not in controller_names():
+        raise ValueError(f"--controller {args.controller!r}: unknown; allowed: {', '.join(controller_names())}")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    grid = load_grid(args.grid)
+    seeds = _seeds(args.seeds)
+    if len(seeds) < 2:
+        raise ValueError(f"--seeds {args.seeds!r}: need at least 2 seeds for the paired intervals")
+    out = Path(args.out or "out/sumo-frontier")
+    rep = frontier(args.controller, grid, seeds, out, T=args.duration, workers=args.workers,
+                   scheduler=args.scheduler, calibration=args.calibration, progress=not args.json)
+    if args.json:
+        print(json.dumps(rep, default=float))
+    else:
+        print(format_frontier(rep))
+        print(f"table: {out / 'frontier.md'}")
+    return 130 if rep["interrupted"] else 0
 
 
 def cmd_calibrate(args) -> int:

@@ -56,6 +56,12 @@ def meter_overrides(queue_max: int | None = None) -> dict:
     return {"meter": replace(MeterParams(), queue_max=int(queue_max))}
 
 
+def plant_digest(config) -> dict:
+    """The plant configuration as it reads back from case.json (a finished case is reused only with the
+    same plant)."""
+    return json.loads(json.dumps(config.to_dict(), default=_jsonable))
+
+
 def build_controller(name: str, design, config):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
     from models.control import ActuatorLimits, Limited  # noqa: PLC0415
@@ -83,7 +89,8 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     s.update(controller=name, seed=seed, wall_s=wall, rtf=(config.warmup + T) / wall,
              queue_max=config.meter.queue_max, weights=_weights_digest(name),
              per_step_controller_s=out["meta"]["timings"]["per_step_controller_s"],
-             dt_s=dt, speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
+             dt_s=dt, plant_config=plant_digest(config),
+             speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
              design={"rho_star": design.rho_star, "lambda1": design.model.lambda1, "lambda2": design.model.lambda2,
                      "tau": design.tau, "L": design.L, "t_F": design.model.t_F})
     res = {"summary": s, "meta": out.get("meta", {})}
@@ -125,10 +132,10 @@ def default_horizon(design, dt: float = DEFAULT_DT, n_tF: float = HORIZON_T_F) -
     return float(math.ceil(n_tF * design.model.t_F / dt - 1e-9) * dt)
 
 
-def _reusable(prev: dict, T: float, dt: float, design, queue_max, weights) -> bool:
-    """A finished case of the same horizon, period, design model, meter and weights, with the current
-    summary keys (older cases without the wave metrics are rerun)."""
-    return (prev.get("T") == T and prev.get("dt_s", DEFAULT_DT) == dt
+def _reusable(prev: dict, T: float, dt: float, design, queue_max, weights, plant: dict) -> bool:
+    """A finished case of the same horizon, period, design model, plant (meter included) and weights,
+    with the current summary keys (older cases without the wave metrics are rerun)."""
+    return (prev.get("T") == T and prev.get("dt_s", DEFAULT_DT) == dt and prev.get("plant_config") == plant
             and prev.get("design", {}).get("rho_star") == design.rho_star
             and prev.get("design", {}).get("lambda2") == design.model.lambda2
             and prev.get("queue_max") == queue_max and prev.get("weights") == weights
@@ -143,7 +150,8 @@ def _summary_of_case(name, seed, T, dt, case_dir, calibration, plant) -> dict:
 
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None = None, dt: float = DEFAULT_DT,
             workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True,
-            queue_max: int | None = None, scheduler: str | None = None, n_boot: int = 0) -> dict:
+            queue_max: int | None = None, scheduler: str | None = None, n_boot: int = 0,
+            plant: dict | None = None) -> dict:
     """Run every (controller, seed) on Dask workers and aggregate over seeds, with paired differences
     against the fixed-rate meter (``open-loop``) on the common seeds (``cosim.paired``).
 
@@ -151,7 +159,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     cluster of that many process workers (one thread each), or the existing cluster at ``scheduler``.
     Finished cases are written as they complete (OUT/runs/<controller>_seed<seed>/case.json) and reused
     by a rerun; on Ctrl-C the finished ones are kept, compare.json written with them, and the report
-    returned with ``interrupted`` True. queue_max: the meter's spill-back limit (vehicles; None: none)."""
+    returned with ``interrupted`` True. queue_max: the meter's spill-back limit (vehicles; None: none).
+    plant: further SumoPlantConfig overrides (e.g. meter, demand), the same for every case."""
     from tqdm import tqdm  # noqa: PLC0415
 
     from .controllers import controller_names  # noqa: PLC0415
@@ -176,13 +185,15 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
         raise ValueError(f"--duration and --dt must be positive (s), got {T!r}, {dt!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    plant = {**meter_overrides(queue_max), **(plant or {})}
+    digest = plant_digest(plant_config(**plant))
     cases = [(n, s) for n in names for s in seeds]
     done = {}
     for n, s in cases:
         f = _case_dir(out, n, s) / "case.json"
         if resume and f.is_file():
             prev = json.loads(f.read_text())
-            if _reusable(prev, T, dt, design, queue_max, _weights_digest(n)):
+            if _reusable(prev, T, dt, design, queue_max, _weights_digest(n), digest):
                 done[(n, s)] = prev
     reused = len(done)
     todo = [c for c in cases if c not in done]
@@ -192,7 +203,6 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     if todo:
         bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
         cluster = client = None
-        plant = meter_overrides(queue_max)
         try:
             from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
@@ -226,7 +236,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
     rep = {"T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
-                                            "warmup_s": plant_config().warmup, "rule": horizon_rule},
+                                            "warmup_s": plant_config(**plant).warmup, "rule": horizon_rule},
            "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
            "paired": paired, "paired_seeds": paired_seeds, "paired_note": paired_note, "baseline": BASELINE,
            "errors": errors, "reused": reused, "ran": len(done) - reused, "interrupted": interrupted,
