@@ -220,8 +220,9 @@ def cmd_bench(args) -> int:
     return 0
 
 
-MAIN_SEEDS_NOTE = ("The main job runs {n} seeds to stay near 10 minutes on 2 cores; the intervals narrow with "
-                   "more seeds: `cosim sumo-compare --seeds 1-20`.")
+MAIN_SEEDS_NOTE = ("The main job runs {n} seeds (`cosim main --seeds N`) to keep its run time short (run times: "
+                   "docs/sumo.md, \"Paired protocol\"); the intervals narrow with more seeds: "
+                   "`cosim sumo-compare --seeds 1-20`.")
 
 
 def cmd_main(args) -> int:
@@ -232,16 +233,16 @@ def cmd_main(args) -> int:
     from .sumo_compare import (DEFAULT_CONTROLLERS, compare, default_horizon, design_scenario,  # noqa: PLC0415
                                format_paired_table, format_table, write_report)
 
+    if args.seeds < 2:
+        raise ValueError(f"--seeds {args.seeds}: need at least 2 seeds for the paired intervals")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     out = Path(args.out or "out/main")
     out.mkdir(parents=True, exist_ok=True)
     available = controller_names()
     sumo_names = [n for n in DEFAULT_CONTROLLERS if n in available]
-    if args.seeds < 2:
-        raise ValueError(f"--seeds {args.seeds}: need at least 2 seeds for the paired intervals")
     seeds = list(range(1, args.seeds + 1))
     T = args.duration if args.duration is not None else default_horizon(design_scenario())
-    if not T > 0:
-        raise ValueError(f"--duration {T:g}: must be > 0 s")
     print(f"SUMO freeway: {', '.join(sumo_names)} x seeds {seeds[0]}-{seeds[-1]} (paired), {T:g} s of control "
           "each (runs already in the output folder are reused) ...", flush=True)
     rep = compare(sumo_names, seeds, out / "sumo", T=args.duration, workers=args.workers)

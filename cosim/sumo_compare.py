@@ -384,7 +384,8 @@ def write_report(rep: dict, out: str | Path) -> Path:
             "TTT network including the ramp queue counts every vehicle in the network (the ramp queue behind the "
             "meter included) and the vehicles waiting for insertion; the inlet figures are on the first 200 m of "
             "the segment (what the waves leave upstream).", "",
-            "## Paired differences against the fixed-rate meter", "", format_paired_table(rep), "",
+            *(["## Paired differences against the fixed-rate meter", "", format_paired_table(rep), ""]
+              if "paired" in rep else []),
             "## Means ± standard deviations over the seeds", "", format_table(rep), ""]
     if rep["errors"]:
         text += ["Runs that failed:", ""] + [f"- {k}: {v}" for k, v in rep["errors"].items()] + [""]

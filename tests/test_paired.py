@@ -74,3 +74,12 @@ def test_paired_table_and_refusals():
         paired_table(_rows("pi", {1: 1.0}), ["pi"], metrics=["speed_std"])
     with pytest.raises(PairingError, match="twice"):
         paired_table(rows + _rows("pi", {1: 3.0}), ["open-loop", "pi"], metrics=["speed_std"])
+
+
+def test_main_job_refuses_too_few_seeds(tmp_path, capsys):
+    from cosim.cli import main
+
+    rc = main(["main", "--seeds", "1", "--out", str(tmp_path / "m")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--seeds 1" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "m").exists()
