@@ -207,8 +207,12 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
             from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
             if scheduler is None:
-                cluster = LocalCluster(n_workers=min(workers, len(todo)), threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=50)
+                import warnings  # noqa: PLC0415
+
+                with warnings.catch_warnings():  # the scheduler's HTTP port taken by another cluster: it picks another
+                    warnings.filterwarnings("ignore", message="Port .* is already in use")
+                    cluster = LocalCluster(n_workers=min(workers, len(todo)), threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=50)
                 client = Client(cluster)
             else:
                 client = Client(scheduler)
