@@ -123,3 +123,14 @@ seed = [1]
     p.write_text(text.replace('seed = [1]', 'seed = [1]\ntau_factor = [2.0]'))
     with pytest.raises(StudyError, match="not available on the SUMO plant"):
         load_study(str(p))
+
+
+def test_compare_on_an_existing_scheduler(tmp_path, calibration):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=50) as cluster:
+        rep = compare(["open-loop", "pi"], [3, 4], tmp_path / "s", T=30.0, dt=30.0, calibration=calibration,
+                      progress=False, scheduler=cluster.scheduler_address)
+    assert not rep["errors"] and rep["ran"] == 4 and rep["paired_seeds"] == [3, 4]
+    assert (tmp_path / "s" / "runs" / "pi_seed4" / "case.json").is_file()
