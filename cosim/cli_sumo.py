@@ -30,7 +30,13 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="default", choices=("default",), help="SUMO scenario (network+demand)")
     p.add_argument("--controller", default="backstepping")
     p.add_argument("--duration", type=float, default=DEFAULT_T, help="controlled horizon after warm-up (s)")
-    p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period = Edie window (s)")
+    p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period (s)")
+    p.add_argument("--window", type=float, default=None,
+                   help="Edie sensing window ending at each measurement (s, in (0, warm-up]; default: the control "
+                        "period), e.g. --dt 5 --window 30 for a sliding 30 s window updated every 5 s")
+    p.add_argument("--vehicles", default="sensed", choices=("sensed", "all"),
+                   help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
+                        "(exact per-vehicle mode: network-wide braking events)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--calibration", default=None, help="design model: a calibration .json (default: shipped)")
     p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
@@ -77,6 +83,7 @@ def cmd_sumo(args) -> int:
     if args.gui:
         plant = _gui()
     plant.update(meter_overrides(args.queue_max))
+    plant.update(sensing_overrides(args.window, args.vehicles, args.dt))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
                    plant=plant)
     rep = {"T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
@@ -95,6 +102,24 @@ def cmd_sumo(args) -> int:
               f"throughput {s['throughput_veh_h']:.0f} veh/h, ramp queue max {s['ramp_queue_max']:.0f}, "
               f"RTF {s['rtf']:.0f}; report {report}")
     return 0
+
+
+def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float | None = None) -> dict:
+    """Plant overrides for the sensing window (s; None: the control period) and the vehicle mode,
+    after checking the window against the warm-up (the first measurement's window lies in it)."""
+    import math  # noqa: PLC0415
+
+    from .sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
+
+    if dt is not None and not (math.isfinite(dt) and dt > 0 and abs(dt / 0.5 - round(dt / 0.5)) < 1e-9):
+        raise ValueError(f"--dt {dt:g}: must be a positive multiple of the SUMO step 0.5 s")
+    out: dict = {"vehicles": vehicles}
+    if window is not None:
+        warmup = SumoPlantConfig().warmup
+        if not (math.isfinite(window) and 0 < window <= warmup):
+            raise ValueError(f"--window {window:g}: must be in (0, {warmup:g}] s (at most the warm-up)")
+        out["sensing"] = SensingParams(window=float(window))
+    return out
 
 
 def _gui() -> dict:

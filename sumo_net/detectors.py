@@ -1,7 +1,8 @@
 """Induction loops (SUMO e1 detectors) at the ends of the controlled segment, and their output.
 
 ``write_loops`` writes an additional file with one ``<inductionLoop>`` per mainline lane of the
-segment edge ``seg`` at x = 0 (ids ``in_<lane>``) and at x = L (ids ``out_<lane>``), aggregated by
+segment edge ``seg`` at x = 0 (ids ``in_<lane>``) and at x = L (ids ``out_<lane>``), and one per lane of
+the lane-drop edge ``down`` at the bottleneck count point (``bottleneck_position``; ids ``bn_<lane>``), aggregated by
 SUMO every ``period`` seconds into one output file. ``read_loops`` parses SUMO's output
 (``<interval begin end id nVehContrib ...>``) into arrays. These are SUMO's own counts, independent
 of the plant's sensing (which samples vehicle positions through libsumo): the integration tests
@@ -22,10 +23,17 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .network import EDGE_SEG, NetworkParams
+from .network import EDGE_DOWN, EDGE_SEG, NetworkParams
 
 LOOP_IN = "in"
 LOOP_OUT = "out"
+LOOP_BN = "bn"
+
+
+def bottleneck_position(params: NetworkParams) -> float:
+    """Lane position (m) on the lane-drop edge where the bottleneck discharge is counted: 100 m into
+    the edge, or its middle if it is shorter."""
+    return min(100.0, 0.5 * params.downstream_length)
 
 
 def _check_time(what: str, value, allow_zero: bool = False) -> None:
@@ -58,7 +66,8 @@ def loop_ids(lanes: int) -> dict[str, list[str]]:
 
 
 def write_loops(path: Path | str, params: NetworkParams, period: float, output_file: Path | str) -> Path:
-    """Write e1 loops on every lane of ``seg`` at x = 0 and x = L into the additional file ``path``.
+    """Write e1 loops on every lane of ``seg`` at x = 0 and x = L, and on every lane of ``down`` at
+    ``bottleneck_position``, into the additional file ``path``.
 
     period: aggregation interval (s) of SUMO's detector output; output_file: where SUMO writes it.
     """
@@ -67,6 +76,8 @@ def write_loops(path: Path | str, params: NetworkParams, period: float, output_f
     rows = [dict(id=f"{end}_{i}", lane=f"{EDGE_SEG}_{i}", pos=f"{pos:.3f}", period=f"{period:g}", file=out,
                  friendlyPos="true")
             for end, pos in ((LOOP_IN, 0.0), (LOOP_OUT, params.segment_length)) for i in range(params.lanes)]
+    rows += [dict(id=f"{LOOP_BN}_{i}", lane=f"{EDGE_DOWN}_{i}", pos=f"{bottleneck_position(params):.3f}",
+                  period=f"{period:g}", file=out, friendlyPos="true") for i in range(params.bottleneck_lanes)]
     return _write_additional(path, "inductionLoop", rows)
 
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import math
 import operator
 import os
@@ -53,7 +54,8 @@ from models.measurement import Measurement
 from sumo_net import network as netmod
 from sumo_net.config import SumoConfig, write_sumocfg
 from sumo_net.demand import DemandParams, generate_departures, write_routes
-from sumo_net.detectors import EmissionData, LoopData, read_emissions, read_loops, write_emissions, write_loops
+from sumo_net.detectors import (EmissionData, LoopData, bottleneck_position, read_emissions, read_loops,
+                                write_emissions, write_loops)
 from sumo_net.network import NetworkParams, build_network, find_binary
 
 from .metering import MeterParams, RampMeter
@@ -103,6 +105,18 @@ class SumoStartError(RuntimeError):
 
 
 BACKENDS = ("libsumo", "traci")
+
+# Which vehicles the plant reads every SUMO step. "sensed" (default, fast): only those near the
+# controlled segment, through one context subscription of the edge ``seg`` (SUMO collects them inside
+# its step); "all" (exact per-vehicle mode): every vehicle in the network is subscribed (network-wide
+# braking events; trajectories anywhere on the mainline).
+VEHICLE_MODES = ("sensed", "all")
+# Samples are kept for mainline x in [-SENSE_MARGIN, L + SENSE_MARGIN] (m): the segments of Edie's
+# trajectories that cross x = 0 or x = L need the sample just outside (at most one step of travel,
+# 14 m at the speed limit). The context subscription's range (m, geometric distance from the edge
+# ``seg``) covers that margin with room to spare.
+SENSE_MARGIN = 50.0
+CONTEXT_RANGE = 75.0
 
 
 def _import_backend(name: str):
@@ -176,6 +190,12 @@ class SumoPlantConfig:
     child process, over a socket; slower). gui: run sumo-gui in the loop (needs backend "traci" and a
     display; the simulation starts at once and the window closes at the end).
     netconvert: path of the netconvert binary (None: ``sumo_net.network.find_binary``).
+    vehicles: "sensed" (default) reads every step only the vehicles within ``CONTEXT_RANGE`` of the
+    segment (one context subscription: the same sensing samples, fields, counts at x = 0 and x = L and
+    segment totals as "all", tested; the bottleneck discharge then comes from SUMO's loops at the count
+    point, emergency braking from SUMO's own count, hard braking and the ramp share of emergency
+    braking are not available: NaN); "all" subscribes every vehicle (the exact per-vehicle mode:
+    braking events of every vehicle, trajectories anywhere).
     demand.horizon is extended to cover warmup + the run by the runner. The default mainline demand
     steps down at 600 s, the default warm-up: change the two together.
     """
@@ -197,6 +217,7 @@ class SumoPlantConfig:
     netconvert: str | None = None
     backend: str = "libsumo"
     gui: bool = False
+    vehicles: str = "sensed"
 
     def __post_init__(self) -> None:
         L = self.network.segment_length
@@ -215,6 +236,13 @@ class SumoPlantConfig:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.gui and self.backend != "traci":
             raise ValueError("gui=True needs backend='traci' (libsumo has no GUI)")
+        if self.vehicles not in VEHICLE_MODES:
+            raise ValueError(f"vehicles must be one of {', '.join(VEHICLE_MODES)}, got {self.vehicles!r}")
+        if self.vehicles == "sensed" and self.trajectory_range is not None:
+            lo, hi = self.trajectory_range
+            if lo < -SENSE_MARGIN or hi > L + SENSE_MARGIN:
+                raise ValueError(f"trajectory_range {self.trajectory_range} m reaches beyond the sensed region "
+                                 f"[{-SENSE_MARGIN:g}, {L + SENSE_MARGIN:g}] m: use vehicles='all'")
 
     @property
     def q_warmup(self) -> float:
@@ -240,6 +268,7 @@ class SumoPlantConfig:
             "netconvert": self.netconvert,
             "backend": self.backend,
             "gui": self.gui,
+            "vehicles": self.vehicles,
         }
 
 
@@ -385,6 +414,7 @@ class SumoPlant:
         self._getters = tuple(operator.itemgetter(k) for k in self._vars)
         self._lanes = _LaneTable(self._classify_edge)
         self._sampling = False
+        self._exact = cfg.vehicles == "all"
         # the meter's stop line: the junction lane behind it and the edge to the merge
         self._meter_edges = (":" + netmod.METER_TLS + "_0", netmod.EDGE_RAMP_OUT)
         self._names: dict[str, int] = {}
@@ -394,6 +424,7 @@ class SumoPlant:
         self._prev_idx = np.zeros(0, np.intp)
         self._vtype_decel = {vt.id: (vt.decel, vt.emergencyDecel) for vt in demand.mix.types()}
         self._sense: collections.deque = collections.deque()
+        self._blocks: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._traj = _TrajectoryLog()
         lo, hi = cfg.trajectory_range or (0.0, self.L)
         self._traj_range = (float(lo), float(hi))
@@ -402,7 +433,7 @@ class SumoPlant:
         self.log: dict[str, list] = collections.defaultdict(list)
         self._counts = dict(out=0, inn=0, ramp=0, bn=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
-        self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
+        self._x_bn = self._offsets[netmod.EDGE_DOWN] + bottleneck_position(cfg.network)
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
                             hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
         self._set_signal("G")
@@ -424,6 +455,9 @@ class SumoPlant:
         self._last_dt = None
         for k in self._totals:
             self._totals[k] = 0 if isinstance(self._totals[k], int) else 0.0
+        if not self._exact:  # not observed in the sensed mode (see SumoPlantConfig.vehicles)
+            self._totals["hard_braking"] = self._totals["emergency_braking_ramp"] = math.nan
+            self._eb0 = self._sumo_emergency_braking()
 
     @property
     def t(self) -> float:
@@ -478,6 +512,14 @@ class SumoPlant:
                     return x0
         return math.nan
 
+    def _sumo_emergency_braking(self) -> float:
+        """SUMO's own count of emergency braking since it started (its statistics; NaN if the SUMO
+        version does not report it)."""
+        try:
+            return float(self._ls.simulation.getParameter("", "stats.safety.emergencyBraking"))
+        except Exception:  # older SUMO: no such statistic
+            return math.nan
+
     def _waiting(self, stream: str) -> int:
         """Vehicles of a stream whose departure time has come but that SUMO has not inserted yet."""
         due = int(np.searchsorted(self._scheduled[stream], self.sumo_time, side="right"))
@@ -517,13 +559,19 @@ class SumoPlant:
         past = self._past_meter
         get_lane, get_pos, get_speed = self._getters
         subscribe, variables = ls.vehicle.subscribe, self._vars
+        exact = self._exact
+        sample_each = sample and exact  # per-vehicle subscriptions (the sensed mode has one context)
+        if exact:
+            results = ls.vehicle.getAllSubscriptionResults
+        else:
+            results = functools.partial(ls.edge.getContextSubscriptionResults, netmod.EDGE_SEG)
         meter_ids = ls.edge.getLastStepVehicleIDs
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
             for vid in ls.simulation.getDepartedIDList():
                 self._register(vid)
-                if sample:
+                if sample_each:
                     subscribe(vid, variables)
             # ramp vehicles passing the meter's stop line (first seen on the junction lane or beyond)
             crossed_meter = 0
@@ -535,7 +583,7 @@ class SumoPlant:
                         crossed_meter += 1
             self._counts["ramp"] += crossed_meter
             if sample:
-                res = ls.vehicle.getAllSubscriptionResults()
+                res = results()
                 nv = len(res)
                 vals = res.values()
                 # one pass per variable (C-level iteration); lanes are classified once per lane id
@@ -543,7 +591,7 @@ class SumoPlant:
                 pos = np.fromiter(map(get_pos, vals), float, nv)
                 speed = np.fromiter(map(get_speed, vals), float, nv)
                 idx = np.fromiter(map(names.__getitem__, res), np.intp, nv)
-                if record:
+                if record and exact:
                     # braking: the deceleration of the step is exactly (v_prev - v) / h (SUMO's Euler
                     # update); above the vType's decel is hard braking, at its emergencyDecel emergency
                     # braking (what SUMO warns about at its default threshold); a run of consecutive
@@ -557,8 +605,10 @@ class SumoPlant:
                     tot["hard_braking"] += int(np.count_nonzero(new_hard))
                     tot["emergency_braking"] += int(np.count_nonzero(new_emerg))
                     tot["emergency_braking_ramp"] += int(np.count_nonzero(new_emerg & ~self._is_main[idx]))
+                if exact:
+                    self._prev_v[idx] = speed
+                if record:
                     tot["emergency_stops"] += ls.simulation.getEmergencyStoppingVehiclesNumber()
-                self._prev_v[idx] = speed
                 m = lanes.main[code]
                 im, x, v, lane = idx[m], lanes.offset[code[m]] + pos[m], speed[m], lanes.lane[code[m]]
                 xp = self._prev_x[im]  # NaN for vehicles not on the mainline in the previous step
@@ -592,6 +642,8 @@ class SumoPlant:
             if state != self._signal:
                 self._set_signal(state)
         self._last_dt = dt
+        if record and not exact:
+            tot["emergency_braking"] = self._sumo_emergency_braking() - self._eb0
         if record:
             lg = self.log
             lg["t"].append(self.t)
@@ -600,7 +652,8 @@ class SumoPlant:
             lg["q_out"].append((self._counts["out"] - c0["out"]) / dt)
             lg["q_in"].append((self._counts["inn"] - c0["inn"]) / dt)
             lg["ramp_flow"].append((self._counts["ramp"] - c0["ramp"]) / dt)
-            lg["q_bottleneck"].append((self._counts["bn"] - c0["bn"]) / dt)
+            # the sensed mode does not see the count point: SUMO's loops there give it after close
+            lg["q_bottleneck"].append((self._counts["bn"] - c0["bn"]) / dt if exact else math.nan)
             lg["ramp_queue"].append(queue_sum / n)
             lg["override_share"].append(override_steps / n)
             lg["main_pending"].append(self._waiting("main"))
@@ -615,14 +668,20 @@ class SumoPlant:
             for name, fill, dtype, width in _PER_VEHICLE:
                 setattr(self, name, np.concatenate([getattr(self, name), np.full((grow, *width), fill, dtype)]))
         self._is_main[k] = vid.startswith("main")
-        self._decel[k], self._edecel[k] = self._vtype_decel.get(self._ls.vehicle.getTypeID(vid), (np.inf, np.inf))
+        if self._exact:  # braking thresholds: only the exact mode sees every vehicle's speed
+            self._decel[k], self._edecel[k] = self._vtype_decel.get(self._ls.vehicle.getTypeID(vid),
+                                                                    (np.inf, np.inf))
         return k
 
     def _start_sampling(self) -> None:
         """Subscribe every vehicle in the network (the late warm-up switches the sampling on so that
         the first measurement has its full window)."""
-        for vid in self._ls.vehicle.getIDList():
-            self._ls.vehicle.subscribe(vid, self._vars)
+        if self.config.vehicles == "sensed":
+            self._ls.edge.subscribeContext(netmod.EDGE_SEG, self._ls.constants.CMD_GET_VEHICLE_VARIABLE,
+                                           CONTEXT_RANGE, self._vars)
+        else:
+            for vid in self._ls.vehicle.getIDList():
+                self._ls.vehicle.subscribe(vid, self._vars)
         self._sampling = True
 
     # ----------------------------------------------------------------------------------- sensing
@@ -647,12 +706,52 @@ class SumoPlant:
         t_edges = np.array([self.sumo_time - w, self.sumo_time])
         return edie_fields(vid, t, x, self.x_edges, t_edges, lane=lane if per_lane else None)
 
+    def _sliding_edie(self, w: float):
+        """Edie fields (pooled) of the window [now - w, now] as a sum of blocks of g SUMO steps, g the
+        largest whole number of steps dividing both the window and the last control period; each
+        block's totals are computed once from its own samples and kept until the window has slid
+        past it (Edie's totals are additive over adjacent time intervals: the segments that cross a
+        block edge are split there exactly). A window equal to the control period is one block, as
+        computed by ``edie``; so is every measurement before the first period (no period yet)."""
+        from calibration.edie import EdieFields, edie_fields
+
+        h = self.config.step_length
+        n_w = int(round(w / h))
+        dt = self._last_dt
+        g = math.gcd(n_w, int(round(dt / h))) if dt and abs(n_w * h - w) < 1e-9 else n_w
+        if g >= n_w:
+            return self.edie(w)
+        now = int(round(self.sumo_time / h))
+        start = now - n_w
+        cache = self._blocks
+        for key in [k for k in cache if k[0] < start or (k[0] - start) % g]:
+            del cache[key]  # slid out of the window (or of another block grid)
+        tts = np.zeros(self.x.size)
+        ttd = np.zeros(self.x.size)
+        for b0 in range(start, now, g):
+            key = (b0, b0 + g)
+            if key not in cache:
+                t_lo, t_hi = b0 * h, (b0 + g) * h
+                rows = [r for r in self._sense if t_lo - 1e-9 <= r[0] <= t_hi + 1e-9]
+                if rows:
+                    vid = np.concatenate([r[1] for r in rows])
+                    t = np.concatenate([np.full(r[1].size, r[0]) for r in rows])
+                    x = np.concatenate([r[2] for r in rows])
+                else:
+                    vid, t, x = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+                f = edie_fields(vid, t, x, self.x_edges, np.array([t_lo, t_hi]))
+                cache[key] = (f.tts[0], f.ttd[0])
+            tts += cache[key][0]
+            ttd += cache[key][1]
+        return EdieFields(x_edges=self.x_edges, t_edges=np.array([start * h, now * h]), tts=tts[None],
+                          ttd=ttd[None])
+
     def measure(self) -> Measurement:
         """Edie fields (all lanes pooled) of the last sensing window on the segment's cells."""
         if not self._running:
             raise RuntimeError("SumoPlant.measure before reset (or after close)")
         w = self.config.sensing.window or self._last_dt or 60.0
-        f = self.edie(w)
+        f = self._sliding_edie(w)
         rho = f.density[0]
         q = f.flow[0]
         v = fill_speed(f.speed[0], self.config.network.speed_mainline)
@@ -660,14 +759,21 @@ class SumoPlant:
         return Measurement(t=self.t, x=self.x.copy(), rho=rho, v=v, q=q, q_in=float(q_in))
 
     # ----------------------------------------------------------------------------------- outputs
-    def trajectories(self) -> dict[str, np.ndarray]:
-        """Trajectory samples since control start: vehicle_id (str), t (s, plant time), x (m along
-        the mainline, 0 at the segment start), v (m/s), lane (0 = rightmost mainline lane, -1 = the
+    def trajectories(self, names: bool = True) -> dict[str, np.ndarray]:
+        """Trajectory samples since control start: vehicle_id (str; with names=False the vehicle's
+        integer index, its departure order, cheaper to sort), t (s, plant time), x (m along the
+        mainline, 0 at the segment start), v (m/s), lane (0 = rightmost mainline lane, -1 = the
         acceleration lane)."""
         vid, t, x, v, lane = self._traj.columns()
-        names = np.array(sorted(self._names, key=self._names.get), dtype=object)
-        return {"vehicle_id": names[vid] if vid.size else np.zeros(0, dtype=object), "t": t, "x": x,
-                "v": v, "lane": lane}
+        if names:
+            table = np.array(sorted(self._names, key=self._names.get), dtype=object)
+            vid = table[vid] if vid.size else np.zeros(0, dtype=object)
+        return {"vehicle_id": vid, "t": t, "x": x, "v": v, "lane": lane}
+
+    def vehicle_names(self, index: np.ndarray) -> np.ndarray:
+        """SUMO vehicle ids of integer vehicle indices (``trajectories(names=False)``)."""
+        table = np.array(sorted(self._names, key=self._names.get), dtype=object)
+        return table[index] if np.size(index) else np.zeros(0, dtype=object)
 
     def totals(self) -> dict[str, float]:
         """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, fuel_* (mg) and

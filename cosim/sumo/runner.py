@@ -226,7 +226,8 @@ def run_sumo(
         # periods with both the step and the measurement after it completed
         n_done = min(len(plant.log.get("q_cmd", ())), len(ms) - 1)
         ms = ms[: n_done + 1]
-        traj = plant.trajectories() if hasattr(plant, "_traj") else None
+        # integer vehicle indices for the fine fields (sorting strings costs more); names at the end
+        traj = plant.trajectories(names=False) if hasattr(plant, "_traj") else None
         log = {k: np.asarray(v, dtype=float) for k, v in plant.log.items()}
     finally:
         plant.close()
@@ -257,6 +258,8 @@ def run_sumo(
     if loops is not None:
         out["loop_q_in"] = loops.per_period("in", plant._t0, dt, n_done) / dt
         out["loop_q_out"] = loops.per_period("out", plant._t0, dt, n_done) / dt
+        if config.vehicles == "sensed":  # the sensed vehicles do not reach the count point: SUMO's loops there
+            out["q_bottleneck"] = loops.per_period("bn", plant._t0, dt, n_done) / dt
     out["summary"] = summarize(out, totals, config, T_done)
     out["summary"]["complete"] = failure is None
     out["summary"]["error"] = None if failure is None else f"{type(failure).__name__}: {failure}"
@@ -284,7 +287,7 @@ def run_sumo(
     if failure is not None:
         out["meta"]["error_traceback"] = "".join(traceback.format_exception(failure))
     if keep_trajectories and traj is not None:
-        out["trajectories"] = traj
+        out["trajectories"] = {**traj, "vehicle_id": plant.vehicle_names(traj["vehicle_id"])}
     if out_dir is not None:
         save_result(out, Path(out_dir))
     if failure is not None:
@@ -361,9 +364,9 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "arrived": int(totals["arrived"]),
         "teleports": int(totals["teleports"]),
         "collisions": int(totals["collisions"]),
-        "hard_braking": int(totals.get("hard_braking", 0)),
-        "emergency_braking": int(totals.get("emergency_braking", 0)),
-        "emergency_braking_ramp": int(totals.get("emergency_braking_ramp", 0)),
+        "hard_braking": _count(totals.get("hard_braking", 0)),
+        "emergency_braking": _count(totals.get("emergency_braking", 0)),
+        "emergency_braking_ramp": _count(totals.get("emergency_braking_ramp", 0)),
         "emergency_stops": int(totals.get("emergency_stops", 0)),
         "fuel_seg_g": totals["fuel_seg"] / 1000.0,
         "fuel_net_g": totals["fuel_net"] / 1000.0,
@@ -377,6 +380,11 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "override_share": mean(out["override_share"]) if "override_share" in out else math.nan,
         "T": T,
     }
+
+
+def _count(value) -> int | float:
+    """An event count as an int; NaN (not observed, e.g. braking in the sensed mode) stays NaN."""
+    return int(value) if math.isfinite(value) else math.nan
 
 
 def _period(out: dict) -> float:
