@@ -58,8 +58,9 @@ def test_open_loop_run_gives_finite_fields_of_the_right_shape(base):
         assert math.isfinite(s[k]) and s[k] >= 0, k
     assert s["fuel_net_g"] > s["fuel_seg_g"] > 0
     assert s["ramp_queue_mean"] > 0
-    # braking counts (vehicle-steps): emergency braking is a part of hard braking
-    assert 0 <= s["emergency_braking_ramp"] <= s["emergency_braking"] <= s["hard_braking"]
+    # the sensed mode (default) has SUMO's own emergency-braking count; hard braking and the ramp share
+    # need every vehicle's speed (vehicles="all", below)
+    assert s["emergency_braking"] >= 0 and math.isnan(s["hard_braking"]) and math.isnan(s["emergency_braking_ramp"])
     assert s["emergency_stops"] >= 0
     assert s["teleports"] == 0 and s["collisions"] == 0
 
@@ -232,6 +233,56 @@ def test_fuel_and_co2_from_sumo_edge_data_equal_the_per_vehicle_sums():
     assert 0 < after["fuel_seg"] < after["fuel_net"] and 0 < after["co2_seg"] < after["co2_net"]
 
 
+@pytest.fixture(scope="module")
+def exact(base) -> dict:
+    """The run of ``base`` in the exact per-vehicle mode (every vehicle subscribed)."""
+    import dataclasses
+
+    return run_sumo_isolated(dataclasses.replace(short_config(), vehicles="all"), ConstantOutflow(0.75), T=T,
+                             dt=DT, seed=0, keep_trajectories=True)
+
+
+def test_sensed_vehicles_give_the_exact_modes_fields_counts_and_trajectories(base, exact):
+    # the context subscription around the segment holds every vehicle the sensing needs: bit for bit
+    for k in ("rho", "v", "q", "q_out", "q_in", "ramp_flow", "ramp_queue", "main_pending", "rho_fine", "v_fine",
+              "q_fine", "loop_q_in", "loop_q_out"):
+        np.testing.assert_array_equal(base[k], exact[k], err_msg=k)
+    for k in ("vehicle_id", "t", "x", "v", "lane"):
+        np.testing.assert_array_equal(base["trajectories"][k], exact["trajectories"][k], err_msg=k)
+    for k in ("ttt_seg_veh_h", "ttt_net_veh_h", "arrived", "count_in", "count_out", "fuel_net_g", "speed_var",
+              "waves_per_cell", "emergency_stops"):
+        assert base["summary"][k] == exact["summary"][k], k
+    # the bottleneck discharge: SUMO's loops at the count point (a vehicle counted when it has passed
+    # the loop) against the exact mode's front crossings, per 30 s period and over the run
+    n_loop, n_front = base["q_bottleneck"] * DT, exact["q_bottleneck"] * DT
+    assert np.max(np.abs(n_loop - n_front)) <= 3
+    assert abs(n_loop.sum() - n_front.sum()) <= 3
+    # braking: SUMO's own emergency count in the sensed mode, the plant's events in the exact one
+    se, sx = base["summary"], exact["summary"]
+    assert 0 <= sx["emergency_braking_ramp"] <= sx["emergency_braking"] <= sx["hard_braking"]
+    assert abs(se["emergency_braking"] - sx["emergency_braking"]) <= max(3, 0.05 * sx["emergency_braking"])
+
+
+def test_sliding_window_at_a_short_period_equals_the_period_window_where_both_measure():
+    # the same open-loop run (the meter's rate does not depend on the period), measured every 5 s with
+    # a 30 s window and every 30 s with the 30 s period as window
+    import dataclasses
+
+    from cosim.sumo.plant import SensingParams
+
+    cfg = dataclasses.replace(short_config(), sensing=SensingParams(window=30.0))  # also the first measurement's
+    T_short = 120.0
+    slow = run_sumo_isolated(cfg, ConstantOutflow(0.75), T=T_short, dt=30.0, seed=3)
+    fast = run_sumo_isolated(cfg, ConstantOutflow(0.75), T=T_short, dt=5.0, seed=3)
+    assert fast["t"].size == int(T_short / 5.0) + 1
+    common = np.isin(fast["t"], slow["t"])
+    np.testing.assert_array_equal(fast["t"][common], slow["t"])
+    for k in ("rho", "q", "v"):
+        np.testing.assert_allclose(fast[k][common], slow[k], rtol=1e-12, atol=1e-15, err_msg=k)
+    # in between it slides: the 5 s updates are not a copy of the last 30 s measurement
+    assert not np.allclose(fast["rho"][1:6], fast["rho"][0])
+
+
 def _braking_vs_sumo_warnings(seed: int) -> tuple[dict, int]:
     """In a child process: a short run with SUMO's emergency-braking warnings written to a log; the
     plant's count against the warnings issued after the control start."""
@@ -244,7 +295,7 @@ def _braking_vs_sumo_warnings(seed: int) -> tuple[dict, int]:
 
     with tempfile.TemporaryDirectory() as d:
         log = Path(d) / "warnings.log"
-        cfg = dataclasses.replace(short_config(), warmup=120.0,
+        cfg = dataclasses.replace(short_config(), warmup=120.0, vehicles="all",
                                   sumo_args=("--no-warnings", "false", "--error-log", str(log)))
         plant = SumoPlant(cfg)
         plant.reset(seed)
