@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import time
@@ -13,6 +14,7 @@ import numpy as np
 from models.arz import ARZPlant
 from models.control import ActuatorLimits, Controller
 from models.linear import LinearPlant
+from models.measurement import Measurement
 
 from .scenarios import Scenario
 
@@ -90,13 +92,46 @@ def relative_norm(rho: np.ndarray, v: np.ndarray, rho_star: float, v_star: float
     return n / n[0] if n[0] > 0 else n
 
 
-def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Result:
+class SensingWindow:
+    """The measurement a controller sees with a sensing window: Edie's definitions over the last k
+    control periods, i.e. density and flow averaged over the last k plant measurements (the current
+    one included; fewer at the start), speed = flow / density (Edie's TTD / TTS; the last speed
+    where the density is 0), inflow averaged. k = 1 passes the plant's measurement unchanged."""
+
+    def __init__(self, k: int):
+        if k < 1:
+            raise ValueError(f"sensing window must hold at least one control period, got {k}")
+        self.k = int(k)
+        self._recent: collections.deque = collections.deque(maxlen=self.k)
+
+    def __call__(self, m: Measurement) -> Measurement:
+        if self.k == 1:
+            return m
+        self._recent.append(m)
+        rho = np.mean([r.rho for r in self._recent], axis=0)
+        q = np.mean([r.q for r in self._recent], axis=0)
+        v = np.divide(q, rho, out=np.array(m.v, dtype=float), where=rho > 0)
+        return Measurement(m.t, m.x, rho, v, q, float(np.mean([r.q_in for r in self._recent])))
+
+
+def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensing_window: float | None = None
+             ) -> Result:
     """Run the closed loop of scenario sc with the controller: every control period, measure the
-    plant, command an outflow (clipped to the scenario's actuator limits), advance the plant."""
+    plant, command an outflow (clipped to the scenario's actuator limits), advance the plant.
+
+    sensing_window: None (default): the controller sees the plant's state at the control instant;
+    a window (s): it sees the measurement averaged over the last round(window / dt) control periods
+    (``SensingWindow``, Edie's definitions as in the SUMO plant's sensing). The recorded fields are
+    the plant's own in both cases."""
     plant = make_plant(sc)
     state = initial_state(sc, plant)
     dt = control_period(sc, plant, state)
     n = int(round(sc.T / dt))
+    sense = None
+    if sensing_window is not None:
+        if not (math.isfinite(sensing_window) and sensing_window > 0):
+            raise ValueError(f"sensing window must be positive (s), got {sensing_window!r}")
+        sense = SensingWindow(max(1, int(round(sensing_window / dt))))
     limits = ActuatorLimits(sc.q_min, sc.q_max)
     controller.reset()
     nrec = n // record_every + 1
@@ -122,6 +157,8 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
             t_rec[r] = m.t
             rho_rec[r] = m.rho
             v_rec[r] = m.v
+        if sense is not None:
+            m = sense(m)
         c0 = time.perf_counter()
         q = limits.apply(controller.command(m.t, m))
         ctrl_s += time.perf_counter() - c0
@@ -141,4 +178,5 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1) -> Res
                   timings={"wall_s": wall, "controller_s": ctrl_s, "steps": n, "dt": dt,
                            "per_step_controller_s": ctrl_s / max(n, 1)},
                   meta={"record_every": record_every,
+                        **({"sensing_window_periods": sense.k} if sense is not None else {}),
                         "saturated_steps": int(np.sum(np.abs(q_out - q_cmd) > 1e-9 * max(1.0, eq.q_star)))})
