@@ -94,7 +94,10 @@ def cmd_pde(args) -> int:
 
     sc = _scenario(args)
     ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki)
-    r = simulate(sc, ctrl)
+    w = args.sensing_window
+    if w is not None and not (math.isfinite(w) and w > 0):
+        raise ValueError(f"--sensing-window {w:g}: must be a positive time (s)")
+    r = simulate(sc, ctrl, sensing_window=w)
     out = {"scenario": sc.name, "plant": sc.plant, "ic": sc.ic.kind, "T_s": sc.T, "nx": sc.nx,
            **metrics.summary(r, sc.model.t_F), "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2}
     if getattr(ctrl, "kp", None) is not None:
@@ -271,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--N", type=int, default=100, help="nodes of the numerical kernel solver")
     p.add_argument("--kp", type=float, default=None, help="PI proportional gain (default: tuning rule)")
     p.add_argument("--ki", type=float, default=None, help="PI integral gain 1/s (default: tuning rule)")
+    p.add_argument("--sensing-window", type=float, default=None,
+                   help="the controller sees Edie averages over this last window (s; default: the state itself)")
     p.set_defaults(func=cmd_pde)
 
     p = sub.add_parser("compare", help="controllers against exact backstepping (paper-style table)")
