@@ -109,34 +109,69 @@ def bench_gain_acquisition(sc) -> dict:
     return res
 
 
-def bench_sumo(T: float = 900.0) -> dict:
+def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
     """Real-time factor of the default SUMO scenario with exact backstepping in the loop (libsumo),
     and, as this machine's reference in the same run, the SUMO binary alone on the configuration that
-    run wrote (same network, demand, detectors and emission output; no TraCI, the meter on its fixed
-    signal program): the ratio of the two is the cost of the closed loop over SUMO itself."""
+    run wrote (same network, demand, detectors and emission output; no TraCI) with the meter's signal
+    of the closed loop replayed as a fixed-time program (``cosim.sumo.metering.write_signal_replay``:
+    the same simulation, vehicle for vehicle): the ratio of the two is the cost of the closed loop
+    over SUMO itself. Also timed: SUMO alone on the meter's shipped fixed program (the reference
+    before the replay; the ramp then flows freely, which is cheaper for SUMO than a held queue).
+
+    closed_loop_over_sumo_alone is the ratio of the wall times; on a machine shared with other jobs
+    the two runs see different loads, so the CPU times (this process plus its children, e.g.
+    netconvert; the SUMO binary as a child) and their ratio are reported as well, with the load
+    average before and after. vehicles: the plant's ``SumoPlantConfig.vehicles`` mode."""
+    import re  # noqa: PLC0415
+    import resource  # noqa: PLC0415
     import subprocess  # noqa: PLC0415
     import tempfile  # noqa: PLC0415
 
+    import numpy as np  # noqa: PLC0415
+
+    def cpu(who):
+        u = resource.getrusage(who)
+        return u.ru_utime + u.ru_stime
+
+    load_before = os.getloadavg()
     try:
+        from cosim.sumo.metering import write_signal_replay  # noqa: PLC0415
         from cosim.sumo_compare import run_case  # noqa: PLC0415
         from sumo_net.network import find_binary  # noqa: PLC0415
 
         with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
-            r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=d)
+            t0, c0, k0 = time.perf_counter(), cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
+            r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=d, plant={"vehicles": vehicles})
             wall = time.perf_counter() - t0
+            cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
             horizon = r["meta"]["config"]["warmup"] + T
-            t1 = time.perf_counter()
-            subprocess.run([find_binary("sumo"), "-c", str(Path(d) / "run.sumocfg"), "--end", f"{horizon:g}"],
-                           check=True, capture_output=True)
-            alone = time.perf_counter() - t1
+            with np.load(Path(d) / "sumo_result.npz") as a:
+                replay = write_signal_replay(Path(d) / "replay.add.xml", a["signal_t"], a["signal_state"],
+                                             horizon + 1.0)
+            cfg_text = (Path(d) / "run.sumocfg").read_text()
+            added = re.search(r'<additional-files value="([^"]*)"', cfg_text).group(1)
+            cmd = [find_binary("sumo"), "-c", str(Path(d) / "run.sumocfg"), "--end", f"{horizon:g}"]
+
+            def alone_run(extra):
+                t1, k1 = time.perf_counter(), cpu(resource.RUSAGE_CHILDREN)
+                subprocess.run(cmd + extra, check=True, capture_output=True)
+                return time.perf_counter() - t1, cpu(resource.RUSAGE_CHILDREN) - k1
+
+            # the closed loop's own signal replayed as a fixed-time program: the same simulation
+            alone, cpu_alone = alone_run(["--additional-files", f"{added},{replay}"])
+            fixed, _ = alone_run([])  # the meter's shipped fixed program (other traffic on the ramp)
     except Exception as e:  # noqa: BLE001
         return {"error": f"{type(e).__name__}: {e}"}
     s = r["summary"]
-    return {"controlled_s": T, "warmup_s": r["meta"]["config"].get("warmup", None), "wall_s": wall,
+    return {"controlled_s": T, "warmup_s": r["meta"]["config"].get("warmup", None), "vehicles": vehicles,
+            "wall_s": wall,
             "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"],
             "sumo_alone_s": alone, "sumo_alone_real_time_factor": horizon / alone,
-            "closed_loop_over_sumo_alone": wall / alone}
+            "closed_loop_over_sumo_alone": wall / alone,
+            "sumo_alone_fixed_signal_s": fixed, "closed_loop_over_sumo_alone_fixed_signal": wall / fixed,
+            "closed_loop_cpu_s": cpu_loop, "sumo_alone_cpu_s": cpu_alone,
+            "closed_loop_over_sumo_alone_cpu": cpu_loop / cpu_alone if cpu_alone > 0 else float("nan"),
+            "load_average_1min_before_after": [load_before[0], os.getloadavg()[0]]}
 
 
 def bench_study_throughput(n_runs: int = 40) -> dict:

@@ -147,3 +147,24 @@ def tracking_error(commanded: np.ndarray, achieved: np.ndarray) -> dict:
         return {"bias": math.nan, "rms": math.nan, "mae": math.nan, "rms_veh_h": math.nan}
     rms = float(np.sqrt(np.mean(e**2)))
     return {"bias": float(e.mean()), "rms": rms, "mae": float(np.abs(e).mean()), "rms_veh_h": 3600.0 * rms}
+
+
+def write_signal_replay(path, times, states, end: float, tls_id: str | None = None) -> "Path":
+    """An additional file with a fixed-time program for the meter's traffic light that replays a
+    recorded signal: phase k shows states[k] from times[k] (SUMO time, s; times[0] = 0) to
+    times[k + 1], the last one until ``end``. Loaded into SUMO it runs the same signal without a
+    client (``bench.runner.bench_sumo`` times SUMO alone on the closed loop's own signal)."""
+    from pathlib import Path
+
+    from sumo_net.network import METER_TLS
+
+    t = np.asarray(times, dtype=float)
+    if t.size == 0 or abs(t[0]) > 1e-9 or np.any(np.diff(t) <= 0) or end <= t[-1]:
+        raise ValueError("signal replay needs change times from 0, increasing, before the end")
+    dur = np.diff(np.append(t, end))
+    phases = "".join(f'        <phase duration="{d:g}" state="{st}"/>\n' for d, st in zip(dur, states))
+    path = Path(path)
+    path.write_text('<additional>\n'
+                    f'    <tlLogic id="{tls_id or METER_TLS}" type="static" programID="replay" offset="0">\n'
+                    f'{phases}    </tlLogic>\n</additional>\n')
+    return path

@@ -116,7 +116,7 @@ VEHICLE_MODES = ("sensed", "all")
 # 14 m at the speed limit). The context subscription's range (m, geometric distance from the edge
 # ``seg``) covers that margin with room to spare.
 SENSE_MARGIN = 50.0
-CONTEXT_RANGE = 75.0
+CONTEXT_RANGE = 60.0
 
 
 def _import_backend(name: str):
@@ -411,7 +411,7 @@ class SumoPlant:
         # three subscribed variables per vehicle: the lane id gives edge and lane index at once;
         # fuel and CO2 come from SUMO's emission edge data (sumo_net.detectors), not per vehicle
         self._vars = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED)
-        self._getters = tuple(operator.itemgetter(k) for k in self._vars)
+        self._getters = (operator.itemgetter(tc.VAR_LANE_ID), operator.itemgetter(tc.VAR_LANEPOSITION, tc.VAR_SPEED))
         self._lanes = _LaneTable(self._classify_edge)
         self._sampling = False
         self._exact = cfg.vehicles == "all"
@@ -436,6 +436,7 @@ class SumoPlant:
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + bottleneck_position(cfg.network)
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
                             hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
+        self._signal_log: list[tuple[float, str]] = []
         self._set_signal("G")
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
@@ -499,6 +500,13 @@ class SumoPlant:
     def _set_signal(self, state: str) -> None:
         self._ls.trafficlight.setRedYellowGreenState(netmod.METER_TLS, state)
         self._signal = state
+        self._signal_log.append((self.sumo_time, state))
+
+    def signal_log(self) -> tuple[np.ndarray, np.ndarray]:
+        """The meter's signal as driven so far: SUMO times (s) of every change and the state set then
+        (it holds from that time on), starting with the initial green at SUMO time 0."""
+        t = np.array([e[0] for e in self._signal_log])
+        return t, np.array([e[1] for e in self._signal_log], dtype="<U1")
 
     def _classify_edge(self, road: str) -> float:
         """Mainline offset of an edge id (x = offset + lane position): mainline edges and their
@@ -557,7 +565,8 @@ class SumoPlant:
         lanes = self._lanes
         names = self._names
         past = self._past_meter
-        get_lane, get_pos, get_speed = self._getters
+        get_lane, get_pos_speed = self._getters
+        pair = np.dtype((float, 2))
         subscribe, variables = ls.vehicle.subscribe, self._vars
         exact = self._exact
         sample_each = sample and exact  # per-vehicle subscriptions (the sensed mode has one context)
@@ -588,8 +597,8 @@ class SumoPlant:
                 vals = res.values()
                 # one pass per variable (C-level iteration); lanes are classified once per lane id
                 code = np.fromiter(map(lanes.__getitem__, map(get_lane, vals)), np.intp, nv)
-                pos = np.fromiter(map(get_pos, vals), float, nv)
-                speed = np.fromiter(map(get_speed, vals), float, nv)
+                pos_speed = np.fromiter(map(get_pos_speed, vals), pair, nv)  # one pass for both
+                pos, speed = pos_speed[:, 0], pos_speed[:, 1]
                 idx = np.fromiter(map(names.__getitem__, res), np.intp, nv)
                 if record and exact:
                     # braking: the deceleration of the step is exactly (v_prev - v) / h (SUMO's Euler

@@ -228,6 +228,7 @@ def run_sumo(
         ms = ms[: n_done + 1]
         # integer vehicle indices for the fine fields (sorting strings costs more); names at the end
         traj = plant.trajectories(names=False) if hasattr(plant, "_traj") else None
+        signal = plant.signal_log() if hasattr(plant, "_signal_log") else None
         log = {k: np.asarray(v, dtype=float) for k, v in plant.log.items()}
     finally:
         plant.close()
@@ -254,6 +255,8 @@ def run_sumo(
         "v_fine": fine.speed,
         "q_fine": fine.flow,
     }
+    if signal is not None:  # the meter's signal over the whole run (SUMO time), e.g. to replay it in SUMO alone
+        out["signal_t"], out["signal_state"] = signal
     loops = plant.loop_data
     if loops is not None:
         out["loop_q_in"] = loops.per_period("in", plant._t0, dt, n_done) / dt
