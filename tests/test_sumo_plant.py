@@ -315,3 +315,35 @@ def test_emergency_braking_count_matches_sumos_own_warnings():
         totals, warnings = ex.submit(_braking_vs_sumo_warnings, 0).result()
     assert warnings > 0  # W99 with cc2 = 8 m brakes hard in the stop-and-go queue
     assert totals["emergency_braking"] == warnings  # one warning per braking episode, as counted by the plant
+
+
+def test_the_meters_signal_replayed_in_sumo_alone_gives_the_same_simulation(tmp_path):
+    # the reference of the bench: SUMO without a client, the closed loop's signal as a fixed-time
+    # program; SUMO's own outputs (loop counts, trip info) are the same vehicle for vehicle
+    import re
+    import subprocess
+
+    from cosim.sumo.metering import write_signal_replay
+    from sumo_net.detectors import read_loops
+    from sumo_net.network import find_binary
+
+    out = run_sumo_isolated(short_config(), ConstantOutflow(0.8), T=60.0, dt=DT, seed=4, out_dir=tmp_path)
+    horizon = WARMUP + 60.0
+    assert out["signal_t"][0] == 0.0 and set(np.unique(out["signal_state"])) == {"G", "r"}
+    loops_cl = read_loops(tmp_path / "output" / "loops.xml")
+    trips_cl = (tmp_path / "output" / "tripinfo.xml").read_text()
+    replay = write_signal_replay(tmp_path / "replay.add.xml", out["signal_t"], out["signal_state"], horizon + 1.0)
+    added = re.search(r'<additional-files value="([^"]*)"', (tmp_path / "run.sumocfg").read_text()).group(1)
+    subprocess.run([find_binary("sumo"), "-c", str(tmp_path / "run.sumocfg"), "--end", f"{horizon:g}",
+                    "--additional-files", f"{added},{replay}"], check=True, capture_output=True)
+    loops = read_loops(tmp_path / "output" / "loops.xml")
+    assert loops.ids() == loops_cl.ids()
+    for k in loops.ids():
+        np.testing.assert_array_equal(loops.count[k], loops_cl.count[k], err_msg=k)
+
+    def trips(text):
+        return re.findall(r"<tripinfo [^>]*>", text)
+
+    assert len(trips(trips_cl)) > 50 and trips((tmp_path / "output" / "tripinfo.xml").read_text()) == trips(trips_cl)
+    with pytest.raises(ValueError, match="signal replay"):
+        write_signal_replay(tmp_path / "bad.xml", [1.0, 2.0], ["G", "r"], 10.0)
