@@ -437,6 +437,7 @@ class SumoPlant:
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
                             hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
         self._signal_log: list[tuple[float, str]] = []
+        self._n_running = 0  # vehicles in the network: departed minus arrived
         self._set_signal("G")
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
@@ -578,7 +579,10 @@ class SumoPlant:
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
-            for vid in ls.simulation.getDepartedIDList():
+            departed = ls.simulation.getDepartedIDList()
+            arrived = ls.simulation.getArrivedNumber()
+            self._n_running += len(departed) - arrived  # = vehicle.getIDCount(), which builds the id list
+            for vid in departed:
                 self._register(vid)
                 if sample_each:
                     subscribe(vid, variables)
@@ -642,8 +646,9 @@ class SumoPlant:
                 g = (x >= 0.0) & (x < L)
                 tot["tts_seg"] += np.count_nonzero(g) * h
                 tot["ttd_seg"] += float(v[g].sum()) * h
-                tot["tts_net"] += (ls.vehicle.getIDCount() + pend_ramp + self._waiting("main")) * h
-                tot["arrived"] += ls.simulation.getArrivedNumber()
+                running = ls.vehicle.getIDCount() if exact else self._n_running
+                tot["tts_net"] += (running + pend_ramp + self._waiting("main")) * h
+                tot["arrived"] += arrived
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
             state = self.meter.advance(h, rate, crossed_meter, queue)
