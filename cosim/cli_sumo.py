@@ -55,6 +55,9 @@ def register(sub) -> None:
     p.add_argument("--dt", type=float, default=DEFAULT_DT)
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
     p.add_argument("--queue-max", type=int, default=None, help="spill-back limit of the meter (vehicles; default: none)")
+    p.add_argument("--vehicles", default="all", choices=("sensed", "all"),
+                   help="vehicles read every SUMO step: all (default here: the table's braking events) or only "
+                        "those near the segment (faster; no hard braking, no ramp share)")
     p.add_argument("--calibration", default=None)
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true")
@@ -141,7 +144,7 @@ def cmd_compare(args) -> int:
     out = Path(args.out or "out/sumo-compare")
     rep = compare(names, _seeds(args.seeds), out, T=args.duration, dt=args.dt, workers=args.workers,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
-                  queue_max=args.queue_max)
+                  queue_max=args.queue_max, vehicles=args.vehicles)
     report = write_report(rep, out)
     rep["report"] = str(report)
     if args.json:

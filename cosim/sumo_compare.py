@@ -75,7 +75,7 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     wall = time.perf_counter() - t0
     s = dict(out["summary"])
     s.update(controller=name, seed=seed, wall_s=wall, rtf=(config.warmup + T) / wall,
-             queue_max=config.meter.queue_max, weights=_weights_digest(name),
+             queue_max=config.meter.queue_max, weights=_weights_digest(name), vehicles=config.vehicles,
              per_step_controller_s=out["meta"]["timings"]["per_step_controller_s"],
              speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
              design={"rho_star": design.rho_star, "lambda1": design.model.lambda1, "lambda2": design.model.lambda2,
@@ -114,9 +114,11 @@ def _case_dir(out: Path, name: str, seed: int) -> Path:
 
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
             workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True,
-            queue_max: int | None = None) -> dict:
+            queue_max: int | None = None, vehicles: str = "all") -> dict:
     """Run every (controller, seed) in fresh processes, `workers` at a time; aggregate over seeds.
-    queue_max: the meter's spill-back limit (vehicles; None: none)."""
+    queue_max: the meter's spill-back limit (vehicles; None: none). vehicles: the plant's vehicle
+    mode (``SumoPlantConfig.vehicles``); "all" (default here) because the table reports braking
+    events of every vehicle, which the faster "sensed" mode does not observe."""
     from tqdm import tqdm  # noqa: PLC0415
 
     from .controllers import controller_names  # noqa: PLC0415
@@ -136,7 +138,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
             prev = json.loads(f.read_text())
             same = (prev.get("T") == T and prev.get("design", {}).get("rho_star") == design.rho_star
                     and prev.get("design", {}).get("lambda2") == design.model.lambda2
-                    and prev.get("queue_max") == queue_max and prev.get("weights") == _weights_digest(n))
+                    and prev.get("queue_max") == queue_max and prev.get("weights") == _weights_digest(n)
+                    and prev.get("vehicles", "all") == vehicles)
             if same:  # a finished run of the same horizon, design model, meter and weights: reuse it
                 done[(n, s)] = prev
     todo = [c for c in cases if c not in done]
@@ -146,7 +149,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
                                                 max_tasks_per_child=1) as ex:
-        plant = meter_overrides(queue_max)
+        plant = {**meter_overrides(queue_max), "vehicles": vehicles}
         futs = {ex.submit(run_case, n, s, T, dt, str(_case_dir(out, n, s)), calibration, False, plant): (n, s)
                 for n, s in todo}
         for fut in concurrent.futures.as_completed(futs):
