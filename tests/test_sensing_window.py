@@ -74,3 +74,17 @@ def test_bad_windows_are_refused():
         simulate(sc, make_controller("open-loop", sc), sensing_window=-1.0)
     with pytest.raises(ValueError, match="at least one control period"):
         SensingWindow(0)
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["sumo", "--window", "0"], "--window 0"),
+    (["sumo", "--window", "900"], "--window 900"),
+    (["sumo", "--dt", "5.2"], "--dt 5.2"),
+    (["pde", "--sensing-window", "-3"], "--sensing-window -3"),
+])
+def test_bad_window_options_exit_2_with_one_line(argv, option, capsys):
+    from cosim.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and option in err[0]
