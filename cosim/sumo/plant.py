@@ -14,8 +14,8 @@
   (``metering.RampMeter``) every step.
 - ``measure()`` computes Edie's fields on the cells of the controlled segment from every vehicle's
   position and speed sampled at every SUMO step during the last sensing window (a sliding window
-  when it is longer than the control period: sums of cached blocks, ``_sliding_edie``) (``calibration.edie``:
-  density = time spent / (dx dt), flow = distance travelled / (dx dt), speed = flow / density, all
+  when it is longer than the control period: sums of cached blocks, ``_sliding_edie``;
+  ``calibration.edie``: density = time spent / (dx dt), flow = distance travelled / (dx dt), speed = flow / density, all
   lanes pooled). Cells without vehicles in the window have no Edie speed (NaN); they are filled by
   linear interpolation between the nearest non-empty cells (constant extrapolation at the ends), or
   with the mainline speed limit if the whole segment was empty (free road).
@@ -31,8 +31,9 @@ are kept for x in ``trajectory_range`` for an NGSIM-style export.
 
 Per SUMO step the plant reads three subscribed variables per vehicle (lane id, lane position, speed)
 into arrays, of the vehicles near the segment (``SumoPlantConfig.vehicles = "sensed"``, one context
-subscription, the default) or of every vehicle (``"all"``, the exact per-vehicle mode); everything else (crossing counts, meter passages, braking, sensing and trajectory samples)
-is array arithmetic on vehicle indices assigned at departure.
+subscription, the default) or of every vehicle (``"all"``, the exact per-vehicle mode); everything
+else (crossing counts, meter passages, braking, sensing and trajectory samples) is array arithmetic
+on vehicle indices assigned at departure.
 
 libsumo is imported only inside methods, so importing this module needs no SUMO installation.
 """
