@@ -95,6 +95,12 @@ def test_bench_runner_quick():
     assert set(rep["kernel_solve_s"]) == {"50", "100", "200"}
     assert rep["closed_loop_300s"]["nonlinear_nx100"]["steps"] > 1000
     assert all(v > 0 for v in rep["controller_step_s"].values())
+    sumo = rep["sumo"]
+    if "error" not in sumo:  # SUMO installed: both times of the ratio come from this run
+        for k in ("wall_s", "sumo_alone_s", "closed_loop_cpu_s", "sumo_alone_cpu_s", "sumo_alone_fixed_signal_s"):
+            assert sumo[k] > 0, k
+        assert sumo["closed_loop_over_sumo_alone"] == pytest.approx(sumo["wall_s"] / sumo["sumo_alone_s"])
+        assert sumo["vehicles"] == "sensed"
 
 
 def test_user_supplied_initial_field(capsys, tmp_path):
