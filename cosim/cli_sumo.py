@@ -35,7 +35,13 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="default", choices=("default",), help="SUMO scenario (network+demand)")
     p.add_argument("--controller", default="backstepping")
     p.add_argument("--duration", type=float, default=DEFAULT_T, help="controlled horizon after warm-up (s)")
-    p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period = Edie window (s)")
+    p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period (s)")
+    p.add_argument("--window", type=float, default=None,
+                   help="Edie sensing window ending at each measurement (s, in (0, warm-up]; default: the control "
+                        "period), e.g. --dt 5 --window 30 for a sliding 30 s window updated every 5 s")
+    p.add_argument("--vehicles", default="sensed", choices=("sensed", "all"),
+                   help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
+                        "(exact per-vehicle mode: network-wide braking events)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--calibration", default=None, help="design model: a calibration .json (default: shipped)")
     p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
@@ -59,6 +65,9 @@ def register(sub) -> None:
     p.add_argument("--bootstrap", type=int, default=0,
                    help="also a percentile bootstrap interval of the paired means with this many resamples (>= 100)")
     p.add_argument("--queue-max", type=int, default=None, help="spill-back limit of the meter (vehicles; default: none)")
+    p.add_argument("--vehicles", default="all", choices=("sensed", "all"),
+                   help="vehicles read every SUMO step: all (default here: the table's braking events) or only "
+                        "those near the segment (faster; no hard braking, no ramp share)")
     p.add_argument("--calibration", default=None)
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true")
@@ -101,6 +110,7 @@ def cmd_sumo(args) -> int:
     if args.gui:
         plant = _gui()
     plant.update(meter_overrides(args.queue_max))
+    plant.update(sensing_overrides(args.window, args.vehicles, args.dt))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
                    plant=plant)
     rep = {"T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
@@ -119,6 +129,24 @@ def cmd_sumo(args) -> int:
               f"throughput {s['throughput_veh_h']:.0f} veh/h, ramp queue max {s['ramp_queue_max']:.0f}, "
               f"RTF {s['rtf']:.0f}; report {report}")
     return 0
+
+
+def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float | None = None) -> dict:
+    """Plant overrides for the sensing window (s; None: the control period) and the vehicle mode,
+    after checking the window against the warm-up (the first measurement's window lies in it)."""
+    import math  # noqa: PLC0415
+
+    from .sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
+
+    if dt is not None and not (math.isfinite(dt) and dt > 0 and abs(dt / 0.5 - round(dt / 0.5)) < 1e-9):
+        raise ValueError(f"--dt {dt:g}: must be a positive multiple of the SUMO step 0.5 s")
+    out: dict = {"vehicles": vehicles}
+    if window is not None:
+        warmup = SumoPlantConfig().warmup
+        if not (math.isfinite(window) and 0 < window <= warmup):
+            raise ValueError(f"--window {window:g}: must be in (0, {warmup:g}] s (at most the warm-up)")
+        out["sensing"] = SensingParams(window=float(window))
+    return out
 
 
 def _gui() -> dict:
@@ -147,7 +175,8 @@ def cmd_compare(args) -> int:
     out = Path(args.out or "out/sumo-compare")
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
-                  queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap)
+                  queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap,
+                  vehicles=args.vehicles)
     report = write_report(rep, out)
     rep["report"] = str(report)
     if args.json:

@@ -87,7 +87,7 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     wall = time.perf_counter() - t0
     s = dict(out["summary"])
     s.update(controller=name, seed=seed, wall_s=wall, rtf=(config.warmup + T) / wall,
-             queue_max=config.meter.queue_max, weights=_weights_digest(name),
+             queue_max=config.meter.queue_max, weights=_weights_digest(name), vehicles=config.vehicles,
              per_step_controller_s=out["meta"]["timings"]["per_step_controller_s"],
              dt_s=dt, plant_config=plant_digest(config),
              speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
@@ -151,7 +151,7 @@ def _summary_of_case(name, seed, T, dt, case_dir, calibration, plant) -> dict:
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None = None, dt: float = DEFAULT_DT,
             workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True,
             queue_max: int | None = None, scheduler: str | None = None, n_boot: int = 0,
-            plant: dict | None = None) -> dict:
+            plant: dict | None = None, vehicles: str = "all") -> dict:
     """Run every (controller, seed) on Dask workers and aggregate over seeds, with paired differences
     against the fixed-rate meter (``open-loop``) on the common seeds (``cosim.paired``).
 
@@ -160,7 +160,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     Finished cases are written as they complete (OUT/runs/<controller>_seed<seed>/case.json) and reused
     by a rerun; on Ctrl-C the finished ones are kept, compare.json written with them, and the report
     returned with ``interrupted`` True. queue_max: the meter's spill-back limit (vehicles; None: none).
-    plant: further SumoPlantConfig overrides (e.g. meter, demand), the same for every case."""
+    plant: further SumoPlantConfig overrides (e.g. meter, demand), the same for every case. vehicles: the
+    plant's vehicle mode (``SumoPlantConfig.vehicles``); "all" (default here) because the table reports
+    braking events of every vehicle, which the faster "sensed" mode does not observe."""
     from tqdm import tqdm  # noqa: PLC0415
 
     from .controllers import controller_names  # noqa: PLC0415
@@ -185,7 +187,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
         raise ValueError(f"--duration and --dt must be positive (s), got {T!r}, {dt!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    plant = {**meter_overrides(queue_max), **(plant or {})}
+    plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
     digest = plant_digest(plant_config(**plant))
     cases = [(n, s) for n in names for s in seeds]
     done = {}
