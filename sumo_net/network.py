@@ -67,6 +67,9 @@ class NetworkParams:
     downstream_length: bottleneck edge length (long enough for the queue to discharge freely).
     speed_mainline, speed_ramp: speed limits.
     lane_width: lane width (geometry only).
+    ramp_lanes: lanes of the ramp approach at the meter (1 or 2). With 2, each lane has its own
+        signal head (traffic-light link 0: ramp lane 0, the right one; link 1: ramp lane 1); both feed
+        the single lane of ``ramp_out``. The default 1 writes the same files as before this option.
     """
 
     segment_length: float = 1000.0
@@ -81,6 +84,7 @@ class NetworkParams:
     speed_mainline: float = 27.78  # 100 km/h
     speed_ramp: float = 16.67  # 60 km/h
     lane_width: float = 3.2
+    ramp_lanes: int = 1
 
     def __post_init__(self) -> None:
         for name in (
@@ -103,6 +107,8 @@ class NetworkParams:
                 f"bottleneck_lanes must be an integer in [1, lanes] = [1, {self.lanes}], "
                 f"got {self.bottleneck_lanes!r}"
             )
+        if not isinstance(self.ramp_lanes, int) or self.ramp_lanes not in (1, 2):
+            raise ValueError(f"ramp_lanes must be 1 or 2 (lanes at the meter), got {self.ramp_lanes!r}")
         if self.accel_length < 100.0:
             raise ValueError(
                 f"accel_length = {self.accel_length} m is too short for safe merging (need >= 100 m)"
@@ -212,7 +218,7 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
              length=_f(p.pre_drop_length), **main),
         dict(id=EDGE_DOWN, **{"from": "n_drop"}, to="n_end", numLanes=p.bottleneck_lanes,
              length=_f(p.downstream_length), **main),
-        dict(id=EDGE_RAMP, **{"from": "n_ramp"}, to=METER_TLS, type="ramp", numLanes=1,
+        dict(id=EDGE_RAMP, **{"from": "n_ramp"}, to=METER_TLS, type="ramp", numLanes=p.ramp_lanes,
              speed=_f(p.speed_ramp), length=_f(p.ramp_length)),
         dict(id=EDGE_RAMP_OUT, **{"from": METER_TLS}, to="n_merge", type="ramp", numLanes=1,
              speed=_f(p.speed_ramp), length=_f(p.meter_to_merge)),
@@ -224,7 +230,8 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
         cons.append(dict(**{"from": EDGE_ACC}, to=EDGE_PRE, fromLane=i + 1, toLane=i))
     # the acceleration lane (acc lane 0) ends: no connection, ramp vehicles change left before its end
     cons.append(dict(**{"from": EDGE_RAMP_OUT}, to=EDGE_ACC, fromLane=0, toLane=0))
-    cons.append(dict(**{"from": EDGE_RAMP}, to=EDGE_RAMP_OUT, fromLane=0, toLane=0, linkIndex=0))
+    for i in range(p.ramp_lanes):  # one signal head (link) per ramp lane, all into the one lane of ramp_out
+        cons.append(dict(**{"from": EDGE_RAMP}, to=EDGE_RAMP_OUT, fromLane=i, toLane=0, linkIndex=i))
     # lane drop: the rightmost `drop` lanes of `pre` zip into lane 0 of `down`
     drop = p.lanes - p.bottleneck_lanes
     for i in range(p.lanes):
@@ -256,13 +263,17 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
         ],
     )
     # Default meter program (the plant overrides it every step): one car per green at about
-    # 900 veh/h; the single controlled link is ramp -> ramp_out (linkIndex 0).
+    # 900 veh/h per head; the controlled links are ramp lane i -> ramp_out (linkIndex i). Two heads
+    # alternate (never green together: they feed one lane).
+    if p.ramp_lanes == 1:
+        phases = (("2", "G"), ("2", "r"))
+    else:
+        phases = (("2", "Gr"), ("2", "rG"))
+    body = "".join(f'        <phase duration="{d}" state="{st}"/>\n' for d, st in phases)
     files.tllogic.write_text(
         '<?xml version="1.0" encoding="UTF-8"?>\n<tlLogics>\n'
         f'    <tlLogic {_xml_attrs(id=METER_TLS, type="static", programID="meter", offset=0)}>\n'
-        '        <phase duration="2" state="G"/>\n'
-        '        <phase duration="2" state="r"/>\n'
-        "    </tlLogic>\n</tlLogics>\n"
+        + body + "    </tlLogic>\n</tlLogics>\n"
     )
     return files
 

@@ -83,6 +83,40 @@ def test_network_is_parametric(tmp_path):
     assert p.edge_offsets()[EDGE_DOWN] == pytest.approx(800.0 + 300.0 + p.pre_drop_length)
 
 
+# sha256 of the default network's files (the tmp folder written as DIR, netconvert's date line dropped),
+# recorded from the code before the ramp_lanes option: the default network must not change
+_DEFAULT_NET_SHA256 = {
+    "onramp.con.xml": "898b0b0638838208d88ac6778b780b49ae5606befe671143997f895914e235f8",
+    "onramp.edg.xml": "9317fedc28adefdd6e20e02198d47b9076c6b5f4b0df05ea40c227b162eff64c",
+    "onramp.net.xml": "a59d4ecfb739753fa2f078ad3dc1b573cf38b5f44d87ca5fa40f7e12ab0e78ef",
+    "onramp.nod.xml": "506c68e1c36a5c90b362f4f302b5747a1e5f32830be28e5fd4b02148c87e015f",
+    "onramp.tll.xml": "09d37351131f30fa3d9ea43718da190906a9d9f71d86d4a4f1666f13f6bf794f",
+    "onramp.typ.xml": "401e902e94f1057f3bb0a69434108a739254fb9dcb3eb4d65c4e696d5a6689de",
+}
+
+
+@needs_sumo
+def test_default_network_is_byte_identical_with_the_new_options_at_their_defaults(tmp_path):
+    import hashlib
+
+    build_network(NetworkParams(ramp_lanes=1), tmp_path)
+    for name, digest in _DEFAULT_NET_SHA256.items():
+        text = (tmp_path / name).read_text().replace(str(tmp_path), "DIR")
+        text = "".join(line for line in text.splitlines(keepends=True) if "generated on" not in line)
+        assert hashlib.sha256(text.encode()).hexdigest() == digest, name
+
+
+@needs_sumo
+def test_two_lane_meter_has_one_signal_head_per_lane(tmp_path):
+    net = sumolib.net.readNet(str(build_network(NetworkParams(ramp_lanes=2), tmp_path).net))
+    assert net.getEdge(EDGE_RAMP).getLaneNumber() == 2
+    assert net.getEdge(EDGE_RAMP_OUT).getLaneNumber() == 1
+    links = sorted((c[0].getIndex(), c[2]) for c in net.getTLS(METER_TLS).getConnections())
+    assert links == [(0, 0), (1, 1)]  # ramp lane i -> ramp_out through traffic-light link i
+    assert all(c[1].getEdge().getID() == EDGE_RAMP_OUT for c in net.getTLS(METER_TLS).getConnections())
+    assert 'state="Gr"' in (tmp_path / "onramp.tll.xml").read_text()
+
+
 @pytest.mark.parametrize(
     "kw, msg",
     [
@@ -91,6 +125,7 @@ def test_network_is_parametric(tmp_path):
         (dict(accel_length=50.0), "safe merging"),
         (dict(segment_length=-5.0), "segment_length"),
         (dict(speed_ramp=float("nan")), "speed_ramp"),
+        (dict(ramp_lanes=3), "ramp_lanes"),
     ],
 )
 def test_bad_network_parameters_are_refused(kw, msg):
@@ -283,6 +318,73 @@ def test_spill_back_limit_holds_the_queue_with_the_fastest_rate():
         MeterParams(queue_max=0)
     with pytest.raises(ValueError, match="queue_release"):
         MeterParams(queue_max=3, queue_release=5)
+
+
+def _meter_on_queues(rate: float, params: MeterParams, T: float = 3600.0, h: float = 0.5,
+                     first: float = 2.0, follow: float = 2.0) -> float:
+    """Ramp flow (veh/s) of the meter with a standing queue behind every head: after a head turns
+    green its first car crosses `first` s later, each further car `follow` s after the previous one;
+    no car crosses on amber or red."""
+    meter = RampMeter(params)
+    n = params.heads
+    green_for, due, crossed, total = [0.0] * n, [first] * n, [0] * n, 0
+    for _ in range(int(T / h)):
+        state = meter.advance(h, rate, crossed)
+        assert len(state) == n and set(state) <= set("Gyr")
+        assert state.count("G") <= 1  # the heads alternate
+        crossed = [0] * n
+        for i, c in enumerate(state):
+            if c == "G":
+                green_for[i] += h
+                if green_for[i] >= due[i] - 1e-9:
+                    crossed[i], due[i], total = 1, green_for[i] + follow, total + 1
+            else:
+                green_for[i], due[i] = 0.0, first
+    return total / T
+
+
+@pytest.mark.parametrize("kw, r_top", [
+    (dict(), 0.25),  # one car per green: cycle 2 s crossing + 2 s red -> 900 veh/h
+    (dict(cars_per_green=2), 1 / 3),  # bulk: 2 cars per 2 + 2 + 2 s -> 1200 veh/h
+    (dict(heads=2), 0.5),  # two lanes, alternating: a release every crossing time (2 s) -> 1800 veh/h
+])
+def test_bulk_and_two_lane_metering_realize_the_rate_up_to_their_r_max(kw, r_top):
+    params = MeterParams(r_max=min(1.0, 0.5 * kw.get("heads", 1) * kw.get("cars_per_green", 1)), **kw)
+    for rate in (0.05, 0.1, 0.2, 0.25, 0.8 * r_top):
+        assert _meter_on_queues(rate, params) == pytest.approx(rate, rel=0.02), rate
+    # above its shortest cycle the meter saturates at r_top
+    assert _meter_on_queues(params.r_max, params) == pytest.approx(r_top, rel=0.02)
+
+
+def test_amber_lengthens_the_cycle_and_costs_r_max():
+    # amber 4 s (3.7 s stop from 16.7 m/s at 4.5 m/s^2, on the 0.5 s step): one head's cycle 2 + 4 + 2 = 8 s
+    p = MeterParams(amber=4.0, r_max=1 / 6.0)
+    assert _meter_on_queues(0.1, p) == pytest.approx(0.1, rel=0.02)
+    assert _meter_on_queues(p.r_max, p) == pytest.approx(1 / 8.0, rel=0.02)
+    # two heads hide the amber behind the other head's green
+    p2 = MeterParams(amber=4.0, heads=2, r_max=2 / 6.0)
+    assert _meter_on_queues(0.25, p2) == pytest.approx(0.25, rel=0.02)
+    with pytest.raises(ValueError, match="min_red \\+ amber"):
+        MeterParams(amber=3.7)  # r_max 0.25 veh/s needs cycles of 4 s
+    with pytest.raises(ValueError, match="amber"):
+        MeterParams(amber=-1.0)
+
+
+def test_amber_state_and_bulk_green_last_until_the_cars_crossed():
+    meter = RampMeter(MeterParams(cars_per_green=2, amber=1.0, r_max=0.25))
+    # one car of credit at the start: bulk waits for two (credit + 0.125 car per step)
+    states = [meter.advance(0.5, 0.25, 0) for _ in range(8)]
+    assert states == ["r"] * 7 + ["G"]
+    assert meter.advance(0.5, 0.25, 1) == "G"  # one of two crossed: still green
+    assert meter.advance(0.5, 0.25, 1) == "y"
+    assert meter.advance(0.5, 0.25, 0) == "y"
+    assert meter.advance(0.5, 0.25, 0) == "r"
+    with pytest.raises(ValueError, match="cars_per_green"):
+        MeterParams(cars_per_green=3)
+    with pytest.raises(ValueError, match="heads"):
+        MeterParams(heads=0)
+    with pytest.raises(ValueError, match="ramp_lanes"):
+        SumoPlantConfig(meter=MeterParams(heads=2))
 
 
 def test_tracking_error():

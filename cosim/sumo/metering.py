@@ -13,14 +13,20 @@ the metering rate
 ``cosim.sumo.plant.measure_capacity`` on the default network and vehicle types (docs/sumo.md gives
 the run and the number); re-measure it when the network or the vehicle types change.
 
-The rate is realized by the meter's signal (``RampMeter``), one car per green: a credit grows at r
-veh/s (at most two cars are banked); when the light is red, at least ``min_red`` has passed and one car's
-credit is there, the light turns green; it turns red as soon as one vehicle has crossed the stop
-line, and the crossing uses up one car of credit. With a
-queue on the ramp the cycle length is then 1/r on average, so the ramp flow equals r. Without a
-queue the light rests green, and the next arriving car passes at once: the ramp flow is then
-min(r, ramp demand) (after an empty spell at most two cars pass in quick succession). r_max is
-bounded by the shortest cycle, min_red plus the time a car needs to cross from standstill (about 2 s).
+The rate is realized by the meter's signal (``RampMeter``), ``cars_per_green`` cars per green (1, or 2:
+bulk metering) on ``heads`` signal heads (1, or 2: two-lane metering, one head per ramp lane): a credit
+grows at r veh/s (at most ``credit_cap`` cars are banked: 2 x cars_per_green); when a head is red, at
+least ``min_red`` has passed since its red began and cars_per_green cars of credit are there, it turns
+green; it turns red (after ``amber`` s of amber when amber > 0) as soon as cars_per_green vehicles have
+crossed its stop line, and every crossing uses up one car of credit. Two heads alternate: the head
+whose turn it is turns green only while the other one is not green (amber may overlap), because both
+lanes feed the one lane behind the meter; so one head's red overlaps the other's green and the
+releases come about one crossing time apart. With a queue on the ramp the mean release rate is
+then r, so the ramp flow equals r. Without a queue the light rests green, and the next arriving car
+passes at once: the ramp flow is then min(r, ramp demand) (after an empty spell at most credit_cap
+cars pass in quick succession). r_max is bounded by the shortest cycle of a head, min_red + amber plus
+the time cars_per_green cars need to cross from standstill (about 2 s for the first, 1.5-2 s for the
+next): ``MeterParams`` refuses r_max > heads x cars_per_green / (min_red + amber).
 
 Spill-back limit (queue override, ``MeterParams.queue_max``): when the ramp queue (vehicles on the
 ramp edge plus ramp vehicles due but not yet inserted, i.e. queued back beyond the ramp entrance)
@@ -47,6 +53,9 @@ class MeterParams:
     min_red: float = 2.0
     queue_max: int | None = None  # vehicles; None: no spill-back limit
     queue_release: int | None = None  # vehicles below queue_max at which it ends; None: min(5, queue_max)
+    cars_per_green: int = 1  # 1: one car per green; 2: bulk metering (green until two cars crossed)
+    heads: int = 1  # signal heads, one per ramp lane at the meter (must equal NetworkParams.ramp_lanes)
+    amber: float = 0.0  # s of amber after each green (0: straight to red)
 
     def __post_init__(self) -> None:
         for name in ("capacity", "r_max", "min_red"):
@@ -63,9 +72,16 @@ class MeterParams:
                 isinstance(self.queue_release, int) and self.queue_release >= 1
                 and (self.queue_max is None or self.queue_release <= self.queue_max)):
             raise ValueError(f"meter queue_release must be a whole number in [1, queue_max], got {self.queue_release!r}")
-        if self.r_max > 1.0 / self.min_red:
+        if not (isinstance(self.cars_per_green, int) and self.cars_per_green in (1, 2)):
+            raise ValueError(f"meter cars_per_green must be 1 or 2, got {self.cars_per_green!r}")
+        if not (isinstance(self.heads, int) and self.heads in (1, 2)):
+            raise ValueError(f"meter heads must be 1 or 2 (ramp lanes at the meter), got {self.heads!r}")
+        if not (isinstance(self.amber, (int, float)) and math.isfinite(self.amber) and 0.0 <= self.amber <= 10.0):
+            raise ValueError(f"meter amber must be in [0, 10] s, got {self.amber!r}")
+        if self.r_max > self.heads * self.cars_per_green / (self.min_red + self.amber) + 1e-12:
             raise ValueError(
-                f"r_max = {self.r_max} veh/s needs cycles shorter than min_red = {self.min_red} s")
+                f"r_max = {self.r_max} veh/s needs cycles shorter than min_red + amber = "
+                f"{self.min_red + self.amber} s for {self.cars_per_green} car(s) per green on {self.heads} head(s)")
 
     def rate(self, q_out: float) -> float:
         """Metering rate r = clip(C - q_out, r_min, r_max) (veh/s) for a commanded outflow q_out (veh/s)."""
@@ -84,19 +100,26 @@ class MeterParams:
         """The commanded outflows (veh/s) the meter can realize without saturating: [C - r_max, C - r_min]."""
         return self.capacity - self.r_max, self.capacity - self.r_min
 
+    @property
+    def credit_cap(self) -> float:
+        """Cars of credit banked at most (bounds the burst after an empty ramp): 2 x cars_per_green."""
+        return 2.0 * self.cars_per_green
+
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-CREDIT_CAP = 2.0  # cars of credit banked at most (bounds the burst after an empty ramp)
+CREDIT_CAP = 2.0  # cars of credit banked at most with one car per green (MeterParams.credit_cap)
 
 
 class RampMeter:
-    """One-car-per-green signal logic, advanced once per SUMO step. No SUMO calls here.
+    """Signal logic of the meter's heads, advanced once per SUMO step. No SUMO calls here.
 
-    ``advance(dt, rate, crossed)``: dt is the step (s), rate the metering rate (veh/s) for this step,
-    crossed the number of vehicles that crossed the stop line during the step just simulated.
-    Returns the signal state for the next step: "G" or "r".
+    ``advance(dt, rate, crossed, queue)``: dt is the step (s), rate the metering rate (veh/s) for this
+    step, crossed the vehicles that crossed the stop line during the step just simulated (an int, or
+    one count per head), queue the ramp queue after the step (vehicles, for the spill-back limit).
+    Returns the signal state for the next step, one character per head: "G" green, "y" amber, "r" red.
+    A whole-number ``crossed`` is credited to the green head (else the head in amber).
     """
 
     def __init__(self, params: MeterParams):
@@ -104,16 +127,39 @@ class RampMeter:
         self.reset()
 
     def reset(self) -> None:
-        self.green = False
+        n = self.params.heads
+        self.phase = ["r"] * n
+        self.time_in_state = [math.inf] * n
+        self.served = [0] * n  # cars crossed during the current green (and its amber)
+        self.turn = 0  # the head that turns green next
         self.credit = 1.0  # cars
-        self.time_in_state = math.inf
         self.released = 0
         self.override = False
 
-    def advance(self, dt: float, rate: float, crossed: int, queue: int = 0) -> str:
-        """queue: the ramp queue (vehicles) after the step, for the spill-back limit."""
+    @property
+    def green(self) -> bool:
+        return "G" in self.phase
+
+    def _per_head(self, crossed) -> list[int]:
+        n = self.params.heads
+        if isinstance(crossed, (int, np.integer)):
+            per = [0] * n
+            if crossed:
+                k = next((i for i in range(n) if self.phase[i] == "G"), None)
+                if k is None:
+                    k = next((i for i in range(n) if self.phase[i] == "y"), 0)
+                per[k] = int(crossed)
+            return per
+        per = [int(c) for c in crossed]
+        if len(per) != n:
+            raise ValueError(f"crossed has {len(per)} counts for {n} head(s)")
+        return per
+
+    def advance(self, dt: float, rate: float, crossed=0, queue: int = 0) -> str:
         p = self.params
-        self.released += crossed
+        per = self._per_head(crossed)
+        total = sum(per)
+        self.released += total
         if p.queue_max is not None:
             if queue >= p.queue_max:
                 self.override = True
@@ -122,15 +168,23 @@ class RampMeter:
             if self.override:
                 rate = p.r_max
         # the credit keeps growing during a green (a car needs a moment to cross from standstill;
-        # capping it there would lengthen every cycle by that moment); at most CREDIT_CAP cars are banked
-        self.credit = min(CREDIT_CAP, self.credit + rate * dt) - crossed
-        self.time_in_state += dt
-        if self.green:
-            if crossed > 0:
-                self.green, self.time_in_state = False, 0.0
-        elif self.credit >= 1.0 - 1e-9 and self.time_in_state >= p.min_red:
-            self.green, self.time_in_state = True, 0.0
-        return "G" if self.green else "r"
+        # capping it there would lengthen every cycle by that moment); at most credit_cap cars are banked
+        self.credit = min(p.credit_cap, self.credit + rate * dt) - total
+        for i in range(p.heads):
+            self.time_in_state[i] += dt
+            self.served[i] += per[i]
+            if self.phase[i] == "G":
+                if self.served[i] >= p.cars_per_green:
+                    self.phase[i] = "y" if p.amber > 0 else "r"
+                    self.time_in_state[i] = 0.0
+            elif self.phase[i] == "y" and self.time_in_state[i] >= p.amber - 1e-9:
+                self.phase[i], self.time_in_state[i] = "r", 0.0
+        k = self.turn
+        if (self.phase[k] == "r" and "G" not in self.phase and self.time_in_state[k] >= p.min_red
+                and self.credit >= p.cars_per_green - 1e-9):
+            self.phase[k], self.time_in_state[k], self.served[k] = "G", 0.0, 0
+            self.turn = (k + 1) % p.heads
+        return "".join(self.phase)
 
 
 def tracking_error(commanded: np.ndarray, achieved: np.ndarray) -> dict:

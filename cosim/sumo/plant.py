@@ -213,6 +213,9 @@ class SumoPlantConfig:
             raise ValueError(f"sumo_args must be a tuple of strings, got {self.sumo_args!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.meter.heads != self.network.ramp_lanes:
+            raise ValueError(f"meter heads = {self.meter.heads} must equal network ramp_lanes = "
+                             f"{self.network.ramp_lanes} (one signal head per ramp lane)")
         if self.gui and self.backend != "traci":
             raise ValueError("gui=True needs backend='traci' (libsumo has no GUI)")
 
@@ -385,8 +388,8 @@ class SumoPlant:
         self._getters = tuple(operator.itemgetter(k) for k in self._vars)
         self._lanes = _LaneTable(self._classify_edge)
         self._sampling = False
-        # the meter's stop line: the junction lane behind it and the edge to the merge
-        self._meter_edges = (":" + netmod.METER_TLS + "_0", netmod.EDGE_RAMP_OUT)
+        # the meter's stop line: the junction lanes behind it (one per head) and the edge to the merge
+        self._meter_lanes = tuple(f":{netmod.METER_TLS}_0_{i}" for i in range(cfg.meter.heads))
         self._names: dict[str, int] = {}
         n_veh = max(1024, sum(v.size for v in self._scheduled.values()) + 64)
         for name, fill, dtype, width in _PER_VEHICLE:
@@ -398,14 +401,14 @@ class SumoPlant:
         lo, hi = cfg.trajectory_range or (0.0, self.L)
         self._traj_range = (float(lo), float(hi))
         self.sumo_time = 0.0
-        self._signal = "G"
+        self._signal = "G" * cfg.meter.heads
         self.log: dict[str, list] = collections.defaultdict(list)
         self._counts = dict(out=0, inn=0, ramp=0, bn=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
                             hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
-        self._set_signal("G")
+        self._set_signal("G" * cfg.meter.heads)
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
             # no vehicle is sampled before the last sensing window of the warm-up (nothing of the
@@ -517,7 +520,9 @@ class SumoPlant:
         past = self._past_meter
         get_lane, get_pos, get_speed = self._getters
         subscribe, variables = ls.vehicle.subscribe, self._vars
-        meter_ids = ls.edge.getLastStepVehicleIDs
+        lane_ids, edge_ids = ls.lane.getLastStepVehicleIDs, ls.edge.getLastStepVehicleIDs
+        heads = cfg.meter.heads
+        meter_lanes = self._meter_lanes
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
@@ -525,15 +530,26 @@ class SumoPlant:
                 self._register(vid)
                 if sample:
                     subscribe(vid, variables)
-            # ramp vehicles passing the meter's stop line (first seen on the junction lane or beyond)
-            crossed_meter = 0
-            for edge in self._meter_edges:
-                for vid in meter_ids(edge):
+            # ramp vehicles passing the meter's stop line (first seen on a head's junction lane, or
+            # beyond it: then credited to the green head by the meter)
+            per_head = [0] * heads
+            for i, lane_id in enumerate(meter_lanes):
+                for vid in lane_ids(lane_id):
                     k = names[vid]
                     if not past[k]:
                         past[k] = True
-                        crossed_meter += 1
+                        per_head[i] += 1
+            beyond = 0
+            for vid in edge_ids(netmod.EDGE_RAMP_OUT):
+                k = names[vid]
+                if not past[k]:
+                    past[k] = True
+                    beyond += 1
+            crossed_meter = sum(per_head) + beyond
             self._counts["ramp"] += crossed_meter
+            if beyond:  # jumped the junction lane within one step: the head that was green released it
+                green = self._signal.find("G")
+                per_head[green if green >= 0 else max(self._signal.find("y"), 0)] += beyond
             if sample:
                 res = ls.vehicle.getAllSubscriptionResults()
                 nv = len(res)
@@ -587,7 +603,7 @@ class SumoPlant:
                 tot["arrived"] += ls.simulation.getArrivedNumber()
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
-            state = self.meter.advance(h, rate, crossed_meter, queue)
+            state = self.meter.advance(h, rate, per_head, queue)
             override_steps += self.meter.override
             if state != self._signal:
                 self._set_signal(state)
