@@ -1,0 +1,65 @@
+"""The identification of the design model (cosim.sumo.identify) on synthetic data of the linearized
+ARZ plant with known lambda2 and tau: the fits must recover them. No SUMO."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim.sumo.identify import (IdentifyParams, design_model, fit_linear_model, front_speed,
+                                 greenshields_through, linear_response)
+
+Q0, L1, L, NX = 0.75, 3.3, 1000.0, 40
+
+
+def _params(**kw):
+    return IdentifyParams(lambda2_grid=(1.5, 6.0, 10), tau_grid=(10.0, 600.0, 10), **kw)
+
+
+def test_greenshields_through_reproduces_the_slopes():
+    m = design_model(Q0, L1, 2.7, 45.0, L)
+    assert m.lambda1 == pytest.approx(L1)
+    assert m.lambda2 == pytest.approx(2.7)
+    assert m.eq.q_star == pytest.approx(Q0)
+    fd = greenshields_through(0.2, 3.0, 4.0)
+    assert fd.rho_c < 0.2 < fd.rho_m
+
+
+@pytest.mark.parametrize("lambda2, tau", [(3.2, 60.0), (4.5, 150.0), (2.2, 30.0)])
+def test_fit_recovers_lambda2_and_tau_from_the_linear_model(lambda2, tau):
+    p = _params()
+    times, values = p.schedule(Q0)
+    truth = linear_response(design_model(Q0, L1, lambda2, tau, L), NX, times, values, p.T, p.dt_cell)
+    rng = np.random.default_rng(0)
+    noisy = truth + rng.normal(0.0, 0.004, truth.shape)  # about 10 % of the response's RMS
+    fit = fit_linear_model(noisy, Q0, L1, L, p)
+    assert fit["lambda2"] == pytest.approx(lambda2, rel=0.03)
+    assert fit["tau"] == pytest.approx(tau, rel=0.15)
+    assert fit["rms_residual"] == pytest.approx(0.004, rel=0.1)  # the noise, nothing systematic left
+    # a wrong model leaves a systematic residual
+    other = linear_response(design_model(Q0, L1, 1.3 * lambda2, tau, L), NX, times, values, p.T, p.dt_cell)
+    assert np.sqrt(np.mean((other - truth)[30:] ** 2)) > 0.004
+
+
+@pytest.mark.parametrize("lambda2", [2.5, 3.2, 5.0])
+def test_front_speed_from_the_arrival_of_the_flow_change(lambda2):
+    p = _params()
+    times, values = p.schedule(Q0)
+    dq = linear_response(design_model(Q0, L1, lambda2, 60.0, L), NX, times, values, p.T, p.dt_cell, quantity="q")
+    dq = dq + np.random.default_rng(1).normal(0.0, 0.01, dq.shape)
+    t_edges = np.arange(dq.shape[0] + 1) * p.dt_cell
+    x = (np.arange(NX) + 0.5) * L / NX
+    fr = front_speed(t_edges, x, dq, p, L)
+    assert fr["lambda2"] == pytest.approx(lambda2, rel=0.06)
+    assert fr["intercept_s"] == pytest.approx(0.0, abs=15.0)  # the change leaves x = L at the step
+
+
+def test_bad_identify_parameters_are_refused():
+    with pytest.raises(ValueError, match="t_up"):
+        IdentifyParams(t_up=700.0)
+    with pytest.raises(ValueError, match="dq"):
+        IdentifyParams(dq=0.0)
+    with pytest.raises(ValueError, match="whole number"):
+        IdentifyParams(t_up=305.0)
+    with pytest.raises(ValueError, match="seeds"):
+        IdentifyParams(seeds=())
