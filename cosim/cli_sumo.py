@@ -32,7 +32,8 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=DEFAULT_T, help="controlled horizon after warm-up (s)")
     p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period = Edie window (s)")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--calibration", default=None, help="design model: a calibration .json (default: shipped)")
+    p.add_argument("--calibration", default=None,
+                   help="design model: a calibration .json, 'fd' (default: the shipped FD calibration) or 'identified'")
     p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
                    help="SUMO client: libsumo in this process (fast) or traci over a socket")
     p.add_argument("--gui", action="store_true", help="run sumo-gui in the loop (traci; needs a display)")
@@ -49,7 +50,7 @@ def register(sub) -> None:
     p.add_argument("--dt", type=float, default=DEFAULT_DT)
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
     p.add_argument("--queue-max", type=int, default=None, help="spill-back limit of the meter (vehicles; default: none)")
-    p.add_argument("--calibration", default=None)
+    p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default) or 'identified'")
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None, help="default out/sumo-compare")
@@ -61,6 +62,17 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, help="folder for calibration.json (default: replace the shipped design model)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("sumo-identify", help="identify the design model (lambda1, lambda2, tau) from outflow steps on SUMO")
+    p.add_argument("--scenario", default="default", choices=("default",), help="SUMO scenario (network+demand)")
+    p.add_argument("--seeds", default="1-5")
+    p.add_argument("--dq", type=float, default=0.10, help="step of the commanded outflow (veh/s)")
+    p.add_argument("--ship", action="store_true",
+                   help="also replace the shipped identified design model (cosim/sumo/identified_calibration.json)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="folder for identify.json and identified_calibration.json "
+                                                "(default out/sumo-identify)")
+    p.set_defaults(func=cmd_identify)
 
 
 def cmd_sumo(args) -> int:
@@ -134,4 +146,28 @@ def cmd_calibrate(args) -> int:
     res = calibrate_segment(seed=args.seed, T=args.duration, out=out)
     s = {**res.summary(), "written": str(out)}
     print(json.dumps(s, default=float) if args.json else json.dumps(s, indent=1, default=float))
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from .sumo.identify import IDENTIFIED_CALIBRATION, IdentifyParams, identify, json_safe, write_identified_calibration  # noqa: PLC0415
+    from .sumo.plant import SumoPlantConfig  # noqa: PLC0415
+
+    seeds = _seeds(args.seeds)
+    if not (0.0 < abs(args.dq) <= 0.3):
+        raise ValueError(f"--dq {args.dq}: the step must be non-zero and at most 0.3 veh/s (1080 veh/h) in size")
+    params = IdentifyParams(seeds=tuple(seeds), dq=args.dq)
+    out = Path(args.out or "out/sumo-identify")
+    res = identify(SumoPlantConfig(), params, progress=None if args.json else print)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "identify.json").write_text(json.dumps(json_safe(res), indent=1) + "\n")
+    written = [str(write_identified_calibration(res, out / "identified_calibration.json"))]
+    if args.ship:
+        written.append(str(write_identified_calibration(res, IDENTIFIED_CALIBRATION)))
+    keys = ("lambda1", "lambda1_interval", "lambda2_front", "lambda2_front_interval", "lambda2", "lambda2_interval",
+            "tau", "tau_interval", "tau_within_10pct_cost", "fit_rms_residual", "fit_rms_data", "outflow_response")
+    s = {**{k: res[k] for k in keys}, "written": written}
+    for k in ("lambda1_interval", "lambda2_front_interval", "lambda2_interval", "tau_interval"):
+        s[k] = {kk: s[k][kk] for kk in ("mean", "sd", "ci95", "n")}
+    print(json.dumps(json_safe(s), default=float) if args.json else json.dumps(json_safe(s), indent=1, default=float))
     return 0

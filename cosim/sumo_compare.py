@@ -26,10 +26,16 @@ DEFAULT_DT = 30.0  # control period = Edie sensing window (s)
 
 
 def design_scenario(calibration: str | Path | None = None):
-    """The controllers' design model for the SUMO segment, as a Scenario (FD, rho*, tau, L)."""
+    """The controllers' design model for the SUMO segment, as a Scenario (FD, rho*, tau, L).
+    calibration: a calibration .json, "fd" or None (the shipped FD calibration, the default) or
+    "identified" (the shipped model identified from outflow steps, ``cosim sumo-identify``)."""
     from .scenarios import scenario_from_calibration  # noqa: PLC0415
 
-    path = Path(calibration) if calibration else DEFAULT_CALIBRATION
+    if calibration == "identified":
+        from .sumo.identify import IDENTIFIED_CALIBRATION  # noqa: PLC0415
+
+        calibration = IDENTIFIED_CALIBRATION
+    path = Path(calibration) if calibration and calibration != "fd" else DEFAULT_CALIBRATION
     if not path.is_file():
         raise FileNotFoundError(f"SUMO segment calibration {path} is missing; run `cosim sumo-calibrate`")
     return scenario_from_calibration(path)

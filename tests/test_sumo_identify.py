@@ -63,3 +63,26 @@ def test_bad_identify_parameters_are_refused():
         IdentifyParams(t_up=305.0)
     with pytest.raises(ValueError, match="seeds"):
         IdentifyParams(seeds=())
+
+
+@pytest.mark.parametrize("argv, what", [(["--dq", "0"], "--dq"), (["--dq", "0.5"], "--dq"), (["--seeds", "3-1"], "--seeds")])
+def test_identify_cli_refuses_bad_input_with_one_line(capsys, argv, what):
+    from cosim.cli import main
+
+    assert main(["sumo-identify", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and what in err[0]
+
+
+def test_design_scenario_names_the_shipped_models():
+    from cosim.sumo.identify import IDENTIFIED_CALIBRATION
+    from cosim.sumo_compare import design_scenario
+
+    fd = design_scenario("fd")
+    assert fd.model.lambda2 == pytest.approx(design_scenario(None).model.lambda2)
+    if IDENTIFIED_CALIBRATION.is_file():
+        ident = design_scenario("identified")
+        d = __import__("json").loads(IDENTIFIED_CALIBRATION.read_text())["identified"]
+        assert ident.model.lambda1 == pytest.approx(d["lambda1"])
+        assert ident.model.lambda2 == pytest.approx(d["lambda2"])
+        assert ident.tau == pytest.approx(d["tau"])

@@ -264,3 +264,29 @@ def test_emergency_braking_count_matches_sumos_own_warnings():
         totals, warnings = ex.submit(_braking_vs_sumo_warnings, 0).result()
     assert warnings > 0  # W99 with cc2 = 8 m brakes hard in the stop-and-go queue
     assert totals["emergency_braking"] == warnings  # one warning per braking episode, as counted by the plant
+
+
+def _meter_run(meter: MeterParams, ramp_lanes: int = 1, q: float = 0.75) -> dict:
+    """The short plant with a ramp demand of 0.4 veh/s (a queue stands behind the meter)."""
+    from dataclasses import replace
+
+    cfg = short_config()
+    cfg = replace(cfg, network=replace(cfg.network, ramp_lanes=ramp_lanes), meter=meter,
+                  demand=replace(cfg.demand, ramp=DemandProfile.constant(0.4)))
+    return run_sumo_isolated(cfg, ConstantOutflow(q), T=T, dt=DT, seed=0)
+
+
+@pytest.mark.slow
+def test_bulk_metering_two_cars_per_green_realizes_the_rate():
+    out = _meter_run(MeterParams(capacity=0.95, cars_per_green=2, r_max=0.4))  # r = 0.20 veh/s
+    assert out["ramp_queue"].min() > 5  # the queue stands: the meter sets the ramp flow
+    assert out["ramp_flow"][1:].mean() == pytest.approx(0.20, abs=0.01)
+    assert out["summary"]["collisions"] == 0 and out["summary"]["teleports"] == 0
+
+
+@pytest.mark.slow
+def test_two_lane_metering_realizes_the_rate():
+    out = _meter_run(MeterParams(capacity=0.95, heads=2, r_max=0.5), ramp_lanes=2, q=0.80)  # r = 0.15 veh/s
+    assert out["ramp_queue"].min() > 5
+    assert out["ramp_flow"][1:].mean() == pytest.approx(0.15, abs=0.01)
+    assert out["summary"]["collisions"] == 0 and out["summary"]["teleports"] == 0

@@ -314,6 +314,21 @@ def identify(config: SumoPlantConfig | None = None, params: IdentifyParams | Non
     }
 
 
+def json_safe(obj):
+    """NaN and infinities -> None, numpy scalars and arrays -> Python (for strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
 def write_identified_calibration(res: dict, path, fd_calibration=None) -> Path:
     """The identified model as a calibration result file (format_version 1, like
     ``default_calibration.json``): Greenshields through (rho*, lambda1, lambda2), tau identified;
@@ -332,7 +347,7 @@ def write_identified_calibration(res: dict, path, fd_calibration=None) -> Path:
         "equilibrium": {"rho_star": rho, "v_star": eq.v_star, "q_star": eq.q_star, "lambda1": eq.lambda1,
                         "lambda2": eq.lambda2, "t_F": model.t_F, "tau": model.tau, "L": model.L,
                         "kappa_L": model.kappa_L, "rho_star_veh_km": 1e3 * rho, "v_star_km_h": 3.6 * eq.v_star},
-        "identified": {k: v for k, v in res.items() if k not in ("config",)},
+        "identified": json_safe({k: v for k, v in res.items() if k not in ("config",)}),
         "sumo": {"what": res["what"], "config": res["config"]},
     }
     if fd_calibration is not None:

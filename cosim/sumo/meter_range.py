@@ -5,8 +5,9 @@ q_out = C - r (``ConstantOutflow``), with a ramp demand above every rate tried (
 that the queue behind the meter never empties and the meter, not the demand, sets the ramp flow.
 Reported per rate: the realized ramp flow (vehicles crossing the stop line per second, periods after
 the first one), the smallest ramp queue of a period (a queue standing throughout: > 0), the mainline
-outflow at x = L and the braking events of ramp vehicles (``emergency_braking_ramp``: at the vType's
-emergencyDecel; ``hard_braking`` counts all vehicles beyond their decel).
+outflow at x = L and the braking events of ramp vehicles at the vType's emergencyDecel
+(``emergency_braking_ramp``: anywhere, the merge included; ``emergency_braking_meter``: before the
+stop line, braking for the signal; ``hard_braking`` counts all vehicles beyond their decel).
 
     python -m cosim.sumo.meter_range [--cars-per-green 1|2] [--ramp-lanes 1|2] [--amber S]
         [--rates 0.1,0.2,0.25] [--seed 0] [--T 600] [--json]
@@ -62,6 +63,7 @@ def measure_rates(config: SumoPlantConfig, rates, seed: int = 0, T: float = 600.
             "ramp_queue_mean": float(s["ramp_queue_mean"]),
             "q_out": float(np.mean(out["q_out"])),
             "emergency_braking_ramp": int(s["emergency_braking_ramp"]),
+            "emergency_braking_meter": int(s.get("emergency_braking_meter", 0)),
             "hard_braking": int(s["hard_braking"]),
             "collisions": int(s["collisions"]),
             "T": T, "seed": seed,
@@ -104,10 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"meter": cfg.meter.to_dict(), "ramp_lanes": a.ramp_lanes, "rows": rows}))
     else:
         print(f"meter {cfg.meter.to_dict()}, ramp lanes {a.ramp_lanes}, seed {a.seed}, T {a.T:g} s")
-        print("r_cmd veh/h | realized veh/h | min queue | emergency braking (ramp) | hard braking")
+        print("r_cmd veh/h | realized veh/h | min queue | emergency braking: ramp, before the stop line | hard braking")
         for w in rows:
             print(f"{3600 * w['rate_cmd']:6.0f} | {3600 * w['ramp_flow']:6.0f} | {w['ramp_queue_min']:6.1f} | "
-                  f"{w['emergency_braking_ramp']:4d} | {w['hard_braking']:4d}")
+                  f"{w['emergency_braking_ramp']:4d}, {w['emergency_braking_meter']:4d} | {w['hard_braking']:4d}")
     return 0
 
 

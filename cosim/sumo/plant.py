@@ -407,7 +407,8 @@ class SumoPlant:
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + min(100.0, 0.5 * cfg.network.downstream_length)
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
-                            hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
+                            hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_braking_meter=0,
+                            emergency_stops=0)
         self._set_signal("G" * cfg.meter.heads)
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
@@ -572,7 +573,9 @@ class SumoPlant:
                     self._braking[idx, 0], self._braking[idx, 1] = hard, emerg
                     tot["hard_braking"] += int(np.count_nonzero(new_hard))
                     tot["emergency_braking"] += int(np.count_nonzero(new_emerg))
-                    tot["emergency_braking_ramp"] += int(np.count_nonzero(new_emerg & ~self._is_main[idx]))
+                    ramp = ~self._is_main[idx]
+                    tot["emergency_braking_ramp"] += int(np.count_nonzero(new_emerg & ramp))
+                    tot["emergency_braking_meter"] += int(np.count_nonzero(new_emerg & ramp & ~past[idx]))
                     tot["emergency_stops"] += ls.simulation.getEmergencyStoppingVehiclesNumber()
                 self._prev_v[idx] = speed
                 m = lanes.main[code]
@@ -692,7 +695,8 @@ class SumoPlant:
         teleports and collisions (SUMO's counts; both 0 in a healthy run), hard_braking and
         emergency_braking (events: a vehicle decelerating beyond its vType's decel, and at its
         emergencyDecel, consecutive steps counted once; emergency_braking_ramp: those of ramp
-        vehicles), emergency_stops (SUMO's count).
+        vehicles; emergency_braking_meter: those of ramp vehicles not yet past the meter's stop line,
+        i.e. braking for the signal), emergency_stops (SUMO's count).
 
         The fuel and CO2 totals come from SUMO's emission edge data, which SUMO completes when it
         closes: they are NaN before ``close`` (or if the output is unreadable). The segment is the

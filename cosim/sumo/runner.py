@@ -313,7 +313,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     including vehicles waiting for insertion; throughput_veh_h: mean achieved outflow at x = L;
     arrived: vehicles that left the network; teleports, collisions: SUMO's counts; hard_braking /
     emergency_braking: events of a vehicle decelerating beyond its vType's decel / at its
-    emergencyDecel (emergency_braking_ramp: those of ramp vehicles), emergency_stops: SUMO's count;
+    emergencyDecel (emergency_braking_ramp: those of ramp vehicles; emergency_braking_meter: those of
+    ramp vehicles before the meter's stop line), emergency_stops: SUMO's count;
     fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
     the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
     achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
@@ -330,7 +331,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
     totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "fuel_seg", "fuel_net", "co2_seg",
                                              "co2_net", "arrived", "teleports", "collisions", "hard_braking",
-                                             "emergency_braking", "emergency_braking_ramp", "emergency_stops")}
+                                             "emergency_braking", "emergency_braking_ramp", "emergency_braking_meter",
+                                             "emergency_stops")}
 
     def mean(a):
         return float(np.mean(a)) if np.size(a) else math.nan
@@ -364,6 +366,7 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "hard_braking": int(totals.get("hard_braking", 0)),
         "emergency_braking": int(totals.get("emergency_braking", 0)),
         "emergency_braking_ramp": int(totals.get("emergency_braking_ramp", 0)),
+        "emergency_braking_meter": int(totals.get("emergency_braking_meter", 0)),
         "emergency_stops": int(totals.get("emergency_stops", 0)),
         "fuel_seg_g": totals["fuel_seg"] / 1000.0,
         "fuel_net_g": totals["fuel_net"] / 1000.0,
