@@ -150,7 +150,8 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_identify(args) -> int:
-    from .sumo.identify import IDENTIFIED_CALIBRATION, IdentifyParams, identify, json_safe, write_identified_calibration  # noqa: PLC0415
+    from .sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify,  # noqa: PLC0415
+                                json_safe, write_identified_calibration)
     from .sumo.plant import SumoPlantConfig  # noqa: PLC0415
 
     seeds = _seeds(args.seeds)
@@ -166,7 +167,7 @@ def cmd_identify(args) -> int:
         written.append(str(write_identified_calibration(res, IDENTIFIED_CALIBRATION)))
     keys = ("lambda1", "lambda1_interval", "lambda2_front", "lambda2_front_interval", "lambda2", "lambda2_interval",
             "tau", "tau_interval", "tau_within_10pct_cost", "fit_rms_residual", "fit_rms_data", "outflow_response")
-    s = {**{k: res[k] for k in keys}, "written": written}
+    s = {**{k: res[k] for k in keys}, "design_values": identified_values(res), "written": written}
     for k in ("lambda1_interval", "lambda2_front_interval", "lambda2_interval", "tau_interval"):
         s[k] = {kk: s[k][kk] for kk in ("mean", "sd", "ci95", "n")}
     print(json.dumps(json_safe(s), default=float) if args.json else json.dumps(json_safe(s), indent=1, default=float))

@@ -35,7 +35,7 @@ def test_fit_recovers_lambda2_and_tau_from_the_linear_model(lambda2, tau):
     fit = fit_linear_model(noisy, Q0, L1, L, p)
     assert fit["lambda2"] == pytest.approx(lambda2, rel=0.03)
     assert fit["tau"] == pytest.approx(tau, rel=0.15)
-    assert fit["rms_residual"] == pytest.approx(0.004, rel=0.1)  # the noise, nothing systematic left
+    assert fit["rms_residual"] == pytest.approx(0.004 / np.sqrt(24), rel=0.15)  # the noise in 6 x 4 blocks
     # a wrong model leaves a systematic residual
     other = linear_response(design_model(Q0, L1, 1.3 * lambda2, tau, L), NX, times, values, p.T, p.dt_cell)
     assert np.sqrt(np.mean((other - truth)[30:] ** 2)) > 0.004
@@ -82,7 +82,22 @@ def test_design_scenario_names_the_shipped_models():
     assert fd.model.lambda2 == pytest.approx(design_scenario(None).model.lambda2)
     if IDENTIFIED_CALIBRATION.is_file():
         ident = design_scenario("identified")
-        d = __import__("json").loads(IDENTIFIED_CALIBRATION.read_text())["identified"]
+        d = __import__("json").loads(IDENTIFIED_CALIBRATION.read_text())["design_values"]
         assert ident.model.lambda1 == pytest.approx(d["lambda1"])
         assert ident.model.lambda2 == pytest.approx(d["lambda2"])
         assert ident.tau == pytest.approx(d["tau"])
+
+
+def test_identified_file_loads_as_a_design_model(tmp_path):
+    from cosim.scenarios import scenario_from_calibration
+    from cosim.sumo.identify import write_identified_calibration
+
+    res = {"q_star": Q0, "lambda1": L1, "lambda2": 3.0, "lambda2_front": 3.4, "tau": 80.0, "L": L,
+           "fit_at_bound": {"lambda2": False, "tau": False}, "what": "test", "config": {}}
+    sc = scenario_from_calibration(write_identified_calibration(res, tmp_path / "a.json"))
+    assert (sc.model.lambda1, sc.model.lambda2, sc.tau) == pytest.approx((L1, 3.0, 80.0))
+    assert sc.model.eq.q_star == pytest.approx(Q0)
+    # a fit on the bound of its search is not an identification: front speed and the fallback tau
+    res["fit_at_bound"] = {"lambda2": True, "tau": True}
+    sc = scenario_from_calibration(write_identified_calibration(res, tmp_path / "b.json", fallback_tau=60.0))
+    assert (sc.model.lambda2, sc.tau) == pytest.approx((3.4, 60.0))

@@ -23,8 +23,9 @@ Estimates (all from the same difference fields):
   (with the inflow fixed, the reflection at x = 0 cancels the flow change there).
 - (lambda2, tau) together by least squares of the linearized ARZ plant's response
   (``models.linear.LinearPlant``, design model: equilibrium (rho*, lambda1, lambda2) and tau, inlet
-  flow fixed at q0, the same command schedule) to the measured density difference on all cells from
-  t_up on: a grid over lambda2 x log tau, then ``scipy.optimize.least_squares`` from the best node.
+  flow fixed at q0, the same command schedule) to the measured density difference from t_up on,
+  compared as block means of pool_t x pool_x cells (60 s x 100 m: the stop-and-go waves, 90-120 s
+  apart, average out): a grid over lambda2 x log tau, then ``scipy.optimize.least_squares`` from the best node.
   tau enters the linear response only after the front has reached x = 0 and been reflected (before
   that the change is on the equilibrium curve, y~ = 0), so its interval is reported as it comes.
 
@@ -69,8 +70,10 @@ class IdentifyParams:
     dt: float = 30.0  # control period of the runs
     dt_cell: float = 10.0  # Edie cell duration of the difference fields
     edge_cells: int = 4  # cells next to x = 0 left out of the front fit
-    lambda2_grid: tuple[float, float, int] = (1.0, 8.0, 29)
-    tau_grid: tuple[float, float, int] = (5.0, 1000.0, 24)  # log-spaced
+    pool_t: int = 6  # the linear-model fit compares block means of pool_t x pool_x cells (60 s x 100 m)
+    pool_x: int = 4
+    lambda2_grid: tuple[float, float, int] = (1.0, 8.0, 15)
+    tau_grid: tuple[float, float, int] = (5.0, 1000.0, 14)  # log-spaced
 
     def __post_init__(self) -> None:
         if not self.seeds or not all(isinstance(s, int) and s >= 0 for s in self.seeds):
@@ -85,6 +88,9 @@ class IdentifyParams:
                 raise ValueError(f"{name} = {v} s must be a whole number of dt = {self.dt} s and dt_cell = {self.dt_cell} s")
         if self.edge_cells < 0:
             raise ValueError(f"edge_cells must be >= 0, got {self.edge_cells}")
+        for name in ("pool_t", "pool_x"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"{name} must be a whole number >= 1, got {getattr(self, name)!r}")
 
     def schedule(self, q0: float) -> tuple[np.ndarray, np.ndarray]:
         return np.array([0.0, self.t_up, self.t_down]), np.array([q0, q0 + self.dq, q0])
@@ -181,6 +187,12 @@ def front_speed(t_edges: np.ndarray, x: np.ndarray, dq_field: np.ndarray, p: Ide
     return {"lambda2": float(1.0 / slope) if slope > 0 else math.nan, "intercept_s": float(intercept), **out}
 
 
+def block_mean(a: np.ndarray, kt: int, kx: int) -> np.ndarray:
+    """Means over blocks of kt x kx cells (trailing cells that do not fill a block are dropped)."""
+    nt, nx = (a.shape[0] // kt) * kt, (a.shape[1] // kx) * kx
+    return a[:nt, :nx].reshape(nt // kt, kt, nx // kx, kx).mean(axis=(1, 3))
+
+
 def fit_linear_model(drho: np.ndarray, q0: float, lambda1: float, L: float, p: IdentifyParams) -> dict:
     """Least-squares fit of (lambda2, tau) of the linearized ARZ response to the density difference
     drho (cells (t, x), veh/m) from t_up on; lambda1 and q* fixed. Returns the estimates, the RMS
@@ -191,13 +203,13 @@ def fit_linear_model(drho: np.ndarray, q0: float, lambda1: float, L: float, p: I
     T = n_t * p.dt_cell
     times, values = p.schedule(q0)
     j0 = int(round(p.t_up / p.dt_cell))
-    data = drho[j0:]
+    data = block_mean(drho[j0:], p.pool_t, p.pool_x)
     ok = np.isfinite(data)
 
     def resid(theta):
         l2, log_tau = theta
         m = design_model(q0, lambda1, float(l2), float(math.exp(log_tau)), L)
-        r = linear_response(m, nx, times, values, T, p.dt_cell)[j0:] - data
+        r = block_mean(linear_response(m, nx, times, values, T, p.dt_cell)[j0:], p.pool_t, p.pool_x) - data
         return r[ok]
 
     l2s = np.linspace(*p.lambda2_grid[:2], int(p.lambda2_grid[2]))
@@ -215,7 +227,9 @@ def fit_linear_model(drho: np.ndarray, q0: float, lambda1: float, L: float, p: I
     # the tau range whose best cost (over lambda2) is within 10 % of the minimum: how well tau is pinned
     prof = cost.min(axis=0)
     within = taus[prof <= 1.1 * max(min(prof.min(), float(r @ r)), 1e-300)]
-    return {"lambda2": l2, "tau": tau, "rms_residual": float(np.sqrt(np.mean(r**2))),
+    at_bound = {"lambda2": bool(min(l2 - l2s[0], l2s[-1] - l2) < 0.01 * (l2s[-1] - l2s[0])),
+                "tau": bool(min(math.log(tau / taus[0]), math.log(taus[-1] / tau)) < 0.01 * math.log(taus[-1] / taus[0]))}
+    return {"lambda2": l2, "tau": tau, "at_bound": at_bound, "rms_residual": float(np.sqrt(np.mean(r**2))),
             "rms_data": float(np.sqrt(np.mean(data[ok] ** 2))),
             "tau_within_10pct_cost": [float(within.min()), float(within.max())] if within.size else None,
             "grid": {"lambda2": l2s.tolist(), "tau": taus.tolist(), "cost": cost.tolist()}}
@@ -303,7 +317,7 @@ def identify(config: SumoPlantConfig | None = None, params: IdentifyParams | Non
         "lambda2_front": front["lambda2"], "lambda2_front_interval": _interval([s["lambda2_front"] for s in per_seed]),
         "lambda2": fit["lambda2"], "lambda2_interval": _interval([s["lambda2_fit"] for s in per_seed]),
         "tau": fit["tau"], "tau_interval": _interval([s["tau_fit"] for s in per_seed]),
-        "tau_within_10pct_cost": fit["tau_within_10pct_cost"],
+        "tau_within_10pct_cost": fit["tau_within_10pct_cost"], "fit_at_bound": fit["at_bound"],
         "fit_rms_residual": fit["rms_residual"], "fit_rms_data": fit["rms_data"],
         "outflow_response": {"up_mean": float(dqo[up].mean()), "down_mean": float(dqo[down].mean()),
                              "commanded": p.dq},
@@ -329,13 +343,31 @@ def json_safe(obj):
     return obj
 
 
-def write_identified_calibration(res: dict, path, fd_calibration=None) -> Path:
+def identified_values(res: dict, fallback_tau: float = 60.0) -> dict:
+    """The design values to use: lambda1 measured; lambda2 from the linear-model fit, or from the front
+    if the fit ended on the bound of its search; tau from the fit, or ``fallback_tau`` (the FD
+    calibration's) if the fit ended on a bound (not identified). Each with its source."""
+    at = res.get("fit_at_bound", {})
+    if at.get("lambda2") or not math.isfinite(res["lambda2"]):
+        l2, l2_src = res["lambda2_front"], "front of the step (the linear-model fit ended on its bound)"
+    else:
+        l2, l2_src = res["lambda2"], "linear-model fit"
+    if at.get("tau") or not math.isfinite(res["tau"]):
+        tau, tau_src = fallback_tau, f"not identified (the fit ended on the bound of its search); {fallback_tau:g} s as in the FD calibration"
+    else:
+        tau, tau_src = res["tau"], "linear-model fit"
+    return {"lambda1": res["lambda1"], "lambda2": float(l2), "tau": float(tau), "lambda2_source": l2_src,
+            "tau_source": tau_src}
+
+
+def write_identified_calibration(res: dict, path, fd_calibration=None, fallback_tau: float = 60.0) -> Path:
     """The identified model as a calibration result file (format_version 1, like
-    ``default_calibration.json``): Greenshields through (rho*, lambda1, lambda2), tau identified;
-    the full identification result under "identified"."""
-    rho = res["rho_star"]
-    fd = greenshields_through(rho, res["lambda1"], res["lambda2"])
-    model = DesignModel(Equilibrium(fd, rho), res["tau"], res["L"])
+    ``default_calibration.json``): Greenshields through (rho*, lambda1, lambda2) with the values of
+    ``identified_values``; the full identification result under "identified"."""
+    vals = identified_values(res, fallback_tau)
+    rho = res["q_star"] / vals["lambda1"]
+    fd = greenshields_through(rho, vals["lambda1"], vals["lambda2"])
+    model = DesignModel(Equilibrium(fd, rho), vals["tau"], res["L"])
     eq = model.eq
     d = {
         "format_version": 1,
@@ -347,6 +379,7 @@ def write_identified_calibration(res: dict, path, fd_calibration=None) -> Path:
         "equilibrium": {"rho_star": rho, "v_star": eq.v_star, "q_star": eq.q_star, "lambda1": eq.lambda1,
                         "lambda2": eq.lambda2, "t_F": model.t_F, "tau": model.tau, "L": model.L,
                         "kappa_L": model.kappa_L, "rho_star_veh_km": 1e3 * rho, "v_star_km_h": 3.6 * eq.v_star},
+        "design_values": vals,
         "identified": json_safe({k: v for k, v in res.items() if k not in ("config",)}),
         "sumo": {"what": res["what"], "config": res["config"]},
     }
