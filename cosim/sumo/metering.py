@@ -1,4 +1,4 @@
-"""Ramp-meter actuation: commanded mainline outflow -> metering rate -> one-car-per-green signal.
+"""Ramp-meter actuation: commanded mainline outflow -> metering rate -> the signal (1-2 cars per green, 1-2 heads).
 
 The merge downstream of the controlled segment is capacity-limited (lane drop), so in congestion
 
