@@ -39,6 +39,11 @@ def register(sub) -> None:
     p.add_argument("--gui", action="store_true", help="run sumo-gui in the loop (traci; needs a display)")
     p.add_argument("--queue-max", type=int, default=None,
                    help="spill-back limit: meter at r_max while the ramp queue reaches this many vehicles (default: none)")
+    p.add_argument("--cars-per-green", type=int, default=1, choices=(1, 2), help="2: bulk metering")
+    p.add_argument("--ramp-lanes", type=int, default=1, choices=(1, 2), help="2: two-lane meter, one signal head per lane")
+    p.add_argument("--amber", type=float, default=0.0, help="amber after each green (s, 0-10; default 0)")
+    p.add_argument("--r-max", type=float, default=None,
+                   help="highest metering rate (veh/h; default 900); the controllers' outflow range is [C - r_max, C - r_min]")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None)
     p.set_defaults(func=cmd_sumo)
@@ -88,7 +93,19 @@ def cmd_sumo(args) -> int:
     plant = {"backend": args.backend}
     if args.gui:
         plant = _gui()
-    plant.update(meter_overrides(args.queue_max))
+    if args.r_max is not None and not (0.0 < args.r_max <= 3600.0):
+        raise ValueError(f"--r-max {args.r_max}: the highest metering rate must be in (0, 3600] veh/h")
+    if not (0.0 <= args.amber <= 10.0):
+        raise ValueError(f"--amber {args.amber}: must be in [0, 10] s")
+    from .sumo.metering import MeterParams  # noqa: PLC0415
+
+    m = MeterParams()
+    r_max = m.r_max * 3600.0 if args.r_max is None else args.r_max
+    bound = 3600.0 * args.ramp_lanes * args.cars_per_green / (m.min_red + args.amber)
+    if r_max > bound + 1e-6:
+        raise ValueError(f"--r-max {r_max:g} veh/h: with --amber {args.amber:g} s, --cars-per-green {args.cars_per_green} "
+                         f"and --ramp-lanes {args.ramp_lanes} the meter's shortest cycle allows at most {bound:.0f} veh/h")
+    plant.update(meter_overrides(args.queue_max, args.cars_per_green, args.ramp_lanes, args.amber, r_max / 3600.0))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
                    plant=plant)
     rep = {"T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],

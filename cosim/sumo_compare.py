@@ -47,13 +47,23 @@ def plant_config(**overrides):
     return SumoPlantConfig(**overrides)
 
 
-def meter_overrides(queue_max: int | None = None) -> dict:
-    """Plant overrides for a spill-back limit of queue_max vehicles on the default meter ({} for none)."""
-    if queue_max is None:
+def meter_overrides(queue_max: int | None = None, cars_per_green: int = 1, ramp_lanes: int = 1,
+                    amber: float = 0.0, r_max: float | None = None) -> dict:
+    """Plant overrides for the meter ({} for the default): a spill-back limit of queue_max vehicles,
+    bulk metering, two ramp lanes with a signal head each, an amber (s), r_max (veh/s)."""
+    if queue_max is None and (cars_per_green, ramp_lanes, amber, r_max) == (1, 1, 0.0, None):
         return {}
+    from sumo_net.network import NetworkParams  # noqa: PLC0415
+
     from .sumo.metering import MeterParams  # noqa: PLC0415
 
-    return {"meter": replace(MeterParams(), queue_max=int(queue_max))}
+    m = MeterParams()
+    meter = replace(m, queue_max=None if queue_max is None else int(queue_max), cars_per_green=cars_per_green,
+                    heads=ramp_lanes, amber=amber, r_max=m.r_max if r_max is None else r_max)
+    out = {"meter": meter}
+    if ramp_lanes != 1:
+        out["network"] = replace(NetworkParams(), ramp_lanes=ramp_lanes)
+    return out
 
 
 def build_controller(name: str, design, config):

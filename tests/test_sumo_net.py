@@ -464,3 +464,27 @@ def test_emission_edge_data_file_and_totals(tmp_path):
     (tmp_path / "cut.xml").write_text('<meandata><interval begin="0"')
     with pytest.raises(ValueError, match="unreadable"):
         read_emissions(tmp_path / "cut.xml")
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["--amber", "3.7"], "--r-max 900 veh/h"),  # 900 veh/h needs 4 s cycles, an amber makes them 5.7 s
+    (["--r-max", "5000"], "--r-max"),
+    (["--amber", "-1"], "--amber"),
+])
+def test_sumo_cli_refuses_meter_options_with_one_line(capsys, tmp_path, argv, what):
+    from cosim.cli import main
+
+    assert main(["sumo", *argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and what in err[0]
+
+
+def test_meter_overrides_for_bulk_and_two_lane_metering():
+    from cosim.sumo_compare import meter_overrides
+
+    assert meter_overrides() == {}
+    o = meter_overrides(None, cars_per_green=2, ramp_lanes=2, amber=1.0, r_max=0.5)
+    cfg = SumoPlantConfig(**o)
+    assert (cfg.meter.cars_per_green, cfg.meter.heads, cfg.network.ramp_lanes, cfg.meter.amber) == (2, 2, 2, 1.0)
+    assert cfg.meter.outflow_range() == pytest.approx((0.45, 0.90))
+    assert meter_overrides(7)["meter"] == MeterParams(queue_max=7)
