@@ -488,3 +488,16 @@ def test_meter_overrides_for_bulk_and_two_lane_metering():
     assert (cfg.meter.cars_per_green, cfg.meter.heads, cfg.network.ramp_lanes, cfg.meter.amber) == (2, 2, 2, 1.0)
     assert cfg.meter.outflow_range() == pytest.approx((0.45, 0.90))
     assert meter_overrides(7)["meter"] == MeterParams(queue_max=7)
+
+
+def test_meter_range_config_and_refusals(capsys):
+    from cosim.sumo.meter_range import main, meter_config
+
+    cfg = meter_config(cars_per_green=2, ramp_lanes=2, amber=1.0, ramp_demand=0.5)
+    assert (cfg.meter.cars_per_green, cfg.meter.heads, cfg.network.ramp_lanes) == (2, 2, 2)
+    assert cfg.meter.r_max == pytest.approx(1.0)  # min(bound 4/3 veh/s, 1)
+    assert cfg.demand.ramp.rate(100.0) == pytest.approx(0.5)
+    assert main(["--rates", "0.3", "--amber", "3.7"]) == 2  # above r_max = 1/5.7 veh/s
+    assert main(["--rates", "abc"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--rates" in err[0] and "--rates" in err[1]
