@@ -43,12 +43,18 @@ def register(sub) -> None:
                    help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
                         "(exact per-vehicle mode: network-wide braking events)")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--calibration", default=None, help="design model: a calibration .json (default: shipped)")
+    p.add_argument("--calibration", default=None,
+                   help="design model: a calibration .json, 'fd' (default: the shipped FD calibration) or 'identified'")
     p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
                    help="SUMO client: libsumo in this process (fast) or traci over a socket")
     p.add_argument("--gui", action="store_true", help="run sumo-gui in the loop (traci; needs a display)")
     p.add_argument("--queue-max", type=int, default=None,
                    help="spill-back limit: meter at r_max while the ramp queue reaches this many vehicles (default: none)")
+    p.add_argument("--cars-per-green", type=int, default=1, choices=(1, 2), help="2: bulk metering")
+    p.add_argument("--ramp-lanes", type=int, default=1, choices=(1, 2), help="2: two-lane meter, one signal head per lane")
+    p.add_argument("--amber", type=float, default=0.0, help="amber after each green (s, 0-10; default 0)")
+    p.add_argument("--r-max", type=float, default=None,
+                   help="highest metering rate (veh/h; default 900); the controllers' outflow range is [C - r_max, C - r_min]")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None)
     p.set_defaults(func=cmd_sumo)
@@ -68,7 +74,7 @@ def register(sub) -> None:
     p.add_argument("--vehicles", default="all", choices=("sensed", "all"),
                    help="vehicles read every SUMO step: all (default here: the table's braking events) or only "
                         "those near the segment (faster; no hard braking, no ramp share)")
-    p.add_argument("--calibration", default=None)
+    p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default) or 'identified'")
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None, help="default out/sumo-compare")
@@ -95,6 +101,17 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 
+    p = sub.add_parser("sumo-identify", help="identify the design model (lambda1, lambda2, tau) from outflow steps on SUMO")
+    p.add_argument("--scenario", default="default", choices=("default",), help="SUMO scenario (network+demand)")
+    p.add_argument("--seeds", default="1-5")
+    p.add_argument("--dq", type=float, default=0.10, help="step of the commanded outflow (veh/s)")
+    p.add_argument("--ship", action="store_true",
+                   help="also replace the shipped identified design model (cosim/sumo/identified_calibration.json)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="folder for identify.json and identified_calibration.json "
+                                                "(default out/sumo-identify)")
+    p.set_defaults(func=cmd_identify)
+
 
 def cmd_sumo(args) -> int:
     from .controllers import controller_names  # noqa: PLC0415
@@ -109,7 +126,19 @@ def cmd_sumo(args) -> int:
     plant = {"backend": args.backend}
     if args.gui:
         plant = _gui()
-    plant.update(meter_overrides(args.queue_max))
+    if args.r_max is not None and not (0.0 < args.r_max <= 3600.0):
+        raise ValueError(f"--r-max {args.r_max}: the highest metering rate must be in (0, 3600] veh/h")
+    if not (0.0 <= args.amber <= 10.0):
+        raise ValueError(f"--amber {args.amber}: must be in [0, 10] s")
+    from .sumo.metering import MeterParams  # noqa: PLC0415
+
+    m = MeterParams()
+    r_max = m.r_max * 3600.0 if args.r_max is None else args.r_max
+    bound = 3600.0 * args.ramp_lanes * args.cars_per_green / (m.min_red + args.amber)
+    if r_max > bound + 1e-6:
+        raise ValueError(f"--r-max {r_max:g} veh/h: with --amber {args.amber:g} s, --cars-per-green {args.cars_per_green} "
+                         f"and --ramp-lanes {args.ramp_lanes} the meter's shortest cycle allows at most {bound:.0f} veh/h")
+    plant.update(meter_overrides(args.queue_max, args.cars_per_green, args.ramp_lanes, args.amber, r_max / 3600.0))
     plant.update(sensing_overrides(args.window, args.vehicles, args.dt))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
                    plant=plant)
@@ -221,4 +250,29 @@ def cmd_calibrate(args) -> int:
     res = calibrate_segment(seed=args.seed, T=args.duration, out=out)
     s = {**res.summary(), "written": str(out)}
     print(json.dumps(s, default=float) if args.json else json.dumps(s, indent=1, default=float))
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from .sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify,  # noqa: PLC0415
+                                json_safe, write_identified_calibration)
+    from .sumo.plant import SumoPlantConfig  # noqa: PLC0415
+
+    seeds = _seeds(args.seeds)
+    if not (0.0 < abs(args.dq) <= 0.3):
+        raise ValueError(f"--dq {args.dq}: the step must be non-zero and at most 0.3 veh/s (1080 veh/h) in size")
+    params = IdentifyParams(seeds=tuple(seeds), dq=args.dq)
+    out = Path(args.out or "out/sumo-identify")
+    res = identify(SumoPlantConfig(), params, progress=None if args.json else print)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "identify.json").write_text(json.dumps(json_safe(res), indent=1) + "\n")
+    written = [str(write_identified_calibration(res, out / "identified_calibration.json"))]
+    if args.ship:
+        written.append(str(write_identified_calibration(res, IDENTIFIED_CALIBRATION)))
+    keys = ("lambda1", "lambda1_interval", "lambda2_front", "lambda2_front_interval", "lambda2", "lambda2_interval",
+            "tau", "tau_interval", "tau_within_10pct_cost", "fit_rms_residual", "fit_rms_data", "outflow_response")
+    s = {**{k: res[k] for k in keys}, "design_values": identified_values(res), "written": written}
+    for k in ("lambda1_interval", "lambda2_front_interval", "lambda2_interval", "tau_interval"):
+        s[k] = {kk: s[k][kk] for kk in ("mean", "sd", "ci95", "n")}
+    print(json.dumps(json_safe(s), default=float) if args.json else json.dumps(json_safe(s), indent=1, default=float))
     return 0

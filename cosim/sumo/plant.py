@@ -237,6 +237,9 @@ class SumoPlantConfig:
             raise ValueError(f"sumo_args must be a tuple of strings, got {self.sumo_args!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.meter.heads != self.network.ramp_lanes:
+            raise ValueError(f"meter heads = {self.meter.heads} must equal network ramp_lanes = "
+                             f"{self.network.ramp_lanes} (one signal head per ramp lane)")
         if self.gui and self.backend != "traci":
             raise ValueError("gui=True needs backend='traci' (libsumo has no GUI)")
         if self.vehicles not in VEHICLE_MODES:
@@ -418,8 +421,8 @@ class SumoPlant:
         self._lanes = _LaneTable(self._classify_edge)
         self._sampling = False
         self._exact = cfg.vehicles == "all"
-        # the meter's stop line: the junction lane behind it and the edge to the merge
-        self._meter_edges = (":" + netmod.METER_TLS + "_0", netmod.EDGE_RAMP_OUT)
+        # the meter's stop line: the junction lanes behind it (one per head) and the edge to the merge
+        self._meter_lanes = tuple(f":{netmod.METER_TLS}_0_{i}" for i in range(cfg.meter.heads))
         self._names: dict[str, int] = {}
         n_veh = max(1024, sum(v.size for v in self._scheduled.values()) + 64)
         for name, fill, dtype, width in _PER_VEHICLE:
@@ -432,16 +435,17 @@ class SumoPlant:
         lo, hi = cfg.trajectory_range or (0.0, self.L)
         self._traj_range = (float(lo), float(hi))
         self.sumo_time = 0.0
-        self._signal = "G"
+        self._signal = "G" * cfg.meter.heads
         self.log: dict[str, list] = collections.defaultdict(list)
         self._counts = dict(out=0, inn=0, ramp=0, bn=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + bottleneck_position(cfg.network)
         self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
-                            hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_stops=0)
+                            hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_braking_meter=0,
+                            emergency_stops=0)
         self._signal_log: list[tuple[float, str]] = []
         self._n_running = 0  # vehicles in the network: departed minus arrived
-        self._set_signal("G")
+        self._set_signal("G" * cfg.meter.heads)
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
             # no vehicle is sampled before the last sensing window of the warm-up (nothing of the
@@ -462,6 +466,7 @@ class SumoPlant:
             self._totals[k] = 0 if isinstance(self._totals[k], int) else 0.0
         if not self._exact:  # not observed in the sensed mode (see SumoPlantConfig.vehicles)
             self._totals["hard_braking"] = self._totals["emergency_braking_ramp"] = math.nan
+            self._totals["emergency_braking_meter"] = math.nan
             self._eb0 = self._sumo_emergency_braking()
 
     @property
@@ -510,7 +515,7 @@ class SumoPlant:
         """The meter's signal as driven so far: SUMO times (s) of every change and the state set then
         (it holds from that time on), starting with the initial green at SUMO time 0."""
         t = np.array([e[0] for e in self._signal_log])
-        return t, np.array([e[1] for e in self._signal_log], dtype="<U1")
+        return t, np.array([e[1] for e in self._signal_log], dtype=str)
 
     def _classify_edge(self, road: str) -> float:
         """Mainline offset of an edge id (x = offset + lane position): mainline edges and their
@@ -578,7 +583,9 @@ class SumoPlant:
             results = ls.vehicle.getAllSubscriptionResults
         else:
             results = functools.partial(ls.edge.getContextSubscriptionResults, netmod.EDGE_SEG)
-        meter_ids = ls.edge.getLastStepVehicleIDs
+        lane_ids, edge_ids = ls.lane.getLastStepVehicleIDs, ls.edge.getLastStepVehicleIDs
+        heads = cfg.meter.heads
+        meter_lanes = self._meter_lanes
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
@@ -589,15 +596,26 @@ class SumoPlant:
                 self._register(vid)
                 if sample_each:
                     subscribe(vid, variables)
-            # ramp vehicles passing the meter's stop line (first seen on the junction lane or beyond)
-            crossed_meter = 0
-            for edge in self._meter_edges:
-                for vid in meter_ids(edge):
+            # ramp vehicles passing the meter's stop line (first seen on a head's junction lane, or
+            # beyond it: then credited to the green head by the meter)
+            per_head = [0] * heads
+            for i, lane_id in enumerate(meter_lanes):
+                for vid in lane_ids(lane_id):
                     k = names[vid]
                     if not past[k]:
                         past[k] = True
-                        crossed_meter += 1
+                        per_head[i] += 1
+            beyond = 0
+            for vid in edge_ids(netmod.EDGE_RAMP_OUT):
+                k = names[vid]
+                if not past[k]:
+                    past[k] = True
+                    beyond += 1
+            crossed_meter = sum(per_head) + beyond
             self._counts["ramp"] += crossed_meter
+            if beyond:  # jumped the junction lane within one step: the head that was green released it
+                green = self._signal.find("G")
+                per_head[green if green >= 0 else max(self._signal.find("y"), 0)] += beyond
             if sample:
                 res = results()
                 nv = len(res)
@@ -620,7 +638,9 @@ class SumoPlant:
                     self._braking[idx, 0], self._braking[idx, 1] = hard, emerg
                     tot["hard_braking"] += int(np.count_nonzero(new_hard))
                     tot["emergency_braking"] += int(np.count_nonzero(new_emerg))
-                    tot["emergency_braking_ramp"] += int(np.count_nonzero(new_emerg & ~self._is_main[idx]))
+                    ramp = ~self._is_main[idx]
+                    tot["emergency_braking_ramp"] += int(np.count_nonzero(new_emerg & ramp))
+                    tot["emergency_braking_meter"] += int(np.count_nonzero(new_emerg & ramp & ~past[idx]))
                 if exact:
                     self._prev_v[idx] = speed
                 if record:
@@ -654,7 +674,7 @@ class SumoPlant:
                 tot["arrived"] += arrived
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
-            state = self.meter.advance(h, rate, crossed_meter, queue)
+            state = self.meter.advance(h, rate, per_head, queue)
             override_steps += self.meter.override
             if state != self._signal:
                 self._set_signal(state)
@@ -799,7 +819,8 @@ class SumoPlant:
         teleports and collisions (SUMO's counts; both 0 in a healthy run), hard_braking and
         emergency_braking (events: a vehicle decelerating beyond its vType's decel, and at its
         emergencyDecel, consecutive steps counted once; emergency_braking_ramp: those of ramp
-        vehicles), emergency_stops (SUMO's count).
+        vehicles; emergency_braking_meter: those of ramp vehicles not yet past the meter's stop line,
+        i.e. braking for the signal), emergency_stops (SUMO's count).
 
         The fuel and CO2 totals come from SUMO's emission edge data, which SUMO completes when it
         closes: they are NaN before ``close`` (or if the output is unreadable). The segment is the
