@@ -65,7 +65,9 @@ def register(sub) -> None:
                    "every controller (paired comparison)")
     p.add_argument("--duration", type=float, default=None,
                    help=f"controlled horizon after warm-up (s); default {HORIZON_T_F:g} t_F of the design model")
-    p.add_argument("--dt", type=float, default=DEFAULT_DT)
+    p.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"control period (s, default {DEFAULT_DT:g})")
+    p.add_argument("--window", type=float, default=None,
+                   help="Edie sensing window (s; default the control period), sliding when longer than --dt")
     p.add_argument("--workers", type=int, default=2, help="Dask process workers of a local cluster (SUMO runs at a time)")
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler (instead of --workers)")
     p.add_argument("--bootstrap", type=int, default=0,
@@ -205,7 +207,9 @@ def cmd_compare(args) -> int:
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
                   queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap,
-                  vehicles=args.vehicles)
+                  vehicles=args.vehicles,
+                  plant={k: v for k, v in sensing_overrides(args.window, args.vehicles, args.dt).items()
+                         if k != "vehicles"})
     report = write_report(rep, out)
     rep["report"] = str(report)
     if args.json:

@@ -25,7 +25,8 @@ from pathlib import Path
 # knob -> (lowest, highest, meaning); SI conversions in point_overrides
 KNOBS = {
     "r_max_veh_h": (180.0, 1800.0, "the meter's maximum rate (veh/h; 1800 = one car per 2 s min_red)"),
-    "dt_s": (5.0, 120.0, "control period = Edie sensing window (s)"),
+    "dt_s": (5.0, 120.0, "control period (s; the Edie window too unless window_s is given)"),
+    "window_s": (5.0, 300.0, "Edie sensing window (s), sliding when longer than the control period"),
     "cc2_m": (0.5, 30.0, "W99 following variation cc2 of cars and trucks (m)"),
 }
 FRONTIER_METRICS = ("speed_std", "waves_per_cell", "inlet_speed_std", "ttt_net_veh_h", "throughput_veh_h")
@@ -81,6 +82,10 @@ def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
     from .sumo.metering import MeterParams  # noqa: PLC0415
 
     plant = {}
+    if "window_s" in point:
+        from .sumo.plant import SensingParams  # noqa: PLC0415
+
+        plant["sensing"] = replace(SensingParams(), window=point["window_s"])
     if "r_max_veh_h" in point:
         plant["meter"] = replace(MeterParams(), r_max=point["r_max_veh_h"] / 3600.0)
     if "cc2_m" in point:
