@@ -93,7 +93,7 @@ def cmd_pde(args) -> int:
     from .simulate import simulate  # noqa: PLC0415
 
     sc = _scenario(args)
-    ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki)
+    ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki, **_operator_options(args))
     r = simulate(sc, ctrl)
     out = {"scenario": sc.name, "plant": sc.plant, "ic": sc.ic.kind, "T_s": sc.T, "nx": sc.nx,
            **metrics.summary(r, sc.model.t_F), "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2}
@@ -118,6 +118,22 @@ def cmd_pde(args) -> int:
     ])
     _print(out, args.json, table)
     return 0
+
+
+def _operator_options(args) -> dict:
+    """--operator-fallback / --operator-tol of the kernel operators (only these take them)."""
+    from .operators_registry import ALL_OPERATOR_CONTROLLERS  # noqa: PLC0415
+
+    names = getattr(args, "controller", None) or ""
+    if names not in ALL_OPERATOR_CONTROLLERS:
+        return {}
+    tol = args.operator_tol
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"--operator-tol must be a positive number (max kernel error / max|K|), got {tol!r}")
+    opts = {"fallback": args.operator_fallback}
+    if names.endswith("-kernels"):
+        opts["tol"] = tol
+    return opts
 
 
 def compare_runs(sc, names: list[str], N: int = 100) -> tuple[list, dict]:
@@ -271,6 +287,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--N", type=int, default=100, help="nodes of the numerical kernel solver")
     p.add_argument("--kp", type=float, default=None, help="PI proportional gain (default: tuning rule)")
     p.add_argument("--ki", type=float, default=None, help="PI integral gain 1/s (default: tuning rule)")
+    p.add_argument("--operator-fallback", choices=("none", "exact"), default="none",
+                   help="operator controllers: 'exact' = exact backstepping outside the training box or where "
+                        "the operator's measured kernel error exceeds --operator-tol (default none: refuse / warn)")
+    p.add_argument("--operator-tol", type=float, default=1e-3,
+                   help="kernel operators: accepted measured error (max abs error / max|K|) at the design point "
+                        "(default 1e-3)")
     p.set_defaults(func=cmd_pde)
 
     p = sub.add_parser("compare", help="controllers against exact backstepping (paper-style table)")

@@ -68,6 +68,52 @@ PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, 
                  "batch_points": 1024, "lbfgs_params": 1, "lbfgs_points": 2000, "net": {"width": 48, "depth": 3}}
 
 
+# Worst-case evaluation (models.operators.accuracy): tensor grid of WORST_CASE_AXIS points per axis
+# (geometric spacing, faces and corners included) + the held-out box-test, on the N = 100 triangle and
+# at the outlet cell centres of the measurement grids the controllers use: the PDE scenarios (nx = 100)
+# and the SUMO segment (25 m cells on 1000 m: 40 cells).
+WORST_CASE_AXIS = 9
+OUTLET_GRIDS = (40, 100)
+
+
+# The I-80 calibrations of docs/calibration.md (tau 60 s, L = 500 m): the shipped fit at rho* = 320
+# veh/km, its bootstrap bounds, the paper's curve, and lambda2 over the aggregation settings (2.2-3.9 m/s,
+# taken with the extreme lambda1 of the bootstrap).
+I80_CALIBRATIONS = (((6.88, 4.38, 60.0), "I-80 fit at rho* = 320 veh/km"),
+                    ((6.66, 4.79, 60.0), "I-80 bootstrap bound (lambda1 low, lambda2 high)"),
+                    ((7.14, 3.17, 60.0), "I-80 bootstrap bound (lambda1 high, lambda2 low)"),
+                    ((6.27, 2.2, 60.0), "I-80 aggregation settings, lambda2 low"),
+                    ((7.14, 2.2, 60.0), "I-80 aggregation settings, lambda2 low"),
+                    ((6.27, 3.9, 60.0), "I-80 aggregation settings, lambda2 high"))
+# The range the SUMO re-tune to the I-80 conditions may produce (lambda1 5-9 m/s, lambda2 2-6 m/s, tau
+# 20-120 s on the 1000 m segment = 10-60 s at the training length): its corners.
+SUMO_RETUNE_CORNERS = tuple(((a, b, c), "SUMO re-tune range, corner") for a in (5.0, 9.0) for b in (2.0, 6.0)
+                            for c in (10.0, 60.0))
+
+
+def design_points(box=None) -> list[dict]:
+    """Every design point the project ships or produces, at the kernel operators' training length:
+    the PDE presets, the SUMO segment's design model (cosim/sumo/default_calibration.json, length-scaled),
+    the I-80 calibrations and the corners of the anticipated SUMO re-tune range. Each row: lambda1,
+    lambda2, tau (s, at L = box.L), source, inside (the box)."""
+    from models.operator_control import at_training_length  # noqa: PLC0415
+    from models.operators.box import KERNEL_BOX  # noqa: PLC0415
+
+    from .scenarios import scenario_names  # noqa: PLC0415
+
+    box = box or KERNEL_BOX
+    rows = []
+    for n in scenario_names():
+        rows.append((at_training_length(get_scenario(n).model, box.L)[0], f"PDE preset {n}"))
+    sumo = ROOT / "cosim" / "sumo" / "default_calibration.json"
+    if sumo.exists():
+        m = get_scenario(str(sumo)).model
+        rows.append((at_training_length(m, box.L)[0], f"SUMO segment design model (L = {m.L:g} m, tau {m.tau:g} s)"))
+    rows += list(I80_CALIBRATIONS) + list(SUMO_RETUNE_CORNERS)
+    return [{"lambda1": float(p[0]), "lambda2": float(p[1]), "tau": float(p[2]), "source": src,
+             "inside": box.contains(*p)} for p, src in rows]
+
+
 # ---- scenarios of a parameter point ---------------------------------------------------------------
 def scenario_for_params(lambda1: float, lambda2: float, tau: float, L: float = 500.0, ic: str = "stop-and-go",
                         amplitude: float | None = None, T: float = 300.0, plant: str = "nonlinear", nx: int = 100,
@@ -175,10 +221,18 @@ def feedback_data(n_runs: int, seed: int, T: float = 200.0, n_sensors: int = 100
 def _datasets(args):
     from models.operators.datasets import load_kernel_dataset, standard_datasets  # noqa: PLC0415
 
+    from models.operators.box import KERNEL_BOX  # noqa: PLC0415
+    from models.operators.datasets import BOUNDARY_PER_EDGE, BOUNDARY_PER_FACE  # noqa: PLC0415
+
     d = Path(args.data_dir)
     names = ("box-train", "box-test", "paper-lambda2-train", "paper-lambda2-test")
     if all((d / f"{n}.npz").exists() for n in names) and not getattr(args, "force", False):
-        return {n: load_kernel_dataset(d / n) for n in names}
+        ds = {n: load_kernel_dataset(d / n) for n in names}
+        tr = ds["box-train"].meta
+        if (tr.get("box") == KERNEL_BOX.to_dict() and tr.get("n_per_face") == BOUNDARY_PER_FACE
+                and tr.get("n_per_edge") == BOUNDARY_PER_EDGE):
+            return ds
+        print(f"the datasets in {d} are of another box or sampling: regenerating them")
     return standard_datasets(d, seed=0, workers=args.workers, progress=not args.no_progress)
 
 
@@ -194,7 +248,8 @@ def _print_metrics(title: str, m: dict) -> None:
 def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
     import torch  # noqa: PLC0415
 
-    from models.operators.box import PAPER_BOX  # noqa: PLC0415
+    from models.operators.accuracy import worst_case  # noqa: PLC0415
+    from models.operators.box import KERNEL_BOX, PAPER_BOX  # noqa: PLC0415
     from models.operators.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
     from models.operators.datasets import KernelDataset, kernel_sample  # noqa: PLC0415
     from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
@@ -225,21 +280,30 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
                                           pinn_params=np.array(NOMINAL))
     else:
         fit = train_kernel_two_step if cfg.method == "two-step" else train_kernel_operator
-        net, hist = fit(ds["box-train"], cfg, PAPER_BOX, net=init, progress=not args.no_progress)
+        net, hist = fit(ds["box-train"], cfg, KERNEL_BOX, net=init, progress=not args.no_progress)
     metrics = {"held_out_box": evaluate_kernel_operator(net, ds["box-test"]),
                "held_out_paper_lambda2": evaluate_kernel_operator(net, ds["paper-lambda2-test"])}
     Kw, Kv, _ = kernel_sample(*NOMINAL, 500.0, 100)
     nominal = KernelDataset(np.array([NOMINAL]), Kw[None], Kv[None], 500.0, 100, {"name": "paper-nominal"})
     metrics["paper_nominal"] = evaluate_kernel_operator(net, nominal)
+    error_map = None
     if pinn:
         metrics["generalization"] = pinn_generalization(net)
+    else:
+        metrics["worst_case"], error_map = worst_case(net, KERNEL_BOX, WORST_CASE_AXIS, Ns=(100,),
+                                                      outlet_nx=OUTLET_GRIDS, held_out=ds["box-test"])
+    n_tr = ds["box-train"].n
     train_info = dict(cfg.to_dict(), history={k: v for k, v in hist.items()}, torch=torch.__version__,
-                      dataset="box-train (Sobol seed 0, 2048 samples, N = 100)" if not pinn else "paper nominal")
-    save_checkpoint(out, net, box=PAPER_BOX.to_dict(), train=train_info, metrics=metrics,
-                    meta={"name": name, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+                      dataset=(f"box-train ({n_tr} samples: log-Sobol seed 0 + faces and edges, N = 100)"
+                               if not pinn else "paper nominal"))
+    save_checkpoint(out, net, box=(PAPER_BOX if pinn else KERNEL_BOX).to_dict(), train=train_info, metrics=metrics,
+                    meta={"name": name, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
+                    error_map=error_map)
     for k, m in metrics.items():
         if isinstance(m, dict) and "max_rel_err" in m:
             _print_metrics(f"{name}: {k}", m)
+    if "worst_case" in metrics:
+        print("\n" + format_worst_case({name: metrics["worst_case"]}))
     if pinn:
         print("\nPINN generalization (max abs error / max|K| of the exact kernel):")
         for row in metrics["generalization"]:
@@ -354,7 +418,7 @@ def _no_control_feedback(args) -> dict:
 
 def ablation(args) -> list[dict]:
     """Data fraction x physics loss, each run with the same reduced budget; table to JSON and stdout."""
-    from models.operators.box import PAPER_BOX  # noqa: PLC0415
+    from models.operators.box import KERNEL_BOX  # noqa: PLC0415
     from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
                                            set_threads, train_kernel_two_step)
 
@@ -365,7 +429,7 @@ def ablation(args) -> list[dict]:
         for pw in (0.0, 1.0):
             kw = dict(ABLATION_DEFAULTS, data_fraction=frac, **(ABLATION_PHYSICS if pw > 0 else {}))
             cfg = KernelTrainConfig(seed=args.seed, **kw)
-            net, hist = train_kernel_two_step(ds["box-train"], cfg, PAPER_BOX, progress=not args.no_progress)
+            net, hist = train_kernel_two_step(ds["box-train"], cfg, KERNEL_BOX, progress=not args.no_progress)
             m = evaluate_kernel_operator(net, ds["box-test"])
             rows.append({"data_fraction": frac, "n_data": hist["n_data"], "physics_weight": pw,
                          "max_rel_err": m["max_rel_err"], "median_rel_err": m["median_rel_err"],
@@ -413,6 +477,56 @@ def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
 
 
 
+def worst_case_report(ops: dict) -> tuple[dict, dict, list]:
+    """Worst case of each box-trained kernel operator (not the PINN) over its box: the tensor grid
+    (WORST_CASE_AXIS per axis) + the held-out Latin hypercube (box-test: seed 1, 200 points, solved
+    here), N = 100 triangle and the outlet grids OUTLET_GRIDS; and the error of each design point."""
+    from models.operators.accuracy import point_errors, worst_case  # noqa: PLC0415
+    from models.operators.datasets import KernelDataset, kernel_sample, sample_box  # noqa: PLC0415
+
+    wc, maps, dp = {}, {}, design_points()
+    held = {}
+    for n, op in ops.items():
+        if op.kind != "kernel-deeponet":
+            continue
+        box = op.box
+        key = (tuple(box.lo), tuple(box.hi), box.L)
+        if key not in held:
+            P = sample_box(box, 200, 1, "lhs")
+            ks = [kernel_sample(*p, box.L, 100) for p in P]
+            held[key] = KernelDataset(P, np.stack([k[0] for k in ks]), np.stack([k[1] for k in ks]), box.L, 100,
+                                      {"name": "box-test"})
+        wc[n], maps[n] = worst_case(op.net, box, WORST_CASE_AXIS, Ns=(100,), outlet_nx=OUTLET_GRIDS,
+                                    held_out=held[key])
+        inside = [r for r in dp if box.contains(r["lambda1"], r["lambda2"], r["tau"])]
+        e = point_errors(op.net, np.array([[r["lambda1"], r["lambda2"], r["tau"]] for r in inside]), box.L,
+                         (100,), OUTLET_GRIDS)["max"] if inside else []
+        it = iter(e)
+        for r in dp:
+            r[n] = float(next(it)) if box.contains(r["lambda1"], r["lambda2"], r["tau"]) else None
+    return wc, maps, dp
+
+
+def format_worst_case(wc: dict, dp: list | None = None) -> str:
+    L = ["Worst case over the whole box (tensor grid + held-out Latin hypercube; N = 100 triangle and the "
+         f"outlet cell centres of nx = {', '.join(map(str, OUTLET_GRIDS))}), max abs error / max|K|:",
+         f"{'operator':14s} {'n':>5s} {'max':>10s} {'p95':>10s} {'median':>10s}  argmax (lambda1, lambda2, tau)"]
+    for n, w in wc.items():
+        a = w["argmax"]
+        L.append(f"{n:14s} {w['n']:5d} {w['max']:10.3e} {w['p95']:10.3e} {w['median']:10.3e}  "
+                 f"({a['lambda1']:.4g}, {a['lambda2']:.4g}, {a['tau']:.4g})")
+        for k, v in w.get("per_set", {}).items():
+            L.append(f"  {k:30s} n {v['n']:4d}  max {v['max']:.3e}  p95 {v['p95']:.3e}  median {v['median']:.3e}")
+    if dp:
+        names = [n for n in wc]
+        L.append("\nDesign points (at L = 500 m), max abs error / max|K|:")
+        L.append(f"{'lambda1':>8s} {'lambda2':>8s} {'tau':>6s} " + " ".join(f"{n:>13s}" for n in names) + "  source")
+        for r in dp:
+            vals = " ".join(f"{r[n]:13.3e}" if r.get(n) is not None else f"{'outside':>13s}" for n in names)
+            L.append(f"{r['lambda1']:8.3f} {r['lambda2']:8.3f} {r['tau']:6.1f} {vals}  {r['source']}")
+    return "\n".join(L)
+
+
 def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=None, N: int = 100,
                        keep: dict | None = None) -> dict:
     """Paper-style tables on the paper nominal scenario: closed-loop errors against exact backstepping,
@@ -436,6 +550,7 @@ def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=N
     for n, op in ops.items():
         kept["kernels"][n] = op.for_model(base.model, N)
         rep["kernels"][n] = kernel_errors(kept["kernels"][n], exact)
+    rep["worst_case"], kept["error_maps"], rep["design_points"] = worst_case_report(ops)
     rep["gain_cost"] = gain_costs(base.model, ops, N)
     for plant in plants:
         sc = base.with_(plant=plant)
@@ -471,6 +586,8 @@ def write_evaluation_report(rep: dict, kept: dict, out: Path, text: str | None =
         figs.append(plots.kernels_plot(k.Kw, k.Kv, k.L, out / f"kernels_{n}.png", f"{n}, paper nominal"))
     if kept["kernels"]:
         figs.append(plots.kernel_errors_plot(exact, kept["kernels"], out / "kernel_errors.png"))
+    if kept.get("error_maps"):
+        figs.append(plots.error_map_slices(kept["error_maps"], out / "worst_case_error_slices.png"))
     for plant, results in kept["results"].items():
         figs.append(plots.comparison_fields(results, out / f"closed_loop_{plant}_fields.png"))
         figs.append(plots.comparison(results, out / f"closed_loop_{plant}_outflow_norm.png"))
@@ -483,7 +600,10 @@ def write_evaluation_report(rep: dict, kept: dict, out: Path, text: str | None =
 
 
 def format_evaluation(rep: dict) -> str:
-    L = [f"Kernel errors on the paper nominal case (N = 100 grid), against the numerical solver:",
+    L = []
+    if rep.get("worst_case"):
+        L += [format_worst_case(rep["worst_case"], rep.get("design_points")), ""]
+    L += [f"Kernel errors on the paper nominal case (N = 100 grid), against the numerical solver:",
          f"{'operator':16s} {'max abs':>10s} {'mean abs':>10s} {'max/max|K|':>11s} {'mean/max|K|':>11s}"]
     for n, e in rep["kernels"].items():
         L.append(f"{n:16s} {e['max_abs_err']:10.3e} {e['mean_abs_err']:10.3e} {e['max_rel_err']:11.3e} "
@@ -513,13 +633,14 @@ def run(args) -> int:
         kept: dict = {}
         rep = evaluate_operators(keep=kept)
         txt = format_evaluation(rep)
-        print(txt)
+        print(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)) if args.json else txt)
         out = Path(args.out or WEIGHTS_DIR / "evaluation.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)))
         out.with_suffix(".md").write_text("```\n" + txt + "\n```\n")
         report = write_evaluation_report(rep, kept, Path(args.report_dir), txt)
-        print(f"wrote {out}, {out.with_suffix('.md')} and the report with plots {report}")
+        if not args.json:
+            print(f"wrote {out}, {out.with_suffix('.md')} and the report with plots {report}")
         return 0
     if args.target == "dataset":
         ds = _datasets(args)
@@ -566,6 +687,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="datasets: keep finished chunks; training: start from --out")
     p.add_argument("--force", action="store_true", help="regenerate datasets even if present")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="evaluate: print the report as JSON (it is written anyway)")
     p.set_defaults(func=_run_defaults)
     return p
 

@@ -15,12 +15,14 @@ ALL_OPERATOR_CONTROLLERS = tuple(_FILES)
 OPERATOR_CONTROLLERS: tuple[str, ...] = tuple(n for n, f in _FILES.items() if (_WEIGHTS / f"{f}.pt").exists())
 
 
-def make_operator_controller(name, sc, *, fallback: bool = False, operator=None, device: str = "cpu",
-                             N: int = 200, **options):
+def make_operator_controller(name, sc, *, fallback: bool | str = False, operator=None, device: str = "cpu",
+                             N: int = 200, tol: float | None = 1e-3, **options):
     """Build operator controller `name` for scenario sc (its design model).
 
     fallback: outside the operator's training box, use exact backstepping (numerical kernels) with a
-    warning instead of raising OutOfBoxError. operator: a checkpoint path replacing the shipped weights.
+    warning instead of raising OutOfBoxError; for the kernel operators also where the measured error at
+    the design point (the checkpoint's error map) exceeds tol (default 1e-3 of max|K|; without fallback
+    that only warns). operator: a checkpoint path replacing the shipped weights.
     """
     if name not in ALL_OPERATOR_CONTROLLERS:
         raise ValueError(f"unknown operator controller {name!r}; allowed: {', '.join(ALL_OPERATOR_CONTROLLERS)}")
@@ -32,11 +34,13 @@ def make_operator_controller(name, sc, *, fallback: bool = False, operator=None,
 
     model = sc.model
     if name.endswith("-kernels"):
-        return oc.kernel_controller(name, model, operator=operator, fallback=fallback, N=N, device=device)
+        return oc.kernel_controller(name, model, operator=operator, fallback=fallback, N=N, device=device,
+                                    tol=tol)
     if name == "no-control-paper":
-        return oc.PaperSequenceController(model, operator=operator or name, fallback=fallback, device=device,
+        return oc.PaperSequenceController(model, operator=operator or name, fallback=fallback not in (False, None, "none"), device=device,
                                           ic=sc.ic.kind, amplitude=sc.ic.amplitude)
-    return oc.FeedbackOperatorController(model, operator=operator or name, fallback=fallback, device=device)
+    return oc.FeedbackOperatorController(model, operator=operator or name, fallback=fallback not in (False, None, "none"),
+                                         device=device)
 
 
 def _one_thread() -> None:

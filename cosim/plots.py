@@ -111,6 +111,36 @@ def kernel_errors_plot(exact, kernels: dict, path: str | Path) -> Path:
     return _save(fig, path)
 
 
+def error_map_slices(maps: dict, path: str | Path, tol: float | None = 1e-3) -> Path:
+    """Kernel-operator error over the box: for each operator (maps: name -> error map of
+    models.operators.accuracy) the error over (lambda1, lambda2) at the lowest, middle and highest tau
+    of the map's grid, log colour scale; cells above tol are outlined."""
+    from matplotlib.colors import LogNorm  # noqa: PLC0415
+
+    plt = _plt()
+    names = list(maps)
+    allv = np.concatenate([np.asarray(m["errors"], dtype=float).ravel() for m in maps.values()])
+    norm = LogNorm(vmin=max(float(allv.min()), 1e-8), vmax=float(allv.max()))
+    fig, axes = plt.subplots(len(names), 3, figsize=(13, 3.8 * len(names)), constrained_layout=True, squeeze=False)
+    for row, n in zip(axes, names):
+        m = maps[n]
+        E = np.asarray(m["errors"], dtype=float)
+        l1, l2, tau = (np.asarray(a) for a in m["axes"])
+        for ax, k in zip(row, (0, len(tau) // 2, len(tau) - 1)):
+            im = ax.pcolormesh(l2, l1, E[:, :, k], norm=norm, cmap="viridis", shading="nearest")
+            if tol is not None:
+                hi = E[:, :, k] > tol
+                for a, b in zip(*np.nonzero(hi)):
+                    ax.plot(l2[b], l1[a], "rx", ms=6)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_title(f"{n}: tau = {tau[k]:.3g} s (max {E[:, :, k].max():.2e})")
+            ax.set_xlabel("lambda2 (m/s)")
+            ax.set_ylabel("lambda1 (m/s)")
+        fig.colorbar(im, ax=row.tolist(), label="max |K - K_exact| / max|K|" + (f" (x: > {tol:g})" if tol else ""))
+    return _save(fig, path)
+
+
 def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

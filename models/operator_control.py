@@ -7,7 +7,11 @@
 - FeedbackOperatorController: a state-feedback operator (parameters, w(., t), z(., t)) -> q_out(t).
 
 Every operator has a training box; a design model outside it is refused with OutOfBoxError, or, with
-fallback=True, served by exact backstepping (numerical kernels) with a warning.
+fallback=True (or "exact"), served by exact backstepping (numerical kernels) with a warning.
+A kernel operator whose checkpoint carries a measured error map (models.operators.accuracy) also knows
+its accuracy at the design point: if the interpolated error exceeds `tol` (default 1e-3 of max|K|),
+building the controller warns (OperatorAccuracyWarning), or, with fallback=True / "exact", uses exact
+kernels instead.
 """
 
 from __future__ import annotations
@@ -23,9 +27,17 @@ from .control import Backstepping
 from .fd import DesignModel
 from .kernels import Kernels
 from .measurement import Measurement
+from .operators.accuracy import interpolate_error
 from .operators.box import OutOfBoxError, ParameterBox
 from .operators.checkpoint import load_checkpoint, shipped
 from .operators.datasets import paper_lambda1, triangle_nodes
+
+DEFAULT_TOL = 1e-3  # max abs kernel error / max|K| accepted without a warning
+
+
+class OperatorAccuracyWarning(UserWarning):
+    """A kernel operator's measured error at the design point exceeds the tolerance."""
+
 
 SHIPPED = {"no-kernels": "no_kernels", "pino-kernels": "pino_kernels", "pinn-kernels": "pinn_kernels",
            "no-control-paper": "no_control_paper", "no-control-feedback": "no_control_feedback"}
@@ -75,6 +87,14 @@ class KernelOperator:
         self.net, self.info, self.device = net, info, device
         self.box = ParameterBox.from_dict(info["box"])
         self.kind = info["kind"]
+        self.error_map = info.get("error_map") or None
+
+    def error_at(self, lambda1: float, lambda2: float, tau: float) -> float | None:
+        """Measured error (max abs error / max|K|) interpolated from the checkpoint's error map at a point
+        of the box (at the training length); None if the checkpoint carries no map."""
+        if self.error_map is None:
+            return None
+        return interpolate_error(self.error_map, lambda1, lambda2, tau)
 
     @classmethod
     def load(cls, name_or_path: str | Path, device: str = "cpu") -> "KernelOperator":
@@ -131,15 +151,30 @@ class KernelOperator:
         return self.kernels(*model_params(model), N=N, L=model.L)
 
 
+class OperatorAccuracyError(ValueError):
+    """The operator's measured error at the design point exceeds the tolerance (internal: fallback)."""
+
+
 class OperatorOutlet:
     """Outlet kernels Kw(L, s), Kv(L, s) evaluated by the operator at whatever points the controller asks
-    (the measurement cell centres): what models.control.Backstepping needs of a Kernels object."""
+    (the measurement cell centres): what models.control.Backstepping needs of a Kernels object.
 
-    def __init__(self, op: KernelOperator, model: DesignModel):
+    expected_error: the operator's measured error at the design point (error map; None without one)."""
+
+    def __init__(self, op: KernelOperator, model: DesignModel, tol: float | None = DEFAULT_TOL,
+                 strict: bool = False):
         # served at the operator's length L0 (at_training_length), the kernels scaled by L0 / L
         self.op, self.L0 = op, float(op.box.L)
         self._p, self.scale = at_training_length(model, self.L0)
         op.check(*self._p, self.L0)
+        self.expected_error = op.error_at(*self._p)
+        if tol is not None and self.expected_error is not None and self.expected_error > tol:
+            msg = (f"the operator's measured kernel error at lambda1={self._p[0]:.4g}, lambda2={self._p[1]:.4g}, "
+                   f"tau={self._p[2]:.4g} s (L = {self.L0:g} m) is {self.expected_error:.2e} of max|K|, above the "
+                   f"tolerance {tol:.2e}")
+            if strict:
+                raise OperatorAccuracyError(msg)
+            warnings.warn(msg + " (use fallback='exact' for exact kernels)", OperatorAccuracyWarning, stacklevel=3)
 
     def at_outlet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         kw, kv = self.op.outlet(*self._p, np.asarray(s, dtype=float) * self.scale, L=self.L0, check=False)
@@ -151,16 +186,30 @@ def _fallback(name: str, model: DesignModel, err: Exception, N: int) -> Backstep
     return Backstepping(model, "numerical", N=N, name=f"{name}(fallback)")
 
 
+def _fallback_mode(fallback) -> bool:
+    if fallback in (False, None, "none"):
+        return False
+    if fallback in (True, "exact"):
+        return True
+    raise ValueError(f"fallback must be False/'none' or True/'exact', got {fallback!r}")
+
+
 def kernel_controller(name: str, model: DesignModel, operator: str | Path | KernelOperator | None = None,
-                      fallback: bool = False, N: int = 200, device: str = "cpu") -> Backstepping:
+                      fallback: bool | str = False, N: int = 200, device: str = "cpu",
+                      tol: float | None = DEFAULT_TOL) -> Backstepping:
     """Backstepping with operator kernels: the operator gives Kw(L, s), Kv(L, s) directly at the
     measurement cell centres (discretization-free), once per measurement grid. N: grid of the exact
-    fallback solver."""
+    fallback solver. tol: accepted measured error (max abs error / max|K|) at the design point, from
+    the checkpoint's error map (None: no check). fallback=True or "exact": outside the box or above tol,
+    exact backstepping (numerical kernels) with a warning; False: out of box raises, above tol warns."""
+    exact = _fallback_mode(fallback)
+    if tol is not None and not (tol > 0):
+        raise ValueError(f"tol must be positive (or None), got {tol!r}")
     op = operator if isinstance(operator, KernelOperator) else KernelOperator.load(operator or name, device)
     try:
-        k = OperatorOutlet(op, model)
-    except OutOfBoxError as e:
-        if not fallback:
+        k = OperatorOutlet(op, model, tol=tol, strict=exact)
+    except (OutOfBoxError, OperatorAccuracyError) as e:
+        if not exact:
             raise
         return _fallback(name, model, e, N)
     return Backstepping(model, kernels=k, name=name)

@@ -75,3 +75,11 @@ class ParameterBox:
 
 
 PAPER_BOX = ParameterBox()
+
+
+KERNEL_BOX = ParameterBox(lambda1=(2.0, 20.0), lambda2=(1.5, 25.0), tau=(8.0, 120.0), L=500.0)
+"""The kernel operators' box (NO- and PINO-kernels): every design point the project ships or produces,
+with margin (docs/operators.md, "Design points"): the PDE presets, the SUMO segment's design model after
+the length scaling to L = 500 m (tau / 2 for a 1000 m road) and the I-80 calibrations (lambda2 down to
+about 2 m/s). At the low corner Kw decays in s by exp(-L/(tau lambda1)) = exp(-31.25) = 2.7e-14 over
+the road: still a positive float64, so log|S| stays defined."""

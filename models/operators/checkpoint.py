@@ -4,7 +4,9 @@ A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts:
 
     format_version, kind (network class key), config (constructor kwargs), state_dict
     (weights and normalization buffers), normalization (a readable copy), box (training parameter
-    box), train (training settings: seed, data, steps), metrics (final evaluation), meta
+    box), train (training settings: seed, data, steps), metrics (final evaluation), meta, and for the
+    kernel operators error_map (the measured worst-case error over the box, models.operators.accuracy;
+    optional: None where not measured)
 """
 
 from __future__ import annotations
@@ -21,19 +23,20 @@ WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 
 
 def save_checkpoint(path: str | Path, net, *, box: dict | None = None, train: dict | None = None,
-                    metrics: dict | None = None, meta: dict | None = None, write_json: bool = True) -> Path:
+                    metrics: dict | None = None, meta: dict | None = None, error_map: dict | None = None,
+                    write_json: bool = True) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     box, train, metrics, meta = (_plain(d or {}) for d in (box, train, metrics, meta))
     ck = {"format_version": FORMAT_VERSION, "kind": net.kind, "config": dict(net.config),
           "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
           "normalization": net.normalization(), "box": box, "train": train,
-          "metrics": metrics, "meta": meta}
+          "metrics": metrics, "meta": meta, "error_map": _plain(error_map) if error_map else None}
     torch.save(ck, path)
     if write_json:
         path.with_suffix(".json").write_text(json.dumps(
             {k: ck[k] for k in ("format_version", "kind", "config", "normalization", "box", "train", "metrics",
-                                "meta")}, indent=2, default=float))
+                                "meta", "error_map")}, indent=2, default=float))
     return path
 
 

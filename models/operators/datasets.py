@@ -27,7 +27,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from ..kernels import solve_kernels
-from .box import PAPER_BOX, ParameterBox
+from .box import KERNEL_BOX, ParameterBox
 
 FORMAT_VERSION = 1
 PAPER_VF = 40.0  # m/s: the paper ties lambda1 to lambda2 through v_f (Greenshields, gamma = 1)
@@ -41,16 +41,50 @@ def _sobol(d: int, n: int, seed: int) -> np.ndarray:
 
 
 def sample_box(box: ParameterBox, n: int, seed: int, method: str = "sobol") -> np.ndarray:
-    """n parameter points (lambda1, lambda2, tau) in the box: scrambled Sobol or Latin hypercube, seeded."""
+    """n parameter points (lambda1, lambda2, tau) in the box, seeded: scrambled Sobol or Latin hypercube,
+    uniform in the parameters ("sobol", "lhs") or in their logarithms ("log-sobol", "log-lhs": denser
+    at the low corner, where the kernels are steepest)."""
     if n < 1:
         raise ValueError(f"number of samples must be >= 1, got {n}")
+    log = method.startswith("log-")
+    method = method[4:] if log else method
     if method == "sobol":
         u = _sobol(3, n, seed)
     elif method == "lhs":
         u = qmc.LatinHypercube(3, seed=np.random.default_rng(seed)).random(n)
     else:
-        raise ValueError(f"unknown sampling method {method!r}; allowed: sobol, lhs")
+        raise ValueError(f"unknown sampling method {method!r}; allowed: sobol, lhs, log-sobol, log-lhs")
+    if log:
+        return np.exp(qmc.scale(u, np.log(box.lo), np.log(box.hi)))
     return qmc.scale(u, box.lo, box.hi)
+
+
+def sample_box_boundary(box: ParameterBox, n_face: int, n_edge: int, seed: int) -> np.ndarray:
+    """Points on the boundary of the box, log-uniform (scrambled Sobol, seeded): n_face per face (6 faces,
+    one coordinate pinned to lo or hi) and n_edge per edge (12 edges, two coordinates pinned), so that
+    the faces and edges, where the kernels are steepest or the network extrapolates, are sampled as
+    densely as the interior. Returns (6 n_face + 12 n_edge, 3)."""
+    lo, hi = np.log(box.lo), np.log(box.hi)
+    out, k = [], 0
+    for d in range(3):
+        for side in (0, 1):
+            if n_face > 0:
+                u = _sobol(3, n_face, seed + 31 * k)
+                u[:, d] = side
+                out.append(u)
+            k += 1
+    for d in range(3):
+        for s1 in (0, 1):
+            for s2 in (0, 1):
+                if n_edge > 0:
+                    u = _sobol(3, n_edge, seed + 31 * k)
+                    others = [e for e in range(3) if e != d]
+                    u[:, others[0]], u[:, others[1]] = s1, s2
+                    out.append(u)
+                k += 1
+    if not out:
+        return np.zeros((0, 3))
+    return np.exp(lo + (hi - lo) * np.concatenate(out))
 
 
 def paper_lambda1(lambda2: np.ndarray, v_f: float = PAPER_VF) -> np.ndarray:
@@ -199,14 +233,23 @@ def load_kernel_dataset(path: str | Path) -> KernelDataset:
         return KernelDataset(a["params"], a["Kw"], a["Kv"], float(md["L"]), int(md["N"]), md)
 
 
+BOUNDARY_PER_FACE = 64  # box-train: log-Sobol points on each of the 6 faces
+BOUNDARY_PER_EDGE = 8  # and on each of the 12 edges
+
+
 def standard_datasets(root: str | Path, n_train: int = 2048, n_test: int = 200, N: int = 100,
-                      box: ParameterBox = PAPER_BOX, seed: int = 0, workers: int | None = None,
-                      progress: bool = True) -> dict[str, KernelDataset]:
-    """The datasets used by the shipped operators: box-train (Sobol, seed), box-test (Latin hypercube,
-    seed + 1: held out), paper-lambda2-train / -test (lambda1 = (40 - lambda2)/2, tau = 60)."""
+                      box: ParameterBox = KERNEL_BOX, seed: int = 0, workers: int | None = None,
+                      progress: bool = True, n_face: int = BOUNDARY_PER_FACE,
+                      n_edge: int = BOUNDARY_PER_EDGE) -> dict[str, KernelDataset]:
+    """The datasets used by the shipped operators: box-train (n_train scrambled Sobol points uniform in
+    the log-parameters, seed, plus n_face per face and n_edge per edge of the box, log-Sobol), box-test
+    (Latin hypercube uniform in the parameters, seed + 1: held out), paper-lambda2-train / -test
+    (lambda1 = (40 - lambda2)/2, tau = 60)."""
     root = Path(root)
+    train = np.concatenate([sample_box(box, n_train, seed, "log-sobol"), sample_box_boundary(box, n_face, n_edge, seed)])
     specs = {
-        "box-train": (sample_box(box, n_train, seed, "sobol"), {"sampling": "sobol", "seed": seed}),
+        "box-train": (train, {"sampling": "log-sobol + faces and edges (log-sobol)", "seed": seed,
+                              "n_interior": n_train, "n_per_face": n_face, "n_per_edge": n_edge}),
         "box-test": (sample_box(box, n_test, seed + 1, "lhs"), {"sampling": "lhs", "seed": seed + 1}),
         "paper-lambda2-train": (sample_paper_lambda2(max(n_train // 4, 8), seed + 2),
                                 {"sampling": "sobol", "seed": seed + 2, "family": "lambda1=(40-lambda2)/2, tau=60"}),
