@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from models.fd import Greenshields
+from models.operators.datasets import DATA_MARGIN
 
 from .scenarios import InitialCondition, Scenario, get_scenario
 
@@ -48,8 +49,8 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
 # amplitude 3 -> 24 x 2 -> 1.
 KERNEL_NET = {"n_basis": 4, "trunk_width": 24, "trunk_depth": 2, "branch_width": 24, "branch_depth": 2,
               "amp_width": 24, "amp_depth": 2}
-KERNEL_DEFAULTS = {"method": "two-step", "trunk_steps": 60, "branch_steps": 100, "amp_polish_steps": 100,
-                   "net": KERNEL_NET}
+KERNEL_DEFAULTS = {"method": "two-step", "trunk_steps": 100, "branch_steps": 150, "amp_polish_steps": 300,
+                   "trunk_points": 3000, "net": KERNEL_NET}
 # The earlier recipe (Adam 16000 steps + L-BFGS rounds, 65 k-parameter nets; 1199 s on 2 threads,
 # held-out worst 3.2e-3): `cosim train no-kernels --method adam`.
 ADAM_KERNEL_DEFAULTS = {"method": "adam", "adam_steps": 16000, "lbfgs_schedule": (800, 400, 400),
@@ -230,10 +231,10 @@ def _datasets(args):
         ds = {n: load_kernel_dataset(d / n) for n in names}
         tr = ds["box-train"].meta
         if (tr.get("box") == KERNEL_BOX.to_dict() and tr.get("n_per_face") == BOUNDARY_PER_FACE
-                and tr.get("n_per_edge") == BOUNDARY_PER_EDGE):
+                and tr.get("n_per_edge") == BOUNDARY_PER_EDGE and tr.get("margin") == args.data_margin):
             return ds
         print(f"the datasets in {d} are of another box or sampling: regenerating them")
-    return standard_datasets(d, seed=0, workers=args.workers, progress=not args.no_progress)
+    return standard_datasets(d, seed=0, workers=args.workers, progress=not args.no_progress, margin=args.data_margin)
 
 
 def _print_metrics(title: str, m: dict) -> None:
@@ -688,11 +689,16 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="regenerate datasets even if present")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="evaluate: print the report as JSON (it is written anyway)")
+    p.add_argument("--data-margin", type=float, default=DATA_MARGIN,
+                   help=f"dataset: box-train samples the kernel box widened by this factor on a log scale "
+                        f"(>= 1, default {DATA_MARGIN})")
     p.set_defaults(func=_run_defaults)
     return p
 
 
 def _run_defaults(args) -> int:
+    if not (math.isfinite(args.data_margin) and 1.0 <= args.data_margin <= 2.0):
+        raise ValueError(f"--data-margin must lie in [1, 2] (factor on a log scale), got {args.data_margin!r}")
     if args.n_runs is None:
         args.n_runs = {"no-control-paper": 96, "no-control-feedback": 96}.get(args.target, 0)
     return run(args)

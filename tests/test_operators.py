@@ -16,7 +16,7 @@ from cosim.operators_registry import OPERATOR_CONTROLLERS, make_operator_control
 from cosim.scenarios import get_scenario  # noqa: E402
 from cosim.simulate import simulate  # noqa: E402
 from models.operator_control import KernelOperator  # noqa: E402
-from models.operators.box import PAPER_BOX, OutOfBoxError, ParameterBox  # noqa: E402
+from models.operators.box import KERNEL_BOX, PAPER_BOX, OutOfBoxError, ParameterBox  # noqa: E402
 from models.operators.checkpoint import load_checkpoint, save_checkpoint, shipped  # noqa: E402
 from models.operators.datasets import (KernelDataset, generate_kernel_dataset, kernel_sample,  # noqa: E402
                                        load_kernel_dataset, sample_box)
@@ -35,9 +35,9 @@ T_CLOSED_LOOP = 150.0  # s: closed-loop tests run the paper nominal case for 150
 
 def fresh_points(n: int = 24, seed: int = 20261214) -> KernelDataset:
     """Held-out parameter points never used in training (new seed), kernels by the numerical solver."""
-    P = sample_box(PAPER_BOX, n, seed, "lhs")
-    out = [kernel_sample(*p, PAPER_BOX.L, 100) for p in P]
-    return KernelDataset(P, np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), PAPER_BOX.L, 100, {})
+    P = sample_box(KERNEL_BOX, n, seed, "lhs")
+    out = [kernel_sample(*p, KERNEL_BOX.L, 100) for p in P]
+    return KernelDataset(P, np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), KERNEL_BOX.L, 100, {})
 
 
 def mse(res, ref):
@@ -75,8 +75,8 @@ def test_registry_lists_shipped_operators():
 
 
 def test_out_of_box_refused_with_clear_message_and_fallback():
-    sc = get_scenario("paper-nominal", tau=150.0)  # tau outside [20, 120] s
-    with pytest.raises(OutOfBoxError, match=r"tau = 150 outside \[20, 120\]"):
+    sc = get_scenario("paper-nominal", tau=150.0)  # tau outside [8, 120] s
+    with pytest.raises(OutOfBoxError, match=r"tau = 150 outside \[8, 120\]"):
         make_controller("no-kernels", sc)
     with pytest.warns(UserWarning, match="falling back"):
         c = make_controller("no-kernels", sc, fallback=True)

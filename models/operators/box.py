@@ -66,6 +66,12 @@ class ParameterBox:
                 f"parameters outside the {what}'s training box: {'; '.join(v)}. "
                 "Use exact kernels (fallback=True) or retrain on a larger box.")
 
+    def expanded(self, factor: float) -> "ParameterBox":
+        """The box widened by `factor` >= 1 on a log scale: lo / factor, hi * factor (L unchanged)."""
+        if not (math.isfinite(factor) and factor >= 1.0):
+            raise ValueError(f"box expansion factor must be >= 1, got {factor!r}")
+        return ParameterBox(*((lo / factor, hi * factor) for lo, hi in zip(self.lo, self.hi)), L=self.L)
+
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 

@@ -235,21 +235,25 @@ def load_kernel_dataset(path: str | Path) -> KernelDataset:
 
 BOUNDARY_PER_FACE = 64  # box-train: log-Sobol points on each of the 6 faces
 BOUNDARY_PER_EDGE = 8  # and on each of the 12 edges
+DATA_MARGIN = 1.1  # box-train covers the box widened by this factor on a log scale (fits are worst at the data's edge)
 
 
 def standard_datasets(root: str | Path, n_train: int = 2048, n_test: int = 200, N: int = 100,
                       box: ParameterBox = KERNEL_BOX, seed: int = 0, workers: int | None = None,
                       progress: bool = True, n_face: int = BOUNDARY_PER_FACE,
-                      n_edge: int = BOUNDARY_PER_EDGE) -> dict[str, KernelDataset]:
+                      n_edge: int = BOUNDARY_PER_EDGE, margin: float = DATA_MARGIN) -> dict[str, KernelDataset]:
     """The datasets used by the shipped operators: box-train (n_train scrambled Sobol points uniform in
     the log-parameters, seed, plus n_face per face and n_edge per edge of the box, log-Sobol), box-test
     (Latin hypercube uniform in the parameters, seed + 1: held out), paper-lambda2-train / -test
-    (lambda1 = (40 - lambda2)/2, tau = 60)."""
+    (lambda1 = (40 - lambda2)/2, tau = 60). box-train samples the box widened by `margin` on a log scale
+    (box.expanded), so that the box's own faces and corners are not the edge of the data."""
     root = Path(root)
-    train = np.concatenate([sample_box(box, n_train, seed, "log-sobol"), sample_box_boundary(box, n_face, n_edge, seed)])
+    wide = box.expanded(margin)
+    train = np.concatenate([sample_box(wide, n_train, seed, "log-sobol"), sample_box_boundary(wide, n_face, n_edge, seed)])
     specs = {
         "box-train": (train, {"sampling": "log-sobol + faces and edges (log-sobol)", "seed": seed,
-                              "n_interior": n_train, "n_per_face": n_face, "n_per_edge": n_edge}),
+                              "n_interior": n_train, "n_per_face": n_face, "n_per_edge": n_edge,
+                              "margin": margin, "sampled_box": wide.to_dict()}),
         "box-test": (sample_box(box, n_test, seed + 1, "lhs"), {"sampling": "lhs", "seed": seed + 1}),
         "paper-lambda2-train": (sample_paper_lambda2(max(n_train // 4, 8), seed + 2),
                                 {"sampling": "sobol", "seed": seed + 2, "family": "lambda1=(40-lambda2)/2, tau=60"}),
