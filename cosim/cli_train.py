@@ -49,7 +49,7 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
 # amplitude 3 -> 24 x 2 -> 1.
 KERNEL_NET = {"n_basis": 4, "trunk_width": 24, "trunk_depth": 2, "branch_width": 24, "branch_depth": 2,
               "amp_width": 24, "amp_depth": 2}
-KERNEL_DEFAULTS = {"method": "two-step", "trunk_steps": 100, "branch_steps": 150, "amp_polish_steps": 300,
+KERNEL_DEFAULTS = {"method": "two-step", "trunk_steps": 100, "branch_steps": 150, "amp_polish_steps": 150,
                    "trunk_points": 3000, "net": KERNEL_NET}
 # The earlier recipe (Adam 16000 steps + L-BFGS rounds, 65 k-parameter nets; 1199 s on 2 threads,
 # held-out worst 3.2e-3): `cosim train no-kernels --method adam`.

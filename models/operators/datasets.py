@@ -235,7 +235,7 @@ def load_kernel_dataset(path: str | Path) -> KernelDataset:
 
 BOUNDARY_PER_FACE = 64  # box-train: log-Sobol points on each of the 6 faces
 BOUNDARY_PER_EDGE = 8  # and on each of the 12 edges
-DATA_MARGIN = 1.1  # box-train covers the box widened by this factor on a log scale (fits are worst at the data's edge)
+DATA_MARGIN = 1.0  # box-train covers the box widened by this factor on a log scale (1.1 measured worse: docs/operators.md)
 
 
 def standard_datasets(root: str | Path, n_train: int = 2048, n_test: int = 200, N: int = 100,
