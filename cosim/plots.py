@@ -116,6 +116,7 @@ def error_map_slices(maps: dict, path: str | Path, tol: float | None = 1e-3) -> 
     models.operators.accuracy) the error over (lambda1, lambda2) at the lowest, middle and highest tau
     of the map's grid, log colour scale; cells above tol are outlined."""
     from matplotlib.colors import LogNorm  # noqa: PLC0415
+    from matplotlib.ticker import NullFormatter  # noqa: PLC0415
 
     plt = _plt()
     names = list(maps)
@@ -134,6 +135,8 @@ def error_map_slices(maps: dict, path: str | Path, tol: float | None = 1e-3) -> 
                     ax.plot(l2[b], l1[a], "rx", ms=6)
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.yaxis.set_minor_formatter(NullFormatter())
             ax.set_title(f"{n}: tau = {tau[k]:.3g} s (max {E[:, :, k].max():.2e})")
             ax.set_xlabel("lambda2 (m/s)")
             ax.set_ylabel("lambda1 (m/s)")
