@@ -141,7 +141,7 @@ def cmd_pde(args) -> int:
     from .simulate import simulate  # noqa: PLC0415
 
     sc = _scenario(args)
-    ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki)
+    ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki, **_operator_options(args))
     w = args.sensing_window
     if w is not None and not (math.isfinite(w) and w > 0):
         raise ValueError(f"--sensing-window {w:g}: must be a positive time (s)")
@@ -174,6 +174,22 @@ def cmd_pde(args) -> int:
     ] + [f"  wrote {f}" for f in out.get("files", [])])
     _print(out, args.json, table)
     return 0
+
+
+def _operator_options(args) -> dict:
+    """--operator-fallback / --operator-tol of the kernel operators (only these take them)."""
+    from .operators_registry import ALL_OPERATOR_CONTROLLERS  # noqa: PLC0415
+
+    names = getattr(args, "controller", None) or ""
+    if names not in ALL_OPERATOR_CONTROLLERS:
+        return {}
+    tol = args.operator_tol
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"--operator-tol must be a positive number (max kernel error / max|K|), got {tol!r}")
+    opts = {"fallback": args.operator_fallback}
+    if names.endswith("-kernels"):
+        opts["tol"] = tol
+    return opts
 
 
 def compare_runs(sc, names: list[str], N: int = 100, skip_inapplicable: bool = False) -> tuple[list, dict]:
@@ -366,6 +382,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ki", type=float, default=None, help="PI integral gain 1/s (default: tuning rule)")
     p.add_argument("--sensing-window", type=float, default=None,
                    help="the controller sees Edie averages over this last window (s; default: the state itself)")
+    p.add_argument("--operator-fallback", choices=("none", "exact"), default="none",
+                   help="operator controllers: 'exact' = exact backstepping outside the training box or where "
+                        "the operator's measured kernel error exceeds --operator-tol (default none: refuse / warn)")
+    p.add_argument("--operator-tol", type=float, default=1e-3,
+                   help="kernel operators: accepted measured error (max abs error / max|K|) at the design point "
+                        "(default 1e-3)")
     p.set_defaults(func=cmd_pde)
 
     p = sub.add_parser("compare", help="controllers against exact backstepping (paper-style table)")
