@@ -44,7 +44,7 @@ import operator
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,9 +52,10 @@ import numpy as np
 from models.measurement import Measurement
 from sumo_net import network as netmod
 from sumo_net.config import SumoConfig, write_sumocfg
-from sumo_net.demand import DemandParams, generate_departures, write_routes
+from sumo_net.demand import DemandParams, DemandProfile, generate_departures, write_routes
 from sumo_net.detectors import EmissionData, LoopData, read_emissions, read_loops, write_emissions, write_loops
 from sumo_net.network import NetworkParams, build_network, find_binary
+from sumo_net.vtypes import VehicleMix, VehicleType
 
 from .metering import MeterParams, RampMeter
 
@@ -241,6 +242,61 @@ class SumoPlantConfig:
             "backend": self.backend,
             "gui": self.gui,
         }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SumoPlantConfig":
+        """The inverse of ``to_dict`` (also of its JSON form: lists for tuples); keys missing from d
+        take the defaults, unknown keys are refused (ValueError naming them)."""
+        return _config_from_dict(d)
+
+
+def _known(cls, d: dict, what: str) -> dict:
+    names = {f.name for f in fields(cls)}
+    bad = sorted(set(d) - names)
+    if bad:
+        raise ValueError(f"unknown {what} key(s) {', '.join(bad)}; allowed: {', '.join(sorted(names))}")
+    return dict(d)
+
+
+def _profile(d: dict) -> DemandProfile:
+    d = _known(DemandProfile, d, "demand profile")
+    if d.get("t_end", 0.0) is None:
+        d["t_end"] = math.inf
+    return DemandProfile(**d)
+
+
+def _vtype(d: dict) -> VehicleType:
+    d = _known(VehicleType, d, "vehicle type")
+    if "cf_params" in d:
+        d["cf_params"] = tuple((str(k), float(v)) for k, v in d["cf_params"])
+    return VehicleType(**d)
+
+
+def _config_from_dict(d: dict) -> SumoPlantConfig:
+    d = _known(SumoPlantConfig, d, "SUMO plant config")
+    if "network" in d:
+        d["network"] = NetworkParams(**_known(NetworkParams, d["network"], "network"))
+    if "demand" in d:
+        dd = _known(DemandParams, d["demand"], "demand")
+        for k in ("mainline", "ramp"):
+            if k in dd:
+                dd[k] = _profile(dd[k])
+        if "mix" in dd:
+            mix = _known(VehicleMix, dd["mix"], "vehicle mix")
+            for k in ("car", "truck"):
+                if k in mix:
+                    mix[k] = _vtype(mix[k])
+            dd["mix"] = VehicleMix(**mix)
+        d["demand"] = DemandParams(**dd)
+    if "meter" in d:
+        d["meter"] = MeterParams(**_known(MeterParams, d["meter"], "meter"))
+    if "sensing" in d:
+        d["sensing"] = SensingParams(**_known(SensingParams, d["sensing"], "sensing"))
+    if d.get("trajectory_range") is not None:
+        d["trajectory_range"] = tuple(float(v) for v in d["trajectory_range"])
+    if "sumo_args" in d:
+        d["sumo_args"] = tuple(d["sumo_args"])
+    return SumoPlantConfig(**d)
 
 
 def fill_speed(v: np.ndarray, fallback: float) -> np.ndarray:

@@ -1,0 +1,304 @@
+"""Stop-and-go realism: the same traffic statistics on real trajectories (NGSIM I-80) and on SUMO.
+
+``realism_stats(vehicle_id, t, x, lane, window)`` is the one function that computes them, from
+trajectory samples (vehicle id, time s, position m along the road, lane label), on Edie cells of
+``window.dx`` x ``window.dt`` (default 20 m x 5 s) over [x0, x1] x [t0, t1], all lanes pooled
+(``calibration.edie.edie_fields``). Per-lane figures divide the pooled ones by the number of lanes.
+
+Statistics (keys of the result; SI inside, the units are in the names):
+
+- ``density_veh_km_lane``: mean Edie density over the window (total time spent / area / lanes).
+- ``flow_veh_h_lane``: mean Edie flow (total distance travelled / area / lanes): the centre of the
+  flow-density cloud together with the density.
+- ``speed_kmh``: space-mean speed of the window, total distance / total time.
+- ``speed_std_kmh``: per location (x cell), the standard deviation over time of the cell speed;
+  median over the locations.
+- ``slow_share``: share of the (non-empty) cells with an Edie speed below ``window.v_slow``
+  (20 km/h).
+- ``period_s``: dominant oscillation period. Per location the speed series is detrended (least-
+  squares line removed), its autocorrelation computed, and the period is the lag of the highest
+  autocorrelation after its first zero crossing (refined by a parabola through the peak and its
+  neighbours), searched up to half the series length; median over locations.
+- ``wave_speed_kmh``: signed propagation speed of the speed oscillations (negative: upstream).
+  For every pair of locations (upstream i, downstream j) the cross-correlation of the detrended
+  series gives the lag tau_ij by which i follows j (parabola-refined peak within +-``max_lag``);
+  the wave speed c solves tau = -d / c in least squares over the pairs (d = x_j - x_i):
+  c = -sum(d^2) / sum(d tau).
+- ``fd_flow_cv``: spread of the flow-density cloud, the coefficient of variation of the cell flows
+  (std / mean). Why this one: on an 80 m window in congestion the cloud is a blob, not a branch,
+  so its slope is dominated by noise; the flow spread says how strongly the waves modulate the
+  throughput, which the mean flow (centre) does not.
+
+The cell speeds of empty cells are NaN; the series statistics interpolate them linearly in time
+(per location) and report ``empty_share`` so that a mostly empty window is visible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from calibration.edie import edie_fields
+
+KMH = 3.6
+STAT_KEYS = ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "slow_share", "period_s",
+             "wave_speed_kmh", "fd_flow_cv")
+
+
+@dataclass(frozen=True)
+class RealismWindow:
+    """Space-time window and aggregation of the realism statistics (SI: m, s, m/s).
+
+    x0, x1: road positions (m); t0, t1: times (s); dx, dt: Edie cell size; v_slow: speed threshold of
+    ``slow_share`` (m/s, default 20 km/h); max_lag: the largest cross-correlation lag searched (s);
+    lanes: number of lanes for the per-lane figures (None: the distinct lane labels in the window).
+    """
+
+    x0: float
+    x1: float
+    t0: float
+    t1: float
+    dx: float = 20.0
+    dt: float = 5.0
+    v_slow: float = 20.0 / KMH
+    max_lag: float = 60.0
+    lanes: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("x0", "x1", "t0", "t1", "dx", "dt", "v_slow", "max_lag"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"realism window {name} must be finite, got {v!r}")
+        if not (self.dx > 0 and self.dt > 0 and self.v_slow > 0 and self.max_lag > 0):
+            raise ValueError("realism window dx, dt, v_slow and max_lag must be positive")
+        nx, nt = (self.x1 - self.x0) / self.dx, (self.t1 - self.t0) / self.dt
+        if nx < 2 - 1e-9 or abs(nx - round(nx)) > 1e-6:
+            raise ValueError(f"x window [{self.x0}, {self.x1}] m must hold at least 2 whole cells of {self.dx} m")
+        if nt < 8 - 1e-9 or abs(nt - round(nt)) > 1e-6:
+            raise ValueError(f"t window [{self.t0}, {self.t1}] s must hold at least 8 whole cells of {self.dt} s")
+        if self.lanes is not None and (not isinstance(self.lanes, int) or self.lanes < 1):
+            raise ValueError(f"lanes must be a positive integer or None, got {self.lanes!r}")
+
+    @property
+    def x_edges(self) -> np.ndarray:
+        return np.linspace(self.x0, self.x1, int(round((self.x1 - self.x0) / self.dx)) + 1)
+
+    @property
+    def t_edges(self) -> np.ndarray:
+        return np.linspace(self.t0, self.t1, int(round((self.t1 - self.t0) / self.dt)) + 1)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _detrend(y: np.ndarray) -> np.ndarray:
+    k = np.arange(y.size, dtype=float)
+    a, b = np.polyfit(k, y, 1)
+    return y - (a * k + b)
+
+
+def _fill_time(v: np.ndarray) -> np.ndarray:
+    """NaN entries of a time series replaced by linear interpolation (constant at the ends)."""
+    ok = np.isfinite(v)
+    if ok.all() or not ok.any():
+        return v
+    k = np.arange(v.size)
+    return np.interp(k, k[ok], v[ok])
+
+
+def _parabola(y: np.ndarray, i: int) -> float:
+    """Sub-sample position of a peak at index i (parabola through i-1, i, i+1)."""
+    if i <= 0 or i >= y.size - 1:
+        return float(i)
+    a, b, c = y[i - 1], y[i], y[i + 1]
+    den = a - 2 * b + c
+    return float(i) if den >= 0 else i + 0.5 * (a - c) / den
+
+
+def _acf(y: np.ndarray, max_k: int) -> np.ndarray:
+    y = y - y.mean()
+    den = float(np.dot(y, y))
+    if den <= 0:
+        return np.full(max_k + 1, np.nan)
+    n = y.size
+    return np.array([np.dot(y[: n - k], y[k:]) / den for k in range(max_k + 1)])
+
+
+def _first_peak(r: np.ndarray, half: int) -> float:
+    """Index (parabola-refined) of the first positive local maximum of r after its first zero
+    crossing, a maximum over +-half samples around it; NaN if there is none."""
+    neg = np.nonzero(r <= 0)[0]
+    if neg.size == 0:
+        return math.nan
+    for i in range(int(neg[0]) + 1, r.size - 1):
+        lo, hi = max(i - half, 0), min(i + half + 1, r.size)
+        if r[i] > 0 and r[i] >= r[lo:hi].max():
+            return _parabola(r, i)
+    return math.nan
+
+
+def acf_period(series: list[np.ndarray], dt: float, smooth: float = 30.0) -> float:
+    """Dominant oscillation period (s) of one or several series sampled every dt (s): each series
+    detrended, their autocorrelations averaged, smoothed by a running mean over ``smooth`` s, and the
+    period is the lag of the first positive peak after the first zero crossing (a maximum within
+    +-smooth of it), searched up to half the series length; NaN if there is none."""
+    rs = []
+    for y in series:
+        y = _detrend(np.asarray(y, float))
+        r = _acf(y, y.size // 2)
+        if np.isfinite(r).all():
+            rs.append(r)
+    if not rs:
+        return math.nan
+    r = np.mean(rs, axis=0)
+    k = max(int(round(smooth / dt)), 1)
+    if k > 1:
+        r = np.convolve(np.pad(r, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
+    return _first_peak(r, k) * dt
+
+
+def oscillation_period(y: np.ndarray, dt: float, smooth: float = 30.0) -> float:
+    """``acf_period`` of a single series."""
+    return acf_period([y], dt, smooth)
+
+
+def lag_of(up: np.ndarray, down: np.ndarray, dt: float, max_lag: float) -> float:
+    """Lag (s) by which ``up`` follows ``down`` (positive: down leads), the parabola-refined peak of
+    their normalized cross-correlation of the detrended series within +-max_lag."""
+    a, b = _detrend(np.asarray(up, float)), _detrend(np.asarray(down, float))
+    a, b = a - a.mean(), b - b.mean()
+    n = a.size
+    m = min(int(max_lag / dt), n - 2)
+    lags = np.arange(-m, m + 1)
+    sa, sb = np.sqrt(np.dot(a, a)), np.sqrt(np.dot(b, b))
+    if sa <= 0 or sb <= 0:
+        return math.nan
+    # c[k] = sum_t a[t + k] b[t]: up at t + k matches down at t
+    c = np.array([np.dot(a[k:], b[: n - k]) if k >= 0 else np.dot(a[: n + k], b[-k:]) for k in lags]) / (sa * sb)
+    i = int(np.argmax(c))
+    return (_parabola(c, i) - m) * dt
+
+
+def realism_stats(vehicle_id, t, x, lane, window: RealismWindow) -> dict:
+    """The realism statistics (module docstring) of trajectory samples on ``window``.
+
+    vehicle_id, t (s), x (m), lane: 1-D arrays of the same length (lane labels any integers; only
+    counted for the number of lanes). Returns the statistics (``STAT_KEYS``) plus ``lanes``,
+    ``cells`` (n_t, n_x), ``empty_share`` and ``window``."""
+    vid, t, x = np.asarray(vehicle_id), np.asarray(t, float), np.asarray(x, float)
+    lane = np.asarray(lane)
+    if not (vid.shape == t.shape == x.shape == lane.shape) or t.ndim != 1:
+        raise ValueError("vehicle_id, t, x and lane must be 1-D arrays of the same length")
+    w = window
+    f = edie_fields(vid, t, x, w.x_edges, w.t_edges)
+    inside = (x >= w.x0) & (x < w.x1) & (t >= w.t0) & (t <= w.t1)
+    n_lanes = w.lanes or int(np.unique(lane[inside]).size)
+    if n_lanes < 1 or float(f.tts.sum()) <= 0:
+        raise ValueError(f"no vehicle in the realism window x [{w.x0}, {w.x1}] m, t [{w.t0}, {w.t1}] s")
+    area = f.area
+    rho, q, v = f.density, f.flow, f.speed  # (n_t, n_x), pooled lanes
+    speed_mean = float(f.ttd.sum() / f.tts.sum())
+    ok = np.isfinite(v)
+    vf = np.column_stack([_fill_time(v[:, j]) for j in range(v.shape[1])])
+    cols = [j for j in range(v.shape[1]) if np.isfinite(vf[:, j]).all()]
+    std = [float(np.std(vf[:, j])) for j in cols]
+    period = acf_period([vf[:, j] for j in cols], w.dt)
+    per = np.array([oscillation_period(vf[:, j], w.dt) for j in cols] or [math.nan])
+    xc = f.x_centres
+    num = den = 0.0
+    for a in cols:
+        for b in cols:
+            if xc[b] > xc[a]:
+                tau = lag_of(vf[:, a], vf[:, b], w.dt, w.max_lag)
+                if math.isfinite(tau):
+                    d = xc[b] - xc[a]
+                    num += d * d
+                    den += d * tau
+    c = -num / den if den != 0 else math.nan
+    qm = float(f.ttd.sum() / area.sum())
+    return {
+        "density_veh_km_lane": float(f.tts.sum() / area.sum()) / n_lanes * 1000.0,
+        "flow_veh_h_lane": qm / n_lanes * 3600.0,
+        "speed_kmh": speed_mean * KMH,
+        "speed_std_kmh": float(np.median(std)) * KMH if std else math.nan,
+        "slow_share": float(np.mean(v[ok] < w.v_slow)) if ok.any() else math.nan,
+        "period_s": period,
+        "period_median_s": float(np.nanmedian(per)) if np.isfinite(per).any() else math.nan,
+        "wave_speed_kmh": c * KMH,
+        "fd_flow_cv": float(np.std(q) / np.mean(q)) if np.mean(q) > 0 else math.nan,
+        "lanes": n_lanes,
+        "cells": [int(rho.shape[0]), int(rho.shape[1])],
+        "empty_share": float(1.0 - ok.mean()),
+        "window": w.to_dict(),
+    }
+
+
+def ratios(model: dict, real: dict) -> dict:
+    """model / real for every statistic (NaN where undefined)."""
+    out = {}
+    for k in STAT_KEYS:
+        a, b = model.get(k, math.nan), real.get(k, math.nan)
+        out[k] = float(a / b) if (math.isfinite(a) and math.isfinite(b) and b != 0) else math.nan
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the two data sources
+
+I80_FILE = "data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
+I80_WINDOW = RealismWindow(380.0, 460.0, 1.0, 1001.0)  # the whole camera-6 stretch, lanes 1-6, 1000 s
+SUMO_SPOTS = (0.3, 0.5, 0.7)  # window centres as fractions of the segment length
+SUMO_WINDOW_LENGTH = 80.0  # m, as I80_WINDOW
+SUMO_DURATION = 1000.0  # s after the warm-up, as I80_WINDOW
+
+
+def i80_stats(path: str | None = None) -> dict:
+    """The statistics of the shipped NGSIM I-80 extract (lanes 1-6) on ``I80_WINDOW``."""
+    from pathlib import Path  # noqa: PLC0415
+
+    from calibration.readers import read_trajectories  # noqa: PLC0415
+
+    p = Path(path) if path else Path(__file__).resolve().parents[2] / I80_FILE
+    tr = read_trajectories(p, lanes="1-6")
+    return {**realism_stats(tr.vehicle_id, tr.t, tr.x, tr.lane, I80_WINDOW), "source": str(p)}
+
+
+def spot_windows(L: float, T: float, length: float = SUMO_WINDOW_LENGTH, spots=SUMO_SPOTS) -> list[RealismWindow]:
+    return [RealismWindow(s * L - length / 2, s * L + length / 2, 0.0, T) for s in spots]
+
+
+def trajectory_stats(traj: dict, L: float, T: float, spots=SUMO_SPOTS) -> dict:
+    """Statistics of SUMO trajectory samples (``run_sumo(..., keep_trajectories=True)["trajectories"]``)
+    at each spot of the segment (length L) over [0, T]; the result's statistics are the medians over
+    the spots, ``spots`` holds each spot's own."""
+    keep = traj["lane"] >= 0  # mainline lanes only (the acceleration lane is beyond the segment anyway)
+    vid, t, x, lane = (traj[k][keep] for k in ("vehicle_id", "t", "x", "lane"))
+    per = [realism_stats(vid, t, x, lane, w) for w in spot_windows(L, T, spots=spots)]
+    out = {k: float(np.nanmedian([p[k] for p in per])) if any(math.isfinite(p[k]) for p in per) else math.nan
+           for k in STAT_KEYS}
+    out["spots"] = per
+    return out
+
+
+def sumo_stats(config, seed: int = 0, T: float = SUMO_DURATION, dt: float = 20.0, isolated: bool = True) -> dict:
+    """Open loop of a SUMO plant config (constant command = its warm-up command), T s after the
+    warm-up, statistics at the ``SUMO_SPOTS`` (``trajectory_stats``) plus run figures: the mean
+    speed of the last 100 m of the segment (``end_speed_kmh``: is the segment end congested?) and the
+    achieved outflow (veh/h). isolated: run SUMO in a child process (libsumo: one run per process)."""
+    from .runner import ConstantOutflow, run_sumo, run_sumo_isolated  # noqa: PLC0415
+
+    run = run_sumo_isolated if isolated else run_sumo
+    out = run(config, ConstantOutflow(config.q_warmup), T=T, dt=dt, seed=seed, keep_trajectories=True)
+    L = config.network.segment_length
+    res = trajectory_stats(out["trajectories"], L, T)
+    v = out["v_fine"]
+    xs = out["x"]
+    res["end_speed_kmh"] = float(np.nanmean(v[:, xs >= L - 100.0])) * KMH
+    res["segment_speed_kmh"] = float(np.nanmean(v)) * KMH
+    res["outflow_veh_h"] = float(np.mean(out["q_out"])) * 3600.0
+    res["seed"] = int(seed)
+    res["T_s"] = T
+    res["wall_s"] = out["meta"]["timings"]["wall_s"]
+    return res

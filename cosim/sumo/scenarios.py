@@ -1,0 +1,73 @@
+"""SUMO scenarios as data: one JSON preset per scenario in ``cosim/sumo/presets/``.
+
+A preset file holds ``{"name", "description", "config": SumoPlantConfig.to_dict(), "calibration":
+file name of the scenario's design-model calibration (beside the preset)}``. ``load_sumo_scenario``
+accepts a preset name (``sumo-ngsim``, the default, or ``sumo-strong-waves``) or the path of such a
+file and returns the plant config; ``scenario_calibration`` names its calibration file.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .plant import SumoPlantConfig
+
+PRESETS = Path(__file__).with_name("presets")
+DEFAULT_SCENARIO = "sumo-ngsim"
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in PRESETS.glob("*.json") if not p.stem.endswith("_calibration"))
+
+
+def scenario_file(name_or_path: str | Path) -> Path:
+    """The preset file of a scenario name, or the given path; ValueError (one line) if neither."""
+    text = str(name_or_path)
+    p = PRESETS / f"{text}.json"
+    if p.is_file():
+        return p
+    q = Path(text)
+    if text.endswith(".json") and q.is_file():
+        return q
+    raise ValueError(f"--scenario {text!r}: not a preset ({', '.join(scenario_names())}) nor a scenario .json file")
+
+
+def read_scenario(name_or_path: str | Path) -> dict:
+    path = scenario_file(name_or_path)
+    try:
+        d = json.loads(path.read_text())
+        if not isinstance(d, dict) or "config" not in d:
+            raise ValueError("no 'config' object")
+    except (OSError, ValueError) as e:
+        raise ValueError(f"--scenario {str(name_or_path)!r}: unreadable scenario file {path}: {e}") from e
+    d.setdefault("name", path.stem)
+    d["path"] = str(path)
+    return d
+
+
+def load_sumo_scenario(name_or_path: str | Path = DEFAULT_SCENARIO) -> SumoPlantConfig:
+    """The plant config of a scenario (preset name or preset file)."""
+    d = read_scenario(name_or_path)
+    try:
+        return SumoPlantConfig.from_dict(d["config"])
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--scenario {str(name_or_path)!r}: invalid config: {e}") from e
+
+
+def scenario_name(name_or_path: str | Path) -> str:
+    return str(read_scenario(name_or_path)["name"])
+
+
+def scenario_calibration(name_or_path: str | Path = DEFAULT_SCENARIO) -> Path:
+    """The design-model calibration JSON of a scenario (beside its preset file)."""
+    d = read_scenario(name_or_path)
+    return Path(d["path"]).with_name(d.get("calibration") or f"{d['name']}_calibration.json")
+
+
+def write_scenario(path: str | Path, name: str, config: SumoPlantConfig, description: str = "") -> Path:
+    path = Path(path)
+    d = {"name": name, "description": description, "calibration": f"{name}_calibration.json",
+         "config": config.to_dict()}
+    path.write_text(json.dumps(d, indent=1) + "\n")
+    return path

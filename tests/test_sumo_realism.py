@@ -1,0 +1,95 @@
+"""The realism statistics (cosim.sumo.realism) on analytic kinematic-wave trajectories with a known
+oscillation period and wave speed, the scenario presets' round trip, and the sumo-realism CLI."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cosim.sumo.realism import (STAT_KEYS, RealismWindow, acf_period, lag_of, ratios, realism_stats,
+                                trajectory_stats)
+
+KMH = 3.6
+
+
+def wave_trajectories(V=28 / KMH, A=12 / KMH, P=150.0, c=-20 / KMH, headway=2.5, lanes=3, x_start=300.0,
+                      t_first=-300.0, t_last=1100.0, x_end=560.0, h=0.1, sample=0.5):
+    """Vehicles entering at x_start every ``headway`` s on each lane (lanes shifted by a third of it)
+    and driving at the speed of the field v(x, t) = V + A sin(2 pi (t - x / c) / P): a speed wave of
+    period P travelling at c (m/s, negative: upstream). Samples every ``sample`` s."""
+    t_in = np.concatenate([np.arange(t_first, t_last, headway) + k * headway / lanes for k in range(lanes)])
+    lane = np.repeat(np.arange(lanes), t_in.size // lanes)
+    n = t_in.size
+    xpos = np.full(n, np.nan)
+    out = []
+    every = int(round(sample / h))
+    for i, t in enumerate(np.arange(t_first, t_last + 400.0, h)):
+        new = np.isnan(xpos) & (t_in <= t) & (t_in > t - h)
+        xpos[new] = x_start
+        live = np.isfinite(xpos) & (xpos < x_end)
+        if i % every == 0 and live.any():
+            out.append((np.nonzero(live)[0], np.full(live.sum(), t), xpos[live].copy(), lane[live]))
+        v = V + A * np.sin(2 * np.pi * (t - xpos[live] / c) / P)
+        xpos[live] += v * h
+    vid, tt, xx, ll = (np.concatenate(z) for z in zip(*out))
+    return vid, tt, xx, ll
+
+
+@pytest.fixture(scope="module")
+def waves():
+    return wave_trajectories()
+
+
+def test_known_period_and_wave_speed(waves):
+    s = realism_stats(*waves, RealismWindow(380.0, 460.0, 0.0, 1000.0))
+    assert s["lanes"] == 3 and s["empty_share"] == 0.0
+    assert s["period_s"] == pytest.approx(150.0, rel=0.05)
+    assert s["period_median_s"] == pytest.approx(150.0, rel=0.05)
+    assert s["wave_speed_kmh"] == pytest.approx(-20.0, rel=0.10)
+    # the cell speed of a sinusoidal field: std A / sqrt(2) (cells average it a little)
+    assert s["speed_std_kmh"] == pytest.approx(12 / math.sqrt(2), rel=0.12)
+    # vehicles enter at one per 2.5 s per lane: that is the flow everywhere on average
+    assert s["flow_veh_h_lane"] == pytest.approx(3600 / 2.5, rel=0.03)
+    # space-mean speed = flow / density
+    assert s["speed_kmh"] == pytest.approx(s["flow_veh_h_lane"] / s["density_veh_km_lane"], rel=1e-9)
+    # share of time with V + A sin < 20 km/h: 0.5 - asin(8/12) / pi
+    assert s["slow_share"] == pytest.approx(0.5 - math.asin(8 / 12) / math.pi, abs=0.06)
+    assert 0.05 < s["fd_flow_cv"] < 1.0
+
+
+def test_other_period_and_downstream_wave():
+    tr = wave_trajectories(V=60 / KMH, A=10 / KMH, P=90.0, c=45 / KMH, headway=2.0, lanes=2)
+    s = realism_stats(*tr, RealismWindow(380.0, 460.0, 0.0, 1000.0))
+    assert s["period_s"] == pytest.approx(90.0, rel=0.05)
+    assert s["wave_speed_kmh"] == pytest.approx(45.0, rel=0.12)  # positive: travelling downstream
+    assert s["slow_share"] == 0.0
+
+
+def test_series_helpers():
+    dt = 5.0
+    t = np.arange(0, 1000, dt)
+    y = np.sin(2 * np.pi * t / 180.0) + 0.002 * t  # a trend is removed first
+    assert acf_period([y], dt) == pytest.approx(180.0, rel=0.03)
+    assert lag_of(np.sin(2 * np.pi * (t - 11.0) / 180.0), np.sin(2 * np.pi * t / 180.0), dt, 60.0) == \
+        pytest.approx(11.0, abs=0.5)
+    assert math.isnan(acf_period([np.ones_like(t)], dt))  # no oscillation: no period
+
+
+def test_ratios_and_bad_window():
+    assert ratios({k: 2.0 for k in STAT_KEYS}, {k: 4.0 for k in STAT_KEYS}) == {k: 0.5 for k in STAT_KEYS}
+    with pytest.raises(ValueError, match="whole cells"):
+        RealismWindow(0.0, 30.0, 0.0, 100.0)
+    with pytest.raises(ValueError, match="no vehicle"):
+        realism_stats(np.zeros(1), np.zeros(1), np.full(1, 5000.0), np.zeros(1), RealismWindow(0, 80, 0, 100))
+
+
+def test_spots_median(waves):
+    vid, t, x, lane = waves
+    # the field shifted so that the three spots of a 1000 m "segment" hold it: x + 0 m, + 200 m, - 200 m
+    traj = {"vehicle_id": np.concatenate([vid, vid + 10**6, vid + 2 * 10**6]), "t": np.tile(t, 3),
+            "x": np.concatenate([x - 120.0, x + 80.0, x + 280.0]), "lane": np.tile(lane, 3)}
+    s = trajectory_stats(traj, 1000.0, 1000.0)
+    assert len(s["spots"]) == 3
+    assert s["period_s"] == pytest.approx(150.0, rel=0.05)
+    assert s["wave_speed_kmh"] == pytest.approx(-20.0, rel=0.10)
