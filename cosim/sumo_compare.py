@@ -25,29 +25,33 @@ DEFAULT_T = 900.0  # controlled horizon of the default scenario (15 minutes, aft
 DEFAULT_DT = 30.0  # control period = Edie sensing window (s)
 
 
-def design_scenario(calibration: str | Path | None = None):
-    """The controllers' design model for the SUMO segment, as a Scenario (FD, rho*, tau, L)."""
+def design_scenario(calibration: str | Path | None = None, scenario: str | None = None):
+    """The controllers' design model for the SUMO segment, as a Scenario (FD, rho*, tau, L); by
+    default the shipped calibration of the SUMO scenario (``cosim.sumo.scenarios``)."""
     from .scenarios import scenario_from_calibration  # noqa: PLC0415
+    from .sumo.scenarios import DEFAULT_SCENARIO, scenario_calibration  # noqa: PLC0415
 
-    path = Path(calibration) if calibration else DEFAULT_CALIBRATION
+    path = Path(calibration) if calibration else scenario_calibration(scenario or DEFAULT_SCENARIO)
     if not path.is_file():
         raise FileNotFoundError(f"SUMO segment calibration {path} is missing; run `cosim sumo-calibrate`")
     return scenario_from_calibration(path)
 
 
-def plant_config(**overrides):
-    from .sumo.plant import SumoPlantConfig  # noqa: PLC0415
+def plant_config(scenario: str | None = None, **overrides):
+    """The SUMO scenario's plant config (default ``sumo-ngsim``) with SumoPlantConfig fields replaced;
+    ``queue_max`` sets the meter's spill-back limit."""
+    from .sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario  # noqa: PLC0415
 
-    return SumoPlantConfig(**overrides)
+    config = load_sumo_scenario(scenario or DEFAULT_SCENARIO)
+    q = overrides.pop("queue_max", None)
+    if q is not None:
+        config = replace(config, meter=replace(config.meter, queue_max=int(q)))
+    return replace(config, **overrides)
 
 
 def meter_overrides(queue_max: int | None = None) -> dict:
-    """Plant overrides for a spill-back limit of queue_max vehicles on the default meter ({} for none)."""
-    if queue_max is None:
-        return {}
-    from .sumo.metering import MeterParams  # noqa: PLC0415
-
-    return {"meter": replace(MeterParams(), queue_max=int(queue_max))}
+    """Plant overrides for a spill-back limit of queue_max vehicles on the scenario's meter ({} for none)."""
+    return {} if queue_max is None else {"queue_max": int(queue_max)}
 
 
 def build_controller(name: str, design, config):
@@ -62,19 +66,20 @@ def build_controller(name: str, design, config):
 
 
 def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT, out_dir: str | None = None,
-             calibration: str | None = None, keep_fields: bool = True, plant: dict | None = None) -> dict:
+             calibration: str | None = None, keep_fields: bool = True, plant: dict | None = None,
+             scenario: str | None = None) -> dict:
     """One SUMO closed loop (in this process). Returns summary, meta and, with keep_fields, arrays.
     plant: SumoPlantConfig fields to override (e.g. backend="traci", gui=True)."""
     from .sumo.runner import run_sumo  # noqa: PLC0415
 
-    design = design_scenario(calibration)
-    config = plant_config(**(plant or {}))
+    design = design_scenario(calibration, scenario)
+    config = plant_config(scenario, **(plant or {}))
     ctrl = build_controller(name, design, config)
     t0 = time.perf_counter()
     out = run_sumo(config, ctrl, T=T, dt=dt, seed=seed, out_dir=out_dir)
     wall = time.perf_counter() - t0
     s = dict(out["summary"])
-    s.update(controller=name, seed=seed, wall_s=wall, rtf=(config.warmup + T) / wall,
+    s.update(controller=name, seed=seed, scenario=scenario or "sumo-ngsim", wall_s=wall, rtf=(config.warmup + T) / wall,
              queue_max=config.meter.queue_max, weights=_weights_digest(name),
              per_step_controller_s=out["meta"]["timings"]["per_step_controller_s"],
              speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
@@ -114,7 +119,7 @@ def _case_dir(out: Path, name: str, seed: int) -> Path:
 
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
             workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True,
-            queue_max: int | None = None) -> dict:
+            queue_max: int | None = None, scenario: str | None = None) -> dict:
     """Run every (controller, seed) in fresh processes, `workers` at a time; aggregate over seeds.
     queue_max: the meter's spill-back limit (vehicles; None: none)."""
     from tqdm import tqdm  # noqa: PLC0415
@@ -125,7 +130,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
     for n in names:
         if n not in allowed:
             raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
-    design = design_scenario(calibration)  # fail early if the design model is missing
+    design = design_scenario(calibration, scenario)  # fail early if the design model is missing
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cases = [(n, s) for n in names for s in seeds]
@@ -136,7 +141,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
             prev = json.loads(f.read_text())
             same = (prev.get("T") == T and prev.get("design", {}).get("rho_star") == design.rho_star
                     and prev.get("design", {}).get("lambda2") == design.model.lambda2
-                    and prev.get("queue_max") == queue_max and prev.get("weights") == _weights_digest(n))
+                    and prev.get("queue_max") == queue_max and prev.get("scenario") == (scenario or "sumo-ngsim") and prev.get("weights") == _weights_digest(n))
             if same:  # a finished run of the same horizon, design model, meter and weights: reuse it
                 done[(n, s)] = prev
     todo = [c for c in cases if c not in done]
@@ -147,7 +152,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
     with concurrent.futures.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
                                                 max_tasks_per_child=1) as ex:
         plant = meter_overrides(queue_max)
-        futs = {ex.submit(run_case, n, s, T, dt, str(_case_dir(out, n, s)), calibration, False, plant): (n, s)
+        futs = {ex.submit(run_case, n, s, T, dt, str(_case_dir(out, n, s)), calibration, False, plant,
+                           scenario): (n, s)
                 for n, s in todo}
         for fut in concurrent.futures.as_completed(futs):
             key = futs[fut]
@@ -158,7 +164,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float = DEFA
             bar.update()
     bar.close()
     table = aggregate([done[c] for c in cases if c in done], names)
-    rep = {"T_s": T, "dt_s": dt, "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
+    rep = {"scenario": scenario or "sumo-ngsim", "T_s": T, "dt_s": dt, "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
            "errors": errors,
            "wall_s": time.perf_counter() - t0, "out": str(out)}
     (out / "compare.json").write_text(json.dumps(rep, indent=1, default=_jsonable))
@@ -223,7 +229,7 @@ def write_report(rep: dict, out: str | Path) -> Path:
     if cases:
         files.insert(0, speed_panels(cases, out / f"sumo_speed_fields_seed{seed}.png"))
     text = [f"# SUMO closed-loop comparison", "",
-            f"Default scenario: {rep['T_s']:g} s of control after warm-up, control period {rep['dt_s']:g} s, "
+            f"Scenario {rep.get('scenario', 'sumo-ngsim')}: {rep['T_s']:g} s of control after warm-up, control period {rep['dt_s']:g} s, "
             f"seeds {', '.join(map(str, rep['seeds']))}; mean ± std over seeds. TTT including the ramp queue "
             "counts every vehicle in the network, waiting ones included.", "", format_table(rep), ""]
     if rep["errors"]:
