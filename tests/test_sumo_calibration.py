@@ -65,3 +65,19 @@ def test_calibrate_segment_end_to_end(tmp_path):
     assert 2.0 < eq["lambda1"] < 5.0 and 2.0 < eq["lambda2"] < 5.0 and math.isfinite(eq["t_F"])
     assert d["sumo"]["run"]["n_samples"] > 50_000 and d["sumo"]["recorded"] == [0.0, 600.0]
     assert res.summary()["lambda2"] == pytest.approx(eq["lambda2"])
+
+
+@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-strong-waves"])
+def test_each_scenario_ships_a_calibration_of_its_own_plant(name):
+    from cosim.sumo.scenarios import load_sumo_scenario, scenario_calibration
+
+    path = scenario_calibration(name)
+    fd, rho_star, d = load_calibration(path)
+    cfg = load_sumo_scenario(name)
+    now = json.loads(json.dumps(cfg.to_dict()))
+    for k in ("network", "demand", "meter", "step_length", "warmup", "warmup_q_out", "time_to_teleport"):
+        assert d["sumo"]["config"][k] == now[k], (
+            f"scenario {name}: {k} changed since {path.name} was made: run cosim sumo-calibrate --scenario {name}")
+    assert fd.rho_m == pytest.approx(w99_jam_density(cfg))
+    assert rho_star > fd.rho_c  # a congested design equilibrium
+    assert d["equilibrium"]["q_star"] == pytest.approx(cfg.q_warmup)

@@ -93,3 +93,68 @@ def test_spots_median(waves):
     assert len(s["spots"]) == 3
     assert s["period_s"] == pytest.approx(150.0, rel=0.05)
     assert s["wave_speed_kmh"] == pytest.approx(-20.0, rel=0.10)
+
+
+# ------------------------------------------------------------------------------------------ presets
+
+def test_every_preset_round_trips_losslessly():
+    from cosim.sumo.plant import SumoPlantConfig
+    from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_names
+
+    names = scenario_names()
+    assert {"sumo-ngsim", "sumo-strong-waves"} <= set(names)
+    for name in names:
+        cfg = load_sumo_scenario(name)
+        d = cfg.to_dict()
+        assert SumoPlantConfig.from_dict(json.loads(json.dumps(d))) == cfg
+        assert d == read_scenario(name)["config"]  # the file holds the full config, nothing implied
+
+
+def test_strong_waves_is_the_original_default_plant():
+    from cosim.sumo.plant import SumoPlantConfig
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    assert load_sumo_scenario("sumo-strong-waves") == SumoPlantConfig()
+
+
+def test_scenario_errors_are_one_line(tmp_path):
+    from cosim.sumo.plant import SumoPlantConfig
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    with pytest.raises(ValueError, match="not a preset"):
+        load_sumo_scenario("no-such-scenario")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"config": {"warmup": 600.0, "bogus": 1}}))
+    with pytest.raises(ValueError, match="unknown SUMO plant config key"):
+        load_sumo_scenario(str(bad))
+    with pytest.raises(ValueError, match="unknown vehicle type key"):
+        SumoPlantConfig.from_dict({"demand": {"mix": {"car": {"speed": 3}}}})
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--duration", "150"], "--duration"),
+    (["--duration", "1010"], "--duration"),
+    (["--seed", "-1"], "--seed"),
+    (["--scenario", "nope"], "--scenario"),
+])
+def test_cli_bad_input_exits_2_with_one_line(argv, needle, capsys):
+    from cosim.cli import main
+
+    assert main(["sumo-realism", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_cli_json_keys(tmp_path, capsys):
+    pytest.importorskip("libsumo")
+    from cosim.cli import main
+
+    assert main(["sumo-realism", "--scenario", "sumo-ngsim", "--duration", "200", "--json", "--out", str(tmp_path)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert set(rep["ratios"]) == set(STAT_KEYS)
+    assert {"i80", "sumo", "scenario", "seed", "duration_s", "all_within_20pct"} <= set(rep)
+    assert rep["scenario"] == "sumo-ngsim" and len(rep["sumo"]["spots"]) == 3
+    assert rep["i80"]["density_veh_km_lane"] == pytest.approx(43.7, abs=0.1)
+    assert json.loads((tmp_path / "realism.json").read_text())["ratios"] == rep["ratios"]

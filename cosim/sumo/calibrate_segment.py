@@ -3,7 +3,7 @@ trajectories ("model link", SPEC section 5).
 
     res = calibrate_segment()                       # default plant, seed 0, about a minute
     res = calibrate_segment(out="calibration.json") # also writes the result file
-    regenerate_default()                            # rewrites cosim/sumo/default_calibration.json
+    regenerate_default()                            # rewrites cosim/sumo/presets/sumo-strong-waves_calibration.json
 
 Steps: the open loop of the plant (constant command = the warm-up command, 0.75 veh/s by default)
 runs with the trajectories kept, **including the warm-up** (the run starts on the empty road, so the
@@ -40,7 +40,7 @@ from pathlib import Path
 
 from .plant import SumoPlantConfig
 
-DEFAULT_CALIBRATION = Path(__file__).with_name("default_calibration.json")
+DEFAULT_CALIBRATION = Path(__file__).with_name("presets") / "sumo-strong-waves_calibration.json"  # SumoPlantConfig()
 W99_CC0_DEFAULT = 1.5  # m, SUMO's default W99 standstill distance
 
 
@@ -152,7 +152,7 @@ def save_segment_calibration(res, path, slim: bool = True) -> Path:
 
 
 def regenerate_default(seed: int = 0, T: float = 1800.0):
-    """Rewrite ``cosim/sumo/default_calibration.json`` from the default plant (about a minute)."""
+    """Rewrite ``cosim/sumo/presets/sumo-strong-waves_calibration.json`` from the default plant (SumoPlantConfig(), preset sumo-strong-waves) (about a minute)."""
     return calibrate_segment(SumoPlantConfig(), seed=seed, T=T, out=DEFAULT_CALIBRATION)
 
 

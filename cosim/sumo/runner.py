@@ -465,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--q-out", type=float, default=0.75, help="constant commanded outflow (veh/s)")
     ap.add_argument("--capacity", action="store_true", help="measure the bottleneck capacity instead")
     ap.add_argument("--backstepping", action="store_true",
-                    help="closed loop: models.control.Backstepping designed from cosim/sumo/default_calibration.json")
+                    help="closed loop: models.control.Backstepping designed from cosim/sumo/presets/sumo-strong-waves_calibration.json (the default plant)")
     ap.add_argument("--out", default=None, help="folder for SUMO's files and sumo_result.npz/json")
     a = ap.parse_args(argv)
     if a.capacity:
