@@ -107,7 +107,7 @@ def test_every_preset_round_trips_losslessly():
         cfg = load_sumo_scenario(name)
         d = cfg.to_dict()
         assert SumoPlantConfig.from_dict(json.loads(json.dumps(d))) == cfg
-        assert d == read_scenario(name)["config"]  # the file holds the full config, nothing implied
+        assert json.loads(json.dumps(d)) == read_scenario(name)["config"]  # the file holds the full config
 
 
 def test_strong_waves_is_the_original_default_plant():
@@ -158,3 +158,20 @@ def test_cli_json_keys(tmp_path, capsys):
     assert rep["scenario"] == "sumo-ngsim" and len(rep["sumo"]["spots"]) == 3
     assert rep["i80"]["density_veh_km_lane"] == pytest.approx(43.7, abs=0.1)
     assert json.loads((tmp_path / "realism.json").read_text())["ratios"] == rep["ratios"]
+
+
+@pytest.mark.slow
+def test_default_scenario_matches_i80_where_docs_say_it_does():
+    """The documented run (seed 0, 1000 s after the warm-up): density, flow, speed and temporal speed
+    std within +-20 % of I-80, and the segment end congested (the meter controls the outflow). The
+    other four statistics are NOT within +-20 % (docs/sumo.md, Realism): period, wave speed, flow
+    spread and (seed-dependent) slow share."""
+    pytest.importorskip("libsumo")
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    s = sumo_stats(load_sumo_scenario("sumo-ngsim"), seed=0, T=1000.0)
+    r = ratios(s, i80_stats())
+    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh"):
+        assert 0.8 <= r[k] <= 1.25, (k, r[k])
+    assert s["end_speed_kmh"] < 40.0
