@@ -147,15 +147,18 @@ def load_study(name_or_path: str) -> Study:
             if ic not in IC_NAMES:
                 raise _err(path, at("ics"), f"unknown initial condition {ic!r}; allowed: {', '.join(IC_NAMES)}")
         scenarios = []
-        if ("sumo" in lists["plants"]) != all(s == "sumo-default" for s in lists["scenarios"]) or (
+        from .sumo.scenarios import scenario_names  # noqa: PLC0415
+
+        sumo_names = scenario_names()
+        if ("sumo" in lists["plants"]) != all(s in sumo_names for s in lists["scenarios"]) or (
                 "sumo" in lists["plants"] and len(lists["plants"]) > 1):
-            raise _err(path, at("plants"), "the SUMO plant runs the scenario 'sumo-default' only, in a sweep of its own")
+            raise _err(path, at("plants"), f"the SUMO plant runs the SUMO scenarios ({', '.join(sumo_names)}) only, in a sweep of its own")
         if "sumo" in lists["plants"]:
             for key in ("tau_factor", "inflow_pulse", "q_max_factor", "q_min_factor"):
                 if key in merged and any(v != AXES[key][0] for v in merged[key]):
                     raise _err(path, at(key), "not available on the SUMO plant (the meter sets the actuator range)")
         for s in lists["scenarios"]:
-            if s == "sumo-default":
+            if s in sumo_names:
                 scenarios.append({"scenario": s})
             elif s.startswith("box:"):
                 try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-SUMO_SCENARIO = "sumo-default"
+SUMO_SCENARIO = "sumo-ngsim"  # the default SUMO scenario (cosim/sumo/presets)
 SUMO_DT = 30.0
 
 
@@ -15,8 +15,9 @@ def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
     from .sumo.runner import run_sumo  # noqa: PLC0415
     from .sumo_compare import build_controller, design_scenario, plant_config  # noqa: PLC0415
 
-    design = design_scenario()
-    config = plant_config()
+    scenario = spec.get("scenario") or SUMO_SCENARIO
+    design = design_scenario(scenario=scenario)
+    config = plant_config(scenario)
     ctrl = build_controller(spec["controller"], design, config)
     if spec["noise"] or spec["delay_s"]:
         ctrl = SensorPerturbation(ctrl, spec["noise"], spec["delay_s"], seed=int(spec["seed"]))

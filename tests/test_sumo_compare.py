@@ -61,7 +61,7 @@ def test_study_runs_on_the_sumo_plant(tmp_path):
 name = "sumo-tiny"
 horizon = 60.0
 [defaults]
-scenarios = ["sumo-default"]
+scenarios = ["sumo-ngsim"]
 ics = ["stop-and-go"]
 plants = ["sumo"]
 controllers = ["backstepping"]
