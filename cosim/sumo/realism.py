@@ -16,9 +16,10 @@ Statistics (keys of the result; SI inside, the units are in the names):
 - ``slow_share``: share of the (non-empty) cells with an Edie speed below ``window.v_slow``
   (20 km/h).
 - ``period_s``: dominant oscillation period. Per location the speed series is detrended (least-
-  squares line removed), its autocorrelation computed, and the period is the lag of the highest
-  autocorrelation after its first zero crossing (refined by a parabola through the peak and its
-  neighbours), searched up to half the series length; median over locations.
+  squares line removed); the autocorrelations are averaged over the locations, smoothed by a 30 s
+  running mean, and the period is the lag of the first positive peak after the first zero
+  crossing (a maximum within +-30 s, parabola-refined), searched up to half the series length
+  (``acf_period``). ``period_median_s``: the same per location, median over locations.
 - ``wave_speed_kmh``: signed propagation speed of the speed oscillations (negative: upstream).
   For every pair of locations (upstream i, downstream j) the cross-correlation of the detrended
   series gives the lag tau_ij by which i follows j (parabola-refined peak within +-``max_lag``);
