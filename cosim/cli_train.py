@@ -94,7 +94,7 @@ SUMO_RETUNE_CORNERS = tuple(((a, b, c), "SUMO re-tune range, corner") for a in (
 
 def design_points(box=None) -> list[dict]:
     """Every design point the project ships or produces, at the kernel operators' training length:
-    the PDE presets, the SUMO segment's design model (cosim/sumo/default_calibration.json, length-scaled),
+    the PDE presets, the SUMO segment's design model (cosim/sumo/presets/sumo-strong-waves_calibration.json, length-scaled),
     the I-80 calibrations and the corners of the anticipated SUMO re-tune range. Each row: lambda1,
     lambda2, tau (s, at L = box.L), source, inside (the box)."""
     from models.operator_control import at_training_length  # noqa: PLC0415
@@ -106,7 +106,7 @@ def design_points(box=None) -> list[dict]:
     rows = []
     for n in scenario_names():
         rows.append((at_training_length(get_scenario(n).model, box.L)[0], f"PDE preset {n}"))
-    sumo = ROOT / "cosim" / "sumo" / "default_calibration.json"
+    sumo = ROOT / "cosim" / "sumo" / "presets" / "sumo-strong-waves_calibration.json"
     if sumo.exists():
         m = get_scenario(str(sumo)).model
         rows.append((at_training_length(m, box.L)[0], f"SUMO segment design model (L = {m.L:g} m, tau {m.tau:g} s)"))

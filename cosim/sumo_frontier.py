@@ -77,27 +77,17 @@ def point_tag(point: dict[str, float]) -> str:
 
 def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
     """(SumoPlantConfig overrides, control period dt in s) of a grid point."""
-    from sumo_net.demand import DemandParams  # noqa: PLC0415
 
-    from .sumo.metering import MeterParams  # noqa: PLC0415
 
     plant = {}
     if "window_s" in point:
         from .sumo.plant import SensingParams  # noqa: PLC0415
 
         plant["sensing"] = replace(SensingParams(), window=point["window_s"])
-    if "r_max_veh_h" in point:
-        plant["meter"] = replace(MeterParams(), r_max=point["r_max_veh_h"] / 3600.0)
+    if "r_max_veh_h" in point:  # relative to the scenario's own meter and vehicle types (sumo_compare.plant_config)
+        plant["meter_fields"] = {"r_max": point["r_max_veh_h"] / 3600.0}
     if "cc2_m" in point:
-        d = DemandParams()
-        cc2 = point["cc2_m"]
-
-        def with_cc2(vt):
-            params = dict(vt.cf_params)
-            params["cc2"] = cc2
-            return replace(vt, cf_params=tuple(params.items()))
-
-        plant["demand"] = replace(d, mix=replace(d.mix, car=with_cc2(d.mix.car), truck=with_cc2(d.mix.truck)))
+        plant["cc2"] = point["cc2_m"]
     from .sumo_compare import DEFAULT_DT  # noqa: PLC0415
 
     return plant, float(point.get("dt_s", DEFAULT_DT))

@@ -113,7 +113,7 @@ def _operator_with_map(tmp_path, high_below_tau: float):
 
 def test_controller_warns_or_falls_back_where_the_measured_error_is_above_tolerance(tmp_path):
     op = _operator_with_map(tmp_path, high_below_tau=20.0)
-    sumo = get_scenario("cosim/sumo/default_calibration.json").model  # tau 60 s on 1000 m -> 30 s at 500 m
+    sumo = get_scenario("cosim/sumo/presets/sumo-strong-waves_calibration.json").model  # tau 60 s on 1000 m -> 30 s at 500 m
     fast = get_scenario("paper-nominal", tau=10.0).model  # tau 10 s at 500 m: the high-error region
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -16,9 +16,12 @@ def test_grid_file_points_and_overrides(tmp_path):
     assert len(pts) == 4 and pts[0] == {"r_max_veh_h": 720.0, "cc2_m": 6.0, "dt_s": 20.0}
     assert point_tag(pts[0]) == "r_max_veh_h720_cc2_m6_dt_s20"
     plant, dt = point_overrides(pts[0])
-    assert dt == 20.0 and plant["meter"].r_max == pytest.approx(0.2)
-    assert dict(plant["demand"].mix.car.cf_params)["cc2"] == 6.0
-    assert dict(plant["demand"].mix.truck.cf_params) == {"cc2": 6.0, "cc7": 0.25}
+    from cosim.sumo_compare import plant_config
+
+    cfg = plant_config("sumo-strong-waves", **plant)
+    assert dt == 20.0 and cfg.meter.r_max == pytest.approx(0.2)
+    assert dict(cfg.demand.mix.car.cf_params)["cc2"] == 6.0
+    assert dict(cfg.demand.mix.truck.cf_params) == {"cc2": 6.0, "cc7": 0.25}
     js = tmp_path / "g.json"
     js.write_text(json.dumps({"grid": {"dt_s": [30]}}))
     assert load_grid(js) == {"dt_s": [30.0]}

@@ -510,12 +510,17 @@ def test_sumo_cli_refuses_meter_options_with_one_line(capsys, tmp_path, argv, wh
 def test_meter_overrides_for_bulk_and_two_lane_metering():
     from cosim.sumo_compare import meter_overrides
 
+    from cosim.sumo_compare import plant_config
+
     assert meter_overrides() == {}
     o = meter_overrides(None, cars_per_green=2, ramp_lanes=2, amber=1.0, r_max=0.5)
-    cfg = SumoPlantConfig(**o)
+    cfg = plant_config("sumo-strong-waves", **o)
     assert (cfg.meter.cars_per_green, cfg.meter.heads, cfg.network.ramp_lanes, cfg.meter.amber) == (2, 2, 2, 1.0)
     assert cfg.meter.outflow_range() == pytest.approx((0.45, 0.90))
-    assert meter_overrides(7)["meter"] == MeterParams(queue_max=7)
+    assert plant_config("sumo-strong-waves", **meter_overrides(7)).meter == MeterParams(queue_max=7)
+    # relative to the scenario's own meter: sumo-ngsim keeps its capacity
+    ngsim = plant_config("sumo-ngsim", **meter_overrides(7))
+    assert ngsim.meter.queue_max == 7 and ngsim.meter.capacity == plant_config("sumo-ngsim").meter.capacity
 
 
 def test_meter_range_config_and_refusals(capsys):
