@@ -37,7 +37,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("sumo", help="one controller in closed loop with the SUMO freeway (ramp meter)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--controller", default="backstepping")
+    p.add_argument("--controller", default="backstepping", help="controller name (cosim list: controllers; default backstepping)")
     p.add_argument("--duration", type=float, default=DEFAULT_T, help="controlled horizon after warm-up (s)")
     p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period (s)")
     p.add_argument("--window", type=float, default=None,
@@ -46,7 +46,7 @@ def register(sub) -> None:
     p.add_argument("--vehicles", default="sensed", choices=("sensed", "all"),
                    help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
                         "(exact per-vehicle mode: network-wide braking events)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="seed of the demand draw and of SUMO (default 1)")
     p.add_argument("--calibration", default=None,
                    help="design model: a calibration .json, 'fd' (default: the shipped FD calibration) or 'identified'")
     p.add_argument("--backend", default="libsumo", choices=("libsumo", "traci"),
@@ -59,12 +59,13 @@ def register(sub) -> None:
     p.add_argument("--amber", type=float, default=0.0, help="amber after each green (s, 0-10; default 0)")
     p.add_argument("--r-max", type=float, default=None,
                    help="highest metering rate (veh/h; default 900); the controllers' outflow range is [C - r_max, C - r_min]")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--out", default=None)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="output folder (default out/sumo-CONTROLLER)")
     p.set_defaults(func=cmd_sumo)
 
     p = sub.add_parser("sumo-compare", help="controllers on SUMO over several seeds: table with means and spreads")
-    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                   help=f"comma-separated controllers (default {','.join(DEFAULT_CONTROLLERS)}); open-loop is the paired baseline")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-20 or 1,3,7); the same for "
                    "every controller (paired comparison)")
@@ -83,48 +84,48 @@ def register(sub) -> None:
                         "those near the segment (faster; no hard braking, no ramp share)")
     p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default) or 'identified'")
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="default out/sumo-compare")
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("sumo-frontier", help="the paired protocol (fixed-rate meter vs one controller) over a grid "
                        "of plant/controller knobs (r_max, dt, W99 cc2) given in a TOML/JSON file")
     p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, cc2_m")
-    p.add_argument("--controller", default="backstepping")
+    p.add_argument("--controller", default="backstepping", help="controller name (cosim list: controllers; default backstepping)")
     p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-10), the same at every point")
     p.add_argument("--duration", type=float, default=None,
                    help=f"controlled horizon after warm-up (s); default {HORIZON_T_F:g} t_F of the design model")
     p.add_argument("--workers", type=int, default=2, help="Dask process workers of a local cluster")
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
-    p.add_argument("--calibration", default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default: the scenario's) or 'identified'")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="default out/sumo-frontier")
     p.set_defaults(func=cmd_frontier)
 
     p = sub.add_parser("sumo-calibrate", help="calibrate the SUMO segment's FD from its own open-loop trajectories")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the demand draw and of SUMO (default 0)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--duration", type=float, default=1800.0)
+    p.add_argument("--duration", type=float, default=1800.0, help="recorded open loop after the warm-up (s, default 1800)")
     p.add_argument("--out", default=None, help="folder for calibration.json (default: replace the shipped design model)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("sumo-identify", help="identify the design model (lambda1, lambda2, tau) from outflow steps on SUMO")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--seeds", default="1-5")
+    p.add_argument("--seeds", default="1-5", help="seeds of the step experiments, ranges and lists (default 1-5)")
     p.add_argument("--dq", type=float, default=0.10, help="step of the commanded outflow (veh/s)")
     p.add_argument("--ship", action="store_true",
                    help="also replace the shipped identified design model (cosim/sumo/identified_calibration.json)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for identify.json and identified_calibration.json "
                                                 "(default out/sumo-identify)")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("sumo-realism", help="stop-and-go statistics of a SUMO scenario's open loop against NGSIM I-80")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the demand draw and of SUMO (default 0)")
     p.add_argument("--duration", type=float, default=1000.0, help="open loop after the warm-up (s, 200-7200; I-80: 1000)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for realism.json")
     p.set_defaults(func=cmd_realism)
 

@@ -667,27 +667,29 @@ def register(subparsers) -> argparse.ArgumentParser:
     """Add the `train` subcommand to a cosim argparse subparsers object."""
     p = subparsers.add_parser("train", help="build datasets and train the neural operators",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("target", choices=TARGETS)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("target", choices=TARGETS, help="what to build or train: " + ", ".join(TARGETS))
+    p.add_argument("--seed", type=int, default=0, help="seed of the data sampling and the network initialization (default 0)")
     p.add_argument("--data-dir", default=str(DATA_DIR), help="dataset folder (default out/datasets)")
     p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one in models/weights)")
     p.add_argument("--report-dir", default="out/evaluation",
                    help="evaluate: folder of the markdown report with plots (default out/evaluation)")
-    p.add_argument("--adam-steps", type=int, default=None)
-    p.add_argument("--lbfgs-steps", type=int, default=None)
+    p.add_argument("--adam-steps", type=int, default=None, help="adam recipe: Adam steps (default: the recipe's)")
+    p.add_argument("--lbfgs-steps", type=int, default=None, help="adam recipe: L-BFGS iterations (default: the recipe's)")
     p.add_argument("--lbfgs-rounds", type=int, default=None, help="L-BFGS rounds, each on a fresh random batch")
     p.add_argument("--method", choices=("two-step", "adam"), default=None,
                    help="no-/pino-kernels: two-step POD fits (default) or the earlier Adam + L-BFGS recipe")
     p.add_argument("--finetune-steps", type=int, default=None, help="two-step: joint L-BFGS fine-tune iterations")
-    p.add_argument("--physics-weight", type=float, default=None)
-    p.add_argument("--data-fraction", type=float, default=None)
+    p.add_argument("--physics-weight", type=float, default=None,
+                   help="pino-kernels: weight of the physics loss against the data loss (default: the recipe's, 1)")
+    p.add_argument("--data-fraction", type=float, default=None,
+                   help="share of the training set used, in (0, 1] (default: 1; pino-kernels 0.5)")
     p.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.5, 0.1, 0.02], help="ablation fractions")
     p.add_argument("--n-runs", type=int, default=None, help="closed-loop runs for the control-law data")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="process workers of the dataset builders (default: CPU count)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: CPU count, at most 4)")
     p.add_argument("--resume", action="store_true", help="datasets: keep finished chunks; training: start from --out")
     p.add_argument("--force", action="store_true", help="regenerate datasets even if present")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="evaluate: print the report as JSON (it is written anyway)")
     p.add_argument("--data-margin", type=float, default=DATA_MARGIN,
                    help=f"dataset: box-train samples the kernel box widened by this factor on a log scale "
