@@ -12,8 +12,10 @@ intervals (``cosim.paired``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -140,8 +142,10 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
              design={"rho_star": design.rho_star, "lambda1": design.model.lambda1, "lambda2": design.model.lambda2,
                      "tau": design.tau, "L": design.L, "t_F": design.model.t_F})
     res = {"summary": s, "meta": out.get("meta", {})}
-    if out_dir:  # run_sumo wrote sumo_result.npz/json there; case.json marks the case finished
-        Path(out_dir, "case.json").write_text(json.dumps(s, indent=1, default=_jsonable))
+    if out_dir:  # run_sumo wrote sumo_result.npz/json there; case.json marks the case finished (written atomically)
+        tmp = Path(out_dir, ".case.json.tmp")
+        tmp.write_text(json.dumps(s, indent=1, default=_jsonable))
+        os.replace(tmp, Path(out_dir, "case.json"))
     if keep_fields:
         res.update({k: out[k] for k in ("t", "x", "q_cmd", "q_out", "rate_cmd", "ramp_queue", "t_fine", "rho_fine",
                                         "v_fine") if k in out})
@@ -242,7 +246,10 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     for n, s in cases:
         f = _case_dir(out, n, s) / "case.json"
         if resume and f.is_file():
-            prev = json.loads(f.read_text())
+            try:
+                prev = json.loads(f.read_text())
+            except ValueError:  # unreadable (an older run killed while writing it): run the case again
+                continue
             if _reusable(prev, T, dt, design, queue_max, _weights_digest(n), digest):
                 done[(n, s)] = prev
     reused = len(done)
@@ -286,6 +293,12 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
         finally:
             bar.close()
             _close_quietly(client, cluster)
+        if interrupted:  # a worker may have finished a case after the client stopped listening: take it from disk
+            for c in todo:
+                f = _case_dir(out, *c) / "case.json"
+                if c not in done and f.is_file():
+                    with contextlib.suppress(ValueError, OSError):
+                        done[c] = json.loads(f.read_text())
     rows = [done[c] for c in cases if c in done]
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
