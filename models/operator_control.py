@@ -108,7 +108,7 @@ class KernelOperator:
                 raise OutOfBoxError(
                     f"the PINN was fitted for lambda1={p[0]:.6g}, lambda2={p[1]:.6g}, tau={p[2]:.6g}, "
                     f"L={self.box.L:.6g} only; got lambda1={lambda1:.6g}, lambda2={lambda2:.6g}, tau={tau:.6g}, "
-                    f"L={L:.6g}. Use exact kernels (fallback=True).")
+                    f"L={L:.6g}. Use exact kernels (cosim pde --operator-fallback exact; Python: fallback=True).")
             return
         self.box.check(lambda1, lambda2, tau, L, what=f"operator ({self.kind})")
 
@@ -243,7 +243,7 @@ class PaperSequenceController:
         self._inner = None
         if problems:
             err = OutOfBoxError("no-control-paper is trained on the paper's lambda2 family only: " + "; ".join(problems)
-                                + ". Use fallback=True for exact backstepping.")
+                                + ". Use exact backstepping (cosim pde --operator-fallback exact; Python: fallback=True).")
             if not fallback:
                 raise err
             self._inner = _fallback(name, model, err, 200)

@@ -64,7 +64,7 @@ class ParameterBox:
         if v:
             raise OutOfBoxError(
                 f"parameters outside the {what}'s training box: {'; '.join(v)}. "
-                "Use exact kernels (fallback=True) or retrain on a larger box.")
+                "Use exact kernels (cosim pde --operator-fallback exact; Python: fallback=True) or retrain on a larger box.")
 
     def expanded(self, factor: float) -> "ParameterBox":
         """The box widened by `factor` >= 1 on a log scale: lo / factor, hi * factor (L unchanged)."""
