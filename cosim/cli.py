@@ -367,6 +367,44 @@ def cmd_main(args) -> int:
     return 0 if not rep["errors"] else 1
 
 
+def cmd_list(args) -> int:
+    """What the names on the command line can be: controllers (with their actuators and kind), PDE
+    scenario presets, SUMO scenario presets and the plants."""
+    from .controllers import BASELINES, CORE_CONTROLLERS, INLET_CONTROLLERS, controller_names  # noqa: PLC0415
+    from .sumo.scenarios import DEFAULT_SCENARIO, read_scenario  # noqa: PLC0415
+    from .sumo.scenarios import scenario_names as sumo_scenario_names  # noqa: PLC0415
+
+    def kind(n):
+        if n in CORE_CONTROLLERS:
+            return "core"
+        if n in BASELINES:
+            return "baseline"
+        if n in INLET_CONTROLLERS:
+            return "inlet"
+        return "operator"
+
+    ctrls = [{"name": n, "kind": kind(n), "actuators": ["inlet"] if n == "vsl-backstepping" else
+              (["inlet", "outlet"] if n in INLET_CONTROLLERS else ["outlet"]),
+              "plants": ["nonlinear", "linear"] + ([] if n in INLET_CONTROLLERS else ["sumo"])}
+             for n in controller_names()]
+    pde = [{"name": n, "lambda1": get_scenario(n).model.lambda1, "lambda2": get_scenario(n).model.lambda2,
+            "tau": get_scenario(n).tau, "L": get_scenario(n).L, "t_F": get_scenario(n).model.t_F}
+           for n in scenario_names()]
+    sumo = [{"name": n, "default": n == DEFAULT_SCENARIO, "description": read_scenario(n).get("description", "")}
+            for n in sumo_scenario_names()]
+    out = {"controllers": ctrls, "pde_scenarios": pde, "sumo_scenarios": sumo,
+           "plants": ["nonlinear", "linear", "sumo"]}
+    lines = ["controllers (kind, actuators, plants):"]
+    lines += [f"  {c['name']:34s} {c['kind']:9s} {'+'.join(c['actuators']):13s} {', '.join(c['plants'])}" for c in ctrls]
+    lines += ["PDE scenarios (lambda1, lambda2 m/s, tau s, L m, t_F s):"]
+    lines += [f"  {p['name']:20s} {p['lambda1']:7.3f} {p['lambda2']:7.3f} {p['tau']:6g} {p['L']:6g} {p['t_F']:7.1f}"
+              for p in pde]
+    lines += ["SUMO scenarios:"] + [f"  {x['name']:20s}{' (default)' if x['default'] else ''}" for x in sumo]
+    lines += ["plants: nonlinear, linear (PDE: cosim pde --plant), sumo (cosim sumo, sumo-compare)"]
+    _print(out, args.json, "\n".join(lines))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .controllers import controller_names  # noqa: PLC0415
 
@@ -411,6 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the benchmark report as one JSON object")
     p.add_argument("--out", default=None, help="directory for bench.json")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("list", help="controllers, PDE scenarios, SUMO scenarios and plants (what the names mean)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("main", help="the main job on embedded defaults (SUMO comparison + PDE comparison)")
     p.add_argument("--out", default=None, help="output directory (default out/main)")

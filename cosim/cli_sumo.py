@@ -37,7 +37,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("sumo", help="one controller in closed loop with the SUMO freeway (ramp meter)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--controller", default="backstepping", help="controller name (cosim list: controllers; default backstepping)")
+    p.add_argument("--controller", default="backstepping", help="controller name (`cosim list` shows them; default backstepping)")
     p.add_argument("--duration", type=float, default=DEFAULT_T, help="controlled horizon after warm-up (s)")
     p.add_argument("--dt", type=float, default=DEFAULT_DT, help="control period (s)")
     p.add_argument("--window", type=float, default=None,
@@ -91,7 +91,7 @@ def register(sub) -> None:
     p = sub.add_parser("sumo-frontier", help="the paired protocol (fixed-rate meter vs one controller) over a grid "
                        "of plant/controller knobs (r_max, dt, W99 cc2) given in a TOML/JSON file")
     p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, cc2_m")
-    p.add_argument("--controller", default="backstepping", help="controller name (cosim list: controllers; default backstepping)")
+    p.add_argument("--controller", default="backstepping", help="controller name (`cosim list` shows them; default backstepping)")
     p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-10), the same at every point")
     p.add_argument("--duration", type=float, default=None,
                    help=f"controlled horizon after warm-up (s); default {HORIZON_T_F:g} t_F of the design model")

@@ -113,6 +113,11 @@ def build_controller(name: str, design, config):
 
     from .controllers import make_controller  # noqa: PLC0415
 
+    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
+
+    if name in INLET_CONTROLLERS:
+        raise ValueError(f"controller {name!r} commands the inlet; the SUMO plant has only the ramp meter at the outlet "
+                         "(inlet actuation runs on the PDE plants: cosim pde --controller " + name + ")")
     lo, hi = config.meter.outflow_range()
     inner = make_controller(name, design.with_(nx=int(round(design.L / config.sensing.dx))))
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
@@ -225,6 +230,12 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
             raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers lists a controller twice: {','.join(names)}")
+    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
+
+    inlet = [n for n in names if n in INLET_CONTROLLERS]
+    if inlet:
+        raise ValueError(f"--controllers {','.join(inlet)}: command the inlet; the SUMO plant has only the ramp meter at "
+                         "the outlet (inlet actuation runs on the PDE plants)")
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds must list distinct seeds (the runs are paired by seed), got {seeds}")
     if scheduler is None and workers < 1:

@@ -229,3 +229,27 @@ def test_compare_default_set_skips_what_does_not_apply(capsys):
     assert {"backstepping", "no-kernels", "open-loop"} <= ran and not ran & skipped
     rc, out, err = run_cli(capsys, "compare", "--scenario", "demand-high", "--T", "20", "--controllers", "pinn-kernels")
     assert rc == 2 and "PINN was fitted for" in err  # named explicitly: refused, not skipped
+
+
+def test_list_names_every_controller_scenario_and_plant(capsys):
+    from cosim.controllers import controller_names
+    from cosim.scenarios import scenario_names
+
+    rc, out, _ = run_cli(capsys, "list", "--json")
+    d = json.loads(out)
+    assert rc == 0 and [c["name"] for c in d["controllers"]] == controller_names()
+    assert [p["name"] for p in d["pde_scenarios"]] == scenario_names()
+    assert {"sumo-strong-waves", "sumo-ngsim"} <= {s["name"] for s in d["sumo_scenarios"]}
+    assert sum(s["default"] for s in d["sumo_scenarios"]) == 1 and d["plants"] == ["nonlinear", "linear", "sumo"]
+    two = next(c for c in d["controllers"] if c["name"] == "two-sided-backstepping")
+    assert two["actuators"] == ["inlet", "outlet"] and "sumo" not in two["plants"]
+    rc, out, _ = run_cli(capsys, "list")
+    assert rc == 0 and "sumo-strong-waves" in out and "(default)" in out
+
+
+@pytest.mark.parametrize("argv", [["sumo", "--controller", "vsl-backstepping", "--duration", "60"],
+                                  ["sumo-compare", "--controllers", "open-loop,two-sided-backstepping", "--seeds", "1-2"]])
+def test_inlet_controllers_refused_on_sumo_before_any_run(capsys, tmp_path, argv):
+    rc, out, err = run_cli(capsys, *argv, "--out", str(tmp_path / "o"))
+    assert rc == 2 and "the inlet" in err and "ramp meter" in err
+    assert not list((tmp_path / "o").glob("runs/*/case.json"))
