@@ -391,6 +391,21 @@ class ResultStore:
         return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
 
 
+def _ignore_sigint() -> None:
+    import signal  # noqa: PLC0415
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def ignore_ctrl_c_in_workers(client) -> None:
+    """Make the processes of a local cluster ignore Ctrl-C: the terminal sends SIGINT to the whole
+    process group, and the client (this process) alone handles it (keeps what finished, closes the
+    cluster); otherwise every worker prints its own traceback."""
+    with contextlib.suppress(Exception):
+        client.run(_ignore_sigint)
+        client.run(_ignore_sigint, nanny=True)
+
+
 SCHEDULER_TIMEOUT_S = 5.0
 
 
@@ -479,6 +494,7 @@ def _run_pending(study, store, pending, art, bar, workers, scheduler, client, ow
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=40)
             client = Client(cluster)
+            ignore_ctrl_c_in_workers(client)
         # workers of a local cluster (ours, or a caller's client) write their rows themselves on the shared
         # disk; the workers of a remote scheduler return them to be written here
         local = scheduler is None

@@ -282,6 +282,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
                     cluster = LocalCluster(n_workers=min(workers, len(todo)), threads_per_worker=1, processes=True,
                                            dashboard_address=None, silence_logs=50)
                 client = Client(cluster)
+                from .study import ignore_ctrl_c_in_workers  # noqa: PLC0415
+
+                ignore_ctrl_c_in_workers(client)
             else:
                 client = Client(scheduler)
             futs = {client.submit(_summary_of_case, n, s, T, dt, str(_case_dir(out, n, s).resolve()), calibration,
