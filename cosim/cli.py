@@ -62,8 +62,6 @@ def _check_scenario_options(args) -> None:
     dt = getattr(args, "dt", None)
     if dt is not None and not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"--dt {dt:g}: the control period must be a positive number of seconds")
-    if dt is not None and T is not None and dt > T:
-        raise ValueError(f"--dt {dt:g} s: the control period must not exceed the horizon --T {T:g} s")
     nx = getattr(args, "nx", None)
     if nx is not None and not 8 <= nx <= 20000:
         raise ValueError(f"--nx {nx}: cells must be between 8 and 20000")
@@ -94,7 +92,8 @@ def _scenario(args):
                       q_max=None if args.q_max is None else args.q_max / 3600.0)
     T = args.T if args.T is not None else max(300.0, 2.0 * sc.model.t_F)
     if args.dt is not None and args.dt > T:
-        raise ValueError(f"--dt {args.dt:g} s: the control period must not exceed the horizon {T:g} s")
+        horizon = f"--T {T:g} s" if args.T is not None else f"{T:g} s (the default horizon)"
+        raise ValueError(f"--dt {args.dt:g} s: the control period must not exceed the horizon {horizon}")
     sc = sc.with_(T=T)
     if getattr(args, "ic_file", None):
         sc = sc.with_(ic=load_ic_file(args.ic_file, sc.L))

@@ -61,24 +61,25 @@ def tune_pi(model: DesignModel) -> tuple[float, float, float]:
     return float(kp), float(ki), float(costs[(kp, ki)])
 
 
+# controllers built from the design model alone (and the kernel solver's nodes N): name -> factory
+_MODEL_FACTORIES = {
+    "open-loop": lambda model, N: OpenLoop(model),
+    "backstepping": lambda model, N: Backstepping(model, "closed-form"),
+    "backstepping-numerical": lambda model, N: Backstepping(model, "numerical", N=N),
+    "alinea": lambda model, N: Alinea(model),
+    "vsl-backstepping": lambda model, N: VSLBackstepping(model),
+    "two-sided-backstepping": lambda model, N: TwoSidedBackstepping(model, "closed-form"),
+    "two-sided-backstepping-numerical": lambda model, N: TwoSidedBackstepping(model, "numerical", N=N),
+}
+
+
 def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None = None,
                     ki: float | None = None, **operator_options):
     """Build the named controller for scenario sc (design model = the scenario's own)."""
     model = sc.model
-    if name == "open-loop":
-        return OpenLoop(model)
-    if name == "backstepping":
-        return Backstepping(model, "closed-form")
-    if name == "backstepping-numerical":
-        return Backstepping(model, "numerical", N=N)
-    if name == "alinea":
-        return Alinea(model)
-    if name == "vsl-backstepping":
-        return VSLBackstepping(model)
-    if name == "two-sided-backstepping":
-        return TwoSidedBackstepping(model, "closed-form")
-    if name == "two-sided-backstepping-numerical":
-        return TwoSidedBackstepping(model, "numerical", N=N)
+    simple = _MODEL_FACTORIES.get(name)
+    if simple is not None:
+        return simple(model, N)
     if name == "pi":
         if kp is None:
             kp_t, ki_t, _ = tune_pi(model)

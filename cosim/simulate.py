@@ -221,7 +221,6 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensin
         t_rec[-1], rho_rec[-1], v_rec[-1] = m.t, m.rho, m.v
     else:
         t_rec, rho_rec, v_rec = t_rec[:-1], rho_rec[:-1], v_rec[:-1]
-    eq = sc.eq
     rel = relative_norm(rho_rec, v_rec, eq.rho_star, eq.v_star, plant.dx)
     return Result(sc.to_dict(), getattr(controller, "name", type(controller).__name__), t_rec, plant.x.copy(),
                   rho_rec, v_rec, q_cmd, q_out, rel,

@@ -28,6 +28,7 @@ import hashlib
 import itertools
 import contextlib
 import json
+import re
 import math
 import os
 import time
@@ -412,8 +413,6 @@ SCHEDULER_TIMEOUT_S = 5.0
 def connect_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
     """A dask.distributed Client of the scheduler at `address` (tcp://host:port), or a ValueError
     naming --scheduler within `timeout` seconds when none answers."""
-    import re  # noqa: PLC0415
-
     from dask.distributed import Client  # noqa: PLC0415  (dask only when a cluster is used)
 
     if not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://[^\s:/]+(:\d+)?/?|[^\s:/]+:\d+", address or ""):

@@ -286,7 +286,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
 
                 ignore_ctrl_c_in_workers(client)
             else:
-                client = Client(scheduler)
+                from .study import connect_scheduler  # noqa: PLC0415
+
+                client = connect_scheduler(scheduler)
             futs = {client.submit(_summary_of_case, n, s, T, dt, str(_case_dir(out, n, s).resolve()), calibration,
                                   plant, scenario, key=f"sumo-{n}-seed{s}-{time.time_ns()}", pure=False): (n, s)
                     for n, s in todo}

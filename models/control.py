@@ -81,6 +81,12 @@ def _edge_weights(x: np.ndarray, at: float) -> tuple[int, int, float, float]:
     return i, j, wi, 1.0 - wi
 
 
+def z_at_inlet(x: np.ndarray, vd: np.ndarray, b: float) -> float:
+    """z(0) = b v~(0), the speed deviation vd on cell centres x extrapolated to x = 0 (b = -v*/V'(rho*))."""
+    i, j, wi, wj = _edge_weights(x, 0.0)
+    return b * (wi * vd[i] + wj * vd[j])
+
+
 class _RiemannOutflowLaw:
     """Shared machinery: deviations, outlet reflection term, conversion to an outflow."""
 
@@ -198,8 +204,7 @@ class PI(_RiemannOutflowLaw):
         eq = self.model.eq
         vd = m.v - eq.v_star
         qd = eq.v_star * (m.rho - eq.rho_star) + eq.rho_star * vd  # linearized flow deviation
-        i, j, wi, wj = _edge_weights(m.x, 0.0)
-        z0 = self._b * (wi * vd[i] + wj * vd[j])
+        z0 = z_at_inlet(m.x, vd, self._b)
         if self._t_last is not None:
             self._integral += (t - self._t_last) * z0
         self._t_last = t

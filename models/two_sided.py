@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .control import Backstepping, _edge_weights
+from .control import Backstepping, z_at_inlet
 from .fd import DesignModel
 from .kernels import Kernels, solve_kernels
 from .measurement import Measurement
@@ -82,9 +82,7 @@ class InletLaw:
 
     def command(self, m: Measurement) -> float:
         eq = self.model.eq
-        i, j, wi, wj = _edge_weights(m.x, 0.0)
-        z0 = self._b * (wi * (m.v[i] - eq.v_star) + wj * (m.v[j] - eq.v_star))
-        return eq.q_star + self._r * z0
+        return eq.q_star + self._r * z_at_inlet(m.x, m.v - eq.v_star, self._b)
 
 
 class VSLBackstepping:
