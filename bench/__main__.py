@@ -1,5 +1,5 @@
 import sys
 
-from .runner import main
+from cosim.bench import main
 
 sys.exit(main())

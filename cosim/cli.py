@@ -304,7 +304,7 @@ def cmd_kernels(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from bench.runner import run_bench  # noqa: PLC0415
+    from .bench import run_bench  # noqa: PLC0415  (imports the whole project: only for this command)
 
     rep = run_bench(quick=args.quick)
     if args.out:

@@ -28,7 +28,6 @@ import hashlib
 import itertools
 import contextlib
 import json
-import re
 import math
 import os
 import time
@@ -40,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cluster import connect_scheduler, ignore_ctrl_c_in_workers, save_artifact
 from .scenarios import IC_NAMES, PLANTS, PRESETS, Scenario, get_scenario
 
 STUDY_DIR = Path(__file__).resolve().parent / "studies"
@@ -333,7 +333,7 @@ def _run_pde(spec: dict, artifacts_dir: str | None) -> dict:
     out.update({k: v for k, v in metrics.errors_vs(r, ref).items() if k in ("mse_rho", "mse_v")})
     out.update(metrics.indices_percent(r, ref))
     if artifacts_dir:
-        _save_artifact(artifacts_dir, spec["run_id"], t=r.t, rel_norm=r.rel_norm, q_cmd=r.q_cmd, q_out=r.q_out)
+        save_artifact(artifacts_dir, spec["run_id"], t=r.t, rel_norm=r.rel_norm, q_cmd=r.q_cmd, q_out=r.q_out)
     return out
 
 
@@ -349,14 +349,6 @@ def _run_sumo(spec: dict, artifacts_dir: str | None) -> dict:
     from .sumo_study import run_sumo_point  # noqa: PLC0415
 
     return run_sumo_point(spec, artifacts_dir)
-
-
-def _save_artifact(d: str, rid: str, **arrays) -> None:
-    p = Path(d)
-    p.mkdir(parents=True, exist_ok=True)
-    tmp = p / f".{rid}.tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, p / f"{rid}.npz")
 
 
 # ---- the store ---------------------------------------------------------------------------------------
@@ -390,39 +382,6 @@ class ResultStore:
         if not files:
             return pd.DataFrame()
         return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
-
-
-def _ignore_sigint() -> None:
-    import signal  # noqa: PLC0415
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def ignore_ctrl_c_in_workers(client) -> None:
-    """Make the processes of a local cluster ignore Ctrl-C: the terminal sends SIGINT to the whole
-    process group, and the client (this process) alone handles it (keeps what finished, closes the
-    cluster); otherwise every worker prints its own traceback."""
-    with contextlib.suppress(Exception):
-        client.run(_ignore_sigint)
-        client.run(_ignore_sigint, nanny=True)
-
-
-SCHEDULER_TIMEOUT_S = 5.0
-
-
-def connect_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
-    """A dask.distributed Client of the scheduler at `address` (tcp://host:port), or a ValueError
-    naming --scheduler within `timeout` seconds when none answers."""
-    from dask.distributed import Client  # noqa: PLC0415  (dask only when a cluster is used)
-
-    if not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://[^\s:/]+(:\d+)?/?|[^\s:/]+:\d+", address or ""):
-        raise ValueError(f"--scheduler {address!r}: not a scheduler address (e.g. tcp://127.0.0.1:8786)")
-    try:
-        return Client(address, timeout=f"{timeout}s")
-    except (OSError, TimeoutError) as e:
-        raise ValueError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
-                         f"({type(e).__name__}); start one (dask scheduler) or leave --scheduler out "
-                         "for a local cluster") from None
 
 
 def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | None = None,

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cluster import connect_scheduler, ignore_ctrl_c_in_workers
 from .paired import PAIRED_METRICS as PAIRED_LABELS
 
 DEFAULT_CONTROLLERS = ("open-loop", "alinea", "pi", "backstepping", "no-kernels", "pino-kernels", "no-control-feedback")
@@ -282,12 +283,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
                     cluster = LocalCluster(n_workers=min(workers, len(todo)), threads_per_worker=1, processes=True,
                                            dashboard_address=None, silence_logs=50)
                 client = Client(cluster)
-                from .study import ignore_ctrl_c_in_workers  # noqa: PLC0415
-
                 ignore_ctrl_c_in_workers(client)
             else:
-                from .study import connect_scheduler  # noqa: PLC0415
-
                 client = connect_scheduler(scheduler)
             futs = {client.submit(_summary_of_case, n, s, T, dt, str(_case_dir(out, n, s).resolve()), calibration,
                                   plant, scenario, key=f"sumo-{n}-seed{s}-{time.time_ns()}", pure=False): (n, s)

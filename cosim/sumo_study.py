@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from .cluster import save_artifact
+
 SUMO_SCENARIO = "sumo-strong-waves"  # the default SUMO scenario (cosim/sumo/presets)
 SUMO_DT = 30.0
 
@@ -27,9 +29,7 @@ def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
     out = run_sumo(config, ctrl, T=T, dt=SUMO_DT, seed=int(spec["seed"]))
     s = out["summary"]
     if artifacts_dir:
-        from .study import _save_artifact  # noqa: PLC0415
-
-        _save_artifact(artifacts_dir, spec["run_id"], t=out["t"], q_cmd=out["q_cmd"], q_out=out["q_out"],
+        save_artifact(artifacts_dir, spec["run_id"], t=out["t"], q_cmd=out["q_cmd"], q_out=out["q_out"],
                        ramp_queue=out["ramp_queue"], v_fine=out["v_fine"])
     return {"status": "ok", "T_s": T, "t_F_s": design.model.t_F, "lambda1": design.model.lambda1,
             "lambda2": design.model.lambda2,

@@ -151,7 +151,7 @@ def test_console_script_entry_point():
 
 
 def test_bench_runner_quick():
-    from bench.runner import run_bench
+    from cosim.bench import run_bench
 
     rep = run_bench(quick=True)
     assert set(rep["kernel_solve_s"]) == {"50", "100", "200"}

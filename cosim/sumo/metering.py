@@ -207,7 +207,7 @@ def write_signal_replay(path, times, states, end: float, tls_id: str | None = No
     """An additional file with a fixed-time program for the meter's traffic light that replays a
     recorded signal: phase k shows states[k] from times[k] (SUMO time, s; times[0] = 0) to
     times[k + 1], the last one until ``end``. Loaded into SUMO it runs the same signal without a
-    client (``bench.runner.bench_sumo`` times SUMO alone on the closed loop's own signal)."""
+    client (``cosim.bench.bench_sumo`` times SUMO alone on the closed loop's own signal)."""
     from pathlib import Path
 
     from sumo_net.network import METER_TLS

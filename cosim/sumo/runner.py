@@ -515,7 +515,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--q-out", type=float, default=0.75, help="constant commanded outflow (veh/s)")
     ap.add_argument("--capacity", action="store_true", help="measure the bottleneck capacity instead")
     ap.add_argument("--backstepping", action="store_true",
-                    help="closed loop: models.control.Backstepping designed from cosim/sumo/presets/sumo-strong-waves_calibration.json (the default plant)")
+                    help="closed loop: models.control.Backstepping designed from the shipped calibration of sumo-strong-waves (= SumoPlantConfig(), the plant of this command)")
     ap.add_argument("--out", default=None, help="folder for SUMO's files and sumo_result.npz/json")
     a = ap.parse_args(argv)
     if a.capacity:
@@ -523,12 +523,13 @@ def main(argv: list[str] | None = None) -> int:
     else:
         ctrl = ConstantOutflow(a.q_out)
         if a.backstepping:
+            from calibration.calibrate import load_calibration
             from models.control import Backstepping
             from models.fd import DesignModel, Equilibrium
 
-            from .calibrate_segment import load_default
+            from .scenarios import scenario_calibration
 
-            fd, rho_star, d = load_default()
+            fd, rho_star, d = load_calibration(scenario_calibration("sumo-strong-waves"))  # = SumoPlantConfig()
             eq = d["equilibrium"]
             ctrl = Backstepping(DesignModel(Equilibrium(fd, rho_star), tau=eq["tau"], L=eq["L"]))
         out = run_sumo(SumoPlantConfig(), ctrl, T=a.T, dt=a.dt, seed=a.seed, out_dir=a.out)

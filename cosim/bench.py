@@ -1,6 +1,7 @@
 """Benchmarks of the core, all measured in one run so that ratios are meaningful.
 
-`python -m bench [--json] [--quick]` or `cosim bench --json`. Times are medians of repeats, in seconds.
+`python -m bench [--json] [--quick]` or `cosim bench --json` (bench/ holds the entry point, the search
+scripts and the results). Times are medians of repeats, in seconds.
 JIT compilation (numba) and caches are warmed before timing.
 """
 
