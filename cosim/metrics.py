@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from models.fd import fd_from_dict
+from models.riemann import RiemannCoordinates
+
 from .simulate import Result
 
 REL_NORM_TIMES = (50.0, 75.0, 100.0, 150.0, 300.0)
@@ -27,16 +30,10 @@ def rel_norm_at(r: Result, times=REL_NORM_TIMES) -> dict:
 
 def wz_norm(r: Result) -> np.ndarray:
     """||w||_L2 + ||z||_L2 over time, Riemann coordinates (docs/theory.md, section 2) from the fields."""
-    from models.fd import fd_from_dict  # noqa: PLC0415
-
     sc = r.scenario
-    fd = fd_from_dict(sc["fd"])
     rs, vs = sc["rho_star"], r.v_star
-    dV = float(fd.dV(rs))
-    a, b = rs + vs / dV, -vs / dV
-    qd, vd = r.rho * r.v - rs * vs, r.v - vs
-    w = np.exp(r.x / (sc["tau"] * vs)) * (qd - a * vd)
-    z = b * vd
+    rc = RiemannCoordinates(rs, vs, float(fd_from_dict(sc["fd"]).dV(rs)), sc["tau"])
+    w, z = rc.to_wz(r.rho * r.v - rs * vs, r.v - vs, r.x)
     dx = _dx(r)
     return np.sqrt((w * w).sum(axis=1) * dx) + np.sqrt((z * z).sum(axis=1) * dx)
 

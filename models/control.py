@@ -33,6 +33,7 @@ import numpy as np
 from .fd import DesignModel
 from .kernels import Kernels, closed_form_outlet, numerical_kernels
 from .measurement import Measurement
+from .riemann import RiemannCoordinates
 
 
 class Controller(Protocol):
@@ -92,9 +93,9 @@ class _RiemannOutflowLaw:
 
     def __init__(self, model: DesignModel):
         self.model = model
-        eq = model.eq
-        self._a = eq.rho_star + eq.v_star / eq.dV_star  # q~ - a v~ = exp(-x/(tau v*)) w
-        self._b = -eq.v_star / eq.dV_star  # z = b v~
+        self._rc = RiemannCoordinates.of(model)
+        self._a = self._rc.a  # q~ - a v~ = exp(-x/(tau v*)) w
+        self._b = self._rc.b  # z = b v~
         self._ratio = model.lambda2 / model.lambda1
         self._grid_key = None
 
@@ -163,7 +164,7 @@ class Backstepping(_RiemannOutflowLaw):
             edges = np.concatenate(([0.0], 0.5 * (x[1:] + x[:-1]), [m.L]))
             dx = np.diff(edges)
             kw, kv = self._outlet(x)
-            ex = np.exp(x / (m.tau * eq.v_star))
+            ex = self._rc.growth(x)
             # on (q~, v~): I = sum dx [Kw e^{x/(tau v*)} (q~ - a v~) + Kv b v~], plus kappa_L w(L) at the edge
             gq = self._ratio * kw * ex * dx
             gv = self._ratio * (-kw * ex * self._a + kv * self._b) * dx

@@ -20,6 +20,7 @@ import numpy as np
 from .arz import CFLError, _slopes
 from .fd import DesignModel
 from .measurement import Measurement
+from .riemann import RiemannCoordinates
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class LinearPlant:
         x = (np.arange(self.nx) + 0.5) * self.dx
         object.__setattr__(self, "x", x)
         object.__setattr__(self, "_c", self.model.c(x))
-        object.__setattr__(self, "_ex", np.exp(-x / (self.model.tau * self.model.eq.v_star)))
+        object.__setattr__(self, "_ex", RiemannCoordinates.of(self.model).decay(x))
 
     @property
     def dx(self) -> float:
@@ -64,10 +65,8 @@ class LinearPlant:
 
     # ---- coordinates ------------------------------------------------------------------------
     def _coefs(self) -> tuple[float, float, float]:
-        eq = self.model.eq
-        a = eq.rho_star + eq.v_star / eq.dV_star  # q~ - a v~ = exp(-x/(tau v*)) w
-        b = -eq.v_star / eq.dV_star  # z = b v~
-        return eq.rho_star, a, b
+        rc = RiemannCoordinates.of(self.model)
+        return rc.rho_star, rc.a, rc.b  # q~ - a v~ = exp(-x/(tau v*)) w, z = b v~
 
     def state_from_fields(self, rho: np.ndarray, v: np.ndarray, t: float = 0.0) -> LinearState:
         """State from physical fields, using the linearized flow q~ = rho* v~ + v* rho~."""

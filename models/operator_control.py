@@ -27,6 +27,7 @@ from .control import Backstepping
 from .fd import DesignModel
 from .kernels import Kernels
 from .measurement import Measurement
+from .riemann import RiemannCoordinates
 from .operators.accuracy import interpolate_error
 from .operators.box import OutOfBoxError, ParameterBox
 from .operators.checkpoint import load_checkpoint, shipped
@@ -272,10 +273,7 @@ def riemann_fields(model: DesignModel, m: Measurement, n_sensors: int) -> tuple[
     xs = (np.arange(n_sensors) + 0.5) * model.L / n_sensors
     qd = np.interp(xs, m.x, m.q - eq.q_star)
     vd = np.interp(xs, m.x, m.v - eq.v_star)
-    a = eq.rho_star + eq.v_star / eq.dV_star
-    w = np.exp(xs / (model.tau * eq.v_star)) * (qd - a * vd)
-    z = -(eq.v_star / eq.dV_star) * vd
-    return w, z
+    return RiemannCoordinates.of(model).to_wz(qd, vd, xs)
 
 
 class FeedbackOperatorController:

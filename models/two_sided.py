@@ -42,6 +42,7 @@ from .control import Backstepping, z_at_inlet
 from .fd import DesignModel
 from .kernels import Kernels, solve_kernels
 from .measurement import Measurement
+from .riemann import RiemannCoordinates
 
 ACTUATORS = ("outlet", "inlet")
 
@@ -76,8 +77,7 @@ class InletLaw:
 
     def __init__(self, model: DesignModel):
         self.model = model
-        eq = model.eq
-        self._b = -eq.v_star / eq.dV_star
+        self._b = RiemannCoordinates.of(model).b
         self._r = model.r
 
     def command(self, m: Measurement) -> float:
