@@ -106,7 +106,11 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the demand draw and of SUMO (default 0)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--duration", type=float, default=1800.0, help="recorded open loop after the warm-up (s, default 1800)")
-    p.add_argument("--out", default=None, help="folder for calibration.json (default: replace the shipped design model)")
+    p.add_argument("--out", default=None,
+                   help="folder for <scenario>_calibration.json (default out/sumo-calibrate)")
+    p.add_argument("--install", action="store_true",
+                   help="write the scenario's shipped design calibration beside its preset instead (what "
+                        "`--calibration fd` and every SUMO command read by default)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_calibrate)
 
@@ -114,7 +118,7 @@ def register(sub) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--seeds", default="1-5", help="seeds of the step experiments, ranges and lists (default 1-5)")
     p.add_argument("--dq", type=float, default=0.10, help="step of the commanded outflow (veh/s)")
-    p.add_argument("--ship", action="store_true",
+    p.add_argument("--install", "--ship", dest="install", action="store_true",
                    help="also replace the shipped identified design model (cosim/sumo/identified_calibration.json)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for identify.json and identified_calibration.json "
@@ -268,7 +272,12 @@ def cmd_calibrate(args) -> int:
     from .sumo.scenarios import load_sumo_scenario, scenario_calibration  # noqa: PLC0415
 
     config = load_sumo_scenario(args.scenario)
-    out = Path(args.out) / "calibration.json" if args.out else scenario_calibration(args.scenario)
+    if args.install and args.out:
+        raise ValueError("--install writes the scenario's shipped calibration (cosim/sumo/presets); leave --out out")
+    if args.install:
+        out = scenario_calibration(args.scenario)
+    else:
+        out = Path(args.out or "out/sumo-calibrate") / scenario_calibration(args.scenario).name
     res = calibrate_segment(config, seed=args.seed, T=args.duration, out=out)
     s = {**res.summary(), "written": str(out)}
     print(json.dumps(s, default=float) if args.json else json.dumps(s, indent=1, default=float))
@@ -291,7 +300,7 @@ def cmd_identify(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "identify.json").write_text(json.dumps(json_safe(res), indent=1) + "\n")
     written = [str(write_identified_calibration(res, out / "identified_calibration.json"))]
-    if args.ship:
+    if args.install:
         written.append(str(write_identified_calibration(res, IDENTIFIED_CALIBRATION)))
     keys = ("lambda1", "lambda1_interval", "lambda2_front", "lambda2_front_interval", "lambda2", "lambda2_interval",
             "tau", "tau_interval", "tau_within_10pct_cost", "fit_rms_residual", "fit_rms_data", "outflow_response")

@@ -13,7 +13,8 @@
 
 Every command is seeded (--seed), shows progress bars, writes a versioned checkpoint (constructor
 arguments, normalization, training box, metrics; torch.load(weights_only=True)) and a JSON of its
-final evaluation, and prints that evaluation. Defaults reproduce the shipped weights in models/weights/.
+final evaluation, and prints that evaluation. Defaults reproduce the shipped weights in models/weights/;
+outputs go to out/train/ (or --out) and replace the shipped files only with --install.
 Library functions here (closed-loop data) are used by the tests too; torch is imported inside them.
 """
 
@@ -37,6 +38,17 @@ from .scenarios import InitialCondition, Scenario, get_scenario
 ROOT = Path(__file__).resolve().parent.parent
 DATA_DIR = ROOT / "out" / "datasets"
 WEIGHTS_DIR = ROOT / "models" / "weights"
+TRAIN_OUT = Path("out") / "train"  # default folder of training outputs (relative to the working directory)
+
+
+def output_path(args, shipped_name: str) -> Path:
+    """Where a training command writes: --out, else the shipped file with --install, else out/train/<name>.
+    The shipped files change only with --install."""
+    if getattr(args, "install", False):
+        if args.out:
+            raise ValueError("--install writes the shipped file models/weights/" + shipped_name + "; leave --out out")
+        return WEIGHTS_DIR / shipped_name
+    return Path(args.out) if args.out else TRAIN_OUT / shipped_name
 NOMINAL = (10.0, 20.0, 60.0)
 TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-paper", "no-control-feedback",
            "ablation", "evaluate")
@@ -268,7 +280,7 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
             if k in ("lbfgs_steps", "lbfgs_rounds"):
                 kw.pop("lbfgs_schedule", None)
     cfg = KernelTrainConfig(seed=args.seed, **kw)
-    out = Path(args.out or WEIGHTS_DIR / f"{name.replace('-', '_')}.pt")
+    out = output_path(args, f"{name.replace('-', '_')}.pt")
     init = None
     if args.resume and out.exists():
         init, _ = load_checkpoint(out)
@@ -365,7 +377,7 @@ def _no_control_paper(args) -> dict:
                                     "mean_abs_err_veh_s": float(err.mean()),
                                     "max_rel_err": float((err.max(1) / scale).max()),
                                     "mean_rel_err": float((err.mean(1) / scale).mean())}}
-    out = Path(args.out or WEIGHTS_DIR / "no_control_paper.pt")
+    out = output_path(args, "no_control_paper.pt")
     fam = {"lambda2": [3.0, 25.0], "v_f": 40.0, "tau": 60.0, "L": 500.0, "T": T, "n_t": int(len(t)),
            "ic": "stop-and-go", "plant": "nonlinear", "nx": 100}
     from models.operators.box import ParameterBox  # noqa: PLC0415
@@ -408,7 +420,7 @@ def _no_control_feedback(args) -> dict:
     metrics = {"held_out_runs": {"n_samples": int(len(err)), "n_runs": int(te[4].max() + 1),
                                  "max_abs_err_veh_s": float(err.max()), "mean_abs_err_veh_s": float(err.mean()),
                                  "rel_rms_err": float(np.sqrt((err ** 2).mean() / (te[3] ** 2).mean()))}}
-    out = Path(args.out or WEIGHTS_DIR / "no_control_feedback.pt")
+    out = output_path(args, "no_control_feedback.pt")
     save_checkpoint(out, net, box=PAPER_BOX.to_dict(),
                     train=dict(cfg.to_dict(), history=hist, n_runs=int(tr[4].max() + 1), n_samples=int(len(tr[3]))),
                     metrics=metrics, meta={"name": "no-control-feedback", "sensors": "cell centres (i+1/2) L/n"})
@@ -438,7 +450,7 @@ def ablation(args) -> list[dict]:
                          "train_time_s": hist["train_time_s"]})
             print(f"fraction {frac:5.2f} (n={hist['n_data']:4d}) physics {pw:.1f}: max_rel {m['max_rel_err']:.3e} "
                   f"median_rel {m['median_rel_err']:.3e} ({hist['train_time_s']:.0f} s)", flush=True)
-    out = Path(args.out or WEIGHTS_DIR / "ablation.json")
+    out = output_path(args, "ablation.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"recipe": {"no_physics": ABLATION_DEFAULTS, "physics": ABLATION_PHYSICS},
                                "seed": args.seed, "threads": args.threads, "rows": rows}, indent=2))
@@ -635,7 +647,7 @@ def run(args) -> int:
         rep = evaluate_operators(keep=kept)
         txt = format_evaluation(rep)
         print(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)) if args.json else txt)
-        out = Path(args.out or WEIGHTS_DIR / "evaluation.json")
+        out = output_path(args, "evaluation.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(rep, indent=2, default=lambda o: None if o is None else float(o)))
         out.with_suffix(".md").write_text("```\n" + txt + "\n```\n")
@@ -670,7 +682,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("target", choices=TARGETS, help="what to build or train: " + ", ".join(TARGETS))
     p.add_argument("--seed", type=int, default=0, help="seed of the data sampling and the network initialization (default 0)")
     p.add_argument("--data-dir", default=str(DATA_DIR), help="dataset folder (default out/datasets)")
-    p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one in models/weights)")
+    p.add_argument("--out", default=None,
+                   help=f"output file (checkpoint .pt, or the .json of evaluate/ablation); default "
+                        f"{TRAIN_OUT}/<name>, or the shipped file in models/weights with --install")
+    p.add_argument("--install", action="store_true",
+                   help="write to the shipped file in models/weights (replacing what the project ships) "
+                        "instead of out/train; refused together with --out")
     p.add_argument("--report-dir", default="out/evaluation",
                    help="evaluate: folder of the markdown report with plots (default out/evaluation)")
     p.add_argument("--adam-steps", type=int, default=None, help="adam recipe: Adam steps (default: the recipe's)")
@@ -699,6 +716,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def _run_defaults(args) -> int:
+    if args.install and args.out:
+        raise ValueError("--install writes the shipped files in models/weights; leave --out out")
     if not (math.isfinite(args.data_margin) and 1.0 <= args.data_margin <= 2.0):
         raise ValueError(f"--data-margin must lie in [1, 2] (factor on a log scale), got {args.data_margin!r}")
     if args.n_runs is None:

@@ -2,6 +2,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -253,3 +254,23 @@ def test_inlet_controllers_refused_on_sumo_before_any_run(capsys, tmp_path, argv
     rc, out, err = run_cli(capsys, *argv, "--out", str(tmp_path / "o"))
     assert rc == 2 and "the inlet" in err and "ramp meter" in err
     assert not list((tmp_path / "o").glob("runs/*/case.json"))
+
+
+def test_training_and_calibration_write_to_out_unless_install(tmp_path, monkeypatch, capsys):
+    """The shipped weights and calibrations change only with --install (issue 11)."""
+    import argparse
+
+    from cosim.cli import main
+    from cosim.cli_train import TRAIN_OUT, WEIGHTS_DIR, output_path
+
+    ns = argparse.Namespace
+    assert output_path(ns(out=None, install=False), "no_kernels.pt") == TRAIN_OUT / "no_kernels.pt"
+    assert output_path(ns(out=None, install=True), "no_kernels.pt") == WEIGHTS_DIR / "no_kernels.pt"
+    assert output_path(ns(out="x/y.pt", install=False), "no_kernels.pt") == Path("x/y.pt")
+    for argv in (["train", "evaluate", "--install", "--out", str(tmp_path / "e.json")],
+                 ["sumo-calibrate", "--install", "--out", str(tmp_path)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--install" in err[0] and "--out" in err[0], err
+        assert "Traceback" not in err[0]
+    assert not any(tmp_path.iterdir())

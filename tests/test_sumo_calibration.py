@@ -43,7 +43,7 @@ def test_shipped_calibration_is_a_congested_design_model_for_the_default_plant()
     for k in ("network", "demand", "meter", "step_length", "warmup", "warmup_q_out", "time_to_teleport"):
         assert d["sumo"]["config"][k] == now[k], (
             f"the default plant's {k} changed since {DEFAULT_CALIBRATION.name} was made: run "
-            "cosim.sumo.calibrate_segment.regenerate_default() (cosim sumo-calibrate) and update docs/sumo.md")
+            "cosim.sumo.calibrate_segment.regenerate_default() (cosim sumo-calibrate --install) and update docs/sumo.md")
     assert d["sumo"]["include_warmup"] is True and d["sumo"]["run"]["teleports"] == 0
 
 
@@ -77,7 +77,7 @@ def test_each_scenario_ships_a_calibration_of_its_own_plant(name):
     now = json.loads(json.dumps(cfg.to_dict()))
     for k in ("network", "demand", "meter", "step_length", "warmup", "warmup_q_out", "time_to_teleport"):
         assert d["sumo"]["config"][k] == now[k], (
-            f"scenario {name}: {k} changed since {path.name} was made: run cosim sumo-calibrate --scenario {name}")
+            f"scenario {name}: {k} changed since {path.name} was made: run cosim sumo-calibrate --scenario {name} --install")
     assert fd.rho_m == pytest.approx(w99_jam_density(cfg))
     assert rho_star > fd.rho_c  # a congested design equilibrium
     assert d["equilibrium"]["q_star"] == pytest.approx(cfg.q_warmup)
