@@ -75,6 +75,7 @@ def run_bench(quick: bool = False) -> dict:
     simulate(s.with_(T=5.0), make_controller("backstepping", s))
     loops["linear_nx100"] = {"wall_s": simulate(s, make_controller("backstepping", s)).timings["wall_s"]}
     out["closed_loop_300s"] = loops
+    out["loop_overhead"] = loop_overhead(sc, 1 if quick else 5)
     out["gain_acquisition_s"] = bench_gain_acquisition(sc)
     out["study_throughput"] = bench_study_throughput(12 if quick else 120)
     out["sumo"] = bench_sumo(300.0 if quick else 900.0)
@@ -83,6 +84,34 @@ def run_bench(quick: bool = False) -> dict:
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
     }
     return out
+
+
+def loop_overhead(sc, repeat: int = 5) -> dict:
+    """simulate() wall time over the bare plant steps of the same run (nonlinear, nx = 100, 300 s, exact
+    backstepping): the same number of plant.advance calls at the same dt with a constant outflow, no
+    measurement, no controller, no recording. ratio = loop / bare (1 = a loop that costs nothing)."""
+    from cosim.controllers import make_controller  # noqa: PLC0415
+    from cosim.simulate import control_period, initial_state, make_plant, simulate  # noqa: PLC0415
+
+    s = sc.with_(nx=100, T=300.0)
+
+    def bare() -> float:
+        plant = make_plant(s)
+        state = initial_state(s, plant)
+        dt = control_period(s, plant, state)
+        q = s.eq.q_star
+        t0 = time.perf_counter()
+        for _ in range(int(round(s.T / dt))):
+            state = plant.advance(state, q, dt)
+        return time.perf_counter() - t0
+
+    def loop() -> float:
+        return simulate(s, make_controller("backstepping", s)).timings["wall_s"]
+
+    bare(), loop()  # warm caches and JIT
+    b = statistics.median(bare() for _ in range(repeat))
+    w = statistics.median(loop() for _ in range(repeat))
+    return {"simulate_s": w, "bare_steps_s": b, "ratio": w / b}
 
 
 def bench_gain_acquisition(sc) -> dict:
