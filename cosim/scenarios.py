@@ -137,13 +137,34 @@ class Scenario:
         return replace(self, **kw)
 
     def to_dict(self) -> dict:
+        """Lossless (``Scenario.from_dict`` inverts it, JSON-safe); "model" is derived, for readers."""
+        ic = {"kind": self.ic.kind, "amplitude": self.ic.amplitude}
+        if self.ic.kind == "field":
+            ic.update(x=[float(u) for u in self.ic.x], rho=[float(u) for u in self.ic.rho],
+                      v=[float(u) for u in self.ic.v])
         return {"name": self.name, "fd": self.fd.to_dict(), "rho_star": self.rho_star, "tau": self.tau,
-                "L": self.L, "ic": {"kind": self.ic.kind, "amplitude": self.ic.amplitude}, "T": self.T,
+                "L": self.L, "ic": ic, "T": self.T,
                 "dt": self.dt, "nx": self.nx, "plant": self.plant, "q_min": self.q_min,
                 "q_max": None if math.isinf(self.q_max) else self.q_max, "inflow_pulse": self.inflow_pulse,
                 "q_in_min": self.q_in_min, "q_in_max": None if math.isinf(self.q_in_max) else self.q_in_max,
                 "inlet_hold": self.inlet_hold,
                 "model": self.model.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Scenario":
+        """The scenario of ``to_dict`` (extra keys such as the derived "model" are ignored)."""
+        ic = d.get("ic") or {}
+        arrays = {k: tuple(float(u) for u in ic[k]) for k in ("x", "rho", "v") if ic.get(k) is not None}
+        pulse = d.get("inflow_pulse")
+        return cls(name=d["name"], fd=fd_from_dict(d["fd"]), rho_star=float(d["rho_star"]), tau=float(d["tau"]),
+                   L=float(d["L"]), ic=InitialCondition(ic.get("kind", "stop-and-go"), ic.get("amplitude"), **arrays),
+                   T=float(d["T"]), dt=None if d.get("dt") is None else float(d["dt"]), nx=int(d["nx"]),
+                   plant=d.get("plant", "nonlinear"), q_min=float(d.get("q_min", 0.0)),
+                   q_max=math.inf if d.get("q_max") is None else float(d["q_max"]),
+                   inflow_pulse=None if pulse is None else tuple(float(u) for u in pulse),
+                   q_in_min=float(d.get("q_in_min", 0.0)),
+                   q_in_max=math.inf if d.get("q_in_max") is None else float(d["q_in_max"]),
+                   inlet_hold=float(d.get("inlet_hold", 0.0)))
 
 
 PAPER_FD = Greenshields(v_f=40.0, rho_m=0.16)
