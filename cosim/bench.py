@@ -89,7 +89,10 @@ def run_bench(quick: bool = False) -> dict:
 def loop_overhead(sc, repeat: int = 5) -> dict:
     """simulate() wall time over the bare plant steps of the same run (nonlinear, nx = 100, 300 s, exact
     backstepping): the same number of plant.advance calls at the same dt with a constant outflow, no
-    measurement, no controller, no recording. ratio = loop / bare (1 = a loop that costs nothing)."""
+    measurement, no controller, no recording. ratio = loop / bare (1 = a loop that costs nothing; below
+    1 when simulate runs its compiled loop, which also saves the Python call of each plant step).
+    python_loop_ratio: the same with the controller hidden behind a plain command() (the Python loop
+    that perturbation wrappers, PI, ALINEA and the inlet laws use)."""
     from cosim.controllers import make_controller  # noqa: PLC0415
     from cosim.simulate import control_period, initial_state, make_plant, simulate  # noqa: PLC0415
 
@@ -105,13 +108,25 @@ def loop_overhead(sc, repeat: int = 5) -> dict:
             state = plant.advance(state, q, dt)
         return time.perf_counter() - t0
 
-    def loop() -> float:
-        return simulate(s, make_controller("backstepping", s)).timings["wall_s"]
+    class Opaque:  # the same controller without affine_law: simulate's Python loop
+        def __init__(self, inner):
+            self.inner, self.name = inner, inner.name
 
-    bare(), loop()  # warm caches and JIT
+        def command(self, t, m):
+            return self.inner.command(t, m)
+
+        def reset(self):
+            self.inner.reset()
+
+    def loop(python: bool = False) -> float:
+        c = make_controller("backstepping", s)
+        return simulate(s, Opaque(c) if python else c).timings["wall_s"]
+
+    bare(), loop(), loop(True)  # warm caches and JIT
     b = statistics.median(bare() for _ in range(repeat))
     w = statistics.median(loop() for _ in range(repeat))
-    return {"simulate_s": w, "bare_steps_s": b, "ratio": w / b}
+    p = statistics.median(loop(True) for _ in range(repeat))
+    return {"simulate_s": w, "bare_steps_s": b, "ratio": w / b, "python_loop_s": p, "python_loop_ratio": p / b}
 
 
 def bench_gain_acquisition(sc) -> dict:

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models.arz import ARZPlant
+from models.arz import ARZPlant, ARZState
+from models.arz import _nb  # the compiled step (None without numba)
 from models.control import ActuatorLimits, Controller
 from models.linear import LinearPlant
 from models.measurement import Measurement
@@ -146,6 +147,38 @@ class SensingWindow:
         return Measurement(m.t, m.x, rho, v, q, float(np.mean([r.q_in for r in self._recent])))
 
 
+def _fused_loop(plant, state, controller, dt: float, n: int, limits: ActuatorLimits, t_rec, rho_rec, v_rec,
+                q_cmd, q_out):
+    """The loop compiled in one call (``models._arz_numba.affine_loop``) where the plant is the compiled ARZ
+    plant and the controller an affine state feedback (``affine_law``: exact backstepping, the kernel
+    operators, the open loop); the same numbers as the Python loop, bit for bit (tests/test_simulate_fused.py).
+    Returns (steps done, state, limited steps, controller seconds). The controller's cost is then
+    measured apart: its own command() timed on the last measurement, times the steps.
+    Steps not done (a plant error at step k) are left to the Python loop, which raises the plant's error."""
+    law = getattr(controller, "affine_law", None)
+    if law is None or not isinstance(plant, ARZPlant) or plant._compiled is None or n == 0:
+        return 0, state, 0, 0.0
+    a = law(plant.x)
+    if a is None:
+        return 0, state, 0, 0.0
+    q0, g_rho, g_v, rho_ref, v_ref = a
+    k, status, rho, y, t, queue, limited = _nb.affine_loop(
+        state.rho, state.y, state.t, state.queue, plant.q_in, dt, n, plant.dx, plant.tau, 0.9, plant.cfl_max,
+        *plant._compiled, plant._work, float(q0), np.ascontiguousarray(g_rho, dtype=float),
+        np.ascontiguousarray(g_v, dtype=float), float(rho_ref), float(v_ref), float(limits.q_min),
+        float(limits.q_max), t_rec, rho_rec, v_rec, q_cmd, q_out)
+    if k > 0:
+        state = ARZState(t, rho, y, float(q_out[k - 1]), False, plant.q_in, queue)
+    if k == 0:
+        return 0, state, 0, 0.0
+    m = plant.measure(state)
+    reps = min(k, 50)
+    c0 = time.perf_counter()
+    for _ in range(reps):
+        controller.command(m.t, m)
+    return k, state, int(limited), (time.perf_counter() - c0) / reps * k
+
+
 def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensing_window: float | None = None
              ) -> Result:
     """Run the closed loop of scenario sc with the controller: every control period, measure the
@@ -185,7 +218,11 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensin
     if sc.inflow_pulse is not None:
         size, start, dur = sc.inflow_pulse
         pulse = (start, start + dur, plant.with_inflow(sc.eq.q_star * (1.0 + size)), plant)
-    for k in range(n):
+    k0 = 0
+    if pulse is None and sense is None and record_every == 1 and not inlet:
+        k0, state, limited, ctrl_s = _fused_loop(plant, state, controller, dt, n, limits, t_rec, rho_rec, v_rec,
+                                                 q_cmd, q_out)
+    for k in range(k0, n):
         if pulse is not None:
             plant = pulse[2] if pulse[0] <= k * dt < pulse[1] else pulse[3]
             advance = plant.advance
@@ -225,7 +262,7 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensin
     return Result(sc.to_dict(), getattr(controller, "name", type(controller).__name__), t_rec, plant.x.copy(),
                   rho_rec, v_rec, q_cmd, q_out, rel,
                   timings={"wall_s": wall, "controller_s": ctrl_s, "steps": n, "dt": dt,
-                           "per_step_controller_s": ctrl_s / max(n, 1)},
+                           "per_step_controller_s": ctrl_s / max(n, 1), "compiled_steps": k0},
                   meta={"record_every": record_every,
                         **({"sensing_window_periods": sense.k} if sense is not None else {}),
                         # commands the actuator limits changed, plus those the plant could not attain

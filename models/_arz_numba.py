@@ -266,3 +266,64 @@ def full_step(rho, y, dt, dx, tau, q_in, queue_rate, q_out, kind, prm, work):
         if not (0.0 < out_rho[i] <= rho_cap):
             status = 3
     return status, out_rho, out_y, q_att, q_adm
+
+
+@njit(cache=True)
+def affine_loop(rho, y, t, queue, q_in, dt, n_steps, dx, tau, cfl, cfl_max, kind, prm, work,
+                q0, g_rho, g_v, rho_ref, v_ref, q_min, q_max, t_rec, rho_rec, v_rec, q_cmd, q_out):
+    """The closed loop of an affine state feedback q = q0 + g_rho . (rho - rho_ref) + g_v . (v - v_ref)
+    (exact backstepping and every kernel controller), clipped to [q_min, q_max], on this plant, for
+    n_steps control periods of dt: the same arithmetic, in the same order, as ARZPlant.measure +
+    controller.command + ActuatorLimits.apply + ARZPlant.advance called from Python (tested bit for bit).
+
+    Records t, rho, v before each step and the command and applied outflow of each step. Returns
+    (k, status, rho, y, t, queue, limited): k the steps completed; status 0 when all were, else the
+    step k stopped (1-3 as full_step, 4 a non-finite command, 5 a CFL violation, 6 non-finite speeds):
+    the caller redoes step k in Python, which raises the plant's own error."""
+    nx = rho.shape[0]
+    v = np.empty(nx)
+    dr = np.empty(nx)
+    dv = np.empty(nx)
+    limited = 0
+    for k in range(n_steps):
+        for i in range(nx):
+            v[i] = y[i] / rho[i] + _V(rho[i], kind, prm)
+        t_rec[k] = t
+        rho_rec[k] = rho
+        v_rec[k] = v
+        for i in range(nx):
+            dr[i] = rho[i] - rho_ref
+            dv[i] = v[i] - v_ref
+        q_raw = q0 + (np.dot(g_rho, dr) + np.dot(g_v, dv))
+        q = min(max(q_raw, q_min), q_max)
+        if not math.isfinite(q):
+            return k, 4, rho, y, t, queue, limited
+        if q != q_raw:
+            limited += 1
+        smax = max_speed(rho, y, kind, prm)
+        if math.isfinite(smax):
+            n_sub = max(1, math.ceil(dt * smax / (cfl * dx)))
+        else:
+            n_sub = 1
+        h = dt / n_sub
+        mass_out = 0.0
+        r_k, y_k, t_k, queue_k = rho, y, t, queue
+        q_last = 0.0
+        for j in range(n_sub):
+            s = smax if j == 0 else max_speed(rho, y, kind, prm)
+            courant = h * s / dx
+            if not math.isfinite(courant):
+                return k, 6, r_k, y_k, t_k, queue_k, limited
+            if courant > cfl_max:
+                return k, 5, r_k, y_k, t_k, queue_k, limited
+            status, rho2, y2, q_att, q_adm = full_step(rho, y, h, dx, tau, q_in, queue / h, q, kind, prm, work)
+            if status != 0:
+                return k, status, r_k, y_k, t_k, queue_k, limited
+            rho, y = rho2, y2
+            t = t + h
+            queue = max(queue + (q_in - q_adm) * h, 0.0)
+            mass_out += q_att * h
+            q_last = q_att
+        q_cmd[k] = q
+        q_out[k] = mass_out / dt if n_sub > 1 else q_last
+    return n_steps, 0, rho, y, t, queue, limited

@@ -119,6 +119,13 @@ class OpenLoop:
     def command(self, t: float, m: Measurement) -> float:
         return self.model.eq.q_star
 
+    def affine_law(self, x: np.ndarray):
+        """The open loop as an affine law with zero gains (see Backstepping.affine_law)."""
+        if type(self).command is not OpenLoop.command:
+            return None
+        eq = self.model.eq
+        return eq.q_star, np.zeros(x.shape[0]), np.zeros(x.shape[0]), eq.rho_star, eq.v_star
+
     def reset(self) -> None:
         pass
 
@@ -180,6 +187,15 @@ class Backstepping(_RiemannOutflowLaw):
         gr, gv = self.gains(m.x)
         eq = self.model.eq
         return eq.q_star + float(gr @ (m.rho - eq.rho_star) + gv @ (m.v - eq.v_star))
+
+    def affine_law(self, x: np.ndarray):
+        """(q0, g_rho, g_v, rho_ref, v_ref) with command = q0 + g_rho . (rho - rho_ref) + g_v . (v - v_ref) on
+        the cells x, for a compiled closed loop (``cosim.simulate``); None where a subclass changes command."""
+        if type(self).command is not Backstepping.command:
+            return None
+        gr, gv = self.gains(x)
+        eq = self.model.eq
+        return eq.q_star, gr, gv, eq.rho_star, eq.v_star
 
 
 class PI(_RiemannOutflowLaw):
