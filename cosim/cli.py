@@ -177,10 +177,10 @@ def cmd_pde(args) -> int:
 
 def _operator_options(args) -> dict:
     """--operator-fallback / --operator-tol of the kernel operators (only these take them)."""
-    from .operators_registry import ALL_OPERATOR_CONTROLLERS  # noqa: PLC0415
+    from .controllers import REGISTRY  # noqa: PLC0415
 
     names = getattr(args, "controller", None) or ""
-    if names not in ALL_OPERATOR_CONTROLLERS:
+    if names not in REGISTRY or REGISTRY[names].kind != "operator":
         return {}
     tol = args.operator_tol
     if not (math.isfinite(tol) and tol > 0):
@@ -244,10 +244,10 @@ def _compare_table(rep: dict) -> str:
 
 def cmd_compare(args) -> int:
     from . import plots  # noqa: PLC0415
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controllers_in  # noqa: PLC0415
 
     sc = _scenario(args)
-    names = args.controllers.split(",") if args.controllers else [n for n in controller_names() if n != "alinea"]
+    names = args.controllers.split(",") if args.controllers else controllers_in("compare")
     results, rep = compare_runs(sc, names, N=args.N, skip_inapplicable=not args.controllers)
     table = _compare_table(rep)
     if args.out:
@@ -323,8 +323,8 @@ def cmd_main(args) -> int:
     """The main job on embedded defaults: every controller on the SUMO freeway (paired over 5 seeds,
     3 t_F of control after the warm-up) and on the paper nominal case of both PDE plants; one report."""
     from . import plots  # noqa: PLC0415
-    from .controllers import CORE_CONTROLLERS, controller_names  # noqa: PLC0415
-    from .sumo_compare import (DEFAULT_CONTROLLERS, compare, default_horizon, design_scenario,  # noqa: PLC0415
+    from .controllers import controllers_in  # noqa: PLC0415
+    from .sumo_compare import (compare, default_horizon, design_scenario,  # noqa: PLC0415
                                format_paired_table, format_table, write_report)
 
     if args.seeds < 2:
@@ -333,8 +333,7 @@ def cmd_main(args) -> int:
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     out = Path(args.out or "out/main")
     out.mkdir(parents=True, exist_ok=True)
-    available = controller_names()
-    sumo_names = [n for n in DEFAULT_CONTROLLERS if n in available]
+    sumo_names = controllers_in("sumo-compare", "sumo")
     seeds = list(range(1, args.seeds + 1))
     T = args.duration if args.duration is not None else default_horizon(design_scenario())
     print(f"SUMO freeway: {', '.join(sumo_names)} x seeds {seeds[0]}-{seeds[-1]} (paired), {T:g} s of control "
@@ -346,7 +345,7 @@ def cmd_main(args) -> int:
     sumo_table = (format_paired_table(rep) + "\n\n" + MAIN_SEEDS_NOTE.format(n=len(seeds)) + "\n\n"
                   "Means ± standard deviations over the seeds:\n\n" + format_table(rep))
     print(sumo_table + "\n")
-    pde_names = list(CORE_CONTROLLERS) + [n for n in available if n not in CORE_CONTROLLERS and n != "alinea"]
+    pde_names = controllers_in("compare")
     sections = [("SUMO freeway with ramp meter", f"{sumo_table}\n\nDetails and plots: [sumo/report.md](sumo/report.md)")]
     report = {"sumo": rep}
     for plant in ("nonlinear", "linear"):
@@ -369,22 +368,13 @@ def cmd_main(args) -> int:
 def cmd_list(args) -> int:
     """What the names on the command line can be: controllers (with their actuators and kind), PDE
     scenario presets, SUMO scenario presets and the plants."""
-    from .controllers import BASELINES, CORE_CONTROLLERS, INLET_CONTROLLERS, controller_names  # noqa: PLC0415
+    from .controllers import REGISTRY, controller_names  # noqa: PLC0415
     from .sumo.scenarios import DEFAULT_SCENARIO, read_scenario  # noqa: PLC0415
     from .sumo.scenarios import scenario_names as sumo_scenario_names  # noqa: PLC0415
 
-    def kind(n):
-        if n in CORE_CONTROLLERS:
-            return "core"
-        if n in BASELINES:
-            return "baseline"
-        if n in INLET_CONTROLLERS:
-            return "inlet"
-        return "operator"
-
-    ctrls = [{"name": n, "kind": kind(n), "actuators": ["inlet"] if n == "vsl-backstepping" else
-              (["inlet", "outlet"] if n in INLET_CONTROLLERS else ["outlet"]),
-              "plants": ["nonlinear", "linear"] + ([] if n in INLET_CONTROLLERS else ["sumo"])}
+    ctrls = [{"name": n, "kind": REGISTRY[n].kind, "actuators": list(REGISTRY[n].actuators),
+              "plants": list(REGISTRY[n].plants), "groups": sorted(REGISTRY[n].groups),
+              "weights": REGISTRY[n].weights, "scenarios": REGISTRY[n].scenarios, "description": REGISTRY[n].description}
              for n in controller_names()]
     pde = [{"name": n, "lambda1": get_scenario(n).model.lambda1, "lambda2": get_scenario(n).model.lambda2,
             "tau": get_scenario(n).tau, "L": get_scenario(n).L, "t_F": get_scenario(n).model.t_F}
@@ -394,7 +384,7 @@ def cmd_list(args) -> int:
     out = {"controllers": ctrls, "pde_scenarios": pde, "sumo_scenarios": sumo,
            "plants": ["nonlinear", "linear", "sumo"]}
     lines = ["controllers (kind, actuators, plants):"]
-    lines += [f"  {c['name']:34s} {c['kind']:9s} {'+'.join(c['actuators']):13s} {', '.join(c['plants'])}" for c in ctrls]
+    lines += [f"  {c['name']:34s} {c['kind']:11s} {'+'.join(c['actuators']):13s} {', '.join(c['plants'])}" for c in ctrls]
     lines += ["PDE scenarios (lambda1, lambda2 m/s, tau s, L m, t_F s):"]
     lines += [f"  {p['name']:20s} {p['lambda1']:7.3f} {p['lambda2']:7.3f} {p['tau']:6g} {p['L']:6g} {p['t_F']:7.1f}"
               for p in pde]

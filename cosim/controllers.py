@@ -1,33 +1,29 @@
-"""Controller registry: names -> controllers built from a scenario's design model."""
+"""Controller registry (data): name -> factory, kind, actuators, plants, default groups and weights.
+
+Adding a controller is one class and one entry of REGISTRY; the CLI, the comparisons, the studies,
+`cosim list` and the registry test read it."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from models.control import PI, Alinea, Backstepping, OpenLoop
 from models.fd import DesignModel
+from models.operators.shipped import SHIPPED, WEIGHTS_DIR
 from models.two_sided import TwoSidedBackstepping, VSLBackstepping
 
 from .scenarios import InitialCondition, Scenario
 
-CORE_CONTROLLERS = ("open-loop", "backstepping", "backstepping-numerical", "pi")
-BASELINES = ("alinea",)  # practitioners' baseline: integral feedback on the outlet density
-# controllers that command the inlet (PDE plants): the inlet law alone, and inlet + outlet
-INLET_CONTROLLERS = ("vsl-backstepping", "two-sided-backstepping", "two-sided-backstepping-numerical")
 
 # The PI gain rule (docs/theory.md, section 3): a grid search on the linearized plant of the same design model,
 # stop-and-go initial condition, nx = 100, over T = 4 t_F; the gains minimize the time integral of the
 # relative state norm. kp from -1 to 0.2 in steps of 0.1, then ki in {0, +-1e-3, +-3e-3} 1/s at the best kp.
 PI_KP_GRID = tuple(np.round(np.arange(-1.0, 0.21, 0.1), 10))
 PI_KI_GRID = (0.0, -1e-3, 1e-3, -3e-3, 3e-3)
-
-
-def controller_names() -> list[str]:
-    from .operators_registry import OPERATOR_CONTROLLERS  # noqa: PLC0415  (operators are optional)
-
-    return list(CORE_CONTROLLERS) + list(BASELINES) + list(OPERATOR_CONTROLLERS) + list(INLET_CONTROLLERS)
 
 
 def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:
@@ -61,34 +57,120 @@ def tune_pi(model: DesignModel) -> tuple[float, float, float]:
     return float(kp), float(ki), float(costs[(kp, ki)])
 
 
-# controllers built from the design model alone (and the kernel solver's nodes N): name -> factory
-_MODEL_FACTORIES = {
-    "open-loop": lambda model, N: OpenLoop(model),
-    "backstepping": lambda model, N: Backstepping(model, "closed-form"),
-    "backstepping-numerical": lambda model, N: Backstepping(model, "numerical", N=N),
-    "alinea": lambda model, N: Alinea(model),
-    "vsl-backstepping": lambda model, N: VSLBackstepping(model),
-    "two-sided-backstepping": lambda model, N: TwoSidedBackstepping(model, "closed-form"),
-    "two-sided-backstepping-numerical": lambda model, N: TwoSidedBackstepping(model, "numerical", N=N),
-}
+@dataclass(frozen=True)
+class ControllerEntry:
+    """One controller of the registry.
+
+    factory(scenario, options) -> controller (options: the keyword options of ``make_controller``).
+    kind: "model-based" (designed on the ARZ model), "baseline" (practitioners' law), "operator"
+    (a neural operator; available when its shipped checkpoint `weights` exists) or "inlet" (commands
+    the inlet). actuators: the named actuators it commands. plants: where it applies ("nonlinear",
+    "linear", "sumo"). groups: the default sets it belongs to ("compare": `cosim compare` and the
+    main job's PDE tables; "sumo-compare": `cosim sumo-compare` and the main job's SUMO table).
+    scenarios: the PDE presets it applies to (None: any design model inside its own limits).
+    """
+
+    name: str
+    kind: str
+    factory: Callable
+    description: str
+    actuators: tuple[str, ...] = ("outlet",)
+    plants: tuple[str, ...] = ("nonlinear", "linear", "sumo")
+    groups: frozenset = frozenset({"compare"})
+    weights: str | None = None
+    scenarios: tuple[str, ...] | None = None
+
+    @property
+    def available(self) -> bool:
+        return self.weights is None or (WEIGHTS_DIR / self.weights).exists()
+
+
+def _pi(sc: Scenario, kp: float | None = None, ki: float | None = None, **_):
+    model = sc.model
+    if kp is None:
+        kp_t, ki_t, _c = tune_pi(model)
+        kp, ki = kp_t, (ki_t if ki is None else ki)
+    return PI(model, kp, 0.0 if ki is None else ki)
+
+
+def _operator(name: str):
+    def build(sc: Scenario, **options):
+        from .operators_registry import make_operator_controller  # noqa: PLC0415  (torch: only when used)
+
+        return make_operator_controller(name, sc, **options)
+    return build
+
+
+def _entry(name, kind, factory, description, **kw) -> ControllerEntry:
+    return ControllerEntry(name, kind, factory, description, **kw)
+
+
+_PDE = ("nonlinear", "linear")
+_ALL_GROUPS = frozenset({"compare", "sumo-compare"})
+REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
+    _entry("open-loop", "model-based", lambda sc, **_: OpenLoop(sc.model),
+           "the outlet passes q* (on SUMO: the fixed-rate meter, the paired baseline)", groups=_ALL_GROUPS),
+    _entry("backstepping", "model-based", lambda sc, **_: Backstepping(sc.model, "closed-form"),
+           "exact backstepping, closed-form kernels", groups=_ALL_GROUPS),
+    _entry("backstepping-numerical", "model-based",
+           lambda sc, N=100, **_: Backstepping(sc.model, "numerical", N=N),
+           "exact backstepping, kernels by the numerical solver (N nodes)"),
+    _entry("pi", "model-based", _pi, "PI on z(0) after cancelling the outlet reflection (gains by grid search)",
+           groups=_ALL_GROUPS),
+    _entry("alinea", "baseline", lambda sc, **_: Alinea(sc.model),
+           "ALINEA-type integral feedback of the outlet density", groups=frozenset({"sumo-compare"})),
+    *(_entry(n, "operator", _operator(n), d, weights=f"{SHIPPED[n]}.pt", **kw) for n, d, kw in (
+        ("no-kernels", "backstepping with DeepONet kernels", dict(groups=_ALL_GROUPS)),
+        ("pino-kernels", "backstepping with physics-informed DeepONet kernels (half the data)", dict(groups=_ALL_GROUPS)),
+        ("pinn-kernels", "backstepping with PINN kernels (fitted at the paper nominal point only)",
+         dict(plants=_PDE, scenarios=("paper-nominal",))),
+        ("no-control-paper", "the paper's lambda2 -> open-loop sequence (paper family, reproduction)",
+         dict(plants=_PDE, scenarios=("paper-nominal",))),
+        ("no-control-feedback", "state-feedback operator (parameters, w, z) -> q_out", dict(groups=_ALL_GROUPS)))),
+    _entry("vsl-backstepping", "inlet", lambda sc, **_: VSLBackstepping(sc.model),
+           "inlet law alone (outlet at q*): speed-limit actuator at x = 0", actuators=("inlet",), plants=_PDE),
+    _entry("two-sided-backstepping", "inlet", lambda sc, **_: TwoSidedBackstepping(sc.model, "closed-form"),
+           "inlet law + outlet backstepping (closed form): convergence in max(L/lambda1, L/lambda2)",
+           actuators=("inlet", "outlet"), plants=_PDE),
+    _entry("two-sided-backstepping-numerical", "inlet",
+           lambda sc, N=100, **_: TwoSidedBackstepping(sc.model, "numerical", N=N),
+           "the same with numerical kernels", actuators=("inlet", "outlet"), plants=_PDE),
+)}
+
+# name groups kept for readers of the older constants
+CORE_CONTROLLERS = tuple(n for n, e in REGISTRY.items() if e.kind == "model-based")
+BASELINES = tuple(n for n, e in REGISTRY.items() if e.kind == "baseline")
+INLET_CONTROLLERS = tuple(n for n, e in REGISTRY.items() if e.kind == "inlet")
+
+
+def controller_names() -> list[str]:
+    """Every controller that can be built here (operators only where their checkpoint is installed)."""
+    return [n for n, e in REGISTRY.items() if e.available]
+
+
+def controllers_in(group: str, plant: str | None = None) -> list[str]:
+    """The available controllers of a default group (see ControllerEntry), optionally applicable to a plant."""
+    return [n for n, e in REGISTRY.items() if e.available and group in e.groups and (plant is None or plant in e.plants)]
+
+
+def controller_entry(name: str) -> ControllerEntry:
+    e = REGISTRY.get(name)
+    if e is None:
+        raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
+    return e
 
 
 def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None = None,
                     ki: float | None = None, **operator_options):
     """Build the named controller for scenario sc (design model = the scenario's own)."""
-    model = sc.model
-    simple = _MODEL_FACTORIES.get(name)
-    if simple is not None:
-        return simple(model, N)
+    e = controller_entry(name)
+    if not e.available:
+        raise ValueError(f"controller {name!r}: its weights models/weights/{e.weights} are not installed; "
+                         f"train them with `cosim train {name} --install`")
+    if e.kind == "operator":
+        return e.factory(sc, **operator_options)
+    if operator_options:
+        raise ValueError(f"controller {name!r} takes no operator options ({', '.join(operator_options)})")
     if name == "pi":
-        if kp is None:
-            kp_t, ki_t, _ = tune_pi(model)
-            kp, ki = kp_t, (ki_t if ki is None else ki)
-        return PI(model, kp, 0.0 if ki is None else ki)
-    try:
-        from .operators_registry import OPERATOR_CONTROLLERS, make_operator_controller  # noqa: PLC0415
-    except ImportError:  # pragma: no cover - operators not installed
-        OPERATOR_CONTROLLERS = ()
-    if name in OPERATOR_CONTROLLERS:
-        return make_operator_controller(name, sc, **operator_options)
-    raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
+        return e.factory(sc, kp=kp, ki=ki)
+    return e.factory(sc, N=N)

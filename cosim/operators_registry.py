@@ -1,18 +1,17 @@
 """Operator-based controllers (issue 3): names and construction from a scenario.
 
 torch is imported lazily inside make_operator_controller, so `import cosim` works without it.
-A name is registered when its shipped weights exist under models/weights/.
+A name is available when its shipped weights exist under models/weights/ (models/operators/shipped.py).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-_WEIGHTS = Path(__file__).resolve().parent.parent / "models" / "weights"
-_FILES = {"no-kernels": "no_kernels", "pino-kernels": "pino_kernels", "pinn-kernels": "pinn_kernels",
-          "no-control-paper": "no_control_paper", "no-control-feedback": "no_control_feedback"}
-ALL_OPERATOR_CONTROLLERS = tuple(_FILES)
-OPERATOR_CONTROLLERS: tuple[str, ...] = tuple(n for n, f in _FILES.items() if (_WEIGHTS / f"{f}.pt").exists())
+from models.operators.shipped import SHIPPED, shipped_path
+
+ALL_OPERATOR_CONTROLLERS = tuple(SHIPPED)
+OPERATOR_CONTROLLERS: tuple[str, ...] = tuple(n for n in SHIPPED if shipped_path(n).exists())
 
 
 def make_operator_controller(name, sc, *, fallback: bool | str = False, operator=None, device: str = "cpu",
@@ -57,5 +56,4 @@ def _one_thread() -> None:
 
 def weights_file(name: str) -> Path | None:
     """The shipped checkpoint of operator controller `name` (None for other controllers)."""
-    f = _FILES.get(name)
-    return _WEIGHTS / f"{f}.pt" if f else None
+    return shipped_path(name) if name in SHIPPED else None

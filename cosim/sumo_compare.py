@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from .cluster import connect_scheduler, ignore_ctrl_c_in_workers
+from .controllers import controller_entry, controller_names, controllers_in, make_controller
 from .paired import PAIRED_METRICS as PAIRED_LABELS
 
-DEFAULT_CONTROLLERS = ("open-loop", "alinea", "pi", "backstepping", "no-kernels", "pino-kernels", "no-control-feedback")
+DEFAULT_CONTROLLERS = tuple(controllers_in("sumo-compare", "sumo"))  # the registry's default group for SUMO
 DEFAULT_T = 900.0  # controlled horizon of a single `cosim sumo` run (15 minutes, after warm-up)
 DEFAULT_DT = 30.0  # control period = Edie sensing window (s)
 HORIZON_T_F = 3.0  # default horizon of a comparison: this many t_F of the design model after the warm-up
@@ -112,11 +113,7 @@ def build_controller(name: str, design, config):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
     from models.control import ActuatorLimits, Limited  # noqa: PLC0415
 
-    from .controllers import make_controller  # noqa: PLC0415
-
-    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
-
-    if name in INLET_CONTROLLERS:
+    if "sumo" not in controller_entry(name).plants:
         raise ValueError(f"controller {name!r} commands the inlet; the SUMO plant has only the ramp meter at the outlet "
                          "(inlet actuation runs on the PDE plants: cosim pde --controller " + name + ")")
     lo, hi = config.meter.outflow_range()
@@ -223,17 +220,13 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     shipped design model."""
     from tqdm import tqdm  # noqa: PLC0415
 
-    from .controllers import controller_names  # noqa: PLC0415
-
     allowed = controller_names()
     for n in names:
         if n not in allowed:
             raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers lists a controller twice: {','.join(names)}")
-    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
-
-    inlet = [n for n in names if n in INLET_CONTROLLERS]
+    inlet = [n for n in names if "sumo" not in controller_entry(n).plants]
     if inlet:
         raise ValueError(f"--controllers {','.join(inlet)}: command the inlet; the SUMO plant has only the ramp meter at "
                          "the outlet (inlet actuation runs on the PDE plants)")

@@ -30,7 +30,8 @@ from .measurement import Measurement
 from .riemann import RiemannCoordinates
 from .operators.accuracy import interpolate_error
 from .operators.box import OutOfBoxError, ParameterBox
-from .operators.checkpoint import load_checkpoint, shipped
+from .operators.checkpoint import load_checkpoint
+from .operators.shipped import SHIPPED, shipped_path
 from .operators.datasets import paper_lambda1, triangle_nodes
 
 DEFAULT_TOL = 1e-3  # max abs kernel error / max|K| accepted without a warning
@@ -40,8 +41,6 @@ class OperatorAccuracyWarning(UserWarning):
     """A kernel operator's measured error at the design point exceeds the tolerance."""
 
 
-SHIPPED = {"no-kernels": "no_kernels", "pino-kernels": "pino_kernels", "pinn-kernels": "pinn_kernels",
-           "no-control-paper": "no_control_paper", "no-control-feedback": "no_control_feedback"}
 
 
 @lru_cache(maxsize=16)
@@ -53,7 +52,7 @@ def load_operator(name_or_path: str | Path, device: str = "cpu"):
     """(network, checkpoint info) of a shipped operator name (see SHIPPED) or a checkpoint path."""
     p = Path(name_or_path)
     if str(name_or_path) in SHIPPED:
-        p = shipped(SHIPPED[str(name_or_path)])
+        p = shipped_path(str(name_or_path))
         if not p.exists():
             raise FileNotFoundError(f"shipped weights {p} are missing; train them with `cosim train {name_or_path}`")
     return _load(str(p), str(device))

@@ -17,9 +17,9 @@ from pathlib import Path
 import torch
 
 from .deeponet import NETWORKS
+from .shipped import WEIGHTS_DIR
 
 FORMAT_VERSION = 1
-WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 
 
 def save_checkpoint(path: str | Path, net, *, box: dict | None = None, train: dict | None = None,

@@ -1,0 +1,75 @@
+"""The controller registry (cosim/controllers.py) as data: every entry is built and run on every plant it
+claims; the defaults of the commands come from its groups."""
+
+import numpy as np
+import pytest
+
+from cosim.controllers import REGISTRY, controller_names, controllers_in, make_controller
+from cosim.scenarios import get_scenario
+from cosim.simulate import simulate
+from models.measurement import Measurement
+
+AVAILABLE = controller_names()
+PDE_CASES = [(n, p) for n in AVAILABLE for p in REGISTRY[n].plants if p in ("nonlinear", "linear")]
+
+
+def test_entries_are_well_formed():
+    for n, e in REGISTRY.items():
+        assert e.name == n and e.kind in ("model-based", "baseline", "operator", "inlet") and e.description
+        assert set(e.actuators) <= {"inlet", "outlet"} and e.actuators
+        assert set(e.plants) <= {"nonlinear", "linear", "sumo"} and e.plants
+        assert (e.weights is not None) == (e.kind == "operator")
+        assert ("inlet" in e.actuators) == (e.kind == "inlet")
+        assert e.groups <= {"compare", "sumo-compare"}
+        if "sumo-compare" in e.groups:
+            assert "sumo" in e.plants
+
+
+@pytest.mark.parametrize("name,plant", PDE_CASES, ids=[f"{n}-{p}" for n, p in PDE_CASES])
+def test_every_entry_runs_on_every_pde_plant_it_claims(name, plant):
+    sc = get_scenario("paper-nominal", plant=plant, T=20.0)
+    ctrl = make_controller(name, sc)
+    r = simulate(sc, ctrl)
+    assert np.isfinite(r.rho).all() and np.isfinite(r.q_out).all()
+    assert r.controller == ctrl.name
+    inlet = "inlet" in REGISTRY[name].actuators
+    assert (r.q_in_cmd is not None) == inlet
+
+
+def test_sumo_entries_build_on_the_segment_and_command_the_meter():
+    """Every entry claiming the SUMO plant is built on the segment's design model and limited to the
+    meter's outflow range (a full SUMO run of each: tests/test_sumo_integration.py and the main job)."""
+    from cosim.sumo_compare import build_controller, design_scenario, plant_config
+
+    design, config = design_scenario(), plant_config()
+    lo, hi = config.meter.outflow_range()
+    x = (np.arange(int(round(design.L / config.sensing.dx))) + 0.5) * config.sensing.dx
+    eq = design.eq
+    m = Measurement(0.0, x, np.full(x.size, eq.rho_star * 1.1), np.full(x.size, eq.v_star * 0.9),
+                    np.full(x.size, eq.rho_star * 1.1 * eq.v_star * 0.9), eq.q_star)
+    for n in AVAILABLE:
+        if "sumo" not in REGISTRY[n].plants:
+            with pytest.raises(ValueError, match="inlet"):
+                build_controller(n, design, config)
+            continue
+        q = build_controller(n, design, config).command(0.0, m)
+        assert max(lo, 0.0) - 1e-12 <= q <= hi + 1e-12, n
+
+
+def test_defaults_come_from_the_groups():
+    from cosim.sumo_compare import DEFAULT_CONTROLLERS
+
+    assert "alinea" not in controllers_in("compare") and "alinea" in DEFAULT_CONTROLLERS
+    assert list(DEFAULT_CONTROLLERS) == controllers_in("sumo-compare", "sumo")
+    assert not set(DEFAULT_CONTROLLERS) & {n for n, e in REGISTRY.items() if e.kind == "inlet"}
+
+
+def test_unknown_and_uninstalled_controllers_are_refused(monkeypatch):
+    import cosim.controllers as C
+
+    with pytest.raises(ValueError, match="unknown controller 'lqr'"):
+        make_controller("lqr", get_scenario("paper-nominal"))
+    monkeypatch.setattr(C, "WEIGHTS_DIR", C.WEIGHTS_DIR / "nowhere")
+    assert "no-kernels" not in C.controller_names()
+    with pytest.raises(ValueError, match="not installed"):
+        make_controller("no-kernels", get_scenario("paper-nominal"))
