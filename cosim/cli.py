@@ -384,7 +384,7 @@ def cmd_list(args) -> int:
 
     ctrls = [{"name": n, "kind": kind(n), "actuators": ["inlet"] if n == "vsl-backstepping" else
               (["inlet", "outlet"] if n in INLET_CONTROLLERS else ["outlet"]),
-              "plants": ["nonlinear", "linear"] + ([] if n in INLET_CONTROLLERS else ["sumo"])}
+              "plants": ["nonlinear", "linear", "sumo"]}  # inlet controllers on SUMO: a scenario with a VSL zone
              for n in controller_names()]
     pde = [{"name": n, "lambda1": get_scenario(n).model.lambda1, "lambda2": get_scenario(n).model.lambda2,
             "tau": get_scenario(n).tau, "L": get_scenario(n).L, "t_F": get_scenario(n).model.t_F}

@@ -34,6 +34,7 @@ PAIRED_METRICS = {
     "inlet_slow_share": "inlet time < 20 km/h",
     "ttt_net_veh_h": "TTT network incl. ramp queue",
     "ttt_seg_veh_h": "TTT segment",
+    "ttt_upstream_veh_h": "TTT upstream incl. insertion queue",
     "throughput_veh_h": "throughput",
     "fuel_net_g": "fuel network",
 }

@@ -107,20 +107,35 @@ def plant_digest(config) -> dict:
     return json.loads(json.dumps(config.to_dict(), default=_jsonable))
 
 
-def build_controller(name: str, design, config):
+def build_controller(name: str, design, config, scenario: str | None = None):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
     from models.control import ActuatorLimits, Limited  # noqa: PLC0415
 
-    from .controllers import make_controller  # noqa: PLC0415
-
-    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
+    from .controllers import INLET_CONTROLLERS, make_controller  # noqa: PLC0415
+    from .sumo.vsl import OutletLimited  # noqa: PLC0415
 
     if name in INLET_CONTROLLERS:
-        raise ValueError(f"controller {name!r} commands the inlet; the SUMO plant has only the ramp meter at the outlet "
-                         "(inlet actuation runs on the PDE plants: cosim pde --controller " + name + ")")
+        check_inlet([name], config, scenario)
     lo, hi = config.meter.outflow_range()
     inner = make_controller(name, design.with_(nx=int(round(design.L / config.sensing.dx))))
+    if name in INLET_CONTROLLERS:  # {"inlet", "outlet"}: the meter's range on the outlet, the gantry's in the plant
+        return OutletLimited(inner, ActuatorLimits(max(lo, 0.0), hi))
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
+
+
+VSL_SCENARIO = "sumo-strong-waves-vsl"  # the default scenario with a 250 m VSL zone before x = 0
+
+
+def check_inlet(names: list[str], config, scenario: str | None = None) -> None:
+    """Refuse (ValueError, one line) inlet controllers on a plant whose network has no VSL zone."""
+    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
+
+    inlet = [n for n in names if n in INLET_CONTROLLERS]
+    if inlet and not config.network.has_vsl:
+        where = f"scenario {scenario!r}" if scenario else "this SUMO scenario"
+        raise ValueError(f"controller {','.join(inlet)} commands the inlet (a variable speed limit), but {where} has no "
+                         f"VSL zone (network vsl_length = 0): use --scenario {VSL_SCENARIO} or a scenario file with "
+                         "network.vsl_length > 0")
 
 
 def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT, out_dir: str | None = None,
@@ -134,7 +149,7 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
 
     design = design_scenario(calibration, scenario)
     config = plant_config(scenario, **(plant or {}))
-    ctrl = build_controller(name, design, config)
+    ctrl = build_controller(name, design, config, scenario or DEFAULT_SCENARIO)
     t0 = time.perf_counter()
     out = run_sumo(config, ctrl, T=T, dt=dt, seed=seed, out_dir=out_dir)
     wall = time.perf_counter() - t0
@@ -230,12 +245,6 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
             raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers lists a controller twice: {','.join(names)}")
-    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
-
-    inlet = [n for n in names if n in INLET_CONTROLLERS]
-    if inlet:
-        raise ValueError(f"--controllers {','.join(inlet)}: command the inlet; the SUMO plant has only the ramp meter at "
-                         "the outlet (inlet actuation runs on the PDE plants)")
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds must list distinct seeds (the runs are paired by seed), got {seeds}")
     if scheduler is None and workers < 1:
@@ -252,6 +261,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     out.mkdir(parents=True, exist_ok=True)
     plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
     digest = plant_digest(plant_config(scenario, **plant))
+    from .sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
+
+    check_inlet(names, plant_config(scenario, **plant), scenario or _default)
     cases = [(n, s) for n in names for s in seeds]
     done = {}
     for n, s in cases:
@@ -376,6 +388,8 @@ METRICS = (  # key in the case summary, label, scale
     ("inlet_wave_amplitude_kmh", "inlet wave amp. (km/h)", 1.0), ("inlet_slow_share", "inlet time < 20 km/h", 1.0),
     ("v_mean_kmh", "mean speed (km/h)", 1.0),
     ("ttt_seg_veh_h", "TTT segment (veh h)", 1.0), ("ttt_net_veh_h", "TTT network incl. ramp queue (veh h)", 1.0),
+    ("ttt_upstream_veh_h", "TTT upstream of x = 0 incl. insertion queue (veh h)", 1.0),
+    ("v_limit_mean_kmh", "VSL limit mean (km/h)", 1.0), ("vsl_changes", "VSL changes", 1.0),
     ("throughput_veh_h", "throughput (veh/h)", 1.0), ("fuel_net_g", "fuel (kg)", 1e-3), ("co2_net_g", "CO2 (kg)", 1e-3),
     ("ramp_queue_mean", "ramp queue mean (veh)", 1.0), ("ramp_queue_max", "ramp queue max (veh)", 1.0),
     ("saturated_share", "meter saturated share", 1.0), ("emergency_braking", "emergency braking (events)", 1.0),

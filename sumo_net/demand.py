@@ -147,14 +147,16 @@ def generate_departures(params: DemandParams) -> dict[str, tuple[np.ndarray, np.
     return out
 
 
-def write_routes(params: DemandParams, path: Path | str) -> Path:
-    """Write vTypes, the two routes and all vehicles (sorted by departure) to ``path``."""
+def write_routes(params: DemandParams, path: Path | str, mainline_route: tuple[str, ...] = MAINLINE_ROUTE) -> Path:
+    """Write vTypes, the two routes and all vehicles (sorted by departure) to ``path``.
+    mainline_route: the mainline's edges (``NetworkParams.mainline_route()``: with the VSL zone when
+    the network has one)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     deps = generate_departures(params)
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     lines += ["    " + vt.to_xml() for vt in params.mix.types()]
-    lines.append(f'    <route id="main" edges={quoteattr(" ".join(MAINLINE_ROUTE))}/>')
+    lines.append(f'    <route id="main" edges={quoteattr(" ".join(mainline_route))}/>')
     lines.append(f'    <route id="ramp" edges={quoteattr(" ".join(RAMP_ROUTE))}/>')
     rows = []
     for name, (times, truck) in deps.items():

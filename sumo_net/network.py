@@ -8,6 +8,9 @@ Layout (mainline along y = 0, x in metres measured from the start of the control
                                ramp --> [meter TL] --> ramp_out
 
 - ``up``: upstream buffer edge, so vehicles are inserted upstream of the controlled segment.
+- ``vsl`` (only with ``vsl_length > 0``): the last ``vsl_length`` m of the buffer before x = 0 as an edge
+  of its own, the variable-speed-limit zone of the inlet actuator (``up`` is shortened by as much; the
+  default 0 writes the same files as before this option).
 - ``seg``: the controlled mainline segment (the PDE domain [0, L]).
 - ``ramp`` -> ``meter`` (traffic light, the ramp meter) -> ``ramp_out``: the on-ramp; its queue is
   stored on ``ramp``. ``ramp_out`` joins the mainline at x = L as lane 0 of ``acc``.
@@ -35,6 +38,7 @@ from xml.sax.saxutils import quoteattr
 
 # Edge and node ids used by the plant (cosim/sumo) and the tests.
 EDGE_UP = "up"
+EDGE_VSL = "vsl"  # the variable-speed-limit zone before x = 0 (only when NetworkParams.vsl_length > 0)
 EDGE_SEG = "seg"
 EDGE_ACC = "acc"
 EDGE_PRE = "pre"
@@ -42,8 +46,11 @@ EDGE_DOWN = "down"
 EDGE_RAMP = "ramp"
 EDGE_RAMP_OUT = "ramp_out"
 METER_TLS = "meter"
-MAINLINE_ROUTE = (EDGE_UP, EDGE_SEG, EDGE_ACC, EDGE_PRE, EDGE_DOWN)
+MAINLINE_ROUTE = (EDGE_UP, EDGE_SEG, EDGE_ACC, EDGE_PRE, EDGE_DOWN)  # without a VSL zone
 RAMP_ROUTE = (EDGE_RAMP, EDGE_RAMP_OUT, EDGE_ACC, EDGE_PRE, EDGE_DOWN)
+
+
+MIN_INSERTION = 50.0  # m of the buffer edge ``up`` left before a VSL zone, where vehicles are inserted
 
 
 def _check_positive(name: str, value: float) -> None:
@@ -70,6 +77,9 @@ class NetworkParams:
     ramp_lanes: lanes of the ramp approach at the meter (1 or 2). With 2, each lane has its own
         signal head (traffic-light link 0: ramp lane 0, the right one; link 1: ramp lane 1); both feed
         the single lane of ``ramp_out``. The default 1 writes the same files as before this option.
+    vsl_length: length (m) of the variable-speed-limit zone, the last stretch of the buffer before
+        x = 0 as its own edge ``vsl`` (0, the default: no zone, the same files as before this option);
+        it must leave at least MIN_INSERTION m of ``up`` for the insertion of vehicles.
     """
 
     segment_length: float = 1000.0
@@ -85,6 +95,7 @@ class NetworkParams:
     speed_ramp: float = 16.67  # 60 km/h
     lane_width: float = 3.2
     ramp_lanes: int = 1
+    vsl_length: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -107,6 +118,10 @@ class NetworkParams:
                 f"bottleneck_lanes must be an integer in [1, lanes] = [1, {self.lanes}], "
                 f"got {self.bottleneck_lanes!r}"
             )
+        if not (isinstance(self.vsl_length, (int, float)) and math.isfinite(self.vsl_length)
+                and 0.0 <= self.vsl_length <= self.buffer_length - MIN_INSERTION):
+            raise ValueError(f"vsl_length must be in [0, buffer_length - {MIN_INSERTION:g}] = "
+                             f"[0, {self.buffer_length - MIN_INSERTION:g}] m (0: no VSL zone), got {self.vsl_length!r}")
         if not isinstance(self.ramp_lanes, int) or self.ramp_lanes not in (1, 2):
             raise ValueError(f"ramp_lanes must be 1 or 2 (lanes at the meter), got {self.ramp_lanes!r}")
         if self.accel_length < 100.0:
@@ -128,13 +143,31 @@ class NetworkParams:
         return (self.lanes + 3) * self.lane_width
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The fields as a dict; vsl_length only when there is a zone (without one the dict, hence the
+        plant digest of a finished case, is the one from before this option)."""
+        d = asdict(self)
+        if not self.vsl_length:
+            del d["vsl_length"]
+        return d
+
+    @property
+    def has_vsl(self) -> bool:
+        """Whether the network has the variable-speed-limit zone (edge ``vsl``)."""
+        return self.vsl_length > 0
+
+    def mainline_route(self) -> tuple[str, ...]:
+        """Edges of the mainline route, the VSL zone included when there is one."""
+        if not self.has_vsl:
+            return MAINLINE_ROUTE
+        return (EDGE_UP, EDGE_VSL, *MAINLINE_ROUTE[1:])
 
     def edge_offsets(self) -> dict[str, float]:
         """Mainline coordinate x (m) of the start of each mainline edge (x = 0 at the segment start)."""
         L = self.segment_length
+        zone = {EDGE_VSL: -self.vsl_length} if self.has_vsl else {}
         return {
             EDGE_UP: -self.buffer_length,
+            **zone,
             EDGE_SEG: 0.0,
             EDGE_ACC: L,
             EDGE_PRE: L + self.accel_length,
@@ -200,6 +233,7 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
 
     nodes = [
         dict(id="n_up", x=_f(off[EDGE_UP]), y=_f(0.0), type="priority"),
+        *([dict(id="n_vsl", x=_f(-p.vsl_length), y=_f(0.0), type="priority")] if p.has_vsl else []),
         dict(id="n_seg", x=_f(0.0), y=_f(0.0), type="priority"),
         dict(id="n_merge", x=_f(L), y=_f(0.0), type="priority"),
         dict(id="n_accend", x=_f(off[EDGE_PRE]), y=_f(0.0), type="priority"),
@@ -209,8 +243,17 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
         dict(id=METER_TLS, x=_f(x_meter), y=_f(y_ramp), type="traffic_light", tl=METER_TLS),
     ]
     main = dict(type="mainline", speed=_f(p.speed_mainline))
+    if p.has_vsl:  # the buffer in two edges: insertion (up), then the speed-limit zone (vsl) up to x = 0
+        buffer = [
+            dict(id=EDGE_UP, **{"from": "n_up"}, to="n_vsl", numLanes=p.lanes,
+                 length=_f(p.buffer_length - p.vsl_length), **main),
+            dict(id=EDGE_VSL, **{"from": "n_vsl"}, to="n_seg", numLanes=p.lanes, length=_f(p.vsl_length), **main),
+        ]
+    else:
+        buffer = [dict(id=EDGE_UP, **{"from": "n_up"}, to="n_seg", numLanes=p.lanes, length=_f(p.buffer_length),
+                       **main)]
     edges = [
-        dict(id=EDGE_UP, **{"from": "n_up"}, to="n_seg", numLanes=p.lanes, length=_f(p.buffer_length), **main),
+        *buffer,
         dict(id=EDGE_SEG, **{"from": "n_seg"}, to="n_merge", numLanes=p.lanes, length=_f(L), **main),
         dict(id=EDGE_ACC, **{"from": "n_merge"}, to="n_accend", numLanes=p.lanes + 1,
              length=_f(p.accel_length), **main),
@@ -225,7 +268,11 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
     ]
     cons: list[dict] = []
     for i in range(p.lanes):
-        cons.append(dict(**{"from": EDGE_UP}, to=EDGE_SEG, fromLane=i, toLane=i))
+        if p.has_vsl:
+            cons.append(dict(**{"from": EDGE_UP}, to=EDGE_VSL, fromLane=i, toLane=i))
+            cons.append(dict(**{"from": EDGE_VSL}, to=EDGE_SEG, fromLane=i, toLane=i))
+        else:
+            cons.append(dict(**{"from": EDGE_UP}, to=EDGE_SEG, fromLane=i, toLane=i))
         cons.append(dict(**{"from": EDGE_SEG}, to=EDGE_ACC, fromLane=i, toLane=i + 1))
         cons.append(dict(**{"from": EDGE_ACC}, to=EDGE_PRE, fromLane=i + 1, toLane=i))
     # the acceleration lane (acc lane 0) ends: no connection, ramp vehicles change left before its end

@@ -242,14 +242,15 @@ def test_list_names_every_controller_scenario_and_plant(capsys):
     assert {"sumo-strong-waves", "sumo-ngsim"} <= {s["name"] for s in d["sumo_scenarios"]}
     assert sum(s["default"] for s in d["sumo_scenarios"]) == 1 and d["plants"] == ["nonlinear", "linear", "sumo"]
     two = next(c for c in d["controllers"] if c["name"] == "two-sided-backstepping")
-    assert two["actuators"] == ["inlet", "outlet"] and "sumo" not in two["plants"]
+    assert two["actuators"] == ["inlet", "outlet"] and "sumo" in two["plants"]  # with a VSL zone
     rc, out, _ = run_cli(capsys, "list")
     assert rc == 0 and "sumo-strong-waves" in out and "(default)" in out
 
 
 @pytest.mark.parametrize("argv", [["sumo", "--controller", "vsl-backstepping", "--duration", "60"],
                                   ["sumo-compare", "--controllers", "open-loop,two-sided-backstepping", "--seeds", "1-2"]])
-def test_inlet_controllers_refused_on_sumo_before_any_run(capsys, tmp_path, argv):
+def test_inlet_controllers_refused_on_sumo_without_a_vsl_zone_before_any_run(capsys, tmp_path, argv):
     rc, out, err = run_cli(capsys, *argv, "--out", str(tmp_path / "o"))
-    assert rc == 2 and "the inlet" in err and "ramp meter" in err
+    assert rc == 2 and "the inlet" in err and "no VSL zone" in err and "sumo-strong-waves-vsl" in err
+    assert len(err.strip().splitlines()) == 1
     assert not list((tmp_path / "o").glob("runs/*/case.json"))

@@ -11,7 +11,9 @@
 - ``step(q_out, dt)`` turns the commanded mainline outflow into the metering rate
   r = clip(C - q_out, r_min, r_max) (``metering.MeterParams.rate``) and advances SUMO by dt seconds
   (a whole number of SUMO steps), driving the ramp-meter signal with the one-car-per-green logic
-  (``metering.RampMeter``) every step.
+  (``metering.RampMeter``) every step. ``step(q_out, dt, q_in=...)`` also commands the inflow at x = 0
+  through the variable speed limit of the network's zone before the segment (``cosim.sumo.vsl``; only
+  when ``NetworkParams.vsl_length > 0``).
 - ``measure()`` computes Edie's fields on the cells of the controlled segment from every vehicle's
   position and speed sampled at every SUMO step during the last sensing window (a sliding window
   when it is longer than the control period: sums of cached blocks, ``_sliding_edie``;
@@ -63,6 +65,7 @@ from sumo_net.network import NetworkParams, build_network, find_binary
 from sumo_net.vtypes import VehicleMix, VehicleType
 
 from .metering import MeterParams, RampMeter
+from .vsl import VSLParams, speed_limit
 
 # Lanes of the mainline edges relative to the mainline lanes: on ``acc`` SUMO lane 0 is the
 # acceleration lane, logged as lane -1; mainline lanes are 0 (rightmost) .. lanes - 1.
@@ -190,6 +193,8 @@ class SumoPlantConfig:
     loop_period: their aggregation interval (s); None: 60 s for a plant used directly; ``run_sumo``
     sets the largest interval dividing both the warm-up and the control period.
     sumo_args: extra SUMO command-line options (e.g. ("--threads", "1")).
+    vsl: the speed-limit gantry of the network's VSL zone (``cosim.sumo.vsl.VSLParams``; used only when
+    ``network.vsl_length > 0`` and a controller commands the inlet).
     backend: "libsumo" (SUMO in this process; one simulation per process) or "traci" (SUMO in a
     child process, over a socket; slower). gui: run sumo-gui in the loop (needs backend "traci" and a
     display; the simulation starts at once and the window closes at the end).
@@ -222,6 +227,7 @@ class SumoPlantConfig:
     backend: str = "libsumo"
     gui: bool = False
     vehicles: str = "sensed"
+    vsl: VSLParams = field(default_factory=VSLParams)
 
     def __post_init__(self) -> None:
         L = self.network.segment_length
@@ -276,6 +282,9 @@ class SumoPlantConfig:
             "backend": self.backend,
             "gui": self.gui,
             "vehicles": self.vehicles,
+            # the gantry only where it can act (or was changed): the digest of a plant without a zone
+            # is the one from before the VSL option
+            **({"vsl": self.vsl.to_dict()} if self.network.has_vsl or self.vsl != VSLParams() else {}),
         }
 
     @classmethod
@@ -327,6 +336,8 @@ def _config_from_dict(d: dict) -> SumoPlantConfig:
         d["meter"] = MeterParams(**_known(MeterParams, d["meter"], "meter"))
     if "sensing" in d:
         d["sensing"] = SensingParams(**_known(SensingParams, d["sensing"], "sensing"))
+    if "vsl" in d:
+        d["vsl"] = VSLParams(**_known(VSLParams, d["vsl"], "vsl"))
     if d.get("trajectory_range") is not None:
         d["trajectory_range"] = tuple(float(v) for v in d["trajectory_range"])
     if "sumo_args" in d:
@@ -387,6 +398,8 @@ class SumoPlant:
             ":n_accend": self._offsets[netmod.EDGE_PRE],
             ":n_drop": self._offsets[netmod.EDGE_DOWN],
         }
+        if config.network.has_vsl:
+            self._internal[":n_vsl"] = self._offsets[netmod.EDGE_VSL]
         self._running = False
         self._ls = None
         self.loop_data: LoopData | None = None
@@ -439,7 +452,7 @@ class SumoPlant:
         self.work_dir.mkdir(parents=True, exist_ok=True)
         files = build_network(cfg.network, self.work_dir / "net", netconvert=cfg.netconvert)
         demand = replace(cfg.demand, seed=seed)
-        routes = write_routes(demand, self.work_dir / "demand.rou.xml")
+        routes = write_routes(demand, self.work_dir / "demand.rou.xml", cfg.network.mainline_route())
         # scheduled departure times per stream, to count vehicles waiting for insertion (SUMO's
         # pending list also holds vehicles loaded ahead of their departure time)
         self._scheduled = {k: np.sort(np.round(v[0], 2)) for k, v in generate_departures(demand).items()}
@@ -496,7 +509,16 @@ class SumoPlant:
         self._counts = dict(out=0, inn=0, ramp=0, bn=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + bottleneck_position(cfg.network)
-        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, arrived=0, teleports=0, collisions=0,
+        # the VSL zone: its lanes, the limit in force (the network's own until the first command), the
+        # time of its last change, and the zone's time spent over the last period (for its density)
+        net = cfg.network
+        self._zone_lanes = tuple(f"{netmod.EDGE_VSL}_{i}" for i in range(net.lanes)) if net.has_vsl else ()
+        self._v_limit = net.speed_mainline if net.has_vsl else math.nan
+        self._t_vsl = -math.inf
+        self._vsl_changes = 0
+        self._rho_zone = math.nan
+        self._up_edges = (netmod.EDGE_UP, netmod.EDGE_VSL) if net.has_vsl else (netmod.EDGE_UP,)
+        self._totals = dict(tts_seg=0.0, ttd_seg=0.0, tts_net=0.0, tts_up=0.0, arrived=0, teleports=0, collisions=0,
                             hard_braking=0, emergency_braking=0, emergency_braking_ramp=0, emergency_braking_meter=0,
                             emergency_stops=0)
         self._signal_log: list[tuple[float, str]] = []
@@ -598,13 +620,50 @@ class SumoPlant:
         due = int(np.searchsorted(self._scheduled[stream], self.sumo_time, side="right"))
         return max(due - self._departed[stream], 0)
 
-    def step(self, q_out: float, dt: float) -> None:
-        """Advance by dt seconds (a whole number of SUMO steps) with the meter realizing q_out (veh/s)."""
+    def step(self, q_out: float, dt: float, q_in: float | None = None) -> None:
+        """Advance by dt seconds (a whole number of SUMO steps) with the meter realizing q_out (veh/s).
+
+        q_in: commanded inflow at x = 0 (veh/s) for the VSL zone (None: the limit stays as it is). At
+        the start of the period the zone's limit becomes ``vsl.speed_limit(q_in, rho_zone)`` (rho_zone:
+        the zone's density over the last period) if at least ``vsl.hold`` s have passed since its last
+        change; every lane of the zone gets it (libsumo ``lane.setMaxSpeed``). A limit within
+        0.1 km/h of the road's own (``speed_mainline``) is the road's own limit (the sign off)."""
         if not self._running:
             raise RuntimeError("SumoPlant.step before reset (or after close)")
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive (s), got {dt!r}")
+        if q_in is not None:
+            if not self.config.network.has_vsl:
+                raise ValueError("an inflow command needs the network's VSL zone (NetworkParams.vsl_length > 0)")
+            self._command_inlet(float(q_in))
+        self._q_in_cmd = math.nan if q_in is None else float(q_in)
         self._advance(float(q_out), float(dt), record=True)
+
+    def _command_inlet(self, q_in: float) -> None:
+        """Set the zone's speed limit for the commanded inflow (at most one change per hold time)."""
+        p = self.config.vsl
+        if self.t < self._t_vsl + p.hold - 1e-9:
+            return
+        v = speed_limit(q_in, self._rho_zone, p)
+        road = self.config.network.speed_mainline
+        if abs(v - road) < 0.1 / 3.6:
+            v = road
+        if abs(v - self._v_limit) > 1e-9:
+            for lane in self._zone_lanes:
+                self._ls.lane.setMaxSpeed(lane, v)
+            self._v_limit = v
+            self._t_vsl = self.t
+            self._vsl_changes += 1
+
+    def zone_speed_limits(self) -> list[float]:
+        """The speed limit (m/s) of every lane of the VSL zone as SUMO holds it (libsumo
+        ``lane.getMaxSpeed``); empty without a zone."""
+        return [float(self._ls.lane.getMaxSpeed(lane)) for lane in self._zone_lanes]
+
+    @property
+    def vsl_changes(self) -> int:
+        """How many times the zone's limit was changed since reset."""
+        return self._vsl_changes
 
     def _advance(self, q_out: float, dt: float, record: bool, sample: bool = True) -> None:
         """dt seconds of SUMO steps at the metering rate of q_out. record: log the period and add to
@@ -642,6 +701,10 @@ class SumoPlant:
         lane_ids, edge_ids = ls.lane.getLastStepVehicleIDs, ls.edge.getLastStepVehicleIDs
         heads = cfg.meter.heads
         meter_lanes = self._meter_lanes
+        count_edge = ls.edge.getLastStepVehicleNumber
+        zone = netmod.EDGE_VSL if self._zone_lanes else None
+        up_edges = self._up_edges
+        zone_sum = 0
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
@@ -730,11 +793,17 @@ class SumoPlant:
                 tot["arrived"] += arrived
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
+            if zone is not None:
+                zone_sum += count_edge(zone)
+            if record:  # upstream of x = 0: the buffer (and the zone) plus the mainline vehicles not yet inserted
+                tot["tts_up"] += (sum(map(count_edge, up_edges)) + self._waiting("main")) * h
             state = self.meter.advance(h, rate, per_head, queue)
             override_steps += self.meter.override
             if state != self._signal:
                 self._set_signal(state)
         self._last_dt = dt
+        if zone is not None:  # Edie density of the zone over this advance (veh/m, all lanes pooled)
+            self._rho_zone = zone_sum * h / (cfg.network.vsl_length * n * h)
         if record and not exact:
             tot["emergency_braking"] = self._sumo_emergency_braking() - self._eb0
         if record:
@@ -750,6 +819,9 @@ class SumoPlant:
             lg["ramp_queue"].append(queue_sum / n)
             lg["override_share"].append(override_steps / n)
             lg["main_pending"].append(self._waiting("main"))
+            lg["q_in_cmd"].append(getattr(self, "_q_in_cmd", math.nan))
+            lg["v_limit"].append(self._v_limit)
+            lg["rho_zone"].append(self._rho_zone)
 
     def _register(self, vid: str) -> int:
         """A new vehicle index (departure order) and its per-vehicle state slots."""
@@ -869,7 +941,9 @@ class SumoPlant:
         return table[index] if np.size(index) else np.zeros(0, dtype=object)
 
     def totals(self) -> dict[str, float]:
-        """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, fuel_* (mg) and
+        """Since control start: tts_seg (veh s) and ttd_seg (veh m) on the segment, tts_up (veh s: the
+        mainline vehicles upstream of x = 0, on the buffer and the VSL zone, plus those waiting for
+        insertion), fuel_* (mg) and
         co2_* (mg) from SUMO's emission model on the segment and the whole network, tts_net (veh s,
         including vehicles waiting for insertion), arrived (vehicles that left the network),
         teleports and collisions (SUMO's counts; both 0 in a healthy run), hard_braking and

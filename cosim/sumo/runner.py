@@ -203,7 +203,9 @@ def run_sumo(
       q_cmd, rate_cmd, q_out, q_in, q_bottleneck, ramp_flow, ramp_queue, main_pending (n,): per period
         commanded outflow, metering rate, achieved outflow at x = L, inflow at x = 0, bottleneck
         discharge, achieved ramp flow (veh/s), mean ramp queue (veh), mainline vehicles waiting to
-        be inserted;
+        be inserted; q_in_cmd, v_limit, rho_zone (n,): commanded inflow (veh/s, NaN without an inlet
+        command), speed limit of the VSL zone in force (m/s) and its density (veh/m) during the period
+        (NaN without a zone);
       t_fine (m,), rho_fine, v_fine, q_fine (m, nx): Edie fields from all trajectory samples on
         dt_fine cells (for space-time plots; v NaN where empty);
       loop_q_in, loop_q_out (n,): SUMO's induction-loop counts per period at x = 0 and x = L, all
@@ -247,9 +249,12 @@ def run_sumo(
         ms.append(plant.measure())
         for _ in range(n):
             c0 = time.perf_counter()
-            q = float(controller.command(plant.t, ms[-1]))
+            q = controller.command(plant.t, ms[-1])
             ctrl_time += time.perf_counter() - c0
-            plant.step(q, dt)
+            if isinstance(q, dict):  # named actuators (models.two_sided): the inlet is the VSL zone
+                plant.step(float(q["outlet"]), dt, q_in=None if q.get("inlet") is None else float(q["inlet"]))
+            else:
+                plant.step(float(q), dt)
             ms.append(plant.measure())
     except (Exception, KeyboardInterrupt) as e:
         if t_loop is None:  # before control started
@@ -277,7 +282,7 @@ def run_sumo(
                         partial=failure is not None)
     nx = plant.x.size
     per = ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending",
-           "override_share")
+           "override_share", "q_in_cmd", "v_limit", "rho_zone")
     out = {
         "t": np.array([m.t for m in ms]),
         "x": plant.x.copy(),
@@ -352,7 +357,10 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     v_min, v_mean: its minimum and mean (m/s); waves_per_cell, wave_amplitude(_kmh), slow_share (share
     of time below 20 km/h) and their inlet_* copies on the first 200 m: ``wave_metrics`` of the fine field;
     ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
-    including vehicles waiting for insertion; throughput_veh_h: mean achieved outflow at x = L;
+    including vehicles waiting for insertion; ttt_upstream_veh_h: upstream of x = 0 (the buffer and the
+    VSL zone) plus the mainline vehicles waiting for insertion, what a VSL costs upstream; VSL zone
+    (``_vsl_summary``): v_limit_mean_kmh, v_limit_min_kmh, vsl_changes, vsl_active_share,
+    inlet_bias_veh_h, inlet_rms_veh_h; throughput_veh_h: mean achieved outflow at x = L;
     arrived: vehicles that left the network; teleports, collisions: SUMO's counts; hard_braking /
     emergency_braking: events of a vehicle decelerating beyond its vType's decel / at its
     emergencyDecel (emergency_braking_ramp: those of ramp vehicles; emergency_braking_meter: those of
@@ -371,7 +379,7 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
     m = config.meter
     raw = m.capacity - out["q_cmd"]
     sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
-    totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "fuel_seg", "fuel_net", "co2_seg",
+    totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "tts_up", "fuel_seg", "fuel_net", "co2_seg",
                                              "co2_net", "arrived", "teleports", "collisions", "hard_braking",
                                              "emergency_braking", "emergency_braking_ramp", "emergency_braking_meter",
                                              "emergency_stops")}
@@ -399,6 +407,8 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
                                  "inlet_wave_amplitude_kmh", "inlet_slow_share", "inlet_length_m")},
         "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
         "ttt_net_veh_h": totals["tts_net"] / 3600.0,
+        "ttt_upstream_veh_h": totals["tts_up"] / 3600.0,
+        **_vsl_summary(out, config.network.speed_mainline),
         "throughput_veh_h": mean(out["q_out"]) * 3600.0,
         "ramp_flow_veh_h": mean(out["ramp_flow"]) * 3600.0,
         "bottleneck_veh_h": mean(out["q_bottleneck"]) * 3600.0,
@@ -422,6 +432,26 @@ def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dic
         "override_share": mean(out["override_share"]) if "override_share" in out else math.nan,
         "T": T,
     }
+
+
+def _vsl_summary(out: dict, road: float) -> dict:
+    """The VSL zone's figures: mean and lowest speed limit in force (km/h), number of changes, share of
+    periods below the road's own limit, the inflow at x = 0 against the command (bias and RMS, veh/h, on
+    the periods with a command); NaN without a zone (or without an inlet command). road: the zone's own
+    limit (m/s), in force before the first command."""
+    v = np.asarray(out.get("v_limit", ()), dtype=float)
+    qc = np.asarray(out.get("q_in_cmd", ()), dtype=float)
+    nan = math.nan
+    if not v.size or not np.isfinite(v).any():
+        return {"v_limit_mean_kmh": nan, "v_limit_min_kmh": nan, "vsl_changes": nan, "vsl_active_share": nan,
+                "inlet_bias_veh_h": nan, "inlet_rms_veh_h": nan}
+    fin = np.isfinite(qc)
+    err = (np.asarray(out["q_in"], dtype=float)[fin] - qc[fin]) * 3600.0
+    return {"v_limit_mean_kmh": float(np.nanmean(v)) * 3.6, "v_limit_min_kmh": float(np.nanmin(v)) * 3.6,
+            "vsl_changes": int(np.count_nonzero(np.diff(np.r_[road, v]) != 0)),
+            "vsl_active_share": float(np.mean(v < road - 1e-9)),
+            "inlet_bias_veh_h": float(err.mean()) if err.size else nan,
+            "inlet_rms_veh_h": float(np.sqrt(np.mean(err**2))) if err.size else nan}
 
 
 def _count(value) -> int | float:
