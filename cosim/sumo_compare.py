@@ -330,12 +330,14 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     rows = [done[c] for c in cases if c in done]
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
+    vs_meter = _paired_vs_ramp_meter(rows, names, paired_seeds, n_boot)
     from .sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
 
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
                                             "warmup_s": plant_config(scenario, **plant).warmup, "rule": horizon_rule},
            "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
            "paired": paired, "paired_seeds": paired_seeds, "paired_note": paired_note, "baseline": BASELINE,
+           **({"paired_vs_ramp_meter": vs_meter} if vs_meter else {}),
            "errors": errors, "reused": reused, "ran": len(done) - reused, "interrupted": interrupted,
            "wall_s": time.perf_counter() - t0, "out": str(out)}
     (out / "compare.json").write_text(json.dumps(rep, indent=1, default=_jsonable))
@@ -361,6 +363,23 @@ def _close_quietly(*objs) -> None:
                 continue
             except Exception:  # noqa: BLE001  (workers killed by the same Ctrl-C: nothing left to close)
                 break
+
+
+RAMP_METER_ALONE = "backstepping"  # the second baseline of a comparison with inlet controllers
+
+
+def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int], n_boot: int) -> dict:
+    """With inlet controllers and the ramp meter alone (backstepping) in one comparison: the inlet
+    controllers' paired differences against the ramp meter alone (does the second actuator add to
+    it?), on the seeds of the main paired table; {} otherwise."""
+    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
+    from .paired import paired_table  # noqa: PLC0415
+
+    inlet = [n for n in names if n in INLET_CONTROLLERS]
+    if not inlet or RAMP_METER_ALONE not in names or not common:
+        return {}
+    sub = [r for r in rows if int(r["seed"]) in common and r["controller"] in (RAMP_METER_ALONE, *inlet)]
+    return paired_table(sub, [RAMP_METER_ALONE, *inlet], RAMP_METER_ALONE, PAIRED_METRICS, n_boot=n_boot)
 
 
 def _paired(rows: list[dict], names: list[str], seeds: list[int], n_boot: int) -> tuple[dict, list[int], str]:
@@ -444,6 +463,9 @@ def format_paired_table(rep: dict) -> str:
     lines = [head, "", format_paired(rep["paired"], PAIRED_METRICS, PAIRED_LABELS)]
     if rep.get("paired_note"):
         lines += ["", rep["paired_note"]]
+    if rep.get("paired_vs_ramp_meter"):
+        lines += ["", f"Inlet controllers against the ramp meter alone ({RAMP_METER_ALONE}), % of its value, same seeds "
+                  "and intervals:", "", format_paired(rep["paired_vs_ramp_meter"], PAIRED_METRICS, PAIRED_LABELS)]
     return "\n".join(lines)
 
 
