@@ -500,7 +500,8 @@ def write_report(rep: dict, out: str | Path) -> Path:
     hz = rep.get("horizon", {})
     why = f" ({hz['rule']})" if hz.get("rule") else ""
     text = ["# SUMO closed-loop comparison", "",
-            f"Default scenario: {rep['T_s']:g} s of control after the warm-up{why}, control period {rep['dt_s']:g} s, "
+            f"Scenario {rep.get('scenario', 'sumo-strong-waves')}: {rep['T_s']:g} s of control after the warm-up{why}, "
+            f"control period {rep['dt_s']:g} s, "
             f"seeds {_seed_text(rep['seeds'])}, the same seeds (demand draw and SUMO seed) for every controller. "
             "TTT network including the ramp queue counts every vehicle in the network (the ramp queue behind the "
             "meter included) and the vehicles waiting for insertion; the inlet figures are on the first 200 m of "
