@@ -188,3 +188,23 @@ def test_compare_refuses_inlet_controllers_without_a_zone_in_one_line(tmp_path):
     with pytest.raises(ValueError, match="no VSL zone") as e:
         compare(["open-loop", "vsl-backstepping"], [1, 2], tmp_path, progress=False)
     assert "\n" not in str(e.value) and "sumo-strong-waves-vsl" in str(e.value)
+
+
+# measured on the commit before the VSL option (run_case("backstepping", seed 1, T = 300 s, dt = 30 s,
+# vehicles "all", the default scenario sumo-strong-waves)): the default plant must give the same run
+BEFORE_VSL = {"ttt_net_veh_h": 30.59861111111111, "ttt_seg_veh_h": 18.46388888888889, "count_in": 235,
+              "count_out": 211, "speed_var": 9.2921880689373, "fuel_net_g": 67381.68353, "arrived": 280,
+              "ramp_queue_max": 22.066666666666666, "emergency_braking": 99, "throughput_veh_h": 2532.0}
+
+
+def _default_case() -> dict:
+    from cosim.sumo_compare import run_case
+
+    return run_case("backstepping", 1, 300.0, 30.0, None, None, False, {"vehicles": "all"}, None)["summary"]
+
+
+def test_default_scenario_run_is_bit_identical_to_before_the_vsl_option():
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
+        s = ex.submit(_default_case).result()
+    assert {k: s[k] for k in BEFORE_VSL} == BEFORE_VSL
+    assert math.isnan(s["v_limit_mean_kmh"]) and s["ttt_upstream_veh_h"] > 0  # no zone; upstream still measured
