@@ -128,13 +128,14 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
          dict(plants=_PDE, scenarios=("paper-nominal",))),
         ("no-control-feedback", "state-feedback operator (parameters, w, z) -> q_out", dict(groups=_ALL_GROUPS)))),
     _entry("vsl-backstepping", "inlet", lambda sc, **_: VSLBackstepping(sc.model),
-           "inlet law alone (outlet at q*): speed-limit actuator at x = 0", actuators=("inlet",), plants=_PDE),
+           "inlet law alone (outlet at q*): speed-limit actuator at x = 0 (SUMO: scenarios with a VSL zone)",
+           actuators=("inlet",)),
     _entry("two-sided-backstepping", "inlet", lambda sc, **_: TwoSidedBackstepping(sc.model, "closed-form"),
            "inlet law + outlet backstepping (closed form): convergence in max(L/lambda1, L/lambda2)",
-           actuators=("inlet", "outlet"), plants=_PDE),
+           actuators=("inlet", "outlet")),
     _entry("two-sided-backstepping-numerical", "inlet",
            lambda sc, N=100, **_: TwoSidedBackstepping(sc.model, "numerical", N=N),
-           "the same with numerical kernels", actuators=("inlet", "outlet"), plants=_PDE),
+           "the same with numerical kernels", actuators=("inlet", "outlet")),
 )}
 
 # name groups kept for readers of the older constants

@@ -109,16 +109,42 @@ def plant_digest(config) -> dict:
     return json.loads(json.dumps(config.to_dict(), default=_jsonable))
 
 
-def build_controller(name: str, design, config):
+def build_controller(name: str, design, config, scenario: str | None = None):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
     from models.control import ActuatorLimits, Limited  # noqa: PLC0415
 
-    if "sumo" not in controller_entry(name).plants:
-        raise ValueError(f"controller {name!r} commands the inlet; the SUMO plant has only the ramp meter at the outlet "
-                         "(inlet actuation runs on the PDE plants: cosim pde --controller " + name + ")")
+    from .sumo.vsl import OutletLimited  # noqa: PLC0415
+
+    check_applies([name])
+    inlet = "inlet" in controller_entry(name).actuators
+    if inlet:
+        check_inlet([name], config, scenario)
     lo, hi = config.meter.outflow_range()
     inner = make_controller(name, design.with_(nx=int(round(design.L / config.sensing.dx))))
+    if inlet:  # {"inlet", "outlet"}: the meter's range on the outlet, the gantry's in the plant
+        return OutletLimited(inner, ActuatorLimits(max(lo, 0.0), hi))
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
+
+
+VSL_SCENARIO = "sumo-strong-waves-vsl"  # the default scenario with a 250 m VSL zone before x = 0
+
+
+def check_applies(names: list[str]) -> None:
+    """Refuse (ValueError, one line) controllers whose registry entry does not claim the SUMO plant."""
+    bad = [n for n in names if "sumo" not in controller_entry(n).plants]
+    if bad:
+        raise ValueError(f"--controllers {','.join(bad)}: not applicable to the SUMO plant (fitted for the PDE paper "
+                         "nominal point only; see cosim list)")
+
+
+def check_inlet(names: list[str], config, scenario: str | None = None) -> None:
+    """Refuse (ValueError, one line) inlet controllers on a plant whose network has no VSL zone."""
+    inlet = [n for n in names if "inlet" in controller_entry(n).actuators]
+    if inlet and not config.network.has_vsl:
+        where = f"scenario {scenario!r}" if scenario else "this SUMO scenario"
+        raise ValueError(f"controller {','.join(inlet)} commands the inlet (a variable speed limit), but {where} has no "
+                         f"VSL zone (network vsl_length = 0): use --scenario {VSL_SCENARIO} or a scenario file with "
+                         "network.vsl_length > 0")
 
 
 def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT, out_dir: str | None = None,
@@ -132,7 +158,7 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
 
     design = design_scenario(calibration, scenario)
     config = plant_config(scenario, **(plant or {}))
-    ctrl = build_controller(name, design, config)
+    ctrl = build_controller(name, design, config, scenario or DEFAULT_SCENARIO)
     t0 = time.perf_counter()
     out = run_sumo(config, ctrl, T=T, dt=dt, seed=seed, out_dir=out_dir)
     wall = time.perf_counter() - t0
@@ -226,10 +252,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
             raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers lists a controller twice: {','.join(names)}")
-    inlet = [n for n in names if "sumo" not in controller_entry(n).plants]
-    if inlet:
-        raise ValueError(f"--controllers {','.join(inlet)}: command the inlet; the SUMO plant has only the ramp meter at "
-                         "the outlet (inlet actuation runs on the PDE plants)")
+    check_applies(names)
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds must list distinct seeds (the runs are paired by seed), got {seeds}")
     if scheduler is None and workers < 1:
@@ -246,6 +269,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     out.mkdir(parents=True, exist_ok=True)
     plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
     digest = plant_digest(plant_config(scenario, **plant))
+    from .sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
+
+    check_inlet(names, plant_config(scenario, **plant), scenario or _default)
     cases = [(n, s) for n in names for s in seeds]
     done = {}
     for n, s in cases:
@@ -308,12 +334,14 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     rows = [done[c] for c in cases if c in done]
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
+    vs_meter = _paired_vs_ramp_meter(rows, names, paired_seeds, n_boot)
     from .sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
 
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
                                             "warmup_s": plant_config(scenario, **plant).warmup, "rule": horizon_rule},
            "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
            "paired": paired, "paired_seeds": paired_seeds, "paired_note": paired_note, "baseline": BASELINE,
+           **({"paired_vs_ramp_meter": vs_meter} if vs_meter else {}),
            "errors": errors, "reused": reused, "ran": len(done) - reused, "interrupted": interrupted,
            "wall_s": time.perf_counter() - t0, "out": str(out)}
     (out / "compare.json").write_text(json.dumps(rep, indent=1, default=_jsonable))
@@ -341,6 +369,23 @@ def _close_quietly(*objs) -> None:
                 break
 
 
+RAMP_METER_ALONE = "backstepping"  # the second baseline of a comparison with inlet controllers
+
+
+def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int], n_boot: int) -> dict:
+    """With inlet controllers and the ramp meter alone (backstepping) in one comparison: the inlet
+    controllers' paired differences against the ramp meter alone (does the second actuator add to
+    it?), on the seeds of the main paired table; {} otherwise."""
+    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
+    from .paired import paired_table  # noqa: PLC0415
+
+    inlet = [n for n in names if n in INLET_CONTROLLERS]
+    if not inlet or RAMP_METER_ALONE not in names or not common:
+        return {}
+    sub = [r for r in rows if int(r["seed"]) in common and r["controller"] in (RAMP_METER_ALONE, *inlet)]
+    return paired_table(sub, [RAMP_METER_ALONE, *inlet], RAMP_METER_ALONE, PAIRED_METRICS, n_boot=n_boot)
+
+
 def _paired(rows: list[dict], names: list[str], seeds: list[int], n_boot: int) -> tuple[dict, list[int], str]:
     """Paired table on the seeds every controller finished (all of them unless a run failed)."""
     from .paired import paired_table  # noqa: PLC0415
@@ -366,6 +411,8 @@ METRICS = (  # key in the case summary, label, scale
     ("inlet_wave_amplitude_kmh", "inlet wave amp. (km/h)", 1.0), ("inlet_slow_share", "inlet time < 20 km/h", 1.0),
     ("v_mean_kmh", "mean speed (km/h)", 1.0),
     ("ttt_seg_veh_h", "TTT segment (veh h)", 1.0), ("ttt_net_veh_h", "TTT network incl. ramp queue (veh h)", 1.0),
+    ("ttt_upstream_veh_h", "TTT upstream of x = 0 incl. insertion queue (veh h)", 1.0),
+    ("v_limit_mean_kmh", "VSL limit mean (km/h)", 1.0), ("vsl_changes", "VSL changes", 1.0),
     ("throughput_veh_h", "throughput (veh/h)", 1.0), ("fuel_net_g", "fuel (kg)", 1e-3), ("co2_net_g", "CO2 (kg)", 1e-3),
     ("ramp_queue_mean", "ramp queue mean (veh)", 1.0), ("ramp_queue_max", "ramp queue max (veh)", 1.0),
     ("saturated_share", "meter saturated share", 1.0), ("emergency_braking", "emergency braking (events)", 1.0),
@@ -420,6 +467,9 @@ def format_paired_table(rep: dict) -> str:
     lines = [head, "", format_paired(rep["paired"], PAIRED_METRICS, PAIRED_LABELS)]
     if rep.get("paired_note"):
         lines += ["", rep["paired_note"]]
+    if rep.get("paired_vs_ramp_meter"):
+        lines += ["", f"Inlet controllers against the ramp meter alone ({RAMP_METER_ALONE}), % of its value, same seeds "
+                  "and intervals:", "", format_paired(rep["paired_vs_ramp_meter"], PAIRED_METRICS, PAIRED_LABELS)]
     return "\n".join(lines)
 
 
@@ -454,7 +504,8 @@ def write_report(rep: dict, out: str | Path) -> Path:
     hz = rep.get("horizon", {})
     why = f" ({hz['rule']})" if hz.get("rule") else ""
     text = ["# SUMO closed-loop comparison", "",
-            f"Default scenario: {rep['T_s']:g} s of control after the warm-up{why}, control period {rep['dt_s']:g} s, "
+            f"Scenario {rep.get('scenario', 'sumo-strong-waves')}: {rep['T_s']:g} s of control after the warm-up{why}, "
+            f"control period {rep['dt_s']:g} s, "
             f"seeds {_seed_text(rep['seeds'])}, the same seeds (demand draw and SUMO seed) for every controller. "
             "TTT network including the ramp queue counts every vehicle in the network (the ramp queue behind the "
             "meter included) and the vehicles waiting for insertion; the inlet figures are on the first 200 m of "

@@ -47,12 +47,21 @@ def test_sumo_entries_build_on_the_segment_and_command_the_meter():
     eq = design.eq
     m = Measurement(0.0, x, np.full(x.size, eq.rho_star * 1.1), np.full(x.size, eq.v_star * 0.9),
                     np.full(x.size, eq.rho_star * 1.1 * eq.v_star * 0.9), eq.q_star)
+    vsl_config = plant_config("sumo-strong-waves-vsl")
     for n in AVAILABLE:
-        if "sumo" not in REGISTRY[n].plants:
-            with pytest.raises(ValueError, match="inlet"):
+        e = REGISTRY[n]
+        if "sumo" not in e.plants:
+            with pytest.raises(ValueError, match="not applicable to the SUMO plant"):
                 build_controller(n, design, config)
             continue
-        q = build_controller(n, design, config).command(0.0, m)
+        if "inlet" in e.actuators:  # a speed limit needs a VSL zone in the network
+            with pytest.raises(ValueError, match="no VSL zone"):
+                build_controller(n, design, config)
+            cmd = build_controller(n, design, vsl_config).command(0.0, m)
+            assert set(cmd) == set(e.actuators) | {"outlet"}, n
+            q = cmd["outlet"]
+        else:
+            q = build_controller(n, design, config).command(0.0, m)
         assert max(lo, 0.0) - 1e-12 <= q <= hi + 1e-12, n
 
 
@@ -61,7 +70,7 @@ def test_defaults_come_from_the_groups():
 
     assert "alinea" not in controllers_in("compare") and "alinea" in DEFAULT_CONTROLLERS
     assert list(DEFAULT_CONTROLLERS) == controllers_in("sumo-compare", "sumo")
-    assert not set(DEFAULT_CONTROLLERS) & {n for n, e in REGISTRY.items() if e.kind == "inlet"}
+    assert not set(DEFAULT_CONTROLLERS) & {n for n, e in REGISTRY.items() if e.kind == "inlet"}  # need a VSL zone
 
 
 def test_unknown_and_uninstalled_controllers_are_refused(monkeypatch):
