@@ -180,12 +180,24 @@ def _operator_options(args) -> dict:
     from .operators_registry import ALL_OPERATOR_CONTROLLERS  # noqa: PLC0415
 
     names = getattr(args, "controller", None) or ""
+    w = getattr(args, "weights", None)
+    if w is not None:
+        if names not in ALL_OPERATOR_CONTROLLERS:
+            raise ValueError(f"--weights {w}: only operator controllers ({', '.join(ALL_OPERATOR_CONTROLLERS)}) "
+                             f"take weights, not --controller {names}")
+        if Path(w).is_dir():
+            raise ValueError(f"--weights {w}: is a directory, not a checkpoint file")
+        if not Path(w).is_file():
+            raise FileNotFoundError(f"--weights {w}: no such file (a checkpoint written by `cosim train {names}`)")
     if names not in ALL_OPERATOR_CONTROLLERS:
         return {}
     tol = args.operator_tol
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"--operator-tol must be a positive number (max kernel error / max|K|), got {tol!r}")
     opts = {"fallback": args.operator_fallback}
+    w = getattr(args, "weights", None)
+    if w is not None:
+        opts["operator"] = w
     if names.endswith("-kernels"):
         opts["tol"] = tol
     return opts
@@ -404,10 +416,18 @@ def cmd_list(args) -> int:
     return 0
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in ONE line (exit code 2) instead of the usage block:
+    `cosim pde: error: argument --nx: invalid int value: 'abc' (see cosim pde --help)`."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .controllers import controller_names  # noqa: PLC0415
 
-    ap = argparse.ArgumentParser(prog="cosim", description="ARZ boundary control: PDE closed loops, kernels, "
+    ap = OneLineParser(prog="cosim", description="ARZ boundary control: PDE closed loops, kernels, "
                                  "operators, calibration, SUMO co-simulation")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -422,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--operator-fallback", choices=("none", "exact"), default="none",
                    help="operator controllers: 'exact' = exact backstepping outside the training box or where "
                         "the operator's measured kernel error exceeds --operator-tol (default none: refuse / warn)")
+    p.add_argument("--weights", default=None,
+                   help="operator controllers: a checkpoint file (from `cosim train`) instead of the shipped weights")
     p.add_argument("--operator-tol", type=float, default=1e-3,
                    help="kernel operators: accepted measured error (max abs error / max|K|) at the design point "
                         "(default 1e-3)")

@@ -131,11 +131,11 @@ def register(sub) -> None:
 
 
 def cmd_sumo(args) -> int:
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
     from .sumo_compare import run_case, write_report  # noqa: PLC0415
 
     if args.controller not in controller_names():
-        raise ValueError(f"unknown controller {args.controller!r}; allowed: {', '.join(controller_names())}")
+        raise unknown_controller(args.controller)
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
     from .sumo_compare import meter_overrides  # noqa: PLC0415
@@ -241,11 +241,11 @@ def cmd_compare(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
     from .sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
 
     if args.controller not in controller_names():
-        raise ValueError(f"--controller {args.controller!r}: unknown; allowed: {', '.join(controller_names())}")
+        raise unknown_controller(args.controller)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     grid = load_grid(args.grid)

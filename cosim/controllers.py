@@ -30,6 +30,17 @@ def controller_names() -> list[str]:
     return list(CORE_CONTROLLERS) + list(BASELINES) + list(OPERATOR_CONTROLLERS) + list(INLET_CONTROLLERS)
 
 
+def unknown_controller(name: str, option: str = "--controller") -> Exception:
+    """The error for a controller name that is not registered: an operator controller whose shipped
+    weights file is missing says so (and how to make it); any other name lists the allowed ones."""
+    from .operators_registry import ALL_OPERATOR_CONTROLLERS, weights_file  # noqa: PLC0415
+
+    if name in ALL_OPERATOR_CONTROLLERS:
+        return FileNotFoundError(f"{option} {name}: its weights file {weights_file(name)} is missing "
+                                 f"(train it with `cosim train {name}`)")
+    return ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
+
+
 def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:
     from .simulate import simulate  # noqa: PLC0415
 
@@ -91,4 +102,4 @@ def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None =
         OPERATOR_CONTROLLERS = ()
     if name in OPERATOR_CONTROLLERS:
         return make_operator_controller(name, sc, **operator_options)
-    raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
+    raise unknown_controller(name)

@@ -116,7 +116,7 @@ def load_study(name_or_path: str) -> Study:
     sweeps = doc.get("sweep", [])
     if not isinstance(sweeps, list) or not sweeps:
         raise _err(path, "sweep", "a study needs at least one [[sweep]] table")
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
 
     ctrl_names = controller_names()
     runs = []
@@ -141,7 +141,7 @@ def load_study(name_or_path: str) -> Study:
             lists[key] = v
         for c in lists["controllers"]:
             if c not in ctrl_names:
-                raise _err(path, at("controllers"), f"unknown controller {c!r}; allowed: {', '.join(ctrl_names)}")
+                raise _err(path, at("controllers"), str(unknown_controller(c, "controller")))
         for p in lists["plants"]:
             if p not in PLANTS + ("sumo",):
                 raise _err(path, at("plants"), f"unknown plant {p!r}; allowed: {', '.join(PLANTS)}, sumo")
@@ -170,8 +170,15 @@ def load_study(name_or_path: str) -> Study:
                 if not 1 <= n <= 4096:
                     raise _err(path, at("scenarios"), f"{s!r}: box:N needs 1 <= N <= 4096")
                 scenarios += box_points(n, seed)
-            elif s in PRESETS or (s.endswith(".json") and (path.parent / s).is_file()):
-                scenarios.append({"scenario": s if s in PRESETS else str((path.parent / s).resolve())})
+            elif s in PRESETS:
+                scenarios.append({"scenario": s})
+            elif s.endswith(".json") and (path.parent / s).is_file():
+                cal = str((path.parent / s).resolve())
+                try:  # a calibration file is validated here, before any run (not in every run that uses it)
+                    get_scenario(cal)
+                except (ValueError, OSError) as e:
+                    raise _err(path, at("scenarios"), f"calibration file {s!r}: {e}") from None
+                scenarios.append({"scenario": cal})
             else:
                 raise _err(path, at("scenarios"), f"unknown scenario {s!r}; allowed: {', '.join(PRESETS)}, "
                            "box:N, or a calibration .json next to the study file")

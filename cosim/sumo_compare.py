@@ -222,12 +222,12 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     shipped design model."""
     from tqdm import tqdm  # noqa: PLC0415
 
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
 
     allowed = controller_names()
     for n in names:
         if n not in allowed:
-            raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
+            raise unknown_controller(n, "--controllers")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers lists a controller twice: {','.join(names)}")
     from .controllers import INLET_CONTROLLERS  # noqa: PLC0415

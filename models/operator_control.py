@@ -48,14 +48,27 @@ def _load(path: str, device: str = "cpu"):
     return load_checkpoint(path, device=device)
 
 
-def load_operator(name_or_path: str | Path, device: str = "cpu"):
-    """(network, checkpoint info) of a shipped operator name (see SHIPPED) or a checkpoint path."""
+# the network kind each operator controller runs (a checkpoint of another kind is refused under its name)
+NETWORK_KIND = {"no-kernels": "kernel-deeponet", "pino-kernels": "kernel-deeponet", "pinn-kernels": "kernel-pinn",
+                "no-control-paper": "sequence-deeponet", "no-control-feedback": "feedback-operator"}
+
+
+def load_operator(name_or_path: str | Path, device: str = "cpu", expect: str | None = None):
+    """(network, checkpoint info) of a shipped operator name (see SHIPPED) or a checkpoint path.
+    expect: the operator controller the weights are for; a checkpoint of another network kind is refused."""
     p = Path(name_or_path)
     if str(name_or_path) in SHIPPED:
+        expect = expect or str(name_or_path)
         p = shipped(SHIPPED[str(name_or_path)])
         if not p.exists():
             raise FileNotFoundError(f"shipped weights {p} are missing; train them with `cosim train {name_or_path}`")
-    return _load(str(p), str(device))
+    net, info = _load(str(p), str(device))
+    want = NETWORK_KIND.get(expect or "")
+    if want is not None and info.get("kind") != want:
+        made = (info.get("meta") or {}).get("name")
+        raise ValueError(f"{p}: a {info.get('kind')} checkpoint{f' ({made})' if made else ''}, not weights for "
+                         f"{expect} (which runs a {want} network)")
+    return net, info
 
 
 @lru_cache(maxsize=8)
@@ -97,8 +110,8 @@ class KernelOperator:
         return interpolate_error(self.error_map, lambda1, lambda2, tau)
 
     @classmethod
-    def load(cls, name_or_path: str | Path, device: str = "cpu") -> "KernelOperator":
-        net, info = load_operator(name_or_path, device)
+    def load(cls, name_or_path: str | Path, device: str = "cpu", expect: str | None = None) -> "KernelOperator":
+        net, info = load_operator(name_or_path, device, expect)
         return cls(net, info, device)
 
     def check(self, lambda1: float, lambda2: float, tau: float, L: float) -> None:
@@ -205,7 +218,7 @@ def kernel_controller(name: str, model: DesignModel, operator: str | Path | Kern
     exact = _fallback_mode(fallback)
     if tol is not None and not (tol > 0):
         raise ValueError(f"tol must be positive (or None), got {tol!r}")
-    op = operator if isinstance(operator, KernelOperator) else KernelOperator.load(operator or name, device)
+    op = operator if isinstance(operator, KernelOperator) else KernelOperator.load(operator or name, device, expect=name)
     try:
         k = OperatorOutlet(op, model, tol=tol, strict=exact)
     except (OutOfBoxError, OperatorAccuracyError) as e:
@@ -225,7 +238,7 @@ class PaperSequenceController:
                  device: str = "cpu", name: str = "no-control-paper", ic: str = "stop-and-go",
                  amplitude: float | None = None):
         self.model, self.name = model, name
-        self.net, self.info = load_operator(operator, device)
+        self.net, self.info = load_operator(operator, device, expect=name)
         fam = self.info["meta"]["family"]
         lo, hi = fam["lambda2"]
         l1, l2, tau = model_params(model)
@@ -284,7 +297,7 @@ class FeedbackOperatorController:
     def __init__(self, model: DesignModel, operator: str | Path = "no-control-feedback", fallback: bool = False,
                  device: str = "cpu", name: str = "no-control-feedback"):
         self.model, self.name, self.device = model, name, device
-        self.net, self.info = load_operator(operator, device)
+        self.net, self.info = load_operator(operator, device, expect=name)
         self.box = ParameterBox.from_dict(self.info["box"])
         self._inner = None
         p, _ = at_training_length(model, self.box.L)  # the law is unchanged by the scaling

@@ -12,6 +12,7 @@ A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts:
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import torch
@@ -53,8 +54,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", dtype=
     try:
         ck = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:  # noqa: BLE001  (truncated, corrupted or not a torch file)
-        raise ValueError(f"{path}: not a readable checkpoint (corrupted or truncated file?): "
-                         f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from e
+        # torch's own text advises weights_only=False (arbitrary code execution): not repeated here
+        kind = "not a torch file" if not zipfile.is_zipfile(path) else "a truncated or corrupted torch file"
+        raise ValueError(f"{path}: not a readable checkpoint ({kind}; {type(e).__name__}); use a checkpoint "
+                         "written by `cosim train`") from None
     if not isinstance(ck, dict):
         raise ValueError(f"{path}: not a checkpoint dict (got {type(ck).__name__})")
     if ck.get("format_version") != FORMAT_VERSION:
