@@ -393,7 +393,8 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
               min_tts: float = 0.0, location: str | None = None, frame_dt: float = 0.1,
               strict: bool = True, ci_level: float = 0.95, min_congested: int | None = None,
               aggregated_units: dict | None = None, aggregated_columns: dict | None = None,
-              reference_fd=None, bootstrap: int = 0, seed: int = 0) -> CalibrationResult:
+              reference_fd=None, bootstrap: int = 0, seed: int = 0,
+              drop_above_jam: bool = False) -> CalibrationResult:
     """Calibrate the three-parameter FD from a file (SI arguments: m, s, veh/m, veh/s).
 
     format: 'ngsim' | 'sumo' (trajectories -> Edie cells of dx x dt on the window [x0, x1] x
@@ -408,7 +409,8 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
     diagram evaluated on the same cells for comparison (e.g. PAPER_FD). bootstrap: number of
     block-bootstrap resamples for intervals that respect the correlation of cells (blocks: the
     time intervals of the window for trajectories, the t column for aggregated tables), drawn
-    from np.random.default_rng(seed).
+    from np.random.default_rng(seed). drop_above_jam: cells at or above the jam density rho_m are left
+    out of the fit and counted (data["n_cells_above_jam_dropped"], a note) instead of refusing the file.
     """
     if format not in FORMATS:
         raise ValueError(f"unknown format {format!r}; allowed: {', '.join(FORMATS)}")
@@ -420,7 +422,7 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
         return _calibrate_aggregated(agg, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
                                      vehicle_length, safety_factor, rho_star, q_star, tau, L,
                                      loss, greenshields, ci_level, min_congested, units,
-                                     reference_fd, bootstrap, seed)
+                                     reference_fd, bootstrap, seed, drop_above_jam)
     traj = read_trajectories(path, format, lanes=lane_sel, location=location, frame_dt=frame_dt,
                              strict=strict)
     if len(traj) == 0:
@@ -462,6 +464,16 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
                      (len(ext["lanes"]) if ext["lanes"] else None))
     rm, rm_info = _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, lanes_in_data)
     notes = []
+    n_above = 0
+    if drop_above_jam:
+        above = used & (fields.density >= rm)
+        n_above = int(above.sum())
+        used = used & ~above
+        if n_above:
+            notes.append(_above_jam_note(n_above, int(above.size), rm))
+        if not used.any():
+            raise DataError(path, f"every cell reaches the jam density rho_m = {rm * 1e3:.4g} veh/km: nothing "
+                            "left to fit after --drop-above-jam (check the lanes / --rho-m)")
     if rho_m is None and n_lanes is None and lane_sel is None and ext["lanes"]:
         notes.append(f"rho_m counts the {len(ext['lanes'])} lanes present in the data "
                      f"{ext['lanes']}; select the lanes (--lanes) or give --n-lanes / --rho-m if "
@@ -473,7 +485,7 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
         "window_units": {"x": "m", "t": "s"}, "window_source": window_source,
         "observed_region": obs_info,
         "dx": float(dx), "dt": float(dt), "n_x": int(xe.size - 1), "n_t": int(te.size - 1),
-        "n_cells": int(used.size), "n_cells_used": int(used.sum()),
+        "n_cells": int(used.size), "n_cells_used": int(used.sum()), "n_cells_above_jam_dropped": n_above,
         "n_cells_empty": int((fields.tts <= 0).sum()), "min_tts": min_tts,
         "max_gap": max_gap, "n_segments": fields.n_segments,
         "n_gap_segments": fields.n_gap_segments, "data_extent": ext,
@@ -490,10 +502,15 @@ def calibrate(path, format: str = "ngsim", *, lanes=None, x0: float | None = Non
                                                    used.shape)[used])
 
 
+def _above_jam_note(n: int, total: int, rm: float) -> str:
+    return (f"{n} of {total} cells at or above the jam density rho_m = {rm * 1e3:.4g} veh/km were dropped "
+            "(--drop-above-jam); the fit uses the others")
+
+
 def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m, n_lanes,
                           vehicle_length, safety_factor, rho_star, q_star, tau, L, loss,
                           greenshields, ci_level, min_congested, units, reference_fd,
-                          bootstrap=0, seed=0) -> CalibrationResult:
+                          bootstrap=0, seed=0, drop_above_jam=False) -> CalibrationResult:
     keep = np.ones(len(agg), dtype=bool)
     for lo, hi, arr, name in ((x0, x1, agg.x, "x"), (t0, t1, agg.t, "t")):
         if lo is None and hi is None:
@@ -512,6 +529,14 @@ def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m
     if n_lanes is None:
         n_lanes = units.get("n_lanes")
     rm, rm_info = _resolve_rho_m(rho_m, n_lanes, vehicle_length, safety_factor, None)
+    n_above = 0
+    if drop_above_jam:
+        above = keep & (agg.density >= rm)
+        n_above = int(above.sum())
+        keep = keep & ~above
+        if not keep.any():
+            raise DataError(path, f"every row reaches the jam density rho_m = {rm * 1e3:.4g} veh/km: nothing "
+                            "left to fit after --drop-above-jam (check the density unit / --n-lanes / --rho-m)")
     pts = {"density": agg.density[keep], "flow": agg.flow[keep]}
     if agg.speed is not None:
         pts["speed"] = agg.speed[keep]
@@ -520,6 +545,8 @@ def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m
     if agg.t is not None:
         pts["t"] = agg.t[keep]
     notes = []
+    if n_above:
+        notes.append(_above_jam_note(n_above, int(n_above + keep.sum()), rm))
     if agg.report.get("duplicate_rows"):
         notes.append(f"{agg.report['duplicate_rows']} rows repeat an earlier row exactly: each is fitted as a separate "
                      "observation (check the export)")
@@ -529,7 +556,8 @@ def _calibrate_aggregated(agg: Aggregated, path, lane_sel, x0, x1, t0, t1, rho_m
     data = {"source": str(path), "format": "aggregated", "notes": notes,
             "units": {k: v for k, v in units.items() if k.endswith("_unit") or k == "n_lanes"},
             "window": {"x0": x0, "x1": x1, "t0": t0, "t1": t1}, "n_rows": len(agg),
-            "n_cells": int(keep.sum()), "n_cells_used": int(keep.sum()), "reader": agg.report,
+            "n_cells": int(keep.sum()), "n_cells_used": int(keep.sum()), "n_cells_above_jam_dropped": n_above,
+            "reader": agg.report,
             "rho_m": rm, **rm_info}
     return calibrate_arrays(pts["density"], pts["flow"], rho_m=rm, loss=loss,
                             greenshields=greenshields, rho_star=rho_star, q_star=q_star, tau=tau,

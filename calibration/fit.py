@@ -322,7 +322,8 @@ def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
         raise FitError("negative density or flow in the data")
     if k.max() >= rho_m:
         raise FitError(f"densities up to {k.max() * 1e3:.4g} veh/km reach the jam density "
-                       f"rho_m = {rho_m * 1e3:.4g} veh/km: check the lanes / rho_m")
+                       f"rho_m = {rho_m * 1e3:.4g} veh/km in {int(np.sum(k >= rho_m))} of {n} cells: check the "
+                       "lanes / rho_m, or drop those cells (counted) with --drop-above-jam")
     sw = np.sqrt(w)
 
     # Start: grid over (kappa, p), zeta by weighted linear least squares.

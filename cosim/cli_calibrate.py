@@ -57,6 +57,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                        help=f"window bound ({unit}; default: largest whole-cell window in the data)")
     g.add_argument("--dx", type=float, default=None, help="cell length (m, default 20; trajectories only)")
     g.add_argument("--dt", type=float, default=None, help="cell duration (s, default 15; trajectories only)")
+    g.add_argument("--drop-above-jam", action="store_true",
+                   help="leave cells at or above the jam density rho_m out of the fit and count them (warning) "
+                        "instead of refusing the whole file")
     g.add_argument("--min-tts", type=float, default=0.0,
                    help="cells with less total time spent (veh s) are not fitted")
     g = p.add_argument_group("aggregated tables")
@@ -143,7 +146,7 @@ def _calibrate(args):
         min_tts=args.min_tts, location=args.location, frame_dt=args.frame_dt,
         strict=not args.lenient, aggregated_units=units, aggregated_columns=columns or None,
         reference_fd=_reference(args.reference), ci_level=args.ci_level,
-        bootstrap=args.bootstrap, seed=args.seed)
+        bootstrap=args.bootstrap, seed=args.seed, drop_above_jam=args.drop_above_jam)
 
 
 def _fmt(v, spec=".4g") -> str:

@@ -3,7 +3,43 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+
+MAX_DURATION = 86400.0  # s: one day of SUMO time is the longest horizon a command accepts
+
+
+def check_duration(value: float | None, option: str = "--duration", dt: float | None = None,
+                   what: str = "the controlled horizon after the warm-up") -> None:
+    """Refuse a non-finite, non-positive or absurd horizon (s), or one shorter than the control period."""
+    if value is None:
+        return
+    if not (math.isfinite(value) and 0.0 < value <= MAX_DURATION):
+        raise ValueError(f"{option} {value:g}: {what} must be in (0, {MAX_DURATION:g}] s")
+    if dt is not None and math.isfinite(dt) and dt > 0 and value < dt:
+        raise ValueError(f"{option} {value:g} s: shorter than the control period --dt {dt:g} s")
+
+
+def check_seed(value: int, option: str = "--seed") -> None:
+    if value < 0:
+        raise ValueError(f"{option} {value}: a seed must be an integer >= 0")
+
+
+def check_count(value: int | None, option: str, what: str, lo: int = 1) -> None:
+    if value is not None and value < lo:
+        raise ValueError(f"{option} {value}: {what} must be a whole number >= {lo}")
+
+
+def check_calibration(value: str | None) -> None:
+    """--calibration: 'fd', 'identified' or an existing calibration .json (its contents are checked where
+    the design model is built, before SUMO starts)."""
+    if value is None or value in ("fd", "identified"):
+        return
+    p = Path(value)
+    if p.is_dir():
+        raise ValueError(f"--calibration {value}: is a directory, not a calibration .json ('fd', 'identified' or a file)")
+    if not p.is_file():
+        raise FileNotFoundError(f"--calibration {value}: no such file (give 'fd', 'identified' or a calibration .json)")
 
 
 def _seeds(text: str) -> list[int]:
@@ -140,6 +176,10 @@ def cmd_sumo(args) -> int:
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
     from .sumo_compare import meter_overrides  # noqa: PLC0415
 
+    check_seed(args.seed)
+    check_duration(args.duration, dt=args.dt)
+    check_count(args.queue_max, "--queue-max", "the spill-back limit (vehicles)")
+    check_calibration(args.calibration)
     plant = {"backend": args.backend}
     if args.gui:
         plant = _gui()
@@ -217,8 +257,11 @@ def cmd_compare(args) -> int:
     seeds = _seeds(args.seeds)
     if args.bootstrap and args.bootstrap < 100:
         raise ValueError(f"--bootstrap {args.bootstrap}: need 0 (none) or >= 100 resamples")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    check_duration(args.duration, dt=args.dt)
+    check_count(args.queue_max, "--queue-max", "the spill-back limit (vehicles)")
+    if args.scheduler is None:
+        check_count(args.workers, "--workers", "the number of local SUMO processes")
+    check_calibration(args.calibration)
     out = Path(args.out or "out/sumo-compare")
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
@@ -246,8 +289,10 @@ def cmd_frontier(args) -> int:
 
     if args.controller not in controller_names():
         raise unknown_controller(args.controller)
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    check_duration(args.duration)
+    if args.scheduler is None:
+        check_count(args.workers, "--workers", "the number of local SUMO processes")
+    check_calibration(args.calibration)
     grid = load_grid(args.grid)
     seeds = _seeds(args.seeds)
     if len(seeds) < 2:
@@ -267,6 +312,8 @@ def cmd_calibrate(args) -> int:
     from .sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
     from .sumo.scenarios import load_sumo_scenario, scenario_calibration  # noqa: PLC0415
 
+    check_seed(args.seed)
+    check_duration(args.duration, what="the recorded open loop after the warm-up")
     config = load_sumo_scenario(args.scenario)
     out = Path(args.out) / "calibration.json" if args.out else scenario_calibration(args.scenario)
     res = calibrate_segment(config, seed=args.seed, T=args.duration, out=out)
@@ -299,6 +346,7 @@ def cmd_identify(args) -> int:
     for k in ("lambda1_interval", "lambda2_front_interval", "lambda2_interval", "tau_interval"):
         s[k] = {kk: s[k][kk] for kk in ("mean", "sd", "ci95", "n")}
     print(json.dumps(json_safe(s), default=float) if args.json else json.dumps(json_safe(s), indent=1, default=float))
+    return 0
 
 
 def cmd_realism(args) -> int:
