@@ -575,15 +575,28 @@ def load_calibration(path) -> tuple[ThreeParameter, float | None, dict]:
         raise FileNotFoundError(f"{path}: no such calibration file") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not a JSON calibration result ({e})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: binary content, not a JSON calibration result") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a calibration result file") from None
     if not isinstance(d, dict) or "fd" not in d:
         raise ValueError(f"{path}: not a calibration result (no 'fd' key)")
     version = d.get("format_version")
     if version != FORMAT_VERSION:
         raise ValueError(f"{path}: calibration format_version {version!r} is not supported "
                          f"(expected {FORMAT_VERSION})")
-    fd = fd_from_dict(d["fd"])
+    try:
+        fd = fd_from_dict(d["fd"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: fd is not a valid fundamental diagram ({type(e).__name__}: {e})") from None
     eq = d.get("equilibrium")
-    rho_star = None if not eq else float(eq["rho_star"])
+    if eq is not None and not isinstance(eq, dict):
+        raise ValueError(f"{path}: equilibrium must be an object with rho_star (veh/m), got {eq!r}")
+    rho_star = None if not eq else eq.get("rho_star")
+    if rho_star is not None and (isinstance(rho_star, bool) or not isinstance(rho_star, (int, float))
+                                 or not math.isfinite(rho_star) or rho_star <= 0):
+        raise ValueError(f"{path}: equilibrium.rho_star = {rho_star!r} must be a positive density (veh/m)")
+    rho_star = None if rho_star is None else float(rho_star)
     if rho_star is not None:
         Equilibrium(fd, rho_star)  # refuses a stored free-flow or infeasible equilibrium
     return fd, rho_star, d

@@ -72,6 +72,22 @@ def _check_scenario_options(args) -> None:
     q_min, q_max = getattr(args, "q_min", None), getattr(args, "q_max", None)
     if q_min is not None and q_max is not None and not q_min < q_max:
         raise ValueError(f"--q-min {q_min:g} veh/h must be below --q-max {q_max:g} veh/h")
+    N = getattr(args, "N", None)
+    if N is not None:
+        check_solver_nodes(N, "--N")
+    for name in ("kp", "ki"):
+        g = getattr(args, name, None)
+        if g is not None and not math.isfinite(g):
+            raise ValueError(f"--{name} {g:g}: a PI gain must be a finite number")
+
+
+SOLVER_NODES = (4, 2000)  # grid intervals of the numerical kernel solver (N = 2000: about 0.1 GiB of kernels)
+
+
+def check_solver_nodes(N: int, option: str) -> None:
+    lo, hi = SOLVER_NODES
+    if not lo <= N <= hi:
+        raise ValueError(f"{option} {N}: the kernel solver's grid intervals must be between {lo} and {hi}")
 
 
 def warn_unreachable_equilibrium(sc) -> str | None:
@@ -281,6 +297,7 @@ def cmd_compare(args) -> int:
 def cmd_kernels(args) -> int:
     from models.kernels import closed_form, kernel_errors, numerical_kernels  # noqa: PLC0415
 
+    check_solver_nodes(args.n, "--n")
     sc = get_scenario(args.scenario)
     exact = closed_form(sc.model, args.n)
     if args.method == "closed-form":

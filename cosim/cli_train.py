@@ -698,9 +698,43 @@ def register(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _run_defaults(args) -> int:
+def check_train_options(args) -> None:
+    """Refuse impossible options before any dataset or training work: one line naming the option."""
+    def refuse(opt, val, allowed):
+        raise ValueError(f"{opt} {val:g}: must be {allowed}" if isinstance(val, float) else f"{opt} {val}: must be {allowed}")
+
     if not (math.isfinite(args.data_margin) and 1.0 <= args.data_margin <= 2.0):
-        raise ValueError(f"--data-margin must lie in [1, 2] (factor on a log scale), got {args.data_margin!r}")
+        refuse("--data-margin", args.data_margin, "in [1, 2] (a factor on a log scale)")
+    if args.seed < 0:
+        refuse("--seed", args.seed, "an integer >= 0")
+    for opt, val, lo in (("--threads", args.threads, 1), ("--workers", args.workers, 1), ("--n-runs", args.n_runs, 1),
+                         ("--lbfgs-rounds", args.lbfgs_rounds, 1), ("--adam-steps", args.adam_steps, 0),
+                         ("--lbfgs-steps", args.lbfgs_steps, 0), ("--finetune-steps", args.finetune_steps, 0)):
+        if val is not None and val < lo:
+            refuse(opt, val, f"a whole number >= {lo}")
+    f = args.data_fraction
+    if f is not None and not (math.isfinite(f) and 0.0 < f <= 1.0):
+        refuse("--data-fraction", f, "in (0, 1] (the share of the training set)")
+    w = args.physics_weight
+    if w is not None and not (math.isfinite(w) and w >= 0.0):
+        refuse("--physics-weight", w, "a finite number >= 0")
+    for f in args.fractions:
+        if not (math.isfinite(f) and 0.0 < f <= 1.0):
+            refuse("--fractions", f, "shares in (0, 1]")
+    if args.out:
+        out = Path(args.out)
+        if out.is_dir():
+            raise ValueError(f"--out {args.out}: is a directory; give the checkpoint's file name (e.g. {out / 'weights.pt'})")
+        from .cli import check_out_dir  # noqa: PLC0415
+
+        try:
+            check_out_dir(str(out.parent or "."), "--out")
+        except ValueError as e:
+            raise ValueError(f"--out {args.out}: its folder cannot be written ({str(e).split(': ', 1)[-1]})") from None
+
+
+def _run_defaults(args) -> int:
+    check_train_options(args)
     if args.n_runs is None:
         args.n_runs = {"no-control-paper": 96, "no-control-feedback": 96}.get(args.target, 0)
     return run(args)

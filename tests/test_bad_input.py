@@ -1,0 +1,498 @@
+"""The bad-input suite (issue 12): every command of `cosim --help` given malformed input.
+
+Each case asserts: exit code 2; exactly one non-empty line on stderr, naming the input (a substring
+the case states: the option, the file or the key); no "Traceback"; nothing on stdout; and, where the
+case passes --out, nothing written there (the folder is absent or empty afterwards). The cases are
+data (tables below), run in this process through ``cosim.cli.main``; a few run in a subprocess to show
+that no traceback reaches the terminal. A case that would start real work (a SUMO run, a training, a
+long simulation) is stopped by an alarm after CASE_LIMIT_S and fails.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+WEIGHTS = ROOT / "models" / "weights"
+CASE_LIMIT_S = int(os.environ.get("BAD_INPUT_LIMIT_S", "60")) # a refusal takes well under a second (the unreachable scheduler: 5 s)
+UNREACHABLE = "tcp://127.0.0.1:9"  # the discard port: nothing listens there
+
+
+# ------------------------------------------------------------------------------ input files
+def _fd():
+    from models.fd import ThreeParameter
+
+    return ThreeParameter.from_units(1339.38, 16.53, 0.28, 800.0)
+
+
+def _calibration(**change) -> str:
+    d = {"format_version": 1, "fd": _fd().to_dict(), "equilibrium": {"rho_star": 0.32}}
+    for k, v in change.items():
+        if k in ("tau", "L", "rho_star"):
+            d["equilibrium"][k] = v
+        else:
+            d[k] = v
+    return json.dumps(d)
+
+
+def _aggregated_rows(n=200, seed=3):
+    """(density veh/km, flow veh/h, speed km/h) rows on the paper's diagram, q = k v exactly."""
+    rng = np.random.default_rng(seed)
+    k = rng.uniform(0.04, 0.64, n)  # veh/m, below rho_m = 0.8
+    q = _fd().Q(k)
+    return k * 1e3, q * 3600.0, q / k * 3.6
+
+
+def _make_files(d: Path) -> dict[str, str]:
+    f: dict[str, Path] = {}
+    rng = np.random.default_rng(12)
+
+    def put(name: str, data: bytes | str) -> None:
+        p = d / name
+        p.write_bytes(data if isinstance(data, bytes) else data.encode())
+        f[name.split(".")[0]] = p
+
+    f["missing"] = d / "missing.json"
+    f["dir"] = d / "a_dir.json"
+    f["dir"].mkdir()
+    put("afile.txt", "a plain file\n")
+    put("random.bin", rng.bytes(4096))
+    put("randomjson.json", rng.bytes(2048))
+    put("empty.csv", b"")
+    k, q, v = _aggregated_rows()
+    table = "density,flow,speed\n" + "".join(f"{a:.4f},{b:.3f},{c:.4f}\n" for a, b, c in zip(k, q, v))
+    put("agg.csv", table)
+    put("aggtrunc.csv.gz", gzip.compress(("density,flow,speed\n" + table.split("\n", 1)[1] * 50).encode())[:3000])
+    put("aggcols.csv", "occupancy,volume\n" + "".join(f"{a:.3f},{b:.1f}\n" for a, b in zip(k, q)))
+    put("aggnonnum.csv", "density,flow\n20,1000\n30,lots\n40,1500\n")
+    put("aggneg.csv", "density,flow\n20,1000\n-30,1200\n40,1500\n")
+    put("aggheader.csv", "".join(f"{a:.4f},{b:.3f}\n" for a, b in zip(k, q)))
+    put("aggabove.csv", "density,flow\n" + "".join(f"{a:.4f},{b:.3f}\n" for a, b in zip(k, q)) + "850,100\n900,40\n")
+    put("aggallabove.csv", "density,flow\n" + "".join(f"{900 + i},{50 + i}\n" for i in range(20)))
+    put("aggfree.csv", "density,flow\n" + "".join(f"{5 + i * 0.2:.2f},{(5 + i * 0.2) * 100:.1f}\n" for i in range(50)))
+    # trajectories: NGSIM native columns
+    put("trajbad.csv", "Vehicle_ID,Frame_ID,Local_Y,v_Vel\n1,1,100,30\n1,2,oops,30\n")
+    put("trajcols.csv", "car,frame,pos\n1,1,100\n1,2,103\n")
+    i80 = ROOT / "data" / "ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
+    put("trajtrunc.csv.gz", i80.read_bytes()[:30000])
+    put("gzbin.csv.gz", gzip.compress(rng.bytes(4000)))
+    # calibration results (PDE --scenario, SUMO --calibration)
+    put("cal_ok.json", _calibration())
+    put("cal_tau0.json", _calibration(tau=0))
+    put("cal_L0.json", _calibration(L=0))
+    put("cal_taustr.json", _calibration(tau="sixty"))
+    put("cal_rhostr.json", _calibration(rho_star="dense"))
+    put("cal_fv99.json", _calibration(format_version=99))
+    put("cal_nofv.json", _calibration(format_version=None))
+    put("cal_trunc.json", _calibration()[:60])
+    put("cal_list.json", "[1, 2, 3]")
+    put("cal_free.json", _calibration(rho_star=0.05))
+    put("cal_nan.json", _calibration(tau=float("nan")).replace("NaN", "NaN"))
+    # initial-condition files
+    x = np.linspace(0, 500, 50)
+    buf = d / "ic_ok.npz"
+    np.savez(buf, x=x, rho=np.full(50, 0.12), v=np.full(50, 10.0))
+    put("ic_trunc.npz", buf.read_bytes()[:200])
+    np.savez(d / "ic_noarr.npz", x=x, rho=np.full(50, 0.12))
+    np.savez(d / "ic_nan.npz", x=x, rho=np.r_[np.full(49, 0.12), np.nan], v=np.full(50, 10.0))
+    np.savez(d / "ic_jam.npz", x=x, rho=np.full(50, 0.5), v=np.full(50, 1.0))
+    np.savez(d / "ic_neg.npz", x=x, rho=np.full(50, -0.1), v=np.full(50, 10.0))
+    np.savez(d / "ic_beyond.npz", x=np.linspace(0, 900, 50), rho=np.full(50, 0.12), v=np.full(50, 10.0))
+    for n in ("ic_noarr", "ic_nan", "ic_jam", "ic_neg", "ic_beyond"):
+        f[n] = d / f"{n}.npz"
+    # weights
+    put("w_random.pt", rng.bytes(5000))
+    put("w_trunc.pt", (WEIGHTS / "no_kernels.pt").read_bytes()[:8000])
+    put("w_json.pt", json.dumps({"kind": "kernel-deeponet"}))
+    # study files
+    base = ('[study]\nname = "bad"\nseed = 0\nnx = 100\nhorizon = "2tF"\n[defaults]\nics = ["stop-and-go"]\n'
+            'plants = ["linear"]\ncontrollers = ["backstepping"]\n')
+    put("study_syntax.toml", base + "[[sweep]\nname = 'x'\n")
+    put("study_scen.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["atlantis"]\n')
+    put("study_ctrl.toml", base.replace('"backstepping"', '"mpc"') + '[[sweep]]\nname = "a"\nscenarios = ["paper-nominal"]\n')
+    put("study_seed.toml", base.replace("seed = 0", 'seed = "zero"') + '[[sweep]]\nname = "a"\nscenarios = ["paper-nominal"]\n')
+    put("study_cal.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["cal_tau0.json"]\n')
+    put("study_calfv.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["cal_fv99.json"]\n')
+    put("study_plant.toml", base.replace('"linear"', '"quantum"') + '[[sweep]]\nname = "a"\nscenarios = ["paper-nominal"]\n')
+    put("study_key.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["paper-nominal"]\nspeed_of_light = [1]\n')
+    put("study_box.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["box:0"]\n')
+    put("study_empty.toml", "")
+    # SUMO frontier grids
+    put("grid_syntax.toml", "[grid\nr_max_veh_h = [540]\n")
+    put("grid_knob.toml", "[grid]\nwarp_factor = [9]\n")
+    put("grid_str.toml", '[grid]\nr_max_veh_h = ["fast"]\n')
+    put("grid_range.toml", "[grid]\nr_max_veh_h = [1e9]\n")
+    put("grid_none.toml", "[other]\nx = 1\n")
+    put("grid_dup.toml", "[grid]\ndt_s = [10, 10]\n")
+    put("grid_bad.json", '{"grid": {"dt_s": [10,')
+    # SUMO scenario files
+    put("sumo_noconfig.json", json.dumps({"name": "x"}))
+    put("sumo_badcfg.json", json.dumps({"name": "x", "config": {"warmup": -5}}))
+    put("sumo_unknown.json", json.dumps({"name": "x", "config": {"flux_capacitor": 1}}))
+    return {k: str(v) for k, v in f.items()}
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    return _make_files(tmp_path_factory.mktemp("bad_input"))
+
+
+# ------------------------------------------------------------------------------ the cases
+CASES: list[tuple[str, str, str]] = []  # (id, argv with {placeholders}, substring the line must hold)
+
+
+def case(cmd: str, args: str, needle: str | None = None, cid: str | None = None) -> None:
+    """One case: `cosim CMD ARGS` is refused naming NEEDLE (default: the first option in ARGS)."""
+    toks = shlex.split(args)
+    if needle is None:
+        needle = next((t.split("=")[0] for t in toks if t.startswith("--")), toks[0] if toks else cmd)
+    name = (cid or f"{cmd}-" + "_".join(toks)).replace("{", "").replace("}", "")
+    CASES.append((name, f"{cmd} {args}".strip(), needle))
+
+
+def values(cmd: str, option: str, vals, extra: str = "", needle: str | None = None) -> None:
+    """One case per value of one option (out of range, non-finite, non-numeric)."""
+    for v in vals:
+        case(cmd, f"{option} {shlex.quote(str(v))} {extra}".strip(), needle or option, cid=f"{cmd}-{option}={v}{'-' + extra.replace(' ', '_') if extra else ''}")
+
+
+NONFINITE = ("inf", "-inf", "nan")
+NONNUM = ("abc", "1,5")
+
+# --- PDE commands: pde, compare (same scenario options), kernels
+for cmd in ("pde", "compare"):
+    short = "--T 20" if cmd == "pde" else "--T 20 --controllers backstepping"
+    values(cmd, "--T", ("0", "-5", *NONFINITE, *NONNUM, "1e7"))
+    values(cmd, "--dt", ("0", "-1", *NONFINITE, "abc", "100"), extra="--T 20")
+    values(cmd, "--nx", ("3", "0", "-10", "100000", "abc", "1.5"), extra="--T 20")
+    values(cmd, "--q-min", ("-3", "nan", "abc"), extra="--T 20")
+    values(cmd, "--q-max", ("-1", "nan", "abc"), extra="--T 20")
+    case(cmd, f"--q-min 3000 --q-max 2000 {short}", "--q-min 3000 veh/h must be below --q-max 2000 veh/h")
+    case(cmd, f"--q-min 2000 --q-max 2000 {short}", "--q-min 2000 veh/h must be below --q-max 2000 veh/h")
+    values(cmd, "--N", ("0", "-1", "1", "100000", "abc"), extra=short)
+    case(cmd, f"--scenario nowhere {short}", "nowhere")
+    case(cmd, f"--scenario {{missing}} {short}", "missing.json", cid=f"{cmd}-scenario-missing-json")
+    case(cmd, f"--scenario {{dir}} {short}", "a_dir.json", cid=f"{cmd}-scenario-directory")
+    case(cmd, f"--scenario {{randomjson}} {short}", "randomjson.json", cid=f"{cmd}-scenario-random-bytes")
+    for cal, needle in (("cal_tau0", "equilibrium.tau = 0"), ("cal_L0", "equilibrium.L = 0"),
+                        ("cal_taustr", "equilibrium.tau = 'sixty'"), ("cal_rhostr", "rho_star"),
+                        ("cal_fv99", "format_version 99"), ("cal_nofv", "format_version None"),
+                        ("cal_trunc", "cal_trunc.json"), ("cal_list", "cal_list.json"),
+                        ("cal_free", "free flow"), ("cal_nan", "equilibrium.tau")):
+        case(cmd, f"--scenario {{{cal}}} {short}", needle, cid=f"{cmd}-scenario-{cal}")
+    case(cmd, f"--ic sine {short}", "--ic")
+    case(cmd, f"--plant quantum {short}", "--plant")
+    for ic, needle in (("missing", "--ic-file"), ("dir", "--ic-file"), ("random", "--ic-file"),
+                       ("ic_trunc", "--ic-file"), ("empty", "--ic-file"), ("ic_noarr", "missing array(s) v"),
+                       ("ic_nan", "array rho has non-finite values"), ("ic_jam", "jam density"),
+                       ("ic_neg", "rho and v must be positive"), ("ic_beyond", "x must increase strictly within")):
+        case(cmd, f"--ic-file {{{ic}}} {short}", needle, cid=f"{cmd}-ic-file-{ic}")
+    case(cmd, f"--out {{afile}} {short}", "--out", cid=f"{cmd}-out-is-a-file")
+    case(cmd, f"--out {{afile}}/sub {short}", "--out", cid=f"{cmd}-out-under-a-file")
+    case(cmd, f"--out /proc/x {short}", "--out /proc/x", cid=f"{cmd}-out-proc")
+    case(cmd, f"--T 20 --bogus 1 {'--controllers backstepping' if cmd == 'compare' else ''}".strip(), "--bogus",
+         cid=f"{cmd}-unknown-option")
+
+values("pde", "--controller", ("mpc", ""), extra="--T 20", needle="controller")
+values("pde", "--kp", ("nan", "inf", "abc"), extra="--controller pi --T 20")
+values("pde", "--ki", ("nan", "-inf", "abc"), extra="--controller pi --T 20")
+values("pde", "--sensing-window", ("0", "-1", *NONFINITE, "abc"), extra="--T 20")
+values("pde", "--operator-tol", ("0", "-1", "nan"), extra="--controller no-kernels --T 20")
+values("pde", "--operator-fallback", ("maybe",), extra="--controller no-kernels --T 20")
+for w, needle in (("missing", "--weights"), ("dir", "--weights"), ("w_random", "w_random.pt"),
+                  ("w_trunc", "w_trunc.pt"), ("w_json", "w_json.pt")):
+    case("pde", f"--controller no-kernels --weights {{{w}}} --T 20", needle, cid=f"pde-weights-{w}")
+for ctrl, other in (("no-kernels", "no_control_paper"), ("no-kernels", "pinn_kernels"), ("pinn-kernels", "no_kernels"),
+                    ("no-control-paper", "no_kernels"), ("no-control-feedback", "pino_kernels")):
+    case("pde", f"--controller {ctrl} --weights {WEIGHTS / other}.pt --T 20", f"not weights for {ctrl}",
+         cid=f"pde-weights-{other}-as-{ctrl}")
+case("pde", "--controller backstepping --weights {w_random} --T 20", "--weights", cid="pde-weights-for-backstepping")
+values("compare", "--controllers", ("mpc", "backstepping,mpc", ","), extra="--T 20", needle="controller")
+
+values("kernels", "--n", ("0", "-1", "1", "100000", "abc"))
+case("kernels", "--scenario nowhere", "nowhere")
+for cal, needle in (("cal_tau0", "equilibrium.tau = 0"), ("cal_fv99", "format_version 99"),
+                    ("randomjson", "randomjson.json"), ("missing", "missing.json")):
+    case("kernels", f"--scenario {{{cal}}}", needle, cid=f"kernels-scenario-{cal}")
+case("kernels", "--method guess", "--method")
+case("kernels", "--out {afile}", "--out", cid="kernels-out-is-a-file")
+case("kernels", "--out /proc/x", "--out /proc/x", cid="kernels-out-proc")
+
+# --- bench, list, main
+case("bench", "--out {afile}", "--out", cid="bench-out-is-a-file")
+case("bench", "--out /proc/x", "--out /proc/x", cid="bench-out-proc")
+case("bench", "--repeat 3", "--repeat")
+case("list", "--bogus", "--bogus")
+case("list", "extra", "extra")
+case("", "", "command", cid="no-command")
+case("warp", "", "warp", cid="unknown-command")
+values("main", "--seeds", ("1", "0", "-1", "abc", "100000"))
+values("main", "--duration", ("0", "-5", *NONFINITE, "abc", "1e9"))
+values("main", "--workers", ("0", "-1", "abc"))
+case("main", "--out {afile}", "--out", cid="main-out-is-a-file")
+case("main", "--out /proc/x", "--out /proc/x", cid="main-out-proc")
+
+# --- calibrate
+AGG = "--format aggregated --density-unit veh/km --flow-unit veh/h"
+AGG3 = AGG + " --speed-unit km/h"
+for f, extra, needle in (
+        ("missing", "", "no such file"), ("dir", "", "is a directory"), ("random", "", "binary content"),
+        ("random", AGG, "binary content"), ("empty", "", "empty.csv"), ("empty", AGG, "empty.csv"),
+        ("trajtrunc", "", "truncated or corrupt"), ("aggtrunc", AGG3, "truncated or corrupt"),
+        ("gzbin", "", "binary content"), ("trajbad", "", "column 'Local_Y', line 3: non-numeric value 'oops'"),
+        ("trajcols", "", "trajcols.csv"), ("aggcols", AGG, "aggcols.csv"),
+        ("aggnonnum", AGG, "non-numeric value 'lots'"), ("aggneg", AGG, "negative density"),
+        ("aggheader", AGG, "header"), ("aggabove", AGG + " --rho-m 800", "--drop-above-jam"),
+        ("aggallabove", AGG + " --rho-m 800 --drop-above-jam", "aggallabove.csv"),
+        ("aggfree", AGG + " --rho-m 800", "congested branch"),
+        ("agg", "--format aggregated --flow-unit veh/h", "the unit of density is not declared"),
+        ("agg", AGG3.replace("veh/h", "veh/s"), "a factor of 3600"),
+        ("agg", AGG3.replace("km/h", "m/s"), "a factor of 3.6"),
+        ("agg", AGG3.replace("veh/km", "veh/mi"), "a factor of 1.609"),
+        ("agg", AGG3.replace("veh/km", "veh/km/lane") + " --n-lanes 3", "a factor of 3"),
+        ("agg", AGG.replace("veh/km", "furlongs"), "furlongs"),
+        ("agg", AGG.replace("veh/h", "veh/fortnight"), "veh/fortnight"),
+        ("agg", AGG + " --density-col occupancy", "occupancy"),
+        ("agg", AGG + " --lanes 1-3", "--lanes"), ("agg", AGG + " --dx 50", "--dx"),
+        ("agg", AGG + " --dt 30", "--dt"), ("agg", AGG + " --max-gap 2", "--max-gap"),
+        ("agg", AGG + " --lenient", "--lenient"), ("agg", AGG + " --location us-101", "--location"),
+        ("agg", AGG + " --x0 0 --x1 100", "no x column"),
+        ("agg", "--format xml", "--format")):
+    case("calibrate", f"{{{f}}} {extra}", needle, cid=f"calibrate-{f}-{'_'.join(extra.split()) or 'default'}")
+for opt, vals in (("--rho-m", ("0", "-5", "nan", "inf")), ("--n-lanes", ("0", "-1", "abc")),
+                  ("--vehicle-length", ("0", "-5", "nan")), ("--safety-factor", ("0", "-1", "nan")),
+                  ("--ci-level", ("0", "1", "1.5", "nan")), ("--bootstrap", ("-1", "abc")), ("--seed", ("-1",)),
+                  ("--rho-star", ("0", "-5", "nan", "900")), ("--q-star", ("-1", "nan", "1e9")),
+                  ("--tau", ("0", "-1", "nan", "inf")), ("--length", ("0", "-1", "inf")),
+                  ("--min-tts", ("-1", "nan")), ("--reference", ("paperish", "1,2")),
+                  ("--loss", ("l7",))):
+    values("calibrate", opt, vals, extra="{agg} " + AGG)
+for opt, vals in (("--dx", ("0", "-20", "nan")), ("--dt", ("0", "-15", "inf")), ("--frame-dt", ("0", "-0.1", "nan")),
+                  ("--max-gap", ("0", "-1", "nan")), ("--lanes", ("abc", "3-1", "0"))):
+    values("calibrate", opt, vals, extra="{trajbad}")
+case("calibrate", "{agg} " + AGG + " --x-unit parsec", "--x-unit")
+case("calibrate", "{agg} " + AGG + " --out {afile}", "--out", cid="calibrate-out-is-a-file")
+case("calibrate", "{agg} " + AGG + " --out /proc/x", "--out /proc/x", cid="calibrate-out-proc")
+case("calibrate", "{agg} " + AGG + " --out {out}", "rho_m", cid="calibrate-no-rho_m-nothing-written")
+
+# --- train (refused before any dataset or training work)
+case("train", "everything", "target")
+values("train", "--data-fraction", ("0", "-0.5", "1.5", "nan"), extra="no-kernels")
+values("train", "--threads", ("0", "-1"), extra="no-kernels")
+values("train", "--workers", ("0", "-2"), extra="dataset")
+values("train", "--seed", ("-1", "abc"), extra="no-kernels")
+values("train", "--data-margin", ("0", "3", "nan"), extra="dataset")
+values("train", "--adam-steps", ("-1",), extra="no-kernels --method adam")
+values("train", "--lbfgs-steps", ("-1",), extra="no-kernels --method adam")
+values("train", "--lbfgs-rounds", ("0",), extra="no-kernels --method adam")
+values("train", "--finetune-steps", ("-1",), extra="no-kernels")
+values("train", "--physics-weight", ("-1", "nan"), extra="pino-kernels")
+values("train", "--n-runs", ("0", "-1"), extra="no-control-feedback")
+values("train", "--fractions", ("0", "1.5", "nan"), extra="ablation")
+case("train", "no-kernels --out {dir}", "--out", cid="train-out-is-a-directory")
+case("train", "no-kernels --out /proc/x/w.pt", "--out /proc/x/w.pt", cid="train-out-proc")
+case("train", "no-kernels --out {afile}/w.pt", "--out", cid="train-out-under-a-file")
+
+# --- SUMO commands (refused before SUMO starts)
+for cmd in ("sumo", "sumo-compare"):
+    values(cmd, "--duration", ("0", "-5", *NONFINITE, "abc", "1e9"))
+    values(cmd, "--dt", ("0", "-1", "7.3", *NONFINITE))
+    values(cmd, "--window", ("0", "-1", "nan", "1e6"))
+    values(cmd, "--queue-max", ("0", "-1", "abc"))
+    case(cmd, "--duration 10 --dt 30", "--duration 10 s: shorter than the control period --dt 30 s")
+    case(cmd, "--scenario atlantis", "atlantis")
+    for f, needle in (("missing", "missing.json"), ("randomjson", "randomjson.json"), ("sumo_noconfig", "sumo_noconfig.json"),
+                      ("sumo_badcfg", "sumo_badcfg.json"), ("sumo_unknown", "sumo_unknown.json")):
+        case(cmd, f"--scenario {{{f}}}", needle, cid=f"{cmd}-scenario-{f}")
+    for f, needle in (("missing", "--calibration"), ("dir", "--calibration"), ("cal_tau0", "equilibrium.tau = 0"),
+                      ("cal_fv99", "format_version 99"), ("randomjson", "randomjson.json")):
+        case(cmd, f"--calibration {{{f}}}", needle, cid=f"{cmd}-calibration-{f}")
+    case(cmd, "--vehicles some", "--vehicles")
+    case(cmd, "--out {afile}", "--out", cid=f"{cmd}-out-is-a-file")
+    case(cmd, "--out /proc/x", "--out /proc/x", cid=f"{cmd}-out-proc")
+values("sumo", "--seed", ("-1", "abc"))
+values("sumo", "--amber", ("-1", "11", "nan"))
+values("sumo", "--r-max", ("0", "-5", "nan", "5000"))
+case("sumo", "--r-max 2000 --amber 5", "--r-max 2000 veh/h: with --amber 5 s")
+values("sumo", "--cars-per-green", ("3",))
+values("sumo", "--ramp-lanes", ("0",))
+values("sumo", "--controller", ("mpc",), needle="controller")
+values("sumo", "--backend", ("carrier-pigeon",))
+for s in ("abc", "-1", "5-1", "1,1", "", "1-", ",", "1.5"):
+    case("sumo-compare", f"--seeds={shlex.quote(s)}", "--seeds", cid=f"sumo-compare---seeds={s}")
+values("sumo-compare", "--workers", ("0", "-1"))
+values("sumo-compare", "--bootstrap", ("50", "-5"))
+values("sumo-compare", "--controllers", ("mpc", "backstepping,backstepping", ",", "two-sided-backstepping"),
+       needle="--controllers")
+case("sumo-compare", f"--scheduler {UNREACHABLE} --out {{out}}", "--scheduler", cid="sumo-compare-scheduler-unreachable")
+
+for f, needle in (("missing", "--grid"), ("dir", "--grid"), ("random", "--grid"), ("grid_syntax", "not valid TOML"),
+                  ("grid_knob", "grid.warp_factor"), ("grid_str", "grid.r_max_veh_h"), ("grid_range", "grid.r_max_veh_h = 1e+09"),
+                  ("grid_none", "'grid' table"), ("grid_dup", "grid.dt_s lists a value twice"), ("grid_bad", "not valid JSON"),
+                  ("study_empty", "'grid' table")):
+    case("sumo-frontier", f"--grid {{{f}}}", needle, cid=f"sumo-frontier-grid-{f}")
+case("sumo-frontier", "", "--grid", cid="sumo-frontier-no-grid")
+GRID = "--grid {grid_ok}"
+for opt, vals in (("--seeds", ("1", "abc", "-1", "5-1")), ("--duration", ("0", "-5", "nan", "inf")),
+                  ("--workers", ("0", "-1")), ("--controller", ("mpc",))):
+    values("sumo-frontier", opt, vals, extra=GRID, needle="controller" if opt == "--controller" else opt)
+case("sumo-frontier", GRID + " --calibration {missing}", "--calibration", cid="sumo-frontier-calibration-missing")
+case("sumo-frontier", GRID + " --out {afile}", "--out", cid="sumo-frontier-out-is-a-file")
+
+values("sumo-calibrate", "--duration", ("-5", "0", *NONFINITE, "abc"), extra="--out {out}")
+values("sumo-calibrate", "--seed", ("-1", "abc"), extra="--out {out}")
+case("sumo-calibrate", "--scenario atlantis --out {out}", "atlantis")
+case("sumo-calibrate", "--scenario {randomjson} --out {out}", "randomjson.json", cid="sumo-calibrate-scenario-random")
+case("sumo-calibrate", "--out {afile}", "--out", cid="sumo-calibrate-out-is-a-file")
+case("sumo-calibrate", "--out /proc/x", "--out /proc/x", cid="sumo-calibrate-out-proc")
+
+for s in ("abc", "-1", "5-1", "1,1"):
+    case("sumo-identify", f"--seeds={shlex.quote(s)} --out {{out}}", "--seeds", cid=f"sumo-identify---seeds={s}")
+values("sumo-identify", "--dq", ("0", "0.5", "-0.5", "nan", "abc"), extra="--out {out}")
+case("sumo-identify", "--scenario atlantis --out {out}", "atlantis")
+case("sumo-identify", "--out {afile}", "--out", cid="sumo-identify-out-is-a-file")
+
+values("sumo-realism", "--seed", ("-1", "abc"), extra="--out {out}")
+values("sumo-realism", "--duration", ("100", "7300", "210", "nan", "inf", "abc"), extra="--out {out}")
+case("sumo-realism", "--scenario atlantis --out {out}", "atlantis")
+case("sumo-realism", "--scenario {sumo_badcfg} --out {out}", "sumo_badcfg.json", cid="sumo-realism-scenario-badcfg")
+case("sumo-realism", "--out /proc/x", "--out /proc/x", cid="sumo-realism-out-proc")
+
+# --- study
+for f, needle in (("missing", "missing.json"), ("dir", "a_dir.json"), ("random", "random.bin"),
+                  ("study_syntax", "study_syntax.toml"), ("study_scen", "unknown scenario 'atlantis'"),
+                  ("study_ctrl", "unknown controller 'mpc'"), ("study_seed", "seed"),
+                  ("study_cal", "equilibrium.tau = 0"), ("study_calfv", "format_version 99"),
+                  ("study_plant", "unknown plant 'quantum'"), ("study_key", "speed_of_light"),
+                  ("study_box", "box:0"), ("study_empty", "study_empty.toml")):
+    case("study", f"{{{f}}} --out {{out}}", needle, cid=f"study-file-{f}")
+case("study", "atlantis --out {out}", "atlantis", cid="study-unknown-name")
+values("study", "--workers", ("-1", "abc"), extra="paper --out {out}")
+values("study", "--max-runs", ("0", "-1", "abc"), extra="paper --out {out}")
+case("study", f"paper --scheduler {UNREACHABLE} --out {{out}}", "--scheduler", cid="study-scheduler-unreachable")
+case("study", "paper --out {afile}", "--out", cid="study-out-is-a-file")
+case("study", "paper --out /proc/x", "--out /proc/x", cid="study-out-proc")
+
+
+# ------------------------------------------------------------------------------ running a case
+class CaseTookTooLong(Exception):
+    pass
+
+
+def _expand(argv: str, files: dict, out: Path) -> list[str]:
+    return [t.format(**files, out=out) for t in shlex.split(argv)]
+
+
+def _run(argv: list[str], capsys) -> tuple[int, str, str]:
+    def alarm(signum, frame):
+        raise CaseTookTooLong(f"not refused within {CASE_LIMIT_S} s: real work started")
+
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.alarm(CASE_LIMIT_S)
+    try:
+        try:
+            rc = main(argv)
+        except SystemExit as e:  # argparse's refusals
+            rc = e.code
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def test_there_are_at_least_200_cases_covering_every_command():
+    from cosim.cli import build_parser
+
+    import argparse
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    covered = {c[1].split()[0] for c in CASES if c[1]}
+    assert set(sub.choices) <= covered, set(sub.choices) - covered
+    assert len(CASES) >= 200
+    assert len({c[0] for c in CASES}) == len(CASES)  # readable, unique ids
+
+
+@pytest.mark.parametrize("argv, needle", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_refused_in_one_line(argv, needle, files, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # default output folders (out/...) would land here, and are checked
+    out = tmp_path / "out-dir"
+    files = dict(files, grid_ok=_grid_ok(tmp_path))
+    rc, stdout, stderr = _run(_expand(argv, files, out), capsys)
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert rc == 2, (rc, stderr[-2000:])
+    assert "Traceback" not in stderr
+    assert len(lines) == 1, stderr
+    assert needle in lines[0], lines[0]
+    assert stdout == ""
+    assert not out.exists() or not any(out.iterdir()), sorted(p.name for p in out.iterdir())
+    assert not (tmp_path / "out").exists()  # no default output folder either
+
+
+def _grid_ok(d: Path) -> str:
+    p = d / "grid.toml"
+    p.write_text("[grid]\nr_max_veh_h = [540, 900]\n")
+    return str(p)
+
+
+# ------------------------------------------------------------------------------ the same in a subprocess
+SUBPROCESS_CASES = [
+    ("pde", "--dt inf", "--dt inf"),
+    ("pde", "--nx abc", "--nx"),
+    ("calibrate", "{random}", "binary content"),
+    ("study", "{study_cal} --out {out}", "equilibrium.tau = 0"),
+    ("sumo-calibrate", "--duration -5 --out {out}", "--duration -5"),
+    ("pde", "--controller no-kernels --weights {w_random} --T 20", "w_random.pt"),
+    ("sumo-compare", "--seeds abc --out {out}", "--seeds"),
+    ("train", "no-kernels --threads 0", "--threads"),
+]
+
+
+@pytest.mark.parametrize("cmd, args, needle", SUBPROCESS_CASES, ids=[f"{c}-{a.split()[0]}" for c, a, _ in SUBPROCESS_CASES])
+def test_no_traceback_reaches_the_terminal(cmd, args, needle, files, tmp_path):
+    out = tmp_path / "out-dir"
+    argv = [sys.executable, "-m", "cosim.cli", cmd, *_expand(args, files, out)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 2 and "Traceback" not in p.stderr and len(lines) == 1, p.stderr[-2000:]
+    assert needle in lines[0] and p.stdout == ""
+    assert not out.exists()
+
+
+def test_drop_above_jam_counts_the_cells_it_drops(files, capsys):
+    """The option named by the refusal above: the same file fits once the two jammed cells are dropped."""
+    rc, stdout, stderr = _run(["calibrate", files["aggabove"], *AGG.split(), "--rho-m", "800", "--drop-above-jam",
+                               "--json"], capsys)
+    assert rc == 0, stderr
+    d = json.loads(stdout)
+    assert d["data"]["n_cells_above_jam_dropped"] == 2 and d["data"]["n_cells"] == 200
+    assert any("2 of 202 cells at or above the jam density" in n for n in d["data"]["notes"])
+
+
+def test_missing_shipped_weights_are_named(monkeypatch, capsys, tmp_path):
+    """A controller whose shipped weights file is gone: the line names the file, not 'unknown controller'."""
+    import cosim.operators_registry as reg
+
+    monkeypatch.setattr(reg, "_WEIGHTS", tmp_path)
+    monkeypatch.setattr(reg, "OPERATOR_CONTROLLERS", ())
+    for argv in (["pde", "--controller", "no-kernels", "--T", "20"], ["sumo", "--controller", "no-kernels"],
+                 ["sumo-compare", "--controllers", "open-loop,no-kernels", "--out", str(tmp_path / "o")]):
+        rc, stdout, stderr = _run(argv, capsys)
+        assert rc == 2 and "unknown controller" not in stderr, stderr
+        assert f"no-kernels: its weights file {tmp_path / 'no_kernels.pt'} is missing" in stderr
+        assert "cosim train no-kernels" in stderr and len(stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
