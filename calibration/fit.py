@@ -366,7 +366,8 @@ def fit_three_parameter(density, flow, rho_m: float, *, loss: str = "huber",
     tq = float(stats.t.ppf(0.5 + ci_level / 2, dof))
     params = {}
     for idx, name in enumerate(("zeta", "kappa", "p")):
-        se = float(math.sqrt(cov[idx, idx])) if np.isfinite(cov[idx, idx]) else float("nan")
+        var = float(cov[idx, idx])  # a near-singular J^T J can give a (rounded) negative variance
+        se = math.sqrt(var) if math.isfinite(var) and var >= 0 else float("nan")
         params[name] = {"value": float(th[idx]), "se": se,
                         "ci": [float(th[idx] - tq * se), float(th[idx] + tq * se)]}
         if np.isfinite(se) and tq * se > 0.5 * abs(th[idx]):

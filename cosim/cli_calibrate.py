@@ -117,8 +117,54 @@ def _reference(spec: str | None):
     return ThreeParameter.from_units(vals[0], vals[1], vals[2], vals[3] if len(vals) == 4 else 800.0)
 
 
+def check_options(args) -> None:
+    """Refuse impossible numeric options before the file is read: one line naming the option, its value
+    (in the command line's units) and the allowed range."""
+    def bad(opt, val, allowed):
+        v = f"{val:g}" if isinstance(val, float) else str(val)
+        raise ValueError(f"{opt} {v}: must be {allowed}")
+
+    positive = (("--frame-dt", args.frame_dt, "s"), ("--max-gap", args.max_gap, "s"), ("--dx", args.dx, "m"),
+                ("--dt", args.dt, "s"), ("--rho-m", args.rho_m, "veh/km"), ("--vehicle-length", args.vehicle_length, "m"),
+                ("--safety-factor", args.safety_factor, ""), ("--rho-star", args.rho_star, "veh/km"),
+                ("--q-star", args.q_star, "veh/h"), ("--tau", args.tau, "s"), ("--length", args.length, "m"))
+    for opt, val, unit in positive:
+        if val is not None and not (math.isfinite(val) and val > 0):
+            bad(opt, val, f"a positive finite number{' (' + unit + ')' if unit else ''}")
+    for opt, val in (("--x0", args.x0), ("--x1", args.x1), ("--t0", args.t0), ("--t1", args.t1)):
+        if val is not None and not math.isfinite(val):
+            bad(opt, val, "a finite window bound")
+    for lo, hi, unit in (("x0", "x1", "m"), ("t0", "t1", "s")):
+        a, b = getattr(args, lo), getattr(args, hi)
+        if a is not None and b is not None and not a < b:
+            raise ValueError(f"--{lo} {a:g} {unit} must be below --{hi} {b:g} {unit}")
+    if not (math.isfinite(args.min_tts) and args.min_tts >= 0):
+        bad("--min-tts", args.min_tts, "a number >= 0 (veh s)")
+    if not (0.0 < args.ci_level < 1.0):
+        bad("--ci-level", args.ci_level, "in (0, 1), e.g. 0.95")
+    if args.n_lanes is not None and args.n_lanes < 1:
+        bad("--n-lanes", args.n_lanes, "a whole number of lanes >= 1")
+    if args.bootstrap < 0:
+        bad("--bootstrap", args.bootstrap, "a number of resamples >= 0")
+    if args.seed < 0:
+        bad("--seed", args.seed, "an integer >= 0")
+    if args.rho_star is not None and args.q_star is not None:
+        raise ValueError("--rho-star and --q-star both given: the equilibrium is one or the other")
+    if args.rho_star is not None and args.rho_m is not None and args.rho_star >= args.rho_m:
+        raise ValueError(f"--rho-star {args.rho_star:g} veh/km must be below the jam density --rho-m {args.rho_m:g} veh/km")
+    if args.lanes is not None:
+        from calibration.readers import parse_lanes  # noqa: PLC0415
+
+        try:
+            parse_lanes(args.lanes)
+        except ValueError as e:
+            raise ValueError(f"--lanes {args.lanes}: {e}") from None
+
+
 def _calibrate(args):
     from calibration.calibrate import calibrate  # noqa: PLC0415
+
+    check_options(args)
 
     units = None
     columns = None

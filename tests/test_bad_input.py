@@ -265,28 +265,34 @@ for f, extra, needle in (
         ("agg", AGG3.replace("veh/km", "veh/km/lane") + " --n-lanes 3", "a factor of 3"),
         ("agg", AGG.replace("veh/km", "furlongs"), "furlongs"),
         ("agg", AGG.replace("veh/h", "veh/fortnight"), "veh/fortnight"),
-        ("agg", AGG + " --density-col occupancy", "occupancy"),
+        ("agg", AGG3 + " --density-col occupancy", "occupancy"),
         ("agg", AGG + " --lanes 1-3", "--lanes"), ("agg", AGG + " --dx 50", "--dx"),
         ("agg", AGG + " --dt 30", "--dt"), ("agg", AGG + " --max-gap 2", "--max-gap"),
         ("agg", AGG + " --lenient", "--lenient"), ("agg", AGG + " --location us-101", "--location"),
-        ("agg", AGG + " --x0 0 --x1 100", "no x column"),
+        ("agg", AGG3 + " --x0 0 --x1 100", "no x column"),
         ("agg", "--format xml", "--format")):
     case("calibrate", f"{{{f}}} {extra}", needle, cid=f"calibrate-{f}-{'_'.join(extra.split()) or 'default'}")
 for opt, vals in (("--rho-m", ("0", "-5", "nan", "inf")), ("--n-lanes", ("0", "-1", "abc")),
                   ("--vehicle-length", ("0", "-5", "nan")), ("--safety-factor", ("0", "-1", "nan")),
                   ("--ci-level", ("0", "1", "1.5", "nan")), ("--bootstrap", ("-1", "abc")), ("--seed", ("-1",)),
-                  ("--rho-star", ("0", "-5", "nan", "900")), ("--q-star", ("-1", "nan", "1e9")),
+                  ("--rho-star", ("0", "-5", "nan", "inf")), ("--q-star", ("-1", "nan", "inf")),
                   ("--tau", ("0", "-1", "nan", "inf")), ("--length", ("0", "-1", "inf")),
                   ("--min-tts", ("-1", "nan")), ("--reference", ("paperish", "1,2")),
                   ("--loss", ("l7",))):
-    values("calibrate", opt, vals, extra="{agg} " + AGG)
+    values("calibrate", opt, vals, extra="{agg} " + AGG3)
+# trajectory options: checked before the file is read (this file would be refused for its content)
 for opt, vals in (("--dx", ("0", "-20", "nan")), ("--dt", ("0", "-15", "inf")), ("--frame-dt", ("0", "-0.1", "nan")),
-                  ("--max-gap", ("0", "-1", "nan")), ("--lanes", ("abc", "3-1", "0"))):
+                  ("--max-gap", ("0", "-1", "nan")), ("--lanes", ("abc", "3-1", "1,,x")), ("--x0", ("nan",)),
+                  ("--t1", ("inf",))):
     values("calibrate", opt, vals, extra="{trajbad}")
+case("calibrate", "{trajbad} --x0 400 --x1 380", "--x0 400 m must be below --x1 380 m")
+case("calibrate", "{trajbad} --t0 90 --t1 90", "--t0 90 s must be below --t1 90 s")
+case("calibrate", "{agg} " + AGG3 + " --rho-star 320 --q-star 2000", "--rho-star and --q-star")
+case("calibrate", "{agg} " + AGG3 + " --rho-star 900 --rho-m 800", "--rho-star 900 veh/km must be below")
 case("calibrate", "{agg} " + AGG + " --x-unit parsec", "--x-unit")
 case("calibrate", "{agg} " + AGG + " --out {afile}", "--out", cid="calibrate-out-is-a-file")
 case("calibrate", "{agg} " + AGG + " --out /proc/x", "--out /proc/x", cid="calibrate-out-proc")
-case("calibrate", "{agg} " + AGG + " --out {out}", "rho_m", cid="calibrate-no-rho_m-nothing-written")
+case("calibrate", "{agg} " + AGG3 + " --out {out}", "rho_m", cid="calibrate-no-rho_m-nothing-written")
 
 # --- train (refused before any dataset or training work)
 case("train", "everything", "target")
