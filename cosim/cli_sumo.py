@@ -30,6 +30,13 @@ def check_count(value: int | None, option: str, what: str, lo: int = 1) -> None:
         raise ValueError(f"{option} {value}: {what} must be a whole number >= {lo}")
 
 
+def check_scenario(value: str) -> None:
+    """--scenario: a preset or a scenario file whose plant config is valid (before its calibration is looked up)."""
+    from .sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
+
+    load_sumo_scenario(value)
+
+
 def check_calibration(value: str | None) -> None:
     """--calibration: 'fd', 'identified' or an existing calibration .json (its contents are checked where
     the design model is built, before SUMO starts)."""
@@ -171,13 +178,14 @@ def cmd_sumo(args) -> int:
     from .sumo_compare import run_case, write_report  # noqa: PLC0415
 
     if args.controller not in controller_names():
-        raise unknown_controller(args.controller)
+        raise unknown_controller(args.controller, "--controller")
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
     from .sumo_compare import meter_overrides  # noqa: PLC0415
 
     check_seed(args.seed)
     check_duration(args.duration, dt=args.dt)
+    check_scenario(args.scenario)
     check_count(args.queue_max, "--queue-max", "the spill-back limit (vehicles)")
     check_calibration(args.calibration)
     plant = {"backend": args.backend}
@@ -258,6 +266,7 @@ def cmd_compare(args) -> int:
     if args.bootstrap and args.bootstrap < 100:
         raise ValueError(f"--bootstrap {args.bootstrap}: need 0 (none) or >= 100 resamples")
     check_duration(args.duration, dt=args.dt)
+    check_scenario(args.scenario)
     check_count(args.queue_max, "--queue-max", "the spill-back limit (vehicles)")
     if args.scheduler is None:
         check_count(args.workers, "--workers", "the number of local SUMO processes")
@@ -288,7 +297,7 @@ def cmd_frontier(args) -> int:
     from .sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
 
     if args.controller not in controller_names():
-        raise unknown_controller(args.controller)
+        raise unknown_controller(args.controller, "--controller")
     check_duration(args.duration)
     if args.scheduler is None:
         check_count(args.workers, "--workers", "the number of local SUMO processes")

@@ -30,15 +30,16 @@ def controller_names() -> list[str]:
     return list(CORE_CONTROLLERS) + list(BASELINES) + list(OPERATOR_CONTROLLERS) + list(INLET_CONTROLLERS)
 
 
-def unknown_controller(name: str, option: str = "--controller") -> Exception:
+def unknown_controller(name: str, option: str | None = None) -> Exception:
     """The error for a controller name that is not registered: an operator controller whose shipped
     weights file is missing says so (and how to make it); any other name lists the allowed ones."""
     from .operators_registry import ALL_OPERATOR_CONTROLLERS, weights_file  # noqa: PLC0415
 
     if name in ALL_OPERATOR_CONTROLLERS:
-        return FileNotFoundError(f"{option} {name}: its weights file {weights_file(name)} is missing "
+        return FileNotFoundError(f"{option or 'controller'} {name}: its weights file {weights_file(name)} is missing "
                                  f"(train it with `cosim train {name}`)")
-    return ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
+    return ValueError(f"unknown controller {name!r}{f' ({option})' if option else ''}; "
+                      f"allowed: {', '.join(controller_names())}")
 
 
 def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:

@@ -96,6 +96,8 @@ def load_study(name_or_path: str) -> Study:
         doc = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise StudyError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise StudyError(f"{path}: binary content, not a TOML study file") from None
     for key in doc:
         if key not in ("study", "defaults", "sweep"):
             raise _err(path, key, "unknown table; allowed: study, defaults, sweep")
@@ -141,7 +143,7 @@ def load_study(name_or_path: str) -> Study:
             lists[key] = v
         for c in lists["controllers"]:
             if c not in ctrl_names:
-                raise _err(path, at("controllers"), str(unknown_controller(c, "controller")))
+                raise _err(path, at("controllers"), str(unknown_controller(c)))
         for p in lists["plants"]:
             if p not in PLANTS + ("sumo",):
                 raise _err(path, at("plants"), f"unknown plant {p!r}; allowed: {', '.join(PLANTS)}, sumo")

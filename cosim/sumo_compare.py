@@ -269,7 +269,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     interrupted = False
     t0 = time.perf_counter()
     if todo:
-        bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
+        bar = None  # made once connected: an unreachable scheduler is then one line, without a progress bar
         cluster = client = None
         try:
             from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
@@ -289,6 +289,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
                 from .study import connect_scheduler  # noqa: PLC0415
 
                 client = connect_scheduler(scheduler)
+            bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
             futs = {client.submit(_summary_of_case, n, s, T, dt, str(_case_dir(out, n, s).resolve()), calibration,
                                   plant, scenario, key=f"sumo-{n}-seed{s}-{time.time_ns()}", pure=False): (n, s)
                     for n, s in todo}
@@ -307,7 +308,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            bar.close()
+            if bar is not None:
+                bar.close()
             _close_quietly(client, cluster)
         if interrupted:  # a worker may have finished a case after the client stopped listening: take it from disk
             for c in todo:

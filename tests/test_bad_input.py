@@ -346,7 +346,7 @@ values("sumo-compare", "--controllers", ("mpc", "backstepping,backstepping", ","
 case("sumo-compare", f"--scheduler {UNREACHABLE} --out {{out}}", "--scheduler", cid="sumo-compare-scheduler-unreachable")
 
 for f, needle in (("missing", "--grid"), ("dir", "--grid"), ("random", "--grid"), ("grid_syntax", "not valid TOML"),
-                  ("grid_knob", "grid.warp_factor"), ("grid_str", "grid.r_max_veh_h"), ("grid_range", "grid.r_max_veh_h = 1e+09"),
+                  ("grid_knob", "grid.warp_factor"), ("grid_str", "grid.r_max_veh_h"), ("grid_range", "grid.r_max_veh_h = 1000000000.0 is outside [180, 1800]"),
                   ("grid_none", "'grid' table"), ("grid_dup", "grid.dt_s lists a value twice"), ("grid_bad", "not valid JSON"),
                   ("study_empty", "'grid' table")):
     case("sumo-frontier", f"--grid {{{f}}}", needle, cid=f"sumo-frontier-grid-{f}")
