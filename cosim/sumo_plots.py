@@ -39,15 +39,24 @@ def case_plots(name: str, npz: str | Path, png: str | Path) -> Path:
     ax[1, 0].step(t, d["q_out"] * 3600, where="post", label="achieved q(L)")
     ax[1, 0].set_ylabel("veh/h")
     ax[1, 0].legend(fontsize=8)
-    ax[1, 1].step(t, d["rate_cmd"] * 3600, where="post", label="metering rate r")
-    ax[1, 1].set_ylabel("veh/h")
-    a2 = ax[1, 1].twinx()
-    a2.plot(t, d["ramp_queue"], color="C3", label="ramp queue")
-    a2.set_ylabel("ramp queue (veh)")
+    metering_panel(ax[1, 1], t, d["rate_cmd"], d["ramp_queue"])
     for a in ax[1]:
         a.set_xlabel("t (s)")
     fig.suptitle(f"SUMO closed loop: {name}")
     return _save(fig, png)
+
+
+def metering_panel(ax, t, rate, queue):
+    """Metering rate (veh/s, drawn in veh/h) and ramp queue (vehicles, right axis) with one legend holding
+    every line of both axes. Returns the twin axis."""
+    ax.step(t, np.asarray(rate) * 3600, where="post", label="metering rate r (veh/h, left)")
+    ax.set_ylabel("veh/h")
+    a2 = ax.twinx()
+    a2.plot(t, queue, color="C3", label="ramp queue (veh, right)")
+    a2.set_ylabel("ramp queue (veh)")
+    lines = ax.get_lines() + a2.get_lines()
+    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper left")
+    return a2
 
 
 def speed_panels(cases: list[tuple[str, Path]], png: str | Path) -> Path:

@@ -502,3 +502,22 @@ def test_missing_shipped_weights_are_named(monkeypatch, capsys, tmp_path):
         assert f"no-kernels: its weights file {tmp_path / 'no_kernels.pt'} is missing" in stderr
         assert "cosim train no-kernels" in stderr and len(stderr.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_metering_panel_has_a_legend_entry_for_every_line():
+    """The SUMO metering-rate panel (rate on the left axis, ramp queue on the right): one legend, every line in it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cosim.sumo_plots import metering_panel
+
+    fig, ax = plt.subplots()
+    t = np.arange(10.0) * 30
+    a2 = metering_panel(ax, t, np.full(10, 0.2), np.arange(10))
+    lines = ax.get_lines() + a2.get_lines()
+    legend = ax.get_legend()
+    assert len(lines) == 2 and legend is not None
+    assert [tx.get_text() for tx in legend.get_texts()] == [ln.get_label() for ln in lines]
+    plt.close(fig)
