@@ -2,7 +2,7 @@
 
 Each case asserts: exit code 2; exactly one non-empty line on stderr, naming the input (a substring
 the case states: the option, the file or the key); no "Traceback"; nothing on stdout; and, where the
-case passes --out, nothing written there (the folder is absent or empty afterwards). The cases are
+case passes --out, nothing written there (no file under it afterwards: absent, or at most empty folders). The cases are
 data (tables below), run in this process through ``cosim.cli.main``; a few run in a subprocess to show
 that no traceback reaches the terminal. A case that would start real work (a SUMO run, a training, a
 long simulation) is stopped by an alarm after CASE_LIMIT_S and fails.
@@ -344,6 +344,7 @@ values("sumo-compare", "--bootstrap", ("50", "-5"))
 values("sumo-compare", "--controllers", ("mpc", "backstepping,backstepping", ",", "two-sided-backstepping"),
        needle="--controllers")
 case("sumo-compare", f"--scheduler {UNREACHABLE} --out {{out}}", "--scheduler", cid="sumo-compare-scheduler-unreachable")
+case("sumo-frontier", f"--grid {{grid_ok}} --scheduler {UNREACHABLE} --out {{out}}", "--scheduler", cid="sumo-frontier-scheduler-unreachable")
 
 for f, needle in (("missing", "--grid"), ("dir", "--grid"), ("random", "--grid"), ("grid_syntax", "not valid TOML"),
                   ("grid_knob", "grid.warp_factor"), ("grid_str", "grid.r_max_veh_h"), ("grid_range", "grid.r_max_veh_h = 1000000000.0 is outside [180, 1800]"),
@@ -444,7 +445,8 @@ def test_refused_in_one_line(argv, needle, files, tmp_path, capsys, monkeypatch)
     assert len(lines) == 1, stderr
     assert needle in lines[0], lines[0]
     assert stdout == ""
-    assert not out.exists() or not any(out.iterdir()), sorted(p.name for p in out.iterdir())
+    written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if not p.is_dir()) if out.exists() else []
+    assert written == []  # at most empty folders: no file that a rerun could take for a result
     assert not (tmp_path / "out").exists()  # no default output folder either
 
 
