@@ -442,6 +442,7 @@ def test_refused_in_one_line(argv, needle, files, tmp_path, capsys, monkeypatch)
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     assert rc == 2, (rc, stderr[-2000:])
     assert "Traceback" not in stderr
+    assert "weights_only" not in stderr  # torch's advice to load untrusted files unsafely is never passed on
     assert len(lines) == 1, stderr
     assert needle in lines[0], lines[0]
     assert stdout == ""
