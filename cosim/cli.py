@@ -276,6 +276,8 @@ def cmd_compare(args) -> int:
 
     sc = _scenario(args)
     names = args.controllers.split(",") if args.controllers else [n for n in controller_names() if n != "alinea"]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--controllers {args.controllers}: lists a controller twice")
     results, rep = compare_runs(sc, names, N=args.N, skip_inapplicable=not args.controllers)
     table = _compare_table(rep)
     if args.out:

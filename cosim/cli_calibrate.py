@@ -114,7 +114,10 @@ def _reference(spec: str | None):
         vals = []
     if len(vals) not in (3, 4):
         raise ValueError(f"--reference {spec!r}: use 'paper' or ZETA_VEH_H,KAPPA,P[,RHO_M_VEH_KM]")
-    return ThreeParameter.from_units(vals[0], vals[1], vals[2], vals[3] if len(vals) == 4 else 800.0)
+    try:
+        return ThreeParameter.from_units(vals[0], vals[1], vals[2], vals[3] if len(vals) == 4 else 800.0)
+    except ValueError as e:
+        raise ValueError(f"--reference {spec!r}: {e} (ZETA_VEH_H,KAPPA,P[,RHO_M_VEH_KM])") from None
 
 
 def check_options(args) -> None:
@@ -152,6 +155,7 @@ def check_options(args) -> None:
         raise ValueError("--rho-star and --q-star both given: the equilibrium is one or the other")
     if args.rho_star is not None and args.rho_m is not None and args.rho_star >= args.rho_m:
         raise ValueError(f"--rho-star {args.rho_star:g} veh/km must be below the jam density --rho-m {args.rho_m:g} veh/km")
+    _reference(args.reference)
     if args.lanes is not None:
         from calibration.readers import parse_lanes  # noqa: PLC0415
 

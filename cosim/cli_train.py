@@ -721,6 +721,9 @@ def check_train_options(args) -> None:
     for f in args.fractions:
         if not (math.isfinite(f) and 0.0 < f <= 1.0):
             refuse("--fractions", f, "shares in (0, 1]")
+    dd = Path(args.data_dir)
+    if dd.exists() and not dd.is_dir():
+        raise ValueError(f"--data-dir {args.data_dir}: exists and is not a directory")
     if args.out:
         out = Path(args.out)
         if out.is_dir():

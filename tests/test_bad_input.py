@@ -221,6 +221,7 @@ for ctrl, other in (("no-kernels", "no_control_paper"), ("no-kernels", "pinn_ker
          cid=f"pde-weights-{other}-as-{ctrl}")
 case("pde", "--controller backstepping --weights {w_random} --T 20", "--weights", cid="pde-weights-for-backstepping")
 values("compare", "--controllers", ("mpc", "backstepping,mpc", ","), extra="--T 20", needle="controller")
+case("compare", "--controllers backstepping,pi,backstepping --T 20", "--controllers backstepping,pi,backstepping: lists a controller twice")
 
 values("kernels", "--n", ("0", "-1", "1", "100000", "abc"))
 case("kernels", "--scenario nowhere", "nowhere")
@@ -277,7 +278,7 @@ for opt, vals in (("--rho-m", ("0", "-5", "nan", "inf")), ("--n-lanes", ("0", "-
                   ("--ci-level", ("0", "1", "1.5", "nan")), ("--bootstrap", ("-1", "abc")), ("--seed", ("-1",)),
                   ("--rho-star", ("0", "-5", "nan", "inf")), ("--q-star", ("-1", "nan", "inf")),
                   ("--tau", ("0", "-1", "nan", "inf")), ("--length", ("0", "-1", "inf")),
-                  ("--min-tts", ("-1", "nan")), ("--reference", ("paperish", "1,2")),
+                  ("--min-tts", ("-1", "nan")), ("--reference", ("paperish", "1,2", "1339,-2,0.3", "1339,16,1.5")),
                   ("--loss", ("l7",))):
     values("calibrate", opt, vals, extra="{agg} " + AGG3)
 # trajectory options: checked before the file is read (this file would be refused for its content)
@@ -309,6 +310,7 @@ values("train", "--physics-weight", ("-1", "nan"), extra="pino-kernels")
 values("train", "--n-runs", ("0", "-1"), extra="no-control-feedback")
 values("train", "--fractions", ("0", "1.5", "nan"), extra="ablation")
 case("train", "no-kernels --out {dir}", "--out", cid="train-out-is-a-directory")
+case("train", "dataset --data-dir {afile}", "--data-dir", cid="train-data-dir-is-a-file")
 case("train", "no-kernels --out /proc/x/w.pt", "--out /proc/x/w.pt", cid="train-out-proc")
 case("train", "no-kernels --out {afile}/w.pt", "--out", cid="train-out-under-a-file")
 
