@@ -361,10 +361,11 @@ def cmd_main(args) -> int:
     if args.seeds < 2:
         raise ValueError(f"--seeds {args.seeds}: need at least 2 seeds for the paired intervals")
     from .cli_sumo import check_count, check_duration  # noqa: PLC0415
+    from .sumo_compare import DEFAULT_DT  # noqa: PLC0415
 
     if args.seeds > 1000:
         raise ValueError(f"--seeds {args.seeds}: at most 1000 seeds (runs 1..N per controller)")
-    check_duration(args.duration)
+    check_duration(args.duration, dt=DEFAULT_DT)
     check_count(args.workers, "--workers", "the number of parallel SUMO processes")
     out = Path(args.out or "out/main")
     out.mkdir(parents=True, exist_ok=True)

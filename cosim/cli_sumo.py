@@ -16,8 +16,13 @@ def check_duration(value: float | None, option: str = "--duration", dt: float | 
         return
     if not (math.isfinite(value) and 0.0 < value <= MAX_DURATION):
         raise ValueError(f"{option} {value:g}: {what} must be in (0, {MAX_DURATION:g}] s")
-    if dt is not None and math.isfinite(dt) and dt > 0 and value < dt:
-        raise ValueError(f"{option} {value:g} s: shorter than the control period --dt {dt:g} s")
+    if dt is not None and math.isfinite(dt) and dt > 0:
+        if value < dt:
+            raise ValueError(f"{option} {value:g} s: shorter than the control period --dt {dt:g} s")
+        n = round(value / dt)
+        if abs(n * dt - value) > 1e-6 * max(value, 1.0):
+            raise ValueError(f"{option} {value:g} s: not a whole number of control periods --dt {dt:g} s "
+                             f"(e.g. {n * dt:g} s)")
 
 
 def check_seed(value: int, option: str = "--seed") -> None:

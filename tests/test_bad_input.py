@@ -243,6 +243,7 @@ case("warp", "", "warp", cid="unknown-command")
 values("main", "--seeds", ("1", "0", "-1", "abc", "100000"))
 values("main", "--duration", ("0", "-5", *NONFINITE, "abc", "1e9"))
 values("main", "--workers", ("0", "-1", "abc"))
+case("main", "--duration 45", "--duration 45 s: not a whole number of control periods --dt 30 s")
 case("main", "--out {afile}", "--out", cid="main-out-is-a-file")
 case("main", "--out /proc/x", "--out /proc/x", cid="main-out-proc")
 
@@ -321,6 +322,7 @@ for cmd in ("sumo", "sumo-compare"):
     values(cmd, "--window", ("0", "-1", "nan", "1e6"))
     values(cmd, "--queue-max", ("0", "-1", "abc"))
     case(cmd, "--duration 10 --dt 30", "--duration 10 s: shorter than the control period --dt 30 s")
+    case(cmd, "--duration 45 --dt 30", "--duration 45 s: not a whole number of control periods --dt 30 s")
     case(cmd, "--scenario atlantis", "atlantis")
     for f, needle in (("missing", "missing.json"), ("randomjson", "randomjson.json"), ("sumo_noconfig", "sumo_noconfig.json"),
                       ("sumo_badcfg", "sumo_badcfg.json"), ("sumo_unknown", "sumo_unknown.json")):
