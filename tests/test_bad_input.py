@@ -130,6 +130,12 @@ def _make_files(d: Path) -> dict[str, str]:
     put("study_key.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["paper-nominal"]\nspeed_of_light = [1]\n')
     put("study_box.toml", base + '[[sweep]]\nname = "a"\nscenarios = ["box:0"]\n')
     put("study_empty.toml", "")
+    sweep = '[[sweep]]\nname = "a"\nscenarios = ["paper-nominal"]\n'
+    put("study_nx.toml", base.replace("nx = 100", "nx = 3") + sweep)
+    put("study_horizon.toml", base.replace('horizon = "2tF"', 'horizon = "soon"') + sweep)
+    put("study_axis.toml", base + sweep + 'q_max_veh_h = ["lots"]\n')
+    put("study_table.toml", base + sweep + "[extra]\nx = 1\n")
+    put("study_nosweep.toml", base)
     # SUMO frontier grids
     put("grid_syntax.toml", "[grid\nr_max_veh_h = [540]\n")
     put("grid_knob.toml", "[grid]\nwarp_factor = [9]\n")
@@ -142,6 +148,8 @@ def _make_files(d: Path) -> dict[str, str]:
     put("sumo_noconfig.json", json.dumps({"name": "x"}))
     put("sumo_badcfg.json", json.dumps({"name": "x", "config": {"warmup": -5}}))
     put("sumo_unknown.json", json.dumps({"name": "x", "config": {"flux_capacitor": 1}}))
+    put("sumo_str.json", json.dumps({"name": "x", "config": {"warmup": "long"}}))
+    put("sumo_list.json", json.dumps([1, 2]))
     return {k: str(v) for k, v in f.items()}
 
 
@@ -325,7 +333,8 @@ for cmd in ("sumo", "sumo-compare"):
     case(cmd, "--duration 45 --dt 30", "--duration 45 s: not a whole number of control periods --dt 30 s")
     case(cmd, "--scenario atlantis", "atlantis")
     for f, needle in (("missing", "missing.json"), ("randomjson", "randomjson.json"), ("sumo_noconfig", "sumo_noconfig.json"),
-                      ("sumo_badcfg", "sumo_badcfg.json"), ("sumo_unknown", "sumo_unknown.json")):
+                      ("sumo_badcfg", "sumo_badcfg.json"), ("sumo_unknown", "sumo_unknown.json"),
+                      ("sumo_str", "key warmup = 'long' must be a number"), ("sumo_list", "sumo_list.json"), ("dir", "a_dir.json")):
         case(cmd, f"--scenario {{{f}}}", needle, cid=f"{cmd}-scenario-{f}")
     for f, needle in (("missing", "--calibration"), ("dir", "--calibration"), ("cal_tau0", "equilibrium.tau = 0"),
                       ("cal_fv99", "format_version 99"), ("randomjson", "randomjson.json")):
@@ -388,7 +397,9 @@ for f, needle in (("missing", "missing.json"), ("dir", "a_dir.json"), ("random",
                   ("study_ctrl", "unknown controller 'mpc'"), ("study_seed", "seed"),
                   ("study_cal", "equilibrium.tau = 0"), ("study_calfv", "format_version 99"),
                   ("study_plant", "unknown plant 'quantum'"), ("study_key", "speed_of_light"),
-                  ("study_box", "box:0"), ("study_empty", "study_empty.toml")):
+                  ("study_box", "box:0"), ("study_empty", "study_empty.toml"), ("study_nx", "study.nx"),
+                  ("study_horizon", "study.horizon"), ("study_axis", "q_max_veh_h"), ("study_table", "extra"),
+                  ("study_nosweep", "sweep"), ("cal_ok", "cal_ok.json")):
     case("study", f"{{{f}}} --out {{out}}", needle, cid=f"study-file-{f}")
 case("study", "atlantis --out {out}", "atlantis", cid="study-unknown-name")
 values("study", "--workers", ("-1", "abc"), extra="paper --out {out}")

@@ -290,6 +290,11 @@ def _known(cls, d: dict, what: str) -> dict:
     bad = sorted(set(d) - names)
     if bad:
         raise ValueError(f"unknown {what} key(s) {', '.join(bad)}; allowed: {', '.join(sorted(names))}")
+    for f in fields(cls):  # a number field given a string, list, object or boolean: name the key
+        v = d.get(f.name)
+        if (isinstance(f.default, (int, float)) and not isinstance(f.default, bool)
+                and isinstance(v, (str, list, dict, bool))):
+            raise ValueError(f"{what} key {f.name} = {v!r} must be a number")
     return dict(d)
 
 
