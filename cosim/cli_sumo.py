@@ -26,8 +26,8 @@ def check_duration(value: float | None, option: str = "--duration", dt: float | 
 
 
 def check_seed(value: int, option: str = "--seed") -> None:
-    if value < 0:
-        raise ValueError(f"{option} {value}: a seed must be an integer >= 0")
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{option} {value}: a seed must be an integer in [0, {MAX_SEED}] (SUMO's --seed)")
 
 
 def check_count(value: int | None, option: str, what: str, lo: int = 1) -> None:
@@ -54,9 +54,14 @@ def check_calibration(value: str | None) -> None:
         raise FileNotFoundError(f"--calibration {value}: no such file (give 'fd', 'identified' or a calibration .json)")
 
 
+MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit integer
+MAX_SEEDS = 10000  # seeds one command accepts (each is a SUMO run per controller)
+
+
 def _seeds(text: str) -> list[int]:
     """Seeds from ranges and lists ('1-20', '1,3,7', '1-5,9'); one line naming --seeds on bad input."""
-    bad = ValueError(f"--seeds {text!r}: need distinct integers >= 0 as ranges and lists, e.g. 1-20 or 1,3,7 or 1-5,9")
+    bad = ValueError(f"--seeds {text!r}: need distinct integers in [0, {MAX_SEED}] as ranges and lists, "
+                     "e.g. 1-20 or 1,3,7 or 1-5,9")
     out = []
     for part in text.split(","):
         part = part.strip()
@@ -70,6 +75,10 @@ def _seeds(text: str) -> list[int]:
             raise bad from None
         if hi < lo:
             raise ValueError(f"--seeds range {part!r} is empty (write it low-high, e.g. 1-20)")
+        if lo < 0 or hi > MAX_SEED:
+            raise bad
+        if hi - lo + 1 + len(out) > MAX_SEEDS:
+            raise ValueError(f"--seeds {text!r}: more than {MAX_SEEDS} seeds")
         out += list(range(lo, hi + 1))
     if not out or any(s < 0 for s in out) or len(set(out)) != len(out):
         raise bad
@@ -370,8 +379,7 @@ def cmd_realism(args) -> int:
     from .sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats  # noqa: PLC0415
     from .sumo.scenarios import load_sumo_scenario, scenario_name  # noqa: PLC0415
 
-    if args.seed < 0:
-        raise ValueError(f"--seed {args.seed}: must be an integer >= 0")
+    check_seed(args.seed)
     if not (math.isfinite(args.duration) and 200.0 <= args.duration <= 7200.0 and args.duration % 20.0 == 0):
         raise ValueError(f"--duration {args.duration:g}: must be a multiple of 20 s in [200, 7200] s")
     config = load_sumo_scenario(args.scenario)

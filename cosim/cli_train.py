@@ -724,6 +724,10 @@ def check_train_options(args) -> None:
     dd = Path(args.data_dir)
     if dd.exists() and not dd.is_dir():
         raise ValueError(f"--data-dir {args.data_dir}: exists and is not a directory")
+    if args.target == "evaluate":
+        from .cli import check_out_dir  # noqa: PLC0415
+
+        check_out_dir(args.report_dir, "--report-dir")
     if args.out:
         out = Path(args.out)
         if out.is_dir():
