@@ -113,10 +113,14 @@ def _scenario(args):
     sc = sc.with_(T=T)
     if getattr(args, "ic_file", None):
         sc = sc.with_(ic=load_ic_file(args.ic_file, sc.L))
+    return sc
+
+
+def _warn_before_run(sc) -> None:
+    """The warnings printed before a run, once every input has been accepted (a refused input is one line)."""
     msg = warn_unreachable_equilibrium(sc)
     if msg:
         print(msg, file=sys.stderr)
-    return sc
 
 
 def load_ic_file(path: str, L: float):
@@ -160,6 +164,7 @@ def cmd_pde(args) -> int:
     w = args.sensing_window
     if w is not None and not (math.isfinite(w) and w > 0):
         raise ValueError(f"--sensing-window {w:g}: must be a positive time (s)")
+    _warn_before_run(sc)
     r = simulate(sc, ctrl, sensing_window=w)
     from models.two_sided import convergence_times  # noqa: PLC0415
 
@@ -278,6 +283,12 @@ def cmd_compare(args) -> int:
     names = args.controllers.split(",") if args.controllers else [n for n in controller_names() if n != "alinea"]
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers {args.controllers}: lists a controller twice")
+    from .controllers import unknown_controller  # noqa: PLC0415
+
+    for n in names:
+        if n not in controller_names():
+            raise unknown_controller(n, "--controllers")
+    _warn_before_run(sc)
     results, rep = compare_runs(sc, names, N=args.N, skip_inapplicable=not args.controllers)
     table = _compare_table(rep)
     if args.out:

@@ -230,6 +230,11 @@ for ctrl, other in (("no-kernels", "no_control_paper"), ("no-kernels", "pinn_ker
 case("pde", "--controller backstepping --weights {w_random} --T 20", "--weights", cid="pde-weights-for-backstepping")
 values("compare", "--controllers", ("mpc", "backstepping,mpc", ","), extra="--T 20", needle="controller")
 case("compare", "--controllers backstepping,pi,backstepping --T 20", "--controllers backstepping,pi,backstepping: lists a controller twice")
+# a warning that would be printed before the run (q* outside the actuator limits) does not join the refusal
+case("pde", "--q-max 4000 --controller mpc --T 20", "unknown controller 'mpc'", cid="pde-warning-and-unknown-controller")
+case("pde", "--q-max 4000 --sensing-window -1 --T 20", "--sensing-window -1", cid="pde-warning-and-bad-window")
+case("compare", "--q-max 4000 --controllers mpc --T 20", "unknown controller 'mpc' (--controllers)",
+     cid="compare-warning-and-unknown-controller")
 
 values("kernels", "--n", ("0", "-1", "1", "100000", "abc"))
 case("kernels", "--scenario nowhere", "nowhere")
