@@ -9,6 +9,11 @@ from pathlib import Path
 MAX_DURATION = 86400.0  # s: one day of SUMO time is the longest horizon a command accepts
 
 
+def check_dt(dt: float | None) -> None:
+    if dt is not None and not (math.isfinite(dt) and dt > 0 and abs(dt / 0.5 - round(dt / 0.5)) < 1e-9):
+        raise ValueError(f"--dt {dt:g}: must be a positive multiple of the SUMO step 0.5 s")
+
+
 def check_duration(value: float | None, option: str = "--duration", dt: float | None = None,
                    what: str = "the controlled horizon after the warm-up") -> None:
     """Refuse a non-finite, non-positive or absurd horizon (s), or one shorter than the control period."""
@@ -16,7 +21,8 @@ def check_duration(value: float | None, option: str = "--duration", dt: float | 
         return
     if not (math.isfinite(value) and 0.0 < value <= MAX_DURATION):
         raise ValueError(f"{option} {value:g}: {what} must be in (0, {MAX_DURATION:g}] s")
-    if dt is not None and math.isfinite(dt) and dt > 0:
+    if dt is not None:
+        check_dt(dt)
         if value < dt:
             raise ValueError(f"{option} {value:g} s: shorter than the control period --dt {dt:g} s")
         n = round(value / dt)
@@ -247,8 +253,7 @@ def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float 
 
     from .sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
 
-    if dt is not None and not (math.isfinite(dt) and dt > 0 and abs(dt / 0.5 - round(dt / 0.5)) < 1e-9):
-        raise ValueError(f"--dt {dt:g}: must be a positive multiple of the SUMO step 0.5 s")
+    check_dt(dt)
     out: dict = {"vehicles": vehicles}
     if window is not None:
         warmup = SumoPlantConfig().warmup

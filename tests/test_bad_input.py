@@ -333,7 +333,9 @@ case("train", "no-kernels --out {afile}/w.pt", "--out", cid="train-out-under-a-f
 # --- SUMO commands (refused before SUMO starts)
 for cmd in ("sumo", "sumo-compare"):
     values(cmd, "--duration", ("0", "-5", *NONFINITE, "abc", "1e9"))
-    values(cmd, "--dt", ("0", "-1", "7.3", *NONFINITE))
+    values(cmd, "--dt", ("0", "-1", "7.3", "inf", "nan"), needle="must be a positive multiple of the SUMO step 0.5 s")
+    case(cmd, "--dt=-inf", "--dt -inf: must be a positive multiple of the SUMO step 0.5 s")
+    case(cmd, "--dt -inf", "argument --dt: expected one argument")  # argparse reads -inf as an option
     values(cmd, "--window", ("0", "-1", "nan", "1e6"))
     values(cmd, "--queue-max", ("0", "-1", "abc"))
     case(cmd, "--duration 10 --dt 30", "--duration 10 s: shorter than the control period --dt 30 s")
