@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import importlib
 import json
 import math
 import sys
-import tempfile
 import time
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from .cli_checks import check_out_dir
 from .scenarios import IC_NAMES, PLANTS, get_scenario, scenario_names
 
 
@@ -72,6 +70,22 @@ def _check_scenario_options(args) -> None:
     q_min, q_max = getattr(args, "q_min", None), getattr(args, "q_max", None)
     if q_min is not None and q_max is not None and not q_min < q_max:
         raise ValueError(f"--q-min {q_min:g} veh/h must be below --q-max {q_max:g} veh/h")
+    N = getattr(args, "N", None)
+    if N is not None:
+        check_solver_nodes(N, "--N")
+    for name in ("kp", "ki"):
+        g = getattr(args, name, None)
+        if g is not None and not math.isfinite(g):
+            raise ValueError(f"--{name} {g:g}: a PI gain must be a finite number")
+
+
+SOLVER_NODES = (4, 2000)  # grid intervals of the numerical kernel solver (N = 2000: about 0.1 GiB of kernels)
+
+
+def check_solver_nodes(N: int, option: str) -> None:
+    lo, hi = SOLVER_NODES
+    if not lo <= N <= hi:
+        raise ValueError(f"{option} {N}: the kernel solver's grid intervals must be between {lo} and {hi}")
 
 
 def warn_unreachable_equilibrium(sc) -> str | None:
@@ -97,10 +111,14 @@ def _scenario(args):
     sc = sc.with_(T=T)
     if getattr(args, "ic_file", None):
         sc = sc.with_(ic=load_ic_file(args.ic_file, sc.L))
+    return sc
+
+
+def _warn_before_run(sc) -> None:
+    """The warnings printed before a run, once every input has been accepted (a refused input is one line)."""
     msg = warn_unreachable_equilibrium(sc)
     if msg:
         print(msg, file=sys.stderr)
-    return sc
 
 
 def load_ic_file(path: str, L: float):
@@ -144,6 +162,7 @@ def cmd_pde(args) -> int:
     w = args.sensing_window
     if w is not None and not (math.isfinite(w) and w > 0):
         raise ValueError(f"--sensing-window {w:g}: must be a positive time (s)")
+    _warn_before_run(sc)
     r = simulate(sc, ctrl, sensing_window=w)
     from models.two_sided import convergence_times  # noqa: PLC0415
 
@@ -180,12 +199,26 @@ def _operator_options(args) -> dict:
     from .controllers import REGISTRY  # noqa: PLC0415
 
     names = getattr(args, "controller", None) or ""
-    if names not in REGISTRY or REGISTRY[names].kind != "operator":
+    is_operator = names in REGISTRY and REGISTRY[names].kind == "operator"
+    w = getattr(args, "weights", None)
+    if w is not None:
+        if not is_operator:
+            operators = [n for n, e in REGISTRY.items() if e.kind == "operator"]
+            raise ValueError(f"--weights {w}: only operator controllers ({', '.join(operators)}) "
+                             f"take weights, not --controller {names}")
+        if Path(w).is_dir():
+            raise ValueError(f"--weights {w}: is a directory, not a checkpoint file")
+        if not Path(w).is_file():
+            raise FileNotFoundError(f"--weights {w}: no such file (a checkpoint written by `cosim train {names}`)")
+    if not is_operator:
         return {}
     tol = args.operator_tol
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"--operator-tol must be a positive number (max kernel error / max|K|), got {tol!r}")
     opts = {"fallback": args.operator_fallback}
+    w = getattr(args, "weights", None)
+    if w is not None:
+        opts["operator"] = w
     if names.endswith("-kernels"):
         opts["tol"] = tol
     return opts
@@ -248,6 +281,14 @@ def cmd_compare(args) -> int:
 
     sc = _scenario(args)
     names = args.controllers.split(",") if args.controllers else controllers_in("compare")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--controllers {args.controllers}: lists a controller twice")
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
+
+    for n in names:
+        if n not in controller_names():
+            raise unknown_controller(n, "--controllers")
+    _warn_before_run(sc)
     results, rep = compare_runs(sc, names, N=args.N, skip_inapplicable=not args.controllers)
     table = _compare_table(rep)
     if args.out:
@@ -269,6 +310,7 @@ def cmd_compare(args) -> int:
 def cmd_kernels(args) -> int:
     from models.kernels import closed_form, kernel_errors, numerical_kernels  # noqa: PLC0415
 
+    check_solver_nodes(args.n, "--n")
     sc = get_scenario(args.scenario)
     exact = closed_form(sc.model, args.n)
     if args.method == "closed-form":
@@ -329,8 +371,13 @@ def cmd_main(args) -> int:
 
     if args.seeds < 2:
         raise ValueError(f"--seeds {args.seeds}: need at least 2 seeds for the paired intervals")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    from .cli_sumo import check_count, check_duration  # noqa: PLC0415
+    from .sumo_compare import DEFAULT_DT  # noqa: PLC0415
+
+    if args.seeds > 1000:
+        raise ValueError(f"--seeds {args.seeds}: at most 1000 seeds (runs 1..N per controller)")
+    check_duration(args.duration, dt=DEFAULT_DT)
+    check_count(args.workers, "--workers", "the number of parallel SUMO processes")
     out = Path(args.out or "out/main")
     out.mkdir(parents=True, exist_ok=True)
     sumo_names = controllers_in("sumo-compare", "sumo")
@@ -394,10 +441,18 @@ def cmd_list(args) -> int:
     return 0
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in ONE line (exit code 2) instead of the usage block:
+    `cosim pde: error: argument --nx: invalid int value: 'abc' (see cosim pde --help)`."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .controllers import controller_names  # noqa: PLC0415
 
-    ap = argparse.ArgumentParser(prog="cosim", description="ARZ boundary control: PDE closed loops, kernels, "
+    ap = OneLineParser(prog="cosim", description="ARZ boundary control: PDE closed loops, kernels, "
                                  "operators, calibration, SUMO co-simulation")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -412,6 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--operator-fallback", choices=("none", "exact"), default="none",
                    help="operator controllers: 'exact' = exact backstepping outside the training box or where "
                         "the operator's measured kernel error exceeds --operator-tol (default none: refuse / warn)")
+    p.add_argument("--weights", default=None,
+                   help="operator controllers: a checkpoint file (from `cosim train`) instead of the shipped weights")
     p.add_argument("--operator-tol", type=float, default=1e-3,
                    help="kernel operators: accepted measured error (max abs error / max|K|) at the design point "
                         "(default 1e-3)")
@@ -451,38 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
     p.set_defaults(func=cmd_main)
 
-    for mod in ("cli_calibrate", "cli_train", "cli_sumo", "cli_study"):
-        try:
-            m = importlib.import_module(f"cosim.{mod}")
-        except ModuleNotFoundError as e:
-            if e.name != f"cosim.{mod}":
-                raise
-            continue
+    from . import cli_calibrate, cli_study, cli_sumo, cli_train  # noqa: PLC0415  (the sub-command modules)
+
+    for m in (cli_calibrate, cli_train, cli_sumo, cli_study):
         m.register(sub)
     return ap
-
-
-def check_out_dir(path: str, option: str = "--out") -> None:
-    """Refuse an output folder that is a file or cannot be created or written, before any work.
-
-    Leaves nothing behind: folders created for the probe are removed again."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"{option} {path}: exists and is not a directory")
-    created = []
-    try:
-        missing = [q for q in [p, *p.parents] if not q.exists()]
-        for q in reversed(missing):
-            q.mkdir()
-            created.append(q)
-        with tempfile.TemporaryFile(dir=p):
-            pass
-    except OSError as e:
-        raise ValueError(f"{option} {path}: cannot write there ({e.strerror or e})") from None
-    finally:
-        for q in reversed(created):
-            with contextlib.suppress(OSError):
-                q.rmdir()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,12 +3,71 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+
+MAX_DURATION = 86400.0  # s: one day of SUMO time is the longest horizon a command accepts
+
+
+def check_dt(dt: float | None) -> None:
+    if dt is not None and not (math.isfinite(dt) and dt > 0 and abs(dt / 0.5 - round(dt / 0.5)) < 1e-9):
+        raise ValueError(f"--dt {dt:g}: must be a positive multiple of the SUMO step 0.5 s")
+
+
+def check_duration(value: float | None, option: str = "--duration", dt: float | None = None,
+                   what: str = "the controlled horizon after the warm-up") -> None:
+    """Refuse a non-finite, non-positive or absurd horizon (s), or one shorter than the control period."""
+    if value is None:
+        return
+    if not (math.isfinite(value) and 0.0 < value <= MAX_DURATION):
+        raise ValueError(f"{option} {value:g}: {what} must be in (0, {MAX_DURATION:g}] s")
+    if dt is not None:
+        check_dt(dt)
+        if value < dt:
+            raise ValueError(f"{option} {value:g} s: shorter than the control period --dt {dt:g} s")
+        n = round(value / dt)
+        if abs(n * dt - value) > 1e-6 * max(value, 1.0):
+            raise ValueError(f"{option} {value:g} s: not a whole number of control periods --dt {dt:g} s "
+                             f"(e.g. {n * dt:g} s)")
+
+
+def check_seed(value: int, option: str = "--seed") -> None:
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{option} {value}: a seed must be an integer in [0, {MAX_SEED}] (SUMO's --seed)")
+
+
+def check_count(value: int | None, option: str, what: str, lo: int = 1) -> None:
+    if value is not None and value < lo:
+        raise ValueError(f"{option} {value}: {what} must be a whole number >= {lo}")
+
+
+def check_scenario(value: str) -> None:
+    """--scenario: a preset or a scenario file whose plant config is valid (before its calibration is looked up)."""
+    from .sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
+
+    load_sumo_scenario(value)
+
+
+def check_calibration(value: str | None) -> None:
+    """--calibration: 'fd', 'identified' or an existing calibration .json (its contents are checked where
+    the design model is built, before SUMO starts)."""
+    if value is None or value in ("fd", "identified"):
+        return
+    p = Path(value)
+    if p.is_dir():
+        raise ValueError(f"--calibration {value}: is a directory, not a calibration .json ('fd', 'identified' or a file)")
+    if not p.is_file():
+        raise FileNotFoundError(f"--calibration {value}: no such file (give 'fd', 'identified' or a calibration .json)")
+
+
+MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit integer
+MAX_SEEDS = 10000  # seeds one command accepts (each is a SUMO run per controller)
 
 
 def _seeds(text: str) -> list[int]:
     """Seeds from ranges and lists ('1-20', '1,3,7', '1-5,9'); one line naming --seeds on bad input."""
-    bad = ValueError(f"--seeds {text!r}: need distinct integers >= 0 as ranges and lists, e.g. 1-20 or 1,3,7 or 1-5,9")
+    bad = ValueError(f"--seeds {text!r}: need distinct integers in [0, {MAX_SEED}] as ranges and lists, "
+                     "e.g. 1-20 or 1,3,7 or 1-5,9")
     out = []
     for part in text.split(","):
         part = part.strip()
@@ -22,6 +81,10 @@ def _seeds(text: str) -> list[int]:
             raise bad from None
         if hi < lo:
             raise ValueError(f"--seeds range {part!r} is empty (write it low-high, e.g. 1-20)")
+        if lo < 0 or hi > MAX_SEED:
+            raise bad
+        if hi - lo + 1 + len(out) > MAX_SEEDS:
+            raise ValueError(f"--seeds {text!r}: more than {MAX_SEEDS} seeds")
         out += list(range(lo, hi + 1))
     if not out or any(s < 0 for s in out) or len(set(out)) != len(out):
         raise bad
@@ -135,15 +198,20 @@ def register(sub) -> None:
 
 
 def cmd_sumo(args) -> int:
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
     from .sumo_compare import run_case, write_report  # noqa: PLC0415
 
     if args.controller not in controller_names():
-        raise ValueError(f"unknown controller {args.controller!r}; allowed: {', '.join(controller_names())}")
+        raise unknown_controller(args.controller, "--controller")
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
     from .sumo_compare import meter_overrides  # noqa: PLC0415
 
+    check_seed(args.seed)
+    check_duration(args.duration, dt=args.dt)
+    check_scenario(args.scenario)
+    check_count(args.queue_max, "--queue-max", "the spill-back limit (vehicles)")
+    check_calibration(args.calibration)
     plant = {"backend": args.backend}
     if args.gui:
         plant = _gui()
@@ -189,8 +257,7 @@ def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float 
 
     from .sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
 
-    if dt is not None and not (math.isfinite(dt) and dt > 0 and abs(dt / 0.5 - round(dt / 0.5)) < 1e-9):
-        raise ValueError(f"--dt {dt:g}: must be a positive multiple of the SUMO step 0.5 s")
+    check_dt(dt)
     out: dict = {"vehicles": vehicles}
     if window is not None:
         warmup = SumoPlantConfig().warmup
@@ -221,8 +288,12 @@ def cmd_compare(args) -> int:
     seeds = _seeds(args.seeds)
     if args.bootstrap and args.bootstrap < 100:
         raise ValueError(f"--bootstrap {args.bootstrap}: need 0 (none) or >= 100 resamples")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    check_duration(args.duration, dt=args.dt)
+    check_scenario(args.scenario)
+    check_count(args.queue_max, "--queue-max", "the spill-back limit (vehicles)")
+    if args.scheduler is None:
+        check_count(args.workers, "--workers", "the number of local SUMO processes")
+    check_calibration(args.calibration)
     out = Path(args.out or "out/sumo-compare")
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
@@ -245,13 +316,15 @@ def cmd_compare(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from .controllers import controller_names  # noqa: PLC0415
+    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
     from .sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
 
     if args.controller not in controller_names():
-        raise ValueError(f"--controller {args.controller!r}: unknown; allowed: {', '.join(controller_names())}")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+        raise unknown_controller(args.controller, "--controller")
+    check_duration(args.duration)
+    if args.scheduler is None:
+        check_count(args.workers, "--workers", "the number of local SUMO processes")
+    check_calibration(args.calibration)
     grid = load_grid(args.grid)
     seeds = _seeds(args.seeds)
     if len(seeds) < 2:
@@ -271,6 +344,8 @@ def cmd_calibrate(args) -> int:
     from .sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
     from .sumo.scenarios import load_sumo_scenario, scenario_calibration  # noqa: PLC0415
 
+    check_seed(args.seed)
+    check_duration(args.duration, what="the recorded open loop after the warm-up")
     config = load_sumo_scenario(args.scenario)
     if args.install and args.out:
         raise ValueError("--install writes the scenario's shipped calibration (cosim/sumo/presets); leave --out out")
@@ -308,6 +383,7 @@ def cmd_identify(args) -> int:
     for k in ("lambda1_interval", "lambda2_front_interval", "lambda2_interval", "tau_interval"):
         s[k] = {kk: s[k][kk] for kk in ("mean", "sd", "ci95", "n")}
     print(json.dumps(json_safe(s), default=float) if args.json else json.dumps(json_safe(s), indent=1, default=float))
+    return 0
 
 
 def cmd_realism(args) -> int:
@@ -317,8 +393,7 @@ def cmd_realism(args) -> int:
     from .sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats  # noqa: PLC0415
     from .sumo.scenarios import load_sumo_scenario, scenario_name  # noqa: PLC0415
 
-    if args.seed < 0:
-        raise ValueError(f"--seed {args.seed}: must be an integer >= 0")
+    check_seed(args.seed)
     if not (math.isfinite(args.duration) and 200.0 <= args.duration <= 7200.0 and args.duration % 20.0 == 0):
         raise ValueError(f"--duration {args.duration:g}: must be a multiple of 20 s in [200, 7200] s")
     config = load_sumo_scenario(args.scenario)

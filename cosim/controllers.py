@@ -154,10 +154,22 @@ def controllers_in(group: str, plant: str | None = None) -> list[str]:
     return [n for n, e in REGISTRY.items() if e.available and group in e.groups and (plant is None or plant in e.plants)]
 
 
-def controller_entry(name: str) -> ControllerEntry:
+def unknown_controller(name: str, option: str | None = None) -> Exception:
+    """The error for a name that cannot be built here: an operator whose shipped weights file is missing
+    says so (and how to make it); any other name lists the allowed ones."""
     e = REGISTRY.get(name)
-    if e is None:
-        raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(controller_names())}")
+    if e is not None and not e.available:
+        return FileNotFoundError(f"{option or 'controller'} {name}: its weights file {WEIGHTS_DIR / e.weights} is missing "
+                                 f"(train it with `cosim train {name} --install`)")
+    return ValueError(f"unknown controller {name!r}{f' ({option})' if option else ''}; "
+                      f"allowed: {', '.join(controller_names())}")
+
+
+def controller_entry(name: str) -> ControllerEntry:
+    """The registry entry of a name that can be built here (see unknown_controller otherwise)."""
+    e = REGISTRY.get(name)
+    if e is None or not e.available:
+        raise unknown_controller(name)
     return e
 
 
@@ -165,9 +177,6 @@ def make_controller(name: str, sc: Scenario, *, N: int = 100, kp: float | None =
                     ki: float | None = None, **operator_options):
     """Build the named controller for scenario sc (design model = the scenario's own)."""
     e = controller_entry(name)
-    if not e.available:
-        raise ValueError(f"controller {name!r}: its weights models/weights/{e.weights} are not installed; "
-                         f"train them with `cosim train {name} --install`")
     if e.kind == "operator":
         return e.factory(sc, **operator_options)
     if operator_options:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .cluster import connect_scheduler, ignore_ctrl_c_in_workers
-from .controllers import controller_entry, controller_names, controllers_in, make_controller
+from .controllers import controller_entry, controller_names, controllers_in, make_controller, unknown_controller
 from .paired import PAIRED_METRICS as PAIRED_LABELS
 
 DEFAULT_CONTROLLERS = tuple(controllers_in("sumo-compare", "sumo"))  # the registry's default group for SUMO
@@ -137,12 +137,12 @@ def check_applies(names: list[str]) -> None:
                          "nominal point only; see cosim list)")
 
 
-def check_inlet(names: list[str], config, scenario: str | None = None) -> None:
+def check_inlet(names: list[str], config, scenario: str | None = None, option: str = "controller") -> None:
     """Refuse (ValueError, one line) inlet controllers on a plant whose network has no VSL zone."""
     inlet = [n for n in names if "inlet" in controller_entry(n).actuators]
     if inlet and not config.network.has_vsl:
         where = f"scenario {scenario!r}" if scenario else "this SUMO scenario"
-        raise ValueError(f"controller {','.join(inlet)} commands the inlet (a variable speed limit), but {where} has no "
+        raise ValueError(f"{option} {','.join(inlet)} commands the inlet (a variable speed limit), but {where} has no "
                          f"VSL zone (network vsl_length = 0): use --scenario {VSL_SCENARIO} or a scenario file with "
                          "network.vsl_length > 0")
 
@@ -249,7 +249,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     allowed = controller_names()
     for n in names:
         if n not in allowed:
-            raise ValueError(f"unknown controller {n!r}; allowed: {', '.join(allowed)}")
+            raise unknown_controller(n, "--controllers")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers lists a controller twice: {','.join(names)}")
     check_applies(names)
@@ -265,13 +265,13 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
                         f"{design.model.t_F:.0f} s) rounded up to whole {dt:g} s control periods")
     if not (math.isfinite(T) and T > 0 and math.isfinite(dt) and dt > 0):
         raise ValueError(f"--duration and --dt must be positive (s), got {T!r}, {dt!r}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
-    digest = plant_digest(plant_config(scenario, **plant))
     from .sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
 
-    check_inlet(names, plant_config(scenario, **plant), scenario or _default)
+    check_inlet(names, plant_config(scenario, **plant), scenario or _default, option="--controllers")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    digest = plant_digest(plant_config(scenario, **plant))
     cases = [(n, s) for n in names for s in seeds]
     done = {}
     for n, s in cases:
@@ -289,7 +289,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     interrupted = False
     t0 = time.perf_counter()
     if todo:
-        bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
+        bar = None  # made once connected: an unreachable scheduler is then one line, without a progress bar
         cluster = client = None
         try:
             from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
@@ -305,6 +305,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
                 ignore_ctrl_c_in_workers(client)
             else:
                 client = connect_scheduler(scheduler)
+            bar = tqdm(total=len(todo), desc="sumo runs", unit="run", disable=not progress)
             futs = {client.submit(_summary_of_case, n, s, T, dt, str(_case_dir(out, n, s).resolve()), calibration,
                                   plant, scenario, key=f"sumo-{n}-seed{s}-{time.time_ns()}", pure=False): (n, s)
                     for n, s in todo}
@@ -323,7 +324,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            bar.close()
+            if bar is not None:
+                bar.close()
             _close_quietly(client, cluster)
         if interrupted:  # a worker may have finished a case after the client stopped listening: take it from disk
             for c in todo:

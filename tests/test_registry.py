@@ -80,5 +80,5 @@ def test_unknown_and_uninstalled_controllers_are_refused(monkeypatch):
         make_controller("lqr", get_scenario("paper-nominal"))
     monkeypatch.setattr(C, "WEIGHTS_DIR", C.WEIGHTS_DIR / "nowhere")
     assert "no-kernels" not in C.controller_names()
-    with pytest.raises(ValueError, match="not installed"):
+    with pytest.raises(FileNotFoundError, match="weights file .* is missing"):
         make_controller("no-kernels", get_scenario("paper-nominal"))
