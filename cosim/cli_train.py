@@ -46,9 +46,13 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
 # trunk is fitted to the POD modes of the standardized log-shape data, then the branch to the
 # least-squares coefficients and the amplitude head to log max|K|, each by Levenberg-Marquardt
 # (float64, full batch). Small tanh nets: trunk 2 -> 24 x 2 -> 2 x 4, branch 3 -> 24 x 2 -> 2 x 4,
-# amplitude 3 -> 24 x 2 -> 1.
+# amplitude 3 -> 24 x 2 -> 1. hard_s0: the w basis is (s/L) x the trunk outputs, so S_w(x, 0) = 1 holds
+# by construction (the worst point of the box was the error there, at s = 0, x = L of the steepest
+# corner); skip: linear paths beside the amplitude and branch nets, fitted by least squares first (the
+# nets fit the remainder: log max|K| is close to linear in the log-parameters). Issue 13, measured in
+# docs/operators.md ("How the recipe got there").
 KERNEL_NET = {"n_basis": 4, "trunk_width": 24, "trunk_depth": 2, "branch_width": 24, "branch_depth": 2,
-              "amp_width": 24, "amp_depth": 2}
+              "amp_width": 24, "amp_depth": 2, "hard_s0": True, "skip": True}
 KERNEL_DEFAULTS = {"method": "two-step", "trunk_steps": 100, "branch_steps": 150, "amp_polish_steps": 150,
                    "trunk_points": 3000, "net": KERNEL_NET}
 # The earlier recipe (Adam 16000 steps + L-BFGS rounds, 65 k-parameter nets; 1199 s on 2 threads,

@@ -131,3 +131,67 @@ def test_corrupted_and_truncated_checkpoints_are_refused(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
     with pytest.raises(ValueError, match="not a readable checkpoint"):
         load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_hard_s0_net_has_unit_w_shape_at_s0_and_consistent_derivatives():
+    """hard_s0: log|S_w| = sd_w (s/L)(b_w . t_w + beta_w), so S_w(x, 0) = 1 for any weights and
+    parameters; the forward-mode derivatives of shape_with_grads match finite differences."""
+    torch.manual_seed(3)
+    net = KernelDeepONet(**TINY_NET, hard_s0=True).double()
+    with torch.no_grad():
+        for q in net.parameters():
+            q.add_(0.3 * torch.randn_like(q))
+        net.y_std.fill_(2.0)
+        net.y_sign.copy_(torch.tensor([1.0, -1.0]))
+    P = torch.tensor([[3.5, 4.0, 30.0], [12.0, 20.0, 90.0]], dtype=torch.float64)
+    x = torch.linspace(0.0, 1.0, 9, dtype=torch.float64)
+    S0 = net.shape(P, torch.stack([x, torch.zeros_like(x)], 1))
+    assert torch.equal(S0[..., 0], torch.ones_like(S0[..., 0]))
+    assert not torch.allclose(S0[..., 1], -torch.ones_like(S0[..., 1]))  # only the w channel is constrained
+    pts = torch.tensor([[0.7, 0.2], [0.4, 0.35], [0.9, 0.6]], dtype=torch.float64)
+    S, S_x, S_s, _ = net.shape_with_grads(P, pts)
+    assert torch.allclose(S, net.shape(P, pts))
+    h = 1e-6
+    for d, D in ((0, S_x), (1, S_s)):
+        e = torch.zeros(2, dtype=torch.float64)
+        e[d] = h
+        fd = (net.shape(P, pts + e) - net.shape(P, pts - e)) / (2 * h)
+        assert torch.allclose(D, fd, rtol=1e-6, atol=1e-8), (d, D, fd)
+
+
+def test_levenberg_marquardt_with_output_factors_and_linear_least_squares():
+    from models.operators.training import _fit_linear
+
+    torch.manual_seed(1)
+    X = torch.rand(300, 2, dtype=torch.float64)
+    F = torch.stack([X[:, 1], torch.ones(300, dtype=torch.float64)], 1)  # factor s on the first output
+    Y = torch.stack([X[:, 1] * torch.cos(X[:, 0]), X[:, 0] - X[:, 1]], 1)
+    f = mlp(2, 2, 10, 2).double()
+    h = lm_fit_mlp(f, X, Y, iters=120, out_scale=F)
+    assert h["final"] < 1e-8 * h["start"], h
+    with torch.no_grad():
+        assert float((f(X) * F - Y).abs().max()) < 1e-3
+    lin = torch.nn.Linear(2, 2).double()
+    Z = torch.stack([2 * X[:, 0] - X[:, 1] + 0.5, -X[:, 1]], 1)
+    out = _fit_linear(lin, X, Z)
+    assert torch.allclose(out, Z, atol=1e-12) and torch.allclose(lin.weight, torch.tensor([[2.0, -1.0], [0.0, -1.0]],
+                                                                                          dtype=torch.float64))
+
+
+def test_two_step_with_hard_s0_and_skip_paths():
+    """The recipe's options (KERNEL_NET): S_w(x, 0) = 1 built in, linear paths fitted by least squares
+    beside the amplitude and branch nets; POD of the w channel is then rank one (the closed form's
+    log|S_w| / (s/L) does not depend on x, s)."""
+    cfg = KernelTrainConfig(seed=0, method="two-step", trunk_steps=40, branch_steps=40, amp_polish_steps=40,
+                            trunk_points=60, net=dict(TINY_NET, hard_s0=True, skip=True))
+    net2, hist2 = train_kernel_two_step(_ds(48, 2), cfg, PAPER_BOX, progress=False)
+    assert hist2["pod"]["ranks"] == [1, 0]
+    held = _ds(16, 9, method="lhs")
+    m2 = evaluate_kernel_operator(net2, held)
+    # 48 samples, tiny nets, 40 steps: the linear paths let the nets interpolate the few samples (0.18 here
+    # against 0.06 without skip; with the 2528 samples of box-train they cut the worst case, docs); untrained: order one
+    assert m2["max_rel_err"] < 0.3, m2
+    x = torch.linspace(0, 1, 5, dtype=torch.float64)
+    with torch.no_grad():
+        S0 = net2.shape(torch.as_tensor(held.params), torch.stack([x, 0 * x], 1))[..., 0]
+    assert torch.equal(S0, torch.ones_like(S0))

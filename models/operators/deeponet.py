@@ -6,6 +6,8 @@ kernels on any points (x/L, s/L) of the triangle s <= x (discretization-free):
     amp(p~) -> a,  branch(p~) -> (b_w[1..K], b_v[1..K])     p~ = standardized log-parameters
     trunk(2 x/L - 1, 2 s/L - 1) -> (t_w[1..K], t_v[1..K])
     g_c(x, s; p) = sum_k b_ck t_ck + beta_c                         c in {w, v}
+    (hard_s0=True: g_w = (s/L) (sum_k b_wk t_wk + beta_w) and mu_w = 0, so that log|S_w| = 0,
+     S_w(x, 0) = 1, holds by construction: the closed form's Kw(x, 0) = max|K|)
     G_c = mu_c + sd_c g_c                                           transformed shape
     S_c = G_c                  (target="linear")                    shape S = K / max|K|
     S_c = sign_c exp(G_c)      (target="log")
@@ -46,15 +48,19 @@ class KernelDeepONet(nn.Module):
 
     def __init__(self, n_params: int = 3, n_basis: int = 48, branch_width: int = 96, branch_depth: int = 3,
                  trunk_width: int = 96, trunk_depth: int = 3, activation: str = "tanh",
-                 target: str = "log", amp_width: int = 64, amp_depth: int = 3, skip: bool = False):
+                 target: str = "log", amp_width: int = 64, amp_depth: int = 3, skip: bool = False,
+                 hard_s0: bool = False):
         super().__init__()
         if target not in ("log", "linear"):
             raise ValueError(f"unknown target transform {target!r}; allowed: log, linear")
         self.config = dict(n_params=n_params, n_basis=n_basis, branch_width=branch_width,
                            branch_depth=branch_depth, trunk_width=trunk_width, trunk_depth=trunk_depth,
                            activation=activation, target=target, amp_width=amp_width, amp_depth=amp_depth,
-                           skip=skip)
+                           skip=skip, hard_s0=hard_s0)
+        if hard_s0 and target != "log":
+            raise ValueError("hard_s0 (S_w(x, 0) = 1 built in) needs target='log'")
         self.target = target
+        self.hard_s0 = bool(hard_s0)
         self.n_basis = n_basis
         self.branch = mlp(n_params, 2 * n_basis, branch_width, branch_depth, activation)
         self.amp = mlp(n_params, 1, amp_width, amp_depth, activation)
@@ -91,6 +97,8 @@ class KernelDeepONet(nn.Module):
         g = self.transform(torch.stack([shape_w, shape_v], -1))
         self.y_mean.copy_(g.mean((0, 1)))
         self.y_std.copy_(g.std((0, 1)).clamp_min(std_floor))
+        if self.hard_s0:  # log|S_w| = sd_w (s/L) (b_w . t_w + beta_w): no offset, zero at s = 0
+            self.y_mean[0] = 0.0
 
     def transform(self, S: torch.Tensor) -> torch.Tensor:
         """Physical shape S (..., 2) -> transformed G (log |S| or S)."""
@@ -117,8 +125,17 @@ class KernelDeepONet(nn.Module):
         a = self.amp(p)[:, 0]
         return a + self.amp_lin(p)[:, 0] if self.amp_lin is not None else a
 
-    def basis(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def basis_factor(self, pts: torch.Tensor) -> torch.Tensor:
+        """(P, 2 K) factors of the trunk outputs: s/L on the w functions with hard_s0, else one."""
+        one = torch.ones(pts.shape[0], self.n_basis, dtype=pts.dtype, device=pts.device)
+        return torch.cat([pts[:, 1:2] * one if self.hard_s0 else one, one], 1)
+
+    def _basis_all(self, pts: torch.Tensor) -> torch.Tensor:
         t = self.trunk(2.0 * pts - 1.0)
+        return t * self.basis_factor(pts) if self.hard_s0 else t
+
+    def basis(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        t = self._basis_all(pts)
         return t[:, :self.n_basis], t[:, self.n_basis:]
 
     def log_amplitude(self, params: torch.Tensor) -> torch.Tensor:
@@ -152,7 +169,7 @@ class KernelDeepONet(nn.Module):
         basis: the trunk basis (tw, tv) at pts if already known (basis_cached)."""
         a, bw, bv = self.encode(params)
         tw, tv = self.basis(pts) if basis is None else basis
-        sw = bw @ tw.T + self.beta[0]
+        sw = bw @ tw.T + (self.beta[0] * pts[:, 1] if self.hard_s0 else self.beta[0])
         sv = bv @ tv.T + self.beta[1]
         return a, torch.stack([sw, sv], dim=-1)
 
@@ -171,9 +188,14 @@ class KernelDeepONet(nn.Module):
 
         Derivatives of the trunk basis by forward-mode automatic differentiation (torch.func.jvp)."""
         a, bw, bv = self.encode(params)
-        t, dt_x = torch.func.jvp(self.trunk, (2.0 * pts - 1.0,), (torch.tensor([2.0, 0.0]).to(pts).expand_as(pts),))
-        _, dt_s = torch.func.jvp(self.trunk, (2.0 * pts - 1.0,), (torch.tensor([0.0, 2.0]).to(pts).expand_as(pts),))
+        if self.hard_s0:  # derivatives of the effective basis (s/L) t_w, t_v in (x/L, s/L)
+            t, dt_x = torch.func.jvp(self._basis_all, (pts,), (torch.tensor([1.0, 0.0]).to(pts).expand_as(pts),))
+            _, dt_s = torch.func.jvp(self._basis_all, (pts,), (torch.tensor([0.0, 1.0]).to(pts).expand_as(pts),))
+        else:
+            t, dt_x = torch.func.jvp(self.trunk, (2.0 * pts - 1.0,), (torch.tensor([2.0, 0.0]).to(pts).expand_as(pts),))
+            _, dt_s = torch.func.jvp(self.trunk, (2.0 * pts - 1.0,), (torch.tensor([0.0, 2.0]).to(pts).expand_as(pts),))
         K = self.n_basis
+        sig = pts[:, 1]
 
         def combine(tt, bias):
             sw = bw @ tt[:, :K].T + bias[0]
@@ -181,9 +203,14 @@ class KernelDeepONet(nn.Module):
             return torch.stack([sw, sv], dim=-1)
 
         zero = torch.zeros(2, dtype=pts.dtype, device=pts.device)
-        G = self.y_mean + self.y_std * combine(t, self.beta)
-        G_x = self.y_std * combine(dt_x, zero)
-        G_s = self.y_std * combine(dt_s, zero)
+        if self.hard_s0:  # beta_w enters as beta_w s/L: d/d(s/L) = beta_w
+            G = self.y_mean + self.y_std * combine(t, (self.beta[0] * sig, self.beta[1]))
+            G_x = self.y_std * combine(dt_x, zero)
+            G_s = self.y_std * combine(dt_s, (self.beta[0], zero[1]))
+        else:
+            G = self.y_mean + self.y_std * combine(t, self.beta)
+            G_x = self.y_std * combine(dt_x, zero)
+            G_s = self.y_std * combine(dt_s, zero)
         S = self.untransform(G)
         if self.target == "log":
             return S, S * G_x, S * G_s, self.a_mean + self.a_std * a

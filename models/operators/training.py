@@ -333,13 +333,16 @@ def _legendre_products(xi: torch.Tensor, si: torch.Tensor, n: int) -> torch.Tens
     return torch.as_tensor(np.stack(cols[:n], 1), dtype=xi.dtype, device=xi.device)
 
 
-def pod_trunk_targets(G: torch.Tensor, nodes: torch.Tensor, n_basis: int, tol: float = 1e-6):
+def pod_trunk_targets(G: torch.Tensor, nodes: torch.Tensor, n_basis: int, tol: float = 1e-6,
+                      pad_factor: torch.Tensor | None = None):
     """Trunk targets from the POD of the standardized (log-)shape data G (n, M, 2).
 
     Per channel: the modes whose singular value exceeds tol x the largest singular value of either
     channel (at most n_basis), completed to n_basis functions by smooth Legendre products
     orthogonalized against them (QR); the functions are scaled to RMS one over the nodes and then by
     the RMS of their coefficients in the data, so that the branch targets are of order one.
+    pad_factor: optional (M, 2) factors of the padding functions per channel (s/L on the w channel of
+    a net with hard_s0, whose w basis vanishes at s = 0).
     Returns (targets (M, 2 n_basis), ranks [r_w, r_v], singular values of each channel (leading 8))."""
     n, M, _ = G.shape
     sig_all, V_all = [], []
@@ -363,10 +366,11 @@ def pod_trunk_targets(G: torch.Tensor, nodes: torch.Tensor, n_basis: int, tol: f
     for c in range(2):
         r = int(min(n_basis, int((sig_all[c] > tol * ref).sum())))
         Q = torch.linalg.qr(V_all[c][:, :r])[0] if r > 0 else nodes[:, :0]
-        for j in range(pads.shape[1]):  # Gram-Schmidt (twice) of the pads; dependent ones dropped
+        pc = pads if pad_factor is None else pads * pad_factor[:, c:c + 1]
+        for j in range(pc.shape[1]):  # Gram-Schmidt (twice) of the pads; dependent ones dropped
             if Q.shape[1] >= n_basis:
                 break
-            q = pads[:, j] / pads[:, j].norm()
+            q = pc[:, j] / pc[:, j].norm()
             for _ in range(2):
                 q = q - Q @ (Q.T @ q)
             if q.norm() > 1e-6:
@@ -423,7 +427,9 @@ def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: Par
             bar.set_postfix_str(name)
 
     # 1-2: POD trunk targets and trunk fit
-    Y, ranks, sv = pod_trunk_targets(G, nodes, K, cfg.pod_tol)
+    fac = net.basis_factor(nodes)  # (M, 2K): s/L on the w functions with hard_s0 (S_w(x, 0) = 1 built in)
+    Y, ranks, sv = pod_trunk_targets(G, nodes, K, cfg.pod_tol,
+                                     pad_factor=fac[:, [0, K]] if net.hard_s0 else None)
     hist["pod"] = {"ranks": ranks, "singular_values_rel": sv}
     tick("pod")
     z = 2.0 * nodes - 1.0
@@ -432,16 +438,18 @@ def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: Par
         wts[c * K + ranks[c]:(c + 1) * K] = cfg.pad_weight
     tj = torch.randperm(M, generator=gen)[:min(cfg.trunk_points, M)].to(device)
     if cfg.fit == "lm":
-        hist["trunk_fit"] = lm_fit_mlp(net.trunk, z[tj], Y[tj], torch.diag(wts), cfg.trunk_steps)
+        hist["trunk_fit"] = lm_fit_mlp(net.trunk, z[tj], Y[tj], torch.diag(wts), cfg.trunk_steps,
+                                       out_scale=fac[tj] if net.hard_s0 else None)
     else:
         hist["trunk_fit"] = _lbfgs_fit(net.trunk.parameters(),
-                                       lambda: ((net.trunk(z[tj]) - Y[tj]) * wts).pow(2).mean(), cfg.trunk_steps)
+                                       lambda: ((net.trunk(z[tj]) * fac[tj] - Y[tj]) * wts).pow(2).mean(),
+                                       cfg.trunk_steps)
     with torch.no_grad():
-        hist["trunk_fit"]["all_nodes_rms"] = float(((net.trunk(z) - Y) * wts).pow(2).mean().sqrt())
+        hist["trunk_fit"]["all_nodes_rms"] = float(((net.trunk(z) * fac - Y) * wts).pow(2).mean().sqrt())
     tick("trunk")
     # 3: branch on the least-squares coefficients of the fitted trunk
     with torch.no_grad():
-        T = net.trunk(z)
+        T = net.trunk(z) * fac
         Tc = (T[:, :K], T[:, K:])
         gram = [t.T @ t / M for t in Tc]
         Bs = [torch.linalg.solve(gram[c], Tc[c].T @ G[..., c].T / M).T for c in range(2)]  # (n, K)
@@ -460,17 +468,22 @@ def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: Par
             loss = loss + ((d @ gram[c]) * d).sum(1).mean()
         return loss
 
-    if cfg.fit == "lm" and net.branch_lin is None:
+    if cfg.fit == "lm":
         Wb = torch.block_diag(*(torch.linalg.cholesky(gm) for gm in gram))
-        hist["branch_fit"] = lm_fit_mlp(net.branch, ptil, torch.cat(Bs, 1), Wb, cfg.branch_steps)
+        Bt = torch.cat(Bs, 1)
+        if net.branch_lin is not None:  # linear path: least squares (optimal in any common metric), net: the rest
+            Bt = Bt - _fit_linear(net.branch_lin, ptil, Bt)
+        hist["branch_fit"] = lm_fit_mlp(net.branch, ptil, Bt, Wb, cfg.branch_steps)
     else:
         hist["branch_fit"] = _lbfgs_fit(bparams, branch_loss, cfg.branch_steps)
     tick("branch")
     # 4: amplitude head
     aparams = list(net.amp.parameters()) + (list(net.amp_lin.parameters()) if net.amp_lin is not None else [])
-    if cfg.fit == "lm" and net.amp_lin is None:
-        hist["amp_fit"] = lm_fit_mlp(net.amp, ptil, ((LA - net.a_mean) / net.a_std)[:, None], None,
-                                     cfg.amp_polish_steps)
+    if cfg.fit == "lm":
+        At = ((LA - net.a_mean) / net.a_std)[:, None]
+        if net.amp_lin is not None:  # log max|K| is close to linear in the log-parameters: the net fits the rest
+            At = At - _fit_linear(net.amp_lin, ptil, At)
+        hist["amp_fit"] = lm_fit_mlp(net.amp, ptil, At, None, cfg.amp_polish_steps)
     else:
         hist["amp_fit"] = _lbfgs_fit(aparams, lambda: ((net.log_amplitude(P) - LA) / net.a_std).pow(2).mean(),
                                      cfg.amp_polish_steps)
@@ -514,6 +527,16 @@ def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: Par
     return net, hist
 
 
+@torch.no_grad()
+def _fit_linear(lin: torch.nn.Linear, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """Least-squares fit of the affine map lin to Y (n, o) at X (n, d); sets its weights and returns lin(X)."""
+    A = torch.cat([X, torch.ones_like(X[:, :1])], 1)
+    coef = torch.linalg.lstsq(A, Y).solution  # (d + 1, o)
+    lin.weight.copy_(coef[:-1].T)
+    lin.bias.copy_(coef[-1])
+    return lin(X)
+
+
 def _mlp_jacobian(seq: torch.nn.Sequential, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Outputs (n, o) of a tanh MLP (Linear, Tanh, ..., Linear) at X (n, d) and the Jacobian of every
     output with respect to every parameter, (n, o, P), in the order of seq.parameters()."""
@@ -541,9 +564,10 @@ def _mlp_jacobian(seq: torch.nn.Sequential, X: torch.Tensor) -> tuple[torch.Tens
 
 @torch.no_grad()
 def lm_fit_mlp(seq: torch.nn.Sequential, X: torch.Tensor, Y: torch.Tensor, W: torch.Tensor | None = None,
-               iters: int = 100, lam: float = 1e-3, chunk: int = 4096) -> dict:
+               iters: int = 100, lam: float = 1e-3, chunk: int = 4096, out_scale: torch.Tensor | None = None) -> dict:
     """Levenberg-Marquardt (Marquardt scaling) least squares of a tanh MLP: minimize
-    mean_n |(seq(X_n) - Y_n) W|^2 over the weights of seq (W: (o, q) output metric, identity if None).
+    mean_n |(seq(X_n) F_n - Y_n) W|^2 over the weights of seq (W: (o, q) output metric, identity if None;
+    F_n = out_scale[n] (o,) elementwise factors of the outputs, one if None).
     Deterministic; stops after `iters` accepted steps or when no step decreases the loss."""
     params = list(seq.parameters())
     n = X.shape[0]
@@ -556,6 +580,11 @@ def lm_fit_mlp(seq: torch.nn.Sequential, X: torch.Tensor, Y: torch.Tensor, W: to
                 out, J = _mlp_jacobian(seq, X[c:c + chunk])
             else:
                 out, J = seq(X[c:c + chunk]), None
+            if out_scale is not None:
+                F = out_scale[c:c + chunk]
+                out = out * F
+                if J is not None:
+                    J = J * F[:, :, None]
             r = out - Y[c:c + chunk]
             if W is not None:
                 r = r @ W
