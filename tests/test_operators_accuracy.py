@@ -152,9 +152,8 @@ def test_every_design_point_is_inside_the_kernel_box():
     assert sumo and sumo[0]["tau"] == pytest.approx(30.0)
 
 
-# the targets are 1e-3 (NO) and 2e-3 (PINO); the shipped NO-kernels measured 1.010e-3 (missed by
-# 1 % at the corner (2, 1.5, 8), docs/operators.md): held here to what was measured, with 4 % slack
-@pytest.mark.parametrize("name,limit", [("no_kernels", 1.05e-3), ("pino_kernels", 2e-3)])
+# the targets: 1e-3 (NO) and 2e-3 (PINO); measured on the shipped weights: docs/operators.md
+@pytest.mark.parametrize("name,limit", [("no_kernels", 1e-3), ("pino_kernels", 2e-3)])
 def test_shipped_kernel_operators_carry_their_worst_case_map(name, limit):
     p = shipped(name)
     if not p.exists():
