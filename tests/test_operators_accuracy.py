@@ -170,3 +170,11 @@ def test_shipped_kernel_operators_carry_their_worst_case_map(name, limit):
         pt = np.array([[ax[d][idx[d]] for d in range(3)]])
         e = point_errors(op.net, pt, KERNEL_BOX.L, tuple(op.error_map["Ns"]), tuple(op.error_map["outlet_nx"]))
         assert e["max"][0] == pytest.approx(E[idx], rel=1e-6)
+
+
+def test_shipped_pino_worst_case_within_twice_the_no_kernels_worst():
+    """Issue 13: PINO (half the data) within 2x of the NO-kernels worst case (measured 1.30x, docs)."""
+    if not (shipped("no_kernels").exists() and shipped("pino_kernels").exists()):
+        pytest.skip("kernel operators not shipped")
+    no, pino = (load_checkpoint(shipped(n))[1]["metrics"]["worst_case"]["max"] for n in ("no_kernels", "pino_kernels"))
+    assert pino <= 2.0 * no and no <= 1e-3

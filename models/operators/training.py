@@ -396,6 +396,9 @@ def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: Par
        (least squares); the branch net is fitted to them by L-BFGS in the metric of the trunk's Gram
        matrix, i.e. on the mean squared error of G itself.
     4. Amplitude head: L-BFGS on the standardized log amplitude of every sample.
+    With fit="lm" the fits are Levenberg-Marquardt; a net with skip=True gets its linear paths beside
+    the branch and amplitude nets by least squares first, the nets then fit the remainder; a net with
+    hard_s0=True has the w basis (s/L) t_w (POD pads and trunk fit include the factor).
     5. Optional joint fine-tune of all weights (finetune_steps of L-BFGS): the data loss of the Adam
        recipe on every sample and finetune_points fixed random nodes, plus physics_weight x the
        physics loss on physics_params x physics_points fixed points (parameters uniform in the box).
