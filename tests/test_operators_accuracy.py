@@ -152,9 +152,8 @@ def test_every_design_point_is_inside_the_kernel_box():
     assert sumo and sumo[0]["tau"] == pytest.approx(30.0)
 
 
-# the issue's targets are 1e-3 (NO) and 2e-3 (PINO); the shipped NO-kernels measured 1.010e-3 (missed by
-# 1 % at the corner (2, 1.5, 8), docs/operators.md): held here to what was measured, with 4 % slack
-@pytest.mark.parametrize("name,limit", [("no_kernels", 1.05e-3), ("pino_kernels", 2e-3)])
+# the issue's targets: 1e-3 (NO) and 2e-3 (PINO); measured on the shipped weights: docs/operators.md
+@pytest.mark.parametrize("name,limit", [("no_kernels", 1e-3), ("pino_kernels", 2e-3)])
 def test_shipped_kernel_operators_carry_their_worst_case_map(name, limit):
     p = shipped(name)
     if not p.exists():
@@ -171,3 +170,11 @@ def test_shipped_kernel_operators_carry_their_worst_case_map(name, limit):
         pt = np.array([[ax[d][idx[d]] for d in range(3)]])
         e = point_errors(op.net, pt, KERNEL_BOX.L, tuple(op.error_map["Ns"]), tuple(op.error_map["outlet_nx"]))
         assert e["max"][0] == pytest.approx(E[idx], rel=1e-6)
+
+
+def test_shipped_pino_worst_case_within_twice_the_no_kernels_worst():
+    """Issue 13: PINO (half the data) within 2x of the NO-kernels worst case (measured 1.30x, docs)."""
+    if not (shipped("no_kernels").exists() and shipped("pino_kernels").exists()):
+        pytest.skip("kernel operators not shipped")
+    no, pino = (load_checkpoint(shipped(n))[1]["metrics"]["worst_case"]["max"] for n in ("no_kernels", "pino_kernels"))
+    assert pino <= 2.0 * no and no <= 1e-3
