@@ -3,8 +3,10 @@
     PYTHONPATH=. python bench/realism_search.py CANDIDATES.json [--seeds 0] [--workers 2] [--warmup 600]
 
 CANDIDATES.json: a list of {"name": ..., "car": {VehicleType fields}, "cf_params": {...},
-"main_before", "main_after", "ramp", "q_out", "warmup"} overrides of the sumo-strong-waves preset;
-prints one line of ratios per candidate and seed and appends JSON lines to realism_search.jsonl.
+"main_before", "main_after", "ramp", "q_out", "warmup", "meter": {MeterParams fields}, "network": {...},
+"truck": {...}, "truck_cf_params": {...}, "truck_share", "base": preset} overrides of a preset (default
+sumo-strong-waves); prints one line of ratios per candidate and seed with the objective J = max |log ratio|
+over the eight statistics, and appends JSON lines to --log (default realism_search.jsonl).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import json
+import math
 import multiprocessing
 import sys
 from dataclasses import replace
@@ -28,19 +31,30 @@ def build(c: dict, base: str = "sumo-strong-waves"):
     if "cf_params" in c:
         cf = dict(c["cf_params"]) if c.get("cf_replace") else {**cf, **c["cf_params"]}
     car = replace(car, **c.get("car", {}), cf_params=tuple(cf.items()))
+    truck = cfg.demand.mix.truck
+    if "truck" in c or "truck_cf_params" in c:
+        tcf = {**dict(truck.cf_params), **c.get("truck_cf_params", {})}
+        truck = replace(truck, **c.get("truck", {}), cf_params=tuple(tcf.items()))
+    mix = replace(cfg.demand.mix, car=car, truck=truck, truck_share=c.get("truck_share", cfg.demand.mix.truck_share))
     warm = c.get("warmup", cfg.warmup)
     dem = cfg.demand
     main = DemandProfile.step(c.get("main_before", dem.mainline.base), c.get("main_after", dem.mainline.high), warm)
     ramp = DemandProfile.constant(c.get("ramp", dem.ramp.base))
-    dem = replace(dem, mainline=main, ramp=ramp, mix=replace(dem.mix, car=car))
+    dem = replace(dem, mainline=main, ramp=ramp, mix=mix)
     net = replace(cfg.network, **c.get("network", {}))
     meter = replace(cfg.meter, **c.get("meter", {}))
     return replace(cfg, demand=dem, network=net, meter=meter, warmup=warm, warmup_q_out=c.get("q_out", cfg.q_warmup),
                    step_length=c.get("step_length", cfg.step_length))
 
 
+def objective(r: dict) -> float:
+    """The search objective: the largest |log(SUMO / I-80)| over the eight ratios (inf if one is undefined)."""
+    vals = [r[k] for k in STAT_KEYS]
+    return max(abs(math.log(v)) if (math.isfinite(v) and v > 0) else math.inf for v in vals)
+
+
 def one(c: dict, seed: int, T: float) -> dict:
-    s = sumo_stats(build(c), seed=seed, T=T, isolated=False)
+    s = sumo_stats(build(c, c.get("base", "sumo-strong-waves")), seed=seed, T=T, isolated=False)
     s.pop("spots")
     return s
 
@@ -68,10 +82,12 @@ def main(argv=None) -> int:
                 continue
             r = ratios(st, real)
             ok = all(0.8 <= v <= 1.25 for v in r.values())
-            print(f"{c['name']:28s} s{s} " + " ".join(f"{k[:8]}={r[k]:.2f}" for k in STAT_KEYS)
+            obj = objective(r)
+            print(f"{c['name']:28s} s{s} J={obj:.3f} " + " ".join(f"{k[:8]}={r[k]:.2f}" for k in STAT_KEYS)
                   + f" end={st['end_speed_kmh']:.0f}kmh out={st['outflow_veh_h']:.0f} {'OK' if ok else ''}", flush=True)
             with open(a.log, "a") as fh:
-                fh.write(json.dumps({"cand": c, "seed": s, "stats": st, "ratios": r, "ok": ok}, default=float) + "\n")
+                fh.write(json.dumps({"cand": c, "seed": s, "stats": st, "ratios": r, "ok": ok,
+                                     "objective": obj}, default=float) + "\n")
     return 0
 
 
