@@ -20,12 +20,13 @@ from realism_search import build  # bench/ is on sys.path when run as a script
 
 RAMP, RATE = 0.08, 0.09  # veh/s: ramp demand and the open-loop metering rate
 # the chosen candidate of bench/realism_search.py (bench/realism_search_log.jsonl, docs/sumo.md "The search")
-CHOSEN = {"car": {"accel": 4.5, "minGap": 6.0, "carFollowModel": "W99", "lcSpeedGain": 3.0},
-          "cf_params": {"cc0": 6.0, "cc1": 1.2, "cc2": 8.0, "cc4": -1.0, "cc5": 1.0, "cc7": 0.25, "cc8": 4.5,
+CHOSEN = {"car": {"accel": 4.5, "minGap": 6.0, "carFollowModel": "W99"},
+          "cf_params": {"cc0": 6.0, "cc1": 1.4, "cc2": 8.0, "cc4": -1.0, "cc5": 1.0, "cc7": 0.25, "cc8": 4.5,
                         "cc9": 2.0},
-          "cf_replace": True, "main_before": 1.5, "main_after": 1.05, "ramp": RAMP}
-DESCRIPTION = ("Calibrated to NGSIM I-80 stop-and-go (cosim sumo-realism): W99 with cc1 = 1.2 s, minGap = cc0 = 6 m, "
-               "cc2 = 8 m, cc4/cc5 = -1/+1, cc8/cc9 = 4.5/2.0 m/s^2, accel 4.5 m/s^2, lcSpeedGain 3; mainline "
+          "cf_replace": True, "main_before": 1.5, "main_after": 1.05, "ramp": RAMP,
+          "network": {"segment_length": 2000.0}}
+DESCRIPTION = ("Calibrated to NGSIM I-80 stop-and-go (cosim sumo-realism): 2000 m segment, W99 with cc1 = 1.4 s, "
+               "minGap = cc0 = 6 m, cc2 = 8 m, cc4/cc5 = -1/+1, cc8/cc9 = 4.5/2.0 m/s^2, accel 4.5 m/s^2; mainline "
                "1.5 -> 1.05 veh/s at the end of the 600 s warm-up; ramp demand 0.08 veh/s; open loop at "
                "r = 0.09 veh/s (q_out = C - 0.09, C measured). docs/sumo.md, Realism.")
 
