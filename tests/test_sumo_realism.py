@@ -162,16 +162,35 @@ def test_cli_json_keys(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_default_scenario_matches_i80_where_docs_say_it_does():
-    """The documented run (seed 0, 1000 s after the warm-up): density, flow, speed and temporal speed
-    std within +-20 % of I-80, and the segment end congested (the meter controls the outflow). The
-    other four statistics are NOT within +-20 % (docs/sumo.md, Realism): period, wave speed, flow
-    spread and (seed-dependent) slow share."""
+    """The documented run of sumo-ngsim (seed 0, 1000 s after the warm-up): density, flow, speed,
+    temporal speed std and the oscillation period within +-20 % of I-80, and the segment end congested
+    (the meter controls the outflow). The other three statistics are NOT within +-20 % (docs/sumo.md,
+    Realism): wave speed (about 2 x too fast), flow spread (0.6 x) and the slow share (1.33 on seed 0,
+    seed-dependent)."""
     pytest.importorskip("libsumo")
     from cosim.sumo.realism import i80_stats, sumo_stats
     from cosim.sumo.scenarios import load_sumo_scenario
 
     s = sumo_stats(load_sumo_scenario("sumo-ngsim"), seed=0, T=1000.0)
     r = ratios(s, i80_stats())
-    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh"):
+    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "period_s"):
         assert 0.8 <= r[k] <= 1.25, (k, r[k])
+    for k in ("wave_speed_kmh", "fd_flow_cv"):  # the documented misses: a change that fixes them must update the docs
+        assert not 0.8 <= r[k] <= 1.25, (k, r[k])
     assert s["end_speed_kmh"] < 40.0
+
+
+def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand():
+    """sumo-ngsim's open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of
+    [r_min, r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller
+    can move the outflow both ways (docs/sumo.md, Realism)."""
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    cfg = load_sumo_scenario("sumo-ngsim")
+    m, ramp = cfg.meter, cfg.demand.ramp
+    r = m.rate(cfg.q_warmup)
+    assert m.r_min < r < m.r_max
+    assert r == pytest.approx(m.capacity - cfg.q_warmup)
+    assert ramp.base == ramp.high and ramp.base < r
+    lo, hi = m.outflow_range()
+    assert lo < cfg.q_warmup < hi
