@@ -385,7 +385,7 @@ def cmd_main(args) -> int:
     T = args.duration if args.duration is not None else default_horizon(design_scenario())
     print(f"SUMO freeway: {', '.join(sumo_names)} x seeds {seeds[0]}-{seeds[-1]} (paired), {T:g} s of control "
           "each (runs already in the output folder are reused) ...", flush=True)
-    rep = compare(sumo_names, seeds, out / "sumo", T=args.duration, workers=args.workers)
+    rep = compare(sumo_names, seeds, out / "sumo", T=args.duration, workers=args.workers, skip_inapplicable=True)
     if rep.get("interrupted"):
         return 130
     sumo_report = write_report(rep, out / "sumo")

@@ -91,7 +91,8 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
-SCENARIO_HELP = "SUMO scenario: a preset name (sumo-strong-waves, the default; sumo-ngsim) or a scenario .json file"
+SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim, the default; sumo-strong-waves; sumo-ngsim-vsl and "
+                 "sumo-strong-waves-vsl with a speed-limit zone; cosim list) or a scenario .json file")
 
 
 def register(sub) -> None:
@@ -295,7 +296,10 @@ def cmd_compare(args) -> int:
         check_count(args.workers, "--workers", "the number of local SUMO processes")
     check_calibration(args.calibration)
     out = Path(args.out or "out/sumo-compare")
+    from .sumo_compare import DEFAULT_CONTROLLERS  # noqa: PLC0415
+
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
+                  skip_inapplicable=args.controllers == ",".join(DEFAULT_CONTROLLERS),
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
                   queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap,
                   vehicles=args.vehicles, scenario=args.scenario,

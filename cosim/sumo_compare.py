@@ -38,13 +38,19 @@ def design_scenario(calibration: str | Path | None = None, scenario: str | None 
     """The controllers' design model for the SUMO segment, as a Scenario (FD, rho*, tau, L).
     calibration: a calibration .json, "fd" or None (the shipped FD calibration of the SUMO scenario,
     ``cosim.sumo.scenarios``, the default) or "identified" (the model identified from outflow steps on
-    the sumo-strong-waves plant, ``cosim sumo-identify``)."""
+    the sumo-strong-waves plant, ``cosim sumo-identify``; refused on other scenarios)."""
     from .scenarios import scenario_from_calibration  # noqa: PLC0415
     from .sumo.scenarios import DEFAULT_SCENARIO, scenario_calibration  # noqa: PLC0415
 
     if calibration == "identified":
         from .sumo.identify import IDENTIFIED_CALIBRATION  # noqa: PLC0415
+        from .sumo.scenarios import scenario_name  # noqa: PLC0415
 
+        name = scenario_name(scenario or DEFAULT_SCENARIO)
+        if name not in IDENTIFIED_FOR:
+            raise ValueError(f"--calibration identified: the shipped identified model was identified on "
+                             f"sumo-strong-waves, not on scenario {name} (identify it: cosim sumo-identify --scenario "
+                             f"{name}, then --calibration FILE)")
         calibration = IDENTIFIED_CALIBRATION
     path = (Path(calibration) if calibration and calibration != "fd"
             else scenario_calibration(scenario or DEFAULT_SCENARIO))
@@ -126,7 +132,25 @@ def build_controller(name: str, design, config, scenario: str | None = None):
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
 
 
-VSL_SCENARIO = "sumo-strong-waves-vsl"  # the default scenario with a 250 m VSL zone before x = 0
+VSL_SCENARIO = "sumo-ngsim-vsl"  # the default scenario with a 250 m VSL zone before x = 0
+IDENTIFIED_FOR = ("sumo-strong-waves", "sumo-strong-waves-vsl")  # where --calibration identified belongs
+
+
+def _applicable(names: list[str], design, config, scenario: str, skip: bool) -> tuple[list[str], list[dict]]:
+    """Build every controller on the design model once before any run: one that cannot be built there
+    (an operator outside its training box) is skipped with its reason when `skip` (the default set), else
+    refused in one line naming it."""
+    keep, skipped = [], []
+    for n in names:
+        try:
+            build_controller(n, design, config, scenario)
+        except (ValueError, FileNotFoundError) as e:
+            if not skip:
+                raise ValueError(f"--controllers {n}: does not apply to scenario {scenario}: {e}") from None
+            skipped.append({"controller": n, "reason": str(e)})
+            continue
+        keep.append(n)
+    return keep, skipped
 
 
 def check_applies(names: list[str]) -> None:
@@ -230,7 +254,8 @@ def _summary_of_case(name, seed, T, dt, case_dir, calibration, plant, scenario=N
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None = None, dt: float = DEFAULT_DT,
             workers: int = 2, calibration: str | None = None, resume: bool = True, progress: bool = True,
             queue_max: int | None = None, scheduler: str | None = None, n_boot: int = 0,
-            plant: dict | None = None, vehicles: str = "all", scenario: str | None = None) -> dict:
+            plant: dict | None = None, vehicles: str = "all", scenario: str | None = None,
+            skip_inapplicable: bool = False) -> dict:
     """Run every (controller, seed) on Dask workers and aggregate over seeds, with paired differences
     against the fixed-rate meter (``open-loop``) on the common seeds (``cosim.paired``).
 
@@ -269,6 +294,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     from .sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
 
     check_inlet(names, plant_config(scenario, **plant), scenario or _default, option="--controllers")
+    names, skipped = _applicable(names, design, plant_config(scenario, **plant), scenario or _default,
+                                 skip_inapplicable)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     digest = plant_digest(plant_config(scenario, **plant))
@@ -341,7 +368,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
 
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
                                             "warmup_s": plant_config(scenario, **plant).warmup, "rule": horizon_rule},
-           "seeds": seeds, "controllers": names, "queue_max": queue_max, "table": table,
+           "seeds": seeds, "controllers": names, "skipped": skipped, "queue_max": queue_max, "table": table,
            "paired": paired, "paired_seeds": paired_seeds, "paired_note": paired_note, "baseline": BASELINE,
            **({"paired_vs_ramp_meter": vs_meter} if vs_meter else {}),
            "errors": errors, "reused": reused, "ran": len(done) - reused, "interrupted": interrupted,
@@ -472,6 +499,8 @@ def format_paired_table(rep: dict) -> str:
     if rep.get("paired_vs_ramp_meter"):
         lines += ["", f"Inlet controllers against the ramp meter alone ({RAMP_METER_ALONE}), % of its value, same seeds "
                   "and intervals:", "", format_paired(rep["paired_vs_ramp_meter"], PAIRED_METRICS, PAIRED_LABELS)]
+    for sk in rep.get("skipped", []):
+        lines += ["", f"Skipped {sk['controller']}: does not apply to this scenario ({sk['reason']})"]
     return "\n".join(lines)
 
 

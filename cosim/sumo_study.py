@@ -6,7 +6,7 @@ import math
 
 from .cluster import save_artifact
 
-SUMO_SCENARIO = "sumo-strong-waves"  # the default SUMO scenario (cosim/sumo/presets)
+from .sumo.scenarios import DEFAULT_SCENARIO as SUMO_SCENARIO  # the default SUMO scenario (cosim/sumo/presets)
 SUMO_DT = 30.0
 
 

@@ -47,12 +47,19 @@ def test_sumo_entries_build_on_the_segment_and_command_the_meter():
     eq = design.eq
     m = Measurement(0.0, x, np.full(x.size, eq.rho_star * 1.1), np.full(x.size, eq.v_star * 0.9),
                     np.full(x.size, eq.rho_star * 1.1 * eq.v_star * 0.9), eq.q_star)
-    vsl_config = plant_config("sumo-strong-waves-vsl")
+    from models.operators.box import OutOfBoxError
+
+    vsl_config = plant_config("sumo-ngsim-vsl")
     for n in AVAILABLE:
         e = REGISTRY[n]
         if "sumo" not in e.plants:
             with pytest.raises(ValueError, match="not applicable to the SUMO plant"):
                 build_controller(n, design, config)
+            continue
+        try:
+            build_controller(n, design, config if "inlet" not in e.actuators else vsl_config)
+        except OutOfBoxError:  # an operator whose training box does not hold this segment's design model
+            assert e.kind == "operator"
             continue
         if "inlet" in e.actuators:  # a speed limit needs a VSL zone in the network
             with pytest.raises(ValueError, match="no VSL zone"):

@@ -81,11 +81,13 @@ def test_design_scenario_names_the_shipped_models():
     fd = design_scenario("fd")
     assert fd.model.lambda2 == pytest.approx(design_scenario(None).model.lambda2)
     if IDENTIFIED_CALIBRATION.is_file():
-        ident = design_scenario("identified")
+        ident = design_scenario("identified", "sumo-strong-waves")
         d = __import__("json").loads(IDENTIFIED_CALIBRATION.read_text())["design_values"]
         assert ident.model.lambda1 == pytest.approx(d["lambda1"])
         assert ident.model.lambda2 == pytest.approx(d["lambda2"])
         assert ident.tau == pytest.approx(d["tau"])
+        with pytest.raises(ValueError, match="identified on sumo-strong-waves, not on scenario sumo-ngsim"):
+            design_scenario("identified", "sumo-ngsim")
 
 
 def test_identified_file_loads_as_a_design_model(tmp_path):

@@ -187,7 +187,7 @@ def test_compare_refuses_inlet_controllers_without_a_zone_in_one_line(tmp_path):
 
     with pytest.raises(ValueError, match="no VSL zone") as e:
         compare(["open-loop", "vsl-backstepping"], [1, 2], tmp_path, progress=False)
-    assert "\n" not in str(e.value) and "sumo-strong-waves-vsl" in str(e.value)
+    assert "\n" not in str(e.value) and "sumo-ngsim-vsl" in str(e.value)
 
 
 # measured on the commit before the VSL option (run_case("backstepping", seed 1, T = 300 s, dt = 30 s,
@@ -200,7 +200,7 @@ BEFORE_VSL = {"ttt_net_veh_h": 30.59861111111111, "ttt_seg_veh_h": 18.4638888888
 def _default_case() -> dict:
     from cosim.sumo_compare import run_case
 
-    return run_case("backstepping", 1, 300.0, 30.0, None, None, False, {"vehicles": "all"}, None)["summary"]
+    return run_case("backstepping", 1, 300.0, 30.0, None, None, False, {"vehicles": "all"}, "sumo-strong-waves")["summary"]
 
 
 def test_default_scenario_run_is_bit_identical_to_before_the_vsl_option():
