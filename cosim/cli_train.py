@@ -112,7 +112,8 @@ SUMO_RETUNE_CORNERS = tuple(((a, b, c), "SUMO re-tune range, corner") for a in (
 
 def design_points(box=None) -> list[dict]:
     """Every design point the project ships or produces, at the kernel operators' training length:
-    the PDE presets, the SUMO segment's design model (cosim/sumo/presets/sumo-strong-waves_calibration.json, length-scaled),
+    the PDE presets, every SUMO scenario's design model (cosim/sumo/presets/*_calibration.json, length-scaled) and
+    the identified one,
     the I-80 calibrations and the corners of the anticipated SUMO re-tune range. Each row: lambda1,
     lambda2, tau (s, at L = box.L), source, inside (the box)."""
     from models.operator_control import at_training_length  # noqa: PLC0415
@@ -124,10 +125,15 @@ def design_points(box=None) -> list[dict]:
     rows = []
     for n in scenario_names():
         rows.append((at_training_length(get_scenario(n).model, box.L)[0], f"PDE preset {n}"))
-    sumo = ROOT / "cosim" / "sumo" / "presets" / "sumo-strong-waves_calibration.json"
-    if sumo.exists():
+    for sumo in sorted((ROOT / "cosim" / "sumo" / "presets").glob("*_calibration.json")):
         m = get_scenario(str(sumo)).model
-        rows.append((at_training_length(m, box.L)[0], f"SUMO segment design model (L = {m.L:g} m, tau {m.tau:g} s)"))
+        name = sumo.name.removesuffix("_calibration.json")
+        rows.append((at_training_length(m, box.L)[0], f"SUMO {name} design model (L = {m.L:g} m, tau {m.tau:g} s)"))
+    identified = ROOT / "cosim" / "sumo" / "identified_calibration.json"
+    if identified.exists():
+        m = get_scenario(str(identified)).model
+        rows.append((at_training_length(m, box.L)[0], f"SUMO sumo-strong-waves identified model (L = {m.L:g} m, "
+                                                      f"tau {m.tau:g} s)"))
     rows += list(I80_CALIBRATIONS) + list(SUMO_RETUNE_CORNERS)
     return [{"lambda1": float(p[0]), "lambda2": float(p[1]), "tau": float(p[2]), "source": src,
              "inside": box.contains(*p)} for p, src in rows]
