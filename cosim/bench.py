@@ -181,7 +181,7 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
     load_before = os.getloadavg()
     try:
         from cosim.sumo.metering import write_signal_replay  # noqa: PLC0415
-        from cosim.sumo_compare import run_case  # noqa: PLC0415
+        from cosim.study.sumo_compare import run_case  # noqa: PLC0415
         from sumo_net.network import find_binary  # noqa: PLC0415
 
         with tempfile.TemporaryDirectory() as d:
@@ -225,7 +225,7 @@ def bench_study_throughput(n_runs: int = 40) -> dict:
     import tempfile  # noqa: PLC0415
     from pathlib import Path  # noqa: PLC0415
 
-    from cosim.study import load_study, run_study  # noqa: PLC0415
+    from cosim.study.robustness import load_study, run_study  # noqa: PLC0415
 
     factors = [round(0.5 + 1.5 * k / (n_runs - 1), 6) for k in range(n_runs)]
     text = ("[study]\nname = \"bench\"\nhorizon = 300.0\nnx = 100\n[defaults]\nscenarios = [\"paper-nominal\"]\n"

@@ -463,7 +463,7 @@ def test_there_are_at_least_200_cases_covering_every_command():
 @pytest.mark.parametrize("argv, needle", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_refused_in_one_line(argv, needle, files, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)  # default output folders (out/...) would land here, and are checked
-    import cosim.cli_train as cli_train  # its defaults are absolute paths in the repository: moved here too
+    import cosim.cli.train as cli_train  # its defaults are absolute paths in the repository: moved here too
 
     monkeypatch.setattr(cli_train, "DATA_DIR", tmp_path / "out" / "datasets")
     monkeypatch.setattr(cli_train, "WEIGHTS_DIR", tmp_path / "out" / "weights")
@@ -544,7 +544,7 @@ def test_metering_panel_has_a_legend_entry_for_every_line():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cosim.sumo_plots import metering_panel
+    from cosim.plots.sumo import metering_panel
 
     fig, ax = plt.subplots()
     t = np.arange(10.0) * 30

@@ -11,7 +11,7 @@ from scipy.optimize import brentq
 
 from calibration.calibrate import load_calibration
 from calibration.readers import read_trajectories, write_ngsim
-from cosim.cli_calibrate import build_parser
+from cosim.cli.calibrate import build_parser
 from models.fd import ThreeParameter
 
 ROOT = Path(__file__).resolve().parents[1]

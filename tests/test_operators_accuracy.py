@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from cosim.cli import main as cosim_main  # noqa: E402
-from cosim.cli_train import design_points  # noqa: E402
+from cosim.cli.train import design_points  # noqa: E402
 from cosim.scenarios import get_scenario  # noqa: E402
 from models.operator_control import KernelOperator, OperatorAccuracyWarning, kernel_controller  # noqa: E402
 from models.operators.accuracy import grid_axes, interpolate_error, point_errors, tensor_grid, worst_case  # noqa: E402
@@ -148,8 +148,9 @@ def test_every_design_point_is_inside_the_kernel_box():
     assert len(rows) >= 20
     outside = [r for r in rows if not r["inside"]]
     assert not outside, outside
-    sumo = [r for r in rows if r["source"].startswith("SUMO segment")]
-    assert sumo and sumo[0]["tau"] == pytest.approx(30.0)
+    sumo = {r["source"].split()[1]: r for r in rows if r["source"].endswith("s)") and " design model " in r["source"]}
+    assert sumo["sumo-strong-waves"]["tau"] == pytest.approx(30.0)  # 1000 m -> 500 m: tau 60 s -> 30 s
+    assert sumo["sumo-ngsim"]["tau"] == pytest.approx(15.0)  # 2000 m -> 500 m: tau 60 s -> 15 s
 
 
 # the targets: 1e-3 (NO) and 2e-3 (PINO); measured on the shipped weights: docs/operators.md

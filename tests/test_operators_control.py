@@ -8,7 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from cosim import metrics  # noqa: E402
-from cosim.cli_train import scenario_for_params  # noqa: E402
+from cosim.cli.train import scenario_for_params  # noqa: E402
 from cosim.controllers import make_controller  # noqa: E402
 from cosim.operators_registry import OPERATOR_CONTROLLERS  # noqa: E402
 from cosim.scenarios import get_scenario  # noqa: E402
@@ -81,7 +81,7 @@ def test_feedback_operator_refuses_out_of_box():
 
 
 def test_evaluation_report_with_plots(tmp_path):
-    from cosim.cli_train import evaluate_operators, write_evaluation_report
+    from cosim.cli.train import evaluate_operators, write_evaluation_report
     from cosim.operators_registry import OPERATOR_CONTROLLERS
 
     if "no-kernels" not in OPERATOR_CONTROLLERS:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import t as student_t
 
-from cosim.paired import (PairingError, bootstrap_interval, format_paired, paired_stats, paired_table,
+from cosim.study.paired import (PairingError, bootstrap_interval, format_paired, paired_stats, paired_table,
                           pct_differences, t_interval)
 
 

@@ -39,7 +39,7 @@ def test_every_entry_runs_on_every_pde_plant_it_claims(name, plant):
 def test_sumo_entries_build_on_the_segment_and_command_the_meter():
     """Every entry claiming the SUMO plant is built on the segment's design model and limited to the
     meter's outflow range (a full SUMO run of each: tests/test_sumo_integration.py and the main job)."""
-    from cosim.sumo_compare import build_controller, design_scenario, plant_config
+    from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
 
     design, config = design_scenario(), plant_config()
     lo, hi = config.meter.outflow_range()
@@ -73,7 +73,7 @@ def test_sumo_entries_build_on_the_segment_and_command_the_meter():
 
 
 def test_defaults_come_from_the_groups():
-    from cosim.sumo_compare import DEFAULT_CONTROLLERS
+    from cosim.study.sumo_compare import DEFAULT_CONTROLLERS
 
     assert "alinea" not in controllers_in("compare") and "alinea" in DEFAULT_CONTROLLERS
     assert list(DEFAULT_CONTROLLERS) == controllers_in("sumo-compare", "sumo")

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.study import ResultStore, StudyError, load_study, run_study
-from cosim.study_report import write_report
+from cosim.study.robustness import ResultStore, StudyError, load_study, run_study
+from cosim.study.report import write_report
 
 SMALL = """
 [study]
@@ -54,7 +54,7 @@ def test_study_expands_and_runs_serially_with_report(tmp_path):
 
 
 def test_failed_run_is_recorded_and_study_completes(tmp_path, monkeypatch):
-    import cosim.study as study
+    import cosim.study.robustness as study
 
     real = study._run_pde
 
@@ -171,7 +171,7 @@ def test_unreachable_scheduler_answers_quickly_and_writes_nothing(tmp_path, caps
 
 
 def test_ctrl_c_keeps_finished_runs_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
-    from cosim import study as study_mod
+    from cosim.study import robustness as study_mod
     from cosim.cli import main
 
     path = write(tmp_path, SMALL)

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from cosim.cli import main
-from cosim.sumo_compare import compare, format_table, write_report
+from cosim.study.sumo_compare import compare, format_table, write_report
 from models.fd import Greenshields
 
 pytestmark = pytest.mark.slow
@@ -23,8 +23,8 @@ def calibration(tmp_path):
 
 
 def test_compare_two_controllers_paired_and_resumes(tmp_path, calibration):
-    from cosim.paired import paired_table
-    from cosim.sumo_compare import PAIRED_METRICS
+    from cosim.study.paired import paired_table
+    from cosim.study.sumo_compare import PAIRED_METRICS
 
     out = tmp_path / "cmp"
     rep = compare(["open-loop", "backstepping"], [1, 2], out, T=90.0, dt=30.0, workers=2, calibration=calibration,
@@ -98,7 +98,7 @@ def test_sumo_cli_one_run_and_bad_names(tmp_path, calibration, capsys):
 
 
 def test_study_runs_on_the_sumo_plant(tmp_path):
-    from cosim.study import ResultStore, StudyError, load_study, run_study
+    from cosim.study.robustness import ResultStore, StudyError, load_study, run_study
 
     text = """
 [study]

@@ -230,7 +230,7 @@ def test_partial_result_crosses_the_process_boundary_of_run_sumo_isolated():
 
 
 def test_gui_without_a_display_is_refused(monkeypatch):
-    from cosim.cli_sumo import _gui
+    from cosim.cli.sumo import _gui
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from cosim.cli import main
-from cosim.sumo_frontier import grid_points, load_grid, point_overrides, point_tag
+from cosim.study.sumo_frontier import grid_points, load_grid, point_overrides, point_tag
 
 
 def test_grid_file_points_and_overrides(tmp_path):
@@ -16,7 +16,7 @@ def test_grid_file_points_and_overrides(tmp_path):
     assert len(pts) == 4 and pts[0] == {"r_max_veh_h": 720.0, "cc2_m": 6.0, "dt_s": 20.0}
     assert point_tag(pts[0]) == "r_max_veh_h720_cc2_m6_dt_s20"
     plant, dt = point_overrides(pts[0])
-    from cosim.sumo_compare import plant_config
+    from cosim.study.sumo_compare import plant_config
 
     cfg = plant_config("sumo-strong-waves", **plant)
     assert dt == 20.0 and cfg.meter.r_max == pytest.approx(0.2)

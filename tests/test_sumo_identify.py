@@ -76,7 +76,7 @@ def test_identify_cli_refuses_bad_input_with_one_line(capsys, argv, what):
 
 def test_design_scenario_names_the_shipped_models():
     from cosim.sumo.identify import IDENTIFIED_CALIBRATION
-    from cosim.sumo_compare import design_scenario
+    from cosim.study.sumo_compare import design_scenario
 
     fd = design_scenario("fd")
     assert fd.model.lambda2 == pytest.approx(design_scenario(None).model.lambda2)

@@ -508,9 +508,9 @@ def test_sumo_cli_refuses_meter_options_with_one_line(capsys, tmp_path, argv, wh
 
 
 def test_meter_overrides_for_bulk_and_two_lane_metering():
-    from cosim.sumo_compare import meter_overrides
+    from cosim.study.sumo_compare import meter_overrides
 
-    from cosim.sumo_compare import plant_config
+    from cosim.study.sumo_compare import plant_config
 
     assert meter_overrides() == {}
     o = meter_overrides(None, cars_per_green=2, ramp_lanes=2, amber=1.0, r_max=0.5)

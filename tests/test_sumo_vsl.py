@@ -154,7 +154,7 @@ def test_speed_limit_is_set_on_every_lane_of_the_zone_and_held():
 
 
 def _inlet_case(name: str, tmp: str) -> dict:
-    from cosim.sumo_compare import run_case
+    from cosim.study.sumo_compare import run_case
 
     return run_case(name, 1, 120.0, 30.0, tmp, None, True, {"vehicles": "sensed"}, "sumo-strong-waves-vsl")
 
@@ -183,7 +183,7 @@ def test_inflow_command_without_a_zone_is_refused():
 
 
 def test_compare_refuses_inlet_controllers_without_a_zone_in_one_line(tmp_path):
-    from cosim.sumo_compare import compare
+    from cosim.study.sumo_compare import compare
 
     with pytest.raises(ValueError, match="no VSL zone") as e:
         compare(["open-loop", "vsl-backstepping"], [1, 2], tmp_path, progress=False)
@@ -198,7 +198,7 @@ BEFORE_VSL = {"ttt_net_veh_h": 30.59861111111111, "ttt_seg_veh_h": 18.4638888888
 
 
 def _default_case() -> dict:
-    from cosim.sumo_compare import run_case
+    from cosim.study.sumo_compare import run_case
 
     return run_case("backstepping", 1, 300.0, 30.0, None, None, False, {"vehicles": "all"}, "sumo-strong-waves")["summary"]
 

@@ -43,7 +43,7 @@ def check_count(value: int | None, option: str, what: str, lo: int = 1) -> None:
 
 def check_scenario(value: str) -> None:
     """--scenario: a preset or a scenario file whose plant config is valid (before its calibration is looked up)."""
-    from .sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
+    from cosim.sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
 
     load_sumo_scenario(value)
 
@@ -96,8 +96,8 @@ SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim, the default; sumo-st
 
 
 def register(sub) -> None:
-    from .sumo.scenarios import DEFAULT_SCENARIO  # noqa: PLC0415
-    from .sumo_compare import DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T, HORIZON_T_F  # noqa: PLC0415
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO  # noqa: PLC0415
+    from cosim.study.sumo_compare import DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T, HORIZON_T_F  # noqa: PLC0415
 
     p = sub.add_parser("sumo", help="one controller in closed loop with the SUMO freeway (ramp meter)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
@@ -199,14 +199,14 @@ def register(sub) -> None:
 
 
 def cmd_sumo(args) -> int:
-    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
-    from .sumo_compare import run_case, write_report  # noqa: PLC0415
+    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
+    from cosim.study.sumo_compare import run_case, write_report  # noqa: PLC0415
 
     if args.controller not in controller_names():
         raise unknown_controller(args.controller, "--controller")
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
-    from .sumo_compare import meter_overrides  # noqa: PLC0415
+    from cosim.study.sumo_compare import meter_overrides  # noqa: PLC0415
 
     check_seed(args.seed)
     check_duration(args.duration, dt=args.dt)
@@ -220,7 +220,7 @@ def cmd_sumo(args) -> int:
         raise ValueError(f"--r-max {args.r_max}: the highest metering rate must be in (0, 3600] veh/h")
     if not (0.0 <= args.amber <= 10.0):
         raise ValueError(f"--amber {args.amber}: must be in [0, 10] s")
-    from .sumo.metering import MeterParams  # noqa: PLC0415
+    from cosim.sumo.metering import MeterParams  # noqa: PLC0415
 
     m = MeterParams()
     r_max = m.r_max * 3600.0 if args.r_max is None else args.r_max
@@ -235,7 +235,7 @@ def cmd_sumo(args) -> int:
                    plant=plant, scenario=args.scenario)
     rep = {"scenario": args.scenario, "T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
            "errors": {}, "table": []}
-    from .sumo_compare import aggregate  # noqa: PLC0415
+    from cosim.study.sumo_compare import aggregate  # noqa: PLC0415
 
     rep["table"] = aggregate([res["summary"]], [args.controller])
     report = write_report(rep, out)
@@ -256,7 +256,7 @@ def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float 
     after checking the window against the warm-up (the first measurement's window lies in it)."""
     import math  # noqa: PLC0415
 
-    from .sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
+    from cosim.sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
 
     check_dt(dt)
     out: dict = {"vehicles": vehicles}
@@ -281,7 +281,7 @@ def _gui() -> dict:
 
 
 def cmd_compare(args) -> int:
-    from .sumo_compare import compare, format_paired_table, format_table, write_report  # noqa: PLC0415
+    from cosim.study.sumo_compare import compare, format_paired_table, format_table, write_report  # noqa: PLC0415
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     if not names:
@@ -296,7 +296,7 @@ def cmd_compare(args) -> int:
         check_count(args.workers, "--workers", "the number of local SUMO processes")
     check_calibration(args.calibration)
     out = Path(args.out or "out/sumo-compare")
-    from .sumo_compare import DEFAULT_CONTROLLERS  # noqa: PLC0415
+    from cosim.study.sumo_compare import DEFAULT_CONTROLLERS  # noqa: PLC0415
 
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   skip_inapplicable=args.controllers == ",".join(DEFAULT_CONTROLLERS),
@@ -320,8 +320,8 @@ def cmd_compare(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
-    from .sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
+    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
+    from cosim.study.sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
 
     if args.controller not in controller_names():
         raise unknown_controller(args.controller, "--controller")
@@ -345,8 +345,8 @@ def cmd_frontier(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
-    from .sumo.scenarios import load_sumo_scenario, scenario_calibration  # noqa: PLC0415
+    from cosim.sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
+    from cosim.sumo.scenarios import load_sumo_scenario, scenario_calibration  # noqa: PLC0415
 
     check_seed(args.seed)
     check_duration(args.duration, what="the recorded open loop after the warm-up")
@@ -364,16 +364,16 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_identify(args) -> int:
-    from .sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify,  # noqa: PLC0415
+    from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify,  # noqa: PLC0415
                                 json_safe, write_identified_calibration)
-    from .sumo.plant import SumoPlantConfig  # noqa: PLC0415
+    from cosim.sumo.plant import SumoPlantConfig  # noqa: PLC0415
 
     seeds = _seeds(args.seeds)
     if not (0.0 < abs(args.dq) <= 0.3):
         raise ValueError(f"--dq {args.dq}: the step must be non-zero and at most 0.3 veh/s (1080 veh/h) in size")
     params = IdentifyParams(seeds=tuple(seeds), dq=args.dq)
     out = Path(args.out or "out/sumo-identify")
-    from .sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
+    from cosim.sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
 
     res = identify(load_sumo_scenario(args.scenario), params, progress=None if args.json else print)
     out.mkdir(parents=True, exist_ok=True)
@@ -394,8 +394,8 @@ def cmd_realism(args) -> int:
     """Realism statistics (cosim.sumo.realism) of I-80 and of the scenario's open loop, and their ratios."""
     import math  # noqa: PLC0415
 
-    from .sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats  # noqa: PLC0415
-    from .sumo.scenarios import load_sumo_scenario, scenario_name  # noqa: PLC0415
+    from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats  # noqa: PLC0415
+    from cosim.sumo.scenarios import load_sumo_scenario, scenario_name  # noqa: PLC0415
 
     check_seed(args.seed)
     if not (math.isfinite(args.duration) and 200.0 <= args.duration <= 7200.0 and args.duration % 20.0 == 0):

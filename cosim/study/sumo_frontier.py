@@ -8,7 +8,7 @@ The grid is a TOML or JSON file with a ``grid`` table of lists, e.g.
     dt_s = [30]                # control period = Edie window (s)
     cc2_m = [6, 8]             # W99 following variation of cars and trucks (m)
 
-Every point of the product runs ``cosim.sumo_compare.compare`` with ["open-loop", controller] on the
+Every point of the product runs ``cosim.study.sumo_compare.compare`` with ["open-loop", controller] on the
 same seeds, in OUT/<point tag>/ (finished cases are reused by a rerun). The table has, per point, the
 paired differences of the speed std, the waves per cell, the inlet speed std, the TTT of the network
 (ramp queue included) and the throughput against the fixed-rate meter of the same point.
@@ -81,14 +81,14 @@ def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
 
     plant = {}
     if "window_s" in point:
-        from .sumo.plant import SensingParams  # noqa: PLC0415
+        from cosim.sumo.plant import SensingParams  # noqa: PLC0415
 
         plant["sensing"] = replace(SensingParams(), window=point["window_s"])
     if "r_max_veh_h" in point:  # relative to the scenario's own meter and vehicle types (sumo_compare.plant_config)
         plant["meter_fields"] = {"r_max": point["r_max_veh_h"] / 3600.0}
     if "cc2_m" in point:
         plant["cc2"] = point["cc2_m"]
-    from .sumo_compare import DEFAULT_DT  # noqa: PLC0415
+    from cosim.study.sumo_compare import DEFAULT_DT  # noqa: PLC0415
 
     return plant, float(point.get("dt_s", DEFAULT_DT))
 
@@ -98,7 +98,7 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
              calibration: str | None = None, progress: bool = True) -> dict:
     """Run the paired protocol at every grid point; returns {points: [...], ...} and writes
     OUT/frontier.json and OUT/frontier.md (also after a Ctrl-C, with the points finished so far)."""
-    from .sumo_compare import BASELINE, compare  # noqa: PLC0415
+    from cosim.study.sumo_compare import BASELINE, compare  # noqa: PLC0415
 
     if controller == BASELINE:
         raise ValueError(f"--controller must differ from the baseline {BASELINE}")
@@ -129,7 +129,7 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
 
 
 def format_frontier(rep: dict) -> str:
-    from .paired import PAIRED_METRICS, fmt_cell  # noqa: PLC0415
+    from cosim.study.paired import PAIRED_METRICS, fmt_cell  # noqa: PLC0415
 
     knobs = list(rep["grid"])
     head = (f"Paired differences of {rep['controller']} against the fixed-rate meter ({rep['baseline']}) at each "

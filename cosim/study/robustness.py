@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cluster import connect_scheduler, ignore_ctrl_c_in_workers, save_artifact
-from .scenarios import IC_NAMES, PLANTS, PRESETS, Scenario, get_scenario
+from cosim.study.cluster import connect_scheduler, ignore_ctrl_c_in_workers, save_artifact
+from cosim.scenarios import IC_NAMES, PLANTS, PRESETS, Scenario, get_scenario
 
 STUDY_DIR = Path(__file__).resolve().parent / "studies"
 
@@ -118,7 +118,7 @@ def load_study(name_or_path: str) -> Study:
     sweeps = doc.get("sweep", [])
     if not isinstance(sweeps, list) or not sweeps:
         raise _err(path, "sweep", "a study needs at least one [[sweep]] table")
-    from .controllers import controller_names, unknown_controller  # noqa: PLC0415
+    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
 
     ctrl_names = controller_names()
     runs = []
@@ -151,7 +151,7 @@ def load_study(name_or_path: str) -> Study:
             if ic not in IC_NAMES:
                 raise _err(path, at("ics"), f"unknown initial condition {ic!r}; allowed: {', '.join(IC_NAMES)}")
         scenarios = []
-        from .sumo.scenarios import scenario_names  # noqa: PLC0415
+        from cosim.sumo.scenarios import scenario_names  # noqa: PLC0415
 
         sumo_names = scenario_names()
         if ("sumo" in lists["plants"]) != all(s in sumo_names for s in lists["scenarios"]) or (
@@ -279,7 +279,7 @@ def _reference(plant_json: str):
     """Exact backstepping designed on the true plant, no sensor or actuator perturbation."""
     from models.control import Backstepping  # noqa: PLC0415
 
-    from .simulate import simulate  # noqa: PLC0415
+    from cosim.simulate import simulate  # noqa: PLC0415
 
     d = json.loads(plant_json)
     sc = _scenario_from_json(d)
@@ -289,7 +289,7 @@ def _reference(plant_json: str):
 def _scenario_from_json(d: dict) -> Scenario:
     from models.fd import fd_from_dict  # noqa: PLC0415
 
-    from .scenarios import InitialCondition  # noqa: PLC0415
+    from cosim.scenarios import InitialCondition  # noqa: PLC0415
 
     return Scenario(d["name"], fd_from_dict(d["fd"]), d["rho_star"], tau=d["tau"], L=d["L"],
                     ic=InitialCondition(d["ic"]["kind"], d["ic"]["amplitude"]), T=d["T"], dt=d["dt"], nx=d["nx"],
@@ -320,9 +320,9 @@ def run_one(spec: dict, artifacts_dir: str | None = None) -> dict:
 def _run_pde(spec: dict, artifacts_dir: str | None) -> dict:
     from models.perturb import Quantized, SensorPerturbation  # noqa: PLC0415
 
-    from . import metrics  # noqa: PLC0415
-    from .controllers import make_controller  # noqa: PLC0415
-    from .simulate import simulate  # noqa: PLC0415
+    from cosim import metrics  # noqa: PLC0415
+    from cosim.controllers import make_controller  # noqa: PLC0415
+    from cosim.simulate import simulate  # noqa: PLC0415
 
     design = design_scenario(spec)
     sc = plant_scenario(spec, design)
@@ -355,7 +355,7 @@ def run_and_store(spec: dict, out: str) -> dict:
 
 
 def _run_sumo(spec: dict, artifacts_dir: str | None) -> dict:
-    from .sumo_study import run_sumo_point  # noqa: PLC0415
+    from cosim.study.sumo_points import run_sumo_point  # noqa: PLC0415
 
     return run_sumo_point(spec, artifacts_dir)
 

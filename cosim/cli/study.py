@@ -20,8 +20,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from .study import load_study, run_study  # noqa: PLC0415
-    from .study_report import write_report  # noqa: PLC0415
+    from cosim.study.robustness import load_study, run_study  # noqa: PLC0415
+    from cosim.study.report import write_report  # noqa: PLC0415
 
     study = load_study(args.study)
     out = Path(args.out or f"out/study-{study.name}")

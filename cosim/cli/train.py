@@ -30,14 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli_checks import check_out_dir
+from cosim.cli.checks import check_out_dir
 
 from models.fd import Greenshields
 from models.operators.datasets import DATA_MARGIN
 
-from .scenarios import InitialCondition, Scenario, get_scenario
+from cosim.scenarios import InitialCondition, Scenario, get_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository (cosim/cli/train.py)
 DATA_DIR = ROOT / "out" / "datasets"
 WEIGHTS_DIR = ROOT / "models" / "weights"
 TRAIN_OUT = Path("out") / "train"  # default folder of training outputs (relative to the working directory)
@@ -119,7 +119,7 @@ def design_points(box=None) -> list[dict]:
     from models.operator_control import at_training_length  # noqa: PLC0415
     from models.operators.box import KERNEL_BOX  # noqa: PLC0415
 
-    from .scenarios import scenario_names  # noqa: PLC0415
+    from cosim.scenarios import scenario_names  # noqa: PLC0415
 
     box = box or KERNEL_BOX
     rows = []
@@ -154,7 +154,7 @@ def scenario_for_params(lambda1: float, lambda2: float, tau: float, L: float = 5
 def _sequence_run(args):
     from models.control import Backstepping  # noqa: PLC0415
 
-    from .simulate import simulate  # noqa: PLC0415
+    from cosim.simulate import simulate  # noqa: PLC0415
 
     (l1, l2, tau), T, t_grid = args
     sc = scenario_for_params(l1, l2, tau, T=T)
@@ -202,7 +202,7 @@ def _feedback_run(args):
     from models.control import Backstepping  # noqa: PLC0415
     from models.operator_control import riemann_fields  # noqa: PLC0415
 
-    from .simulate import simulate  # noqa: PLC0415
+    from cosim.simulate import simulate  # noqa: PLC0415
 
     (l1, l2, tau), ic, amp, T, n_sensors, every, plant = args
     sc = scenario_for_params(l1, l2, tau, ic=ic, amplitude=amp, T=T, plant=plant)
@@ -561,10 +561,10 @@ def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=N
     from models.kernels import kernel_errors, numerical_kernels  # noqa: PLC0415
     from models.operator_control import KernelOperator  # noqa: PLC0415
 
-    from . import metrics  # noqa: PLC0415
-    from .controllers import make_controller  # noqa: PLC0415
-    from .operators_registry import OPERATOR_CONTROLLERS  # noqa: PLC0415
-    from .simulate import simulate  # noqa: PLC0415
+    from cosim import metrics  # noqa: PLC0415
+    from cosim.controllers import make_controller  # noqa: PLC0415
+    from cosim.operators_registry import OPERATOR_CONTROLLERS  # noqa: PLC0415
+    from cosim.simulate import simulate  # noqa: PLC0415
 
     names = list(names or OPERATOR_CONTROLLERS)
     rep = {"scenario": "paper-nominal", "T_s": T, "closed_loop": {}, "kernels": {}, "gain_cost": {}}
@@ -601,7 +601,7 @@ def write_evaluation_report(rep: dict, kept: dict, out: Path, text: str | None =
     """out/report.md: the evaluation tables (text: ``format_evaluation(rep)`` if not given) and plots of
     the kernels, the kernel errors against the numerical solver, the closed-loop density fields, q_out(t)
     and the relative norms."""
-    from . import plots  # noqa: PLC0415
+    from cosim import plots  # noqa: PLC0415
 
     out.mkdir(parents=True, exist_ok=True)
     exact = kept["exact"]
@@ -774,7 +774,7 @@ def _run_defaults(args) -> int:
     return run(args)
 
 
-def main(argv=None) -> int:  # for `python -m cosim.cli_train`
+def main(argv=None) -> int:  # for `python -m cosim.cli.train`
     ap = argparse.ArgumentParser(prog="cosim")
     sub = ap.add_subparsers(dest="cmd", required=True)
     register(sub)

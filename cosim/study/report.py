@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import AXES, ResultStore
+from cosim.study.robustness import AXES, ResultStore
 
 AXIS_NOMINAL = {k: v[0] for k, v in AXES.items()}
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .simulate import Result
+from cosim.simulate import Result
 
 
 def _plt():

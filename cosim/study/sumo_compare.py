@@ -7,7 +7,7 @@ A comparison runs its cases on Dask process workers (libsumo holds one simulatio
 case at a time per worker); finished runs are written as they complete, so an interrupted comparison
 resumes without recomputing them. Controllers are compared on common random numbers: every controller
 runs on the same seeds, and the report has paired differences against the fixed-rate meter with 95 %
-intervals (``cosim.paired``).
+intervals (``cosim.study.paired``).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cluster import connect_scheduler, ignore_ctrl_c_in_workers
-from .controllers import controller_entry, controller_names, controllers_in, make_controller, unknown_controller
-from .paired import PAIRED_METRICS as PAIRED_LABELS
+from cosim.study.cluster import connect_scheduler, ignore_ctrl_c_in_workers
+from cosim.controllers import controller_entry, controller_names, controllers_in, make_controller, unknown_controller
+from cosim.study.paired import PAIRED_METRICS as PAIRED_LABELS
 
 DEFAULT_CONTROLLERS = tuple(controllers_in("sumo-compare", "sumo"))  # the registry's default group for SUMO
 DEFAULT_T = 900.0  # controlled horizon of a single `cosim sumo` run (15 minutes, after warm-up)
@@ -39,12 +39,12 @@ def design_scenario(calibration: str | Path | None = None, scenario: str | None 
     calibration: a calibration .json, "fd" or None (the shipped FD calibration of the SUMO scenario,
     ``cosim.sumo.scenarios``, the default) or "identified" (the model identified from outflow steps on
     the sumo-strong-waves plant, ``cosim sumo-identify``; refused on other scenarios)."""
-    from .scenarios import scenario_from_calibration  # noqa: PLC0415
-    from .sumo.scenarios import DEFAULT_SCENARIO, scenario_calibration  # noqa: PLC0415
+    from cosim.scenarios import scenario_from_calibration  # noqa: PLC0415
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_calibration  # noqa: PLC0415
 
     if calibration == "identified":
-        from .sumo.identify import IDENTIFIED_CALIBRATION  # noqa: PLC0415
-        from .sumo.scenarios import scenario_name  # noqa: PLC0415
+        from cosim.sumo.identify import IDENTIFIED_CALIBRATION  # noqa: PLC0415
+        from cosim.sumo.scenarios import scenario_name  # noqa: PLC0415
 
         name = scenario_name(scenario or DEFAULT_SCENARIO)
         if name not in IDENTIFIED_FOR:
@@ -64,7 +64,7 @@ def plant_config(scenario: str | None = None, **overrides):
     SumoPlantConfig fields replaced. Relative overrides change the scenario's own parts:
     ``meter_fields`` / ``network_fields`` (dicts of MeterParams / NetworkParams fields) and ``cc2``
     (W99 following variation of every vehicle type, m)."""
-    from .sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario  # noqa: PLC0415
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario  # noqa: PLC0415
 
     config = load_sumo_scenario(scenario or DEFAULT_SCENARIO)
     meter_fields = overrides.pop("meter_fields", None)
@@ -119,7 +119,7 @@ def build_controller(name: str, design, config, scenario: str | None = None):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
     from models.control import ActuatorLimits, Limited  # noqa: PLC0415
 
-    from .sumo.vsl import OutletLimited  # noqa: PLC0415
+    from cosim.sumo.vsl import OutletLimited  # noqa: PLC0415
 
     check_applies([name])
     inlet = "inlet" in controller_entry(name).actuators
@@ -177,8 +177,8 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     """One SUMO closed loop (in this process). Returns summary, meta and, with keep_fields, arrays.
     plant: SumoPlantConfig fields to override (e.g. backend="traci", gui=True; see ``plant_config``);
     scenario: a SUMO scenario preset name or file (default ``DEFAULT_SCENARIO``)."""
-    from .sumo.runner import run_sumo  # noqa: PLC0415
-    from .sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
+    from cosim.sumo.runner import run_sumo  # noqa: PLC0415
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
 
     design = design_scenario(calibration, scenario)
     config = plant_config(scenario, **(plant or {}))
@@ -210,7 +210,7 @@ def _weights_digest(name: str) -> str | None:
     reused only with the same weights."""
     import hashlib  # noqa: PLC0415
 
-    from .operators_registry import weights_file  # noqa: PLC0415
+    from cosim.operators_registry import weights_file  # noqa: PLC0415
 
     f = weights_file(name)
     return hashlib.sha256(f.read_bytes()).hexdigest() if f is not None and f.is_file() else None
@@ -257,7 +257,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
             plant: dict | None = None, vehicles: str = "all", scenario: str | None = None,
             skip_inapplicable: bool = False) -> dict:
     """Run every (controller, seed) on Dask workers and aggregate over seeds, with paired differences
-    against the fixed-rate meter (``open-loop``) on the common seeds (``cosim.paired``).
+    against the fixed-rate meter (``open-loop``) on the common seeds (``cosim.study.paired``).
 
     T: controlled horizon (s; None: ``default_horizon``, 3 t_F of the design model). workers: a local
     cluster of that many process workers (one thread each), or the existing cluster at ``scheduler``.
@@ -291,7 +291,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     if not (math.isfinite(T) and T > 0 and math.isfinite(dt) and dt > 0):
         raise ValueError(f"--duration and --dt must be positive (s), got {T!r}, {dt!r}")
     plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
-    from .sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
 
     check_inlet(names, plant_config(scenario, **plant), scenario or _default, option="--controllers")
     names, skipped = _applicable(names, design, plant_config(scenario, **plant), scenario or _default,
@@ -364,7 +364,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
     vs_meter = _paired_vs_ramp_meter(rows, names, paired_seeds, n_boot)
-    from .sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
 
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
                                             "warmup_s": plant_config(scenario, **plant).warmup, "rule": horizon_rule},
@@ -405,8 +405,8 @@ def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int],
     """With inlet controllers and the ramp meter alone (backstepping) in one comparison: the inlet
     controllers' paired differences against the ramp meter alone (does the second actuator add to
     it?), on the seeds of the main paired table; {} otherwise."""
-    from .controllers import INLET_CONTROLLERS  # noqa: PLC0415
-    from .paired import paired_table  # noqa: PLC0415
+    from cosim.controllers import INLET_CONTROLLERS  # noqa: PLC0415
+    from cosim.study.paired import paired_table  # noqa: PLC0415
 
     inlet = [n for n in names if n in INLET_CONTROLLERS]
     if not inlet or RAMP_METER_ALONE not in names or not common:
@@ -417,7 +417,7 @@ def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int],
 
 def _paired(rows: list[dict], names: list[str], seeds: list[int], n_boot: int) -> tuple[dict, list[int], str]:
     """Paired table on the seeds every controller finished (all of them unless a run failed)."""
-    from .paired import paired_table  # noqa: PLC0415
+    from cosim.study.paired import paired_table  # noqa: PLC0415
 
     if BASELINE not in names:
         return {}, [], f"no paired differences: the baseline {BASELINE} is not among the controllers"
@@ -483,7 +483,7 @@ def format_table(rep: dict) -> str:
 def format_paired_table(rep: dict) -> str:
     """The paired table of a comparison: mean difference against the fixed-rate meter in % of its value,
     95 % t interval, 'n.s.' where the interval holds 0; with a one-line heading naming seeds and horizon."""
-    from .paired import format_paired  # noqa: PLC0415
+    from cosim.study.paired import format_paired  # noqa: PLC0415
 
     if not rep.get("paired"):
         return rep.get("paired_note") or "no paired differences"
@@ -519,7 +519,7 @@ def _seed_text(seeds: list[int]) -> str:
 
 def write_report(rep: dict, out: str | Path) -> Path:
     """Markdown report with the table and the plots of the first seed."""
-    from .sumo_plots import case_plots, speed_panels  # noqa: PLC0415
+    from cosim.plots.sumo import case_plots, speed_panels  # noqa: PLC0415
 
     out = Path(out)
     seed = rep["seeds"][0]

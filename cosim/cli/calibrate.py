@@ -31,7 +31,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """A stand-alone parser with only `calibrate` (for tests and `python -m cosim.cli_calibrate`)."""
+    """A stand-alone parser with only `calibrate` (for tests and `python -m cosim.cli.calibrate`)."""
     ap = argparse.ArgumentParser(prog="cosim")
     sub = ap.add_subparsers(dest="command", required=True)
     register(sub)
@@ -280,7 +280,7 @@ def run(args) -> int:
         out = Path(args.out)
         files.append(str(res.save(out / "calibration.json")))
         if not args.no_plots:
-            from . import calibration_plots  # noqa: PLC0415
+            from cosim.plots import calibration as calibration_plots  # noqa: PLC0415
 
             d = res.to_dict()
             ref = d["fit"].get("reference")
