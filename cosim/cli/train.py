@@ -90,9 +90,9 @@ PINN_DEFAULTS = {"adam_steps": 4000, "lbfgs_steps": 500, "physics_weight": 1.0, 
 # Worst-case evaluation (models.operators.accuracy): tensor grid of WORST_CASE_AXIS points per axis
 # (geometric spacing, faces and corners included) + the held-out box-test, on the N = 100 triangle and
 # at the outlet cell centres of the measurement grids the controllers use: the PDE scenarios (nx = 100)
-# and the SUMO segment (25 m cells on 1000 m: 40 cells).
+# and the SUMO segments (25 m cells: 40 on the 1000 m sumo-strong-waves, 80 on the 2000 m sumo-ngsim).
 WORST_CASE_AXIS = 9
-OUTLET_GRIDS = (40, 100)
+OUTLET_GRIDS = (40, 80, 100)
 
 
 # The I-80 calibrations of docs/calibration.md (tau 60 s, L = 500 m): the shipped fit at rho* = 320
