@@ -95,7 +95,7 @@ def _pi(sc: Scenario, kp: float | None = None, ki: float | None = None, **_):
 
 def _operator(name: str):
     def build(sc: Scenario, **options):
-        from .operators_registry import make_operator_controller  # noqa: PLC0415  (torch: only when used)
+        from .operators import make_operator_controller  # noqa: PLC0415  (torch: only when used)
 
         return make_operator_controller(name, sc, **options)
     return build

@@ -464,9 +464,11 @@ def test_there_are_at_least_200_cases_covering_every_command():
 def test_refused_in_one_line(argv, needle, files, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)  # default output folders (out/...) would land here, and are checked
     import cosim.cli.train as cli_train  # its defaults are absolute paths in the repository: moved here too
+    import cosim.operators.training as training
 
     monkeypatch.setattr(cli_train, "DATA_DIR", tmp_path / "out" / "datasets")
-    monkeypatch.setattr(cli_train, "WEIGHTS_DIR", tmp_path / "out" / "weights")
+    monkeypatch.setattr(training, "DATA_DIR", tmp_path / "out" / "datasets")
+    monkeypatch.setattr(training, "WEIGHTS_DIR", tmp_path / "out" / "weights")
     out = tmp_path / "out-dir"
     files = dict(files, grid_ok=_grid_ok(tmp_path))
     rc, stdout, stderr = _run(_expand(argv, files, out), capsys)

@@ -262,7 +262,7 @@ def test_training_and_calibration_write_to_out_unless_install(tmp_path, monkeypa
     import argparse
 
     from cosim.cli import main
-    from cosim.cli.train import TRAIN_OUT, WEIGHTS_DIR, output_path
+    from cosim.operators.training import TRAIN_OUT, WEIGHTS_DIR, output_path
 
     ns = argparse.Namespace
     assert output_path(ns(out=None, install=False), "no_kernels.pt") == TRAIN_OUT / "no_kernels.pt"

@@ -12,10 +12,10 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from cosim.controllers import make_controller  # noqa: E402
-from cosim.operators_registry import OPERATOR_CONTROLLERS, make_operator_controller  # noqa: E402
+from cosim.operators import OPERATOR_CONTROLLERS, make_operator_controller  # noqa: E402
 from cosim.scenarios import get_scenario  # noqa: E402
 from cosim.simulate import simulate  # noqa: E402
-from models.operator_control import KernelOperator  # noqa: E402
+from models.operators.control import KernelOperator  # noqa: E402
 from models.operators.box import KERNEL_BOX, PAPER_BOX, OutOfBoxError, ParameterBox  # noqa: E402
 from models.operators.checkpoint import load_checkpoint, save_checkpoint, shipped  # noqa: E402
 from models.operators.datasets import (KernelDataset, generate_kernel_dataset, kernel_sample,  # noqa: E402
@@ -208,7 +208,7 @@ def test_core_imports_without_torch():
             "            raise ImportError('torch blocked')\n"
             "sys.meta_path.insert(0, Block())\n"
             "import models, models.control, models.operators, models.operators.box, models.operators.datasets\n"
-            "import cosim.operators_registry, cosim.controllers\n"
+            "import cosim.operators, cosim.controllers\n"
             "assert 'torch' not in sys.modules\n"
             "print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

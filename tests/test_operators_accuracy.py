@@ -11,9 +11,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from cosim.cli import main as cosim_main  # noqa: E402
-from cosim.cli.train import design_points  # noqa: E402
+from cosim.operators.evaluation import design_points  # noqa: E402
 from cosim.scenarios import get_scenario  # noqa: E402
-from models.operator_control import KernelOperator, OperatorAccuracyWarning, kernel_controller  # noqa: E402
+from models.operators.control import KernelOperator, OperatorAccuracyWarning, kernel_controller  # noqa: E402
 from models.operators.accuracy import grid_axes, interpolate_error, point_errors, tensor_grid, worst_case  # noqa: E402
 from models.operators.box import KERNEL_BOX, OutOfBoxError, ParameterBox  # noqa: E402
 from models.operators.checkpoint import load_checkpoint, save_checkpoint, shipped  # noqa: E402

@@ -8,9 +8,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from cosim import metrics  # noqa: E402
-from cosim.cli.train import scenario_for_params  # noqa: E402
+from cosim.operators.data import scenario_for_params  # noqa: E402
 from cosim.controllers import make_controller  # noqa: E402
-from cosim.operators_registry import OPERATOR_CONTROLLERS  # noqa: E402
+from cosim.operators import OPERATOR_CONTROLLERS  # noqa: E402
 from cosim.scenarios import get_scenario  # noqa: E402
 from cosim.simulate import simulate  # noqa: E402
 from models.operators.box import OutOfBoxError  # noqa: E402
@@ -81,8 +81,8 @@ def test_feedback_operator_refuses_out_of_box():
 
 
 def test_evaluation_report_with_plots(tmp_path):
-    from cosim.cli.train import evaluate_operators, write_evaluation_report
-    from cosim.operators_registry import OPERATOR_CONTROLLERS
+    from cosim.operators.evaluation import evaluate_operators, write_evaluation_report
+    from cosim.operators import OPERATOR_CONTROLLERS
 
     if "no-kernels" not in OPERATOR_CONTROLLERS:
         pytest.skip("no-kernels weights not shipped")

@@ -91,7 +91,7 @@ def test_two_step_physics_finetune_runs_and_keeps_the_fit():
 
 
 def test_trunk_cache_equals_uncached_inference_and_follows_weight_changes(tmp_path):
-    from models.operator_control import KernelOperator
+    from models.operators.control import KernelOperator
 
     net, _ = _tiny_two_step(0)
     p = save_checkpoint(tmp_path / "k.pt", net, box=PAPER_BOX.to_dict())

@@ -210,7 +210,7 @@ def _weights_digest(name: str) -> str | None:
     reused only with the same weights."""
     import hashlib  # noqa: PLC0415
 
-    from cosim.operators_registry import weights_file  # noqa: PLC0415
+    from cosim.operators import weights_file  # noqa: PLC0415
 
     f = weights_file(name)
     return hashlib.sha256(f.read_bytes()).hexdigest() if f is not None and f.is_file() else None

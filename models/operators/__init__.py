@@ -1,6 +1,6 @@
 """Neural operators for the backstepping kernels and control laws (PyTorch).
 
-torch is imported only inside this package, models/operator_control.py and cosim/cli/train.py, so
+torch is imported only inside this package and, lazily, in cosim/operators/ (training, evaluation), so
 `import models` works without torch. Submodules:
 
 - box:        the training parameter box (lambda1, lambda2, tau; L fixed) and its refusal error

@@ -23,16 +23,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .control import Backstepping
-from .fd import DesignModel
-from .kernels import Kernels
-from .measurement import Measurement
-from .riemann import RiemannCoordinates
-from .operators.accuracy import interpolate_error
-from .operators.box import OutOfBoxError, ParameterBox
-from .operators.checkpoint import load_checkpoint
-from .operators.shipped import SHIPPED, shipped_path
-from .operators.datasets import paper_lambda1, triangle_nodes
+from ..control import Backstepping
+from ..fd import DesignModel
+from ..kernels import Kernels
+from ..measurement import Measurement
+from ..riemann import RiemannCoordinates
+from .accuracy import interpolate_error
+from .box import OutOfBoxError, ParameterBox
+from .checkpoint import load_checkpoint
+from .shipped import SHIPPED, shipped_path
+from .datasets import paper_lambda1, triangle_nodes
 
 DEFAULT_TOL = 1e-3  # max abs kernel error / max|K| accepted without a warning
 

@@ -27,7 +27,7 @@ def make_operator_controller(name, sc, *, fallback: bool | str = False, operator
         raise ValueError(f"unknown operator controller {name!r}; allowed: {', '.join(ALL_OPERATOR_CONTROLLERS)}")
     if options:
         raise ValueError(f"unknown options for {name}: {', '.join(options)}")
-    from models import operator_control as oc  # noqa: PLC0415  (torch)
+    from models.operators import control as oc  # noqa: PLC0415  (torch)
 
     _one_thread()
 
