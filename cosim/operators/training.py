@@ -12,7 +12,8 @@ import numpy as np
 
 from cosim.operators.data import feedback_data, sequence_data
 from cosim.operators.evaluation import format_worst_case, pinn_generalization
-from models.operators.recipes import ABLATION_DEFAULTS, ABLATION_PHYSICS, ADAM_KERNEL_DEFAULTS, NOMINAL, OUTLET_GRIDS, WORST_CASE_AXIS
+from models.operators.recipes import (ABLATION_DEFAULTS, ABLATION_PHYSICS, ADAM_KERNEL_DEFAULTS, NOMINAL, OUTLET_GRIDS,
+                                     WORST_CASE_AXIS)
 
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository (cosim/operators/training.py)
