@@ -134,3 +134,19 @@ def test_compare_on_an_existing_scheduler(tmp_path, calibration):
                       progress=False, scheduler=cluster.scheduler_address)
     assert not rep["errors"] and rep["ran"] == 4 and rep["paired_seeds"] == [3, 4]
     assert (tmp_path / "s" / "runs" / "pi_seed4" / "case.json").is_file()
+
+
+def test_controllers_that_do_not_apply_are_skipped_from_the_default_set_or_refused():
+    """The feedback operator's box holds tau >= 20 s at 500 m; sumo-ngsim's design model is tau 15 s there."""
+    from cosim.study.sumo_compare import _applicable, design_scenario, plant_config
+
+    design, config = design_scenario(scenario="sumo-ngsim"), plant_config("sumo-ngsim")
+    names = ["open-loop", "backstepping", "no-control-feedback"]
+    kept, skipped = _applicable(names, design, config, "sumo-ngsim", skip=True)
+    assert kept == ["open-loop", "backstepping"]
+    assert [s["controller"] for s in skipped] == ["no-control-feedback"] and "tau" in skipped[0]["reason"]
+    with pytest.raises(ValueError, match="--controllers no-control-feedback: does not apply to scenario sumo-ngsim"):
+        _applicable(names, design, config, "sumo-ngsim", skip=False)
+    kept, skipped = _applicable(names, design_scenario(scenario="sumo-strong-waves"), plant_config("sumo-strong-waves"),
+                                "sumo-strong-waves", skip=False)
+    assert kept == names and not skipped
