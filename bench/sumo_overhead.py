@@ -1,0 +1,100 @@
+"""Where the SUMO closed loop's time goes beyond SUMO itself (issue 10, part 4), measured in one process.
+
+    PYTHONPATH=. .venv/bin/python bench/sumo_overhead.py [--T 600] [--json]
+
+One closed loop of exact backstepping on the default scenario (``run_case``, sensed mode) writes its
+configuration and the meter's signal; then, on that same configuration with the signal replayed as a
+fixed-time program (the same simulation), the CPU time of: the SUMO binary alone; libsumo stepping with no
+client work; + the context subscription of the segment (what the sensed mode registers); + reading its
+results every step; + the meter's per-step reads. The differences are the cost of each layer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import resource
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _child_cpu() -> float:
+    u = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return u.ru_utime + u.ru_stime
+
+
+def measure(T: float = 600.0) -> dict:
+    import libsumo
+
+    from cosim.sumo.metering import write_signal_replay
+    from cosim.sumo.plant import CONTEXT_RANGE
+    from cosim.sumo_compare import run_case
+    from sumo_net import network as netmod
+    from sumo_net.network import find_binary
+
+    d = Path(tempfile.mkdtemp(prefix="sumo_overhead_"))
+    c0 = time.process_time()
+    k0 = _child_cpu()
+    r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=str(d), plant={"vehicles": "sensed"})
+    loop_cpu = time.process_time() - c0 + _child_cpu() - k0
+    horizon = r["meta"]["config"]["warmup"] + T
+    with np.load(d / "sumo_result.npz") as a:
+        replay = write_signal_replay(d / "replay.add.xml", a["signal_t"], a["signal_state"], horizon + 1.0)
+    added = re.search(r'<additional-files value="([^"]*)"', (d / "run.sumocfg").read_text()).group(1)
+    base = ["-c", str(d / "run.sumocfg"), "--additional-files", f"{added},{replay}"]
+    k0 = _child_cpu()
+    subprocess.run([find_binary("sumo"), *base, "--end", f"{horizon:g}"], check=True, capture_output=True)
+    binary = _child_cpu() - k0
+    h = r["meta"]["config"]["step_length"]
+    n = int(round(horizon / h))
+    sample_from = r["meta"]["config"]["warmup"] - 62.0  # the plant samples the last window of the warm-up
+    tc = libsumo.constants
+    variables = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED)
+
+    def lib(level: int) -> float:
+        libsumo.start([find_binary("sumo"), *base, "--no-step-log", "true"])
+        t0 = time.process_time()
+        subscribed = False
+        for k in range(n):
+            libsumo.simulationStep()
+            if level >= 1 and not subscribed and k * h >= sample_from:
+                libsumo.edge.subscribeContext(netmod.EDGE_SEG, tc.CMD_GET_VEHICLE_VARIABLE, CONTEXT_RANGE, variables)
+                subscribed = True
+            if subscribed and level >= 2:
+                libsumo.edge.getContextSubscriptionResults(netmod.EDGE_SEG)
+            if level >= 3:
+                libsumo.simulation.getDepartedIDList()
+                libsumo.simulation.getArrivedNumber()
+                libsumo.lane.getLastStepVehicleIDs(f":{netmod.METER_TLS}_0_0")
+                libsumo.edge.getLastStepVehicleIDs(netmod.EDGE_RAMP_OUT)
+                libsumo.edge.getLastStepVehicleNumber(netmod.EDGE_RAMP)
+        cpu = time.process_time() - t0
+        libsumo.close()
+        return cpu
+
+    levels = [lib(k) for k in range(4)]
+    return {"T_s": T, "horizon_s": horizon, "steps": n, "closed_loop_cpu_s": loop_cpu, "sumo_binary_cpu_s": binary,
+            "libsumo_steps_cpu_s": levels[0], "plus_context_subscription_cpu_s": levels[1],
+            "plus_reading_results_cpu_s": levels[2], "plus_meter_reads_cpu_s": levels[3],
+            "over_binary": {"closed_loop": loop_cpu / binary, "libsumo_steps": levels[0] / binary,
+                            "plus_context_subscription": levels[1] / binary,
+                            "plus_reading_results": levels[2] / binary, "plus_meter_reads": levels[3] / binary}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/sumo_overhead.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--T", type=float, default=600.0, help="controlled time after the warm-up (s, default 600)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    rep = measure(a.T)
+    print(json.dumps(rep, indent=None if a.json else 1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
