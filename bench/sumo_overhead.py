@@ -1,6 +1,6 @@
 """Where the SUMO closed loop's time goes beyond SUMO itself (issue 10, part 4), measured in one process.
 
-    PYTHONPATH=. .venv/bin/python bench/sumo_overhead.py [--T 600] [--json]
+    PYTHONPATH=. .venv/bin/python bench/sumo_overhead.py [--T 600] [--scenario NAME] [--json]
 
 One closed loop of exact backstepping on the default scenario (``run_case``, sensed mode) writes its
 configuration and the meter's signal; then, on that same configuration with the signal replayed as a
@@ -28,19 +28,20 @@ def _child_cpu() -> float:
     return u.ru_utime + u.ru_stime
 
 
-def measure(T: float = 600.0) -> dict:
+def measure(T: float = 600.0, scenario: str | None = None) -> dict:
     import libsumo
 
     from cosim.sumo.metering import write_signal_replay
     from cosim.sumo.plant import CONTEXT_RANGE
-    from cosim.sumo_compare import run_case
+    from cosim.study.sumo_compare import run_case
     from sumo_net import network as netmod
     from sumo_net.network import find_binary
 
     d = Path(tempfile.mkdtemp(prefix="sumo_overhead_"))
     c0 = time.process_time()
     k0 = _child_cpu()
-    r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=str(d), plant={"vehicles": "sensed"})
+    r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=str(d), plant={"vehicles": "sensed"},
+                 scenario=scenario)
     loop_cpu = time.process_time() - c0 + _child_cpu() - k0
     horizon = r["meta"]["config"]["warmup"] + T
     with np.load(d / "sumo_result.npz") as a:
@@ -89,9 +90,10 @@ def measure(T: float = 600.0) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench/sumo_overhead.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--T", type=float, default=600.0, help="controlled time after the warm-up (s, default 600)")
+    ap.add_argument("--scenario", default=None, help="SUMO scenario (default: the default scenario)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    rep = measure(a.T)
+    rep = measure(a.T, a.scenario)
     print(json.dumps(rep, indent=None if a.json else 1))
     return 0
 
