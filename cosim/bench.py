@@ -91,8 +91,8 @@ def loop_overhead(sc, repeat: int = 5) -> dict:
     backstepping): the same number of plant.advance calls at the same dt with a constant outflow, no
     measurement, no controller, no recording. ratio = loop / bare (1 = a loop that costs nothing; below
     1 when simulate runs its compiled loop, which also saves the Python call of each plant step).
-    python_loop_ratio: the same with the controller hidden behind a plain command() (the Python loop
-    that perturbation wrappers, PI, ALINEA and the inlet laws use)."""
+    python_loop_ratio: the same with simulate(compiled=False) (the Python loop that perturbation
+    wrappers, PI, ALINEA and the inlet laws use)."""
     from cosim.controllers import make_controller  # noqa: PLC0415
     from cosim.simulate import control_period, initial_state, make_plant, simulate  # noqa: PLC0415
 
@@ -108,19 +108,8 @@ def loop_overhead(sc, repeat: int = 5) -> dict:
             state = plant.advance(state, q, dt)
         return time.perf_counter() - t0
 
-    class Opaque:  # the same controller without affine_law: simulate's Python loop
-        def __init__(self, inner):
-            self.inner, self.name = inner, inner.name
-
-        def command(self, t, m):
-            return self.inner.command(t, m)
-
-        def reset(self):
-            self.inner.reset()
-
     def loop(python: bool = False) -> float:
-        c = make_controller("backstepping", s)
-        return simulate(s, Opaque(c) if python else c).timings["wall_s"]
+        return simulate(s, make_controller("backstepping", s), compiled=not python).timings["wall_s"]
 
     bare(), loop(), loop(True)  # warm caches and JIT
     b = statistics.median(bare() for _ in range(repeat))

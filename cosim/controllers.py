@@ -101,25 +101,21 @@ def _operator(name: str):
     return build
 
 
-def _entry(name, kind, factory, description, **kw) -> ControllerEntry:
-    return ControllerEntry(name, kind, factory, description, **kw)
-
-
 _PDE = ("nonlinear", "linear")
 _ALL_GROUPS = frozenset({"compare", "sumo-compare"})
 REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
-    _entry("open-loop", "model-based", lambda sc, **_: OpenLoop(sc.model),
+    ControllerEntry("open-loop", "model-based", lambda sc, **_: OpenLoop(sc.model),
            "the outlet passes q* (on SUMO: the fixed-rate meter, the paired baseline)", groups=_ALL_GROUPS),
-    _entry("backstepping", "model-based", lambda sc, **_: Backstepping(sc.model, "closed-form"),
+    ControllerEntry("backstepping", "model-based", lambda sc, **_: Backstepping(sc.model, "closed-form"),
            "exact backstepping, closed-form kernels", groups=_ALL_GROUPS),
-    _entry("backstepping-numerical", "model-based",
+    ControllerEntry("backstepping-numerical", "model-based",
            lambda sc, N=100, **_: Backstepping(sc.model, "numerical", N=N),
            "exact backstepping, kernels by the numerical solver (N nodes)"),
-    _entry("pi", "model-based", _pi, "PI on z(0) after cancelling the outlet reflection (gains by grid search)",
+    ControllerEntry("pi", "model-based", _pi, "PI on z(0) after cancelling the outlet reflection (gains by grid search)",
            groups=_ALL_GROUPS),
-    _entry("alinea", "baseline", lambda sc, **_: Alinea(sc.model),
+    ControllerEntry("alinea", "baseline", lambda sc, **_: Alinea(sc.model),
            "ALINEA-type integral feedback of the outlet density", groups=frozenset({"sumo-compare"})),
-    *(_entry(n, "operator", _operator(n), d, weights=f"{SHIPPED[n]}.pt", **kw) for n, d, kw in (
+    *(ControllerEntry(n, "operator", _operator(n), d, weights=f"{SHIPPED[n]}.pt", **kw) for n, d, kw in (
         ("no-kernels", "backstepping with DeepONet kernels", dict(groups=_ALL_GROUPS)),
         ("pino-kernels", "backstepping with physics-informed DeepONet kernels (half the data)", dict(groups=_ALL_GROUPS)),
         ("pinn-kernels", "backstepping with PINN kernels (fitted at the paper nominal point only)",
@@ -127,21 +123,17 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
         ("no-control-paper", "the paper's lambda2 -> open-loop sequence (paper family, reproduction)",
          dict(plants=_PDE, scenarios=("paper-nominal",))),
         ("no-control-feedback", "state-feedback operator (parameters, w, z) -> q_out", dict(groups=_ALL_GROUPS)))),
-    _entry("vsl-backstepping", "inlet", lambda sc, **_: VSLBackstepping(sc.model),
+    ControllerEntry("vsl-backstepping", "inlet", lambda sc, **_: VSLBackstepping(sc.model),
            "inlet law alone (outlet at q*): speed-limit actuator at x = 0 (SUMO: scenarios with a VSL zone)",
            actuators=("inlet",)),
-    _entry("two-sided-backstepping", "inlet", lambda sc, **_: TwoSidedBackstepping(sc.model, "closed-form"),
+    ControllerEntry("two-sided-backstepping", "inlet", lambda sc, **_: TwoSidedBackstepping(sc.model, "closed-form"),
            "inlet law + outlet backstepping (closed form): convergence in max(L/lambda1, L/lambda2)",
            actuators=("inlet", "outlet")),
-    _entry("two-sided-backstepping-numerical", "inlet",
+    ControllerEntry("two-sided-backstepping-numerical", "inlet",
            lambda sc, N=100, **_: TwoSidedBackstepping(sc.model, "numerical", N=N),
            "the same with numerical kernels", actuators=("inlet", "outlet")),
 )}
 
-# name groups kept for readers of the older constants
-CORE_CONTROLLERS = tuple(n for n, e in REGISTRY.items() if e.kind == "model-based")
-BASELINES = tuple(n for n, e in REGISTRY.items() if e.kind == "baseline")
-INLET_CONTROLLERS = tuple(n for n, e in REGISTRY.items() if e.kind == "inlet")
 
 
 def controller_names() -> list[str]:

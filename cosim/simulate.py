@@ -179,15 +179,17 @@ def _fused_loop(plant, state, controller, dt: float, n: int, limits: ActuatorLim
     return k, state, int(limited), (time.perf_counter() - c0) / reps * k
 
 
-def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensing_window: float | None = None
-             ) -> Result:
+def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensing_window: float | None = None,
+             compiled: bool = True) -> Result:
     """Run the closed loop of scenario sc with the controller: every control period, measure the
     plant, command an outflow (clipped to the scenario's actuator limits), advance the plant.
 
     sensing_window: None (default): the controller sees the plant's state at the control instant;
     a window (s): it sees the measurement averaged over the last round(window / dt) control periods
     (``SensingWindow``, Edie's definitions as in the SUMO plant's sensing). The recorded fields are
-    the plant's own in both cases."""
+    the plant's own in both cases.
+    compiled: run the compiled loop where it applies (``_fused_loop``); False keeps the Python loop for
+    every step (the same numbers: for tests and the benchmark's comparison)."""
     plant = make_plant(sc)
     state = initial_state(sc, plant)
     inlet = "inlet" in getattr(controller, "actuators", ())
@@ -219,7 +221,7 @@ def simulate(sc: Scenario, controller: Controller, record_every: int = 1, sensin
         size, start, dur = sc.inflow_pulse
         pulse = (start, start + dur, plant.with_inflow(sc.eq.q_star * (1.0 + size)), plant)
     k0 = 0
-    if pulse is None and sense is None and record_every == 1 and not inlet:
+    if compiled and pulse is None and sense is None and record_every == 1 and not inlet:
         k0, state, limited, ctrl_s = _fused_loop(plant, state, controller, dt, n, limits, t_rec, rho_rec, v_rec,
                                                  q_cmd, q_out)
     for k in range(k0, n):

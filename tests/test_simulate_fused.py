@@ -10,19 +10,6 @@ from cosim.simulate import simulate
 from models.arz import PlantBlowUp
 
 
-class PythonLoop:
-    """The same controller without affine_law: simulate runs its Python loop."""
-
-    def __init__(self, inner):
-        self.inner, self.name = inner, inner.name
-
-    def command(self, t, m):
-        return self.inner.command(t, m)
-
-    def reset(self):
-        self.inner.reset()
-
-
 def _same(a, b):
     for k in ("t", "rho", "v", "q_cmd", "q_out", "rel_norm"):
         assert np.array_equal(getattr(a, k), getattr(b, k)), k
@@ -39,7 +26,7 @@ def test_compiled_loop_equals_python_loop(scenario, controller):
     sc = get_scenario(scenario, T=120.0)
     fused = simulate(sc, make_controller(controller, sc))
     assert fused.timings["compiled_steps"] == fused.timings["steps"] > 0
-    python = simulate(sc, PythonLoop(make_controller(controller, sc)))
+    python = simulate(sc, make_controller(controller, sc), compiled=False)
     assert python.timings["compiled_steps"] == 0
     _same(fused, python)
 
@@ -48,7 +35,7 @@ def test_saturated_commands_are_counted_the_same():
     sc = get_scenario("paper-nominal", T=120.0)
     sc = sc.with_(q_min=0.98 * sc.eq.q_star, q_max=1.02 * sc.eq.q_star)
     fused = simulate(sc, make_controller("backstepping", sc))
-    python = simulate(sc, PythonLoop(make_controller("backstepping", sc)))
+    python = simulate(sc, make_controller("backstepping", sc), compiled=False)
     _same(fused, python)
     assert fused.meta["limited_steps"] > 0
 
@@ -71,13 +58,13 @@ def test_the_python_loop_takes_over_where_the_plant_fails():
     errors = []
     S._fused_loop = spy
     try:
-        for ctrl in (make_controller("backstepping", sc), PythonLoop(make_controller("backstepping", sc))):
+        for compiled in (True, False):
             with pytest.raises(PlantBlowUp) as e:
-                simulate(sc, ctrl)
+                simulate(sc, make_controller("backstepping", sc), compiled=compiled)
             errors.append(str(e.value))
     finally:
         S._fused_loop = fused
-    assert done[0] > 100 and done[1] == 0  # the compiled loop ran until the failing step, then Python
+    assert done[0] > 100 and len(done) == 1  # the compiled loop ran until the failing step; compiled=False never enters it
     assert errors[0] == errors[1]
     assert "jam density" in errors[0] or "admissible" in errors[0], errors[0]
 

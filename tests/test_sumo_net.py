@@ -22,15 +22,7 @@ from sumo_net.vtypes import VehicleMix, VehicleType
 sumolib = pytest.importorskip("sumolib")
 
 
-def _netconvert_available() -> bool:
-    try:
-        find_binary("netconvert")
-        return True
-    except FileNotFoundError:
-        return False
-
-
-needs_sumo = pytest.mark.skipif(not _netconvert_available(), reason="SUMO binaries (eclipse-sumo wheel) not installed")
+from sumo_marks import needs_sumo  # noqa: E402  (shared skip mark)
 
 
 # ------------------------------------------------------------------------------------------ network

@@ -27,15 +27,7 @@ DEFAULT_PLAIN_XML = {
 }
 
 
-def _has_netconvert() -> bool:
-    try:
-        find_binary("netconvert")
-        return True
-    except FileNotFoundError:
-        return False
-
-
-needs_sumo = pytest.mark.skipif(not _has_netconvert(), reason="SUMO binaries (eclipse-sumo wheel) not installed")
+from sumo_marks import needs_sumo  # noqa: E402  (shared skip mark)
 
 
 # ------------------------------------------------------------------------------------------ network

@@ -293,12 +293,13 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
     from cosim.sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
 
-    check_inlet(names, plant_config(scenario, **plant), scenario or _default, option="--controllers")
-    names, skipped = _applicable(names, design, plant_config(scenario, **plant), scenario or _default,
+    config = plant_config(scenario, **plant)  # the same plant for every case
+    check_inlet(names, config, scenario or _default, option="--controllers")
+    names, skipped = _applicable(names, design, config, scenario or _default,
                                  skip_inapplicable)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    digest = plant_digest(plant_config(scenario, **plant))
+    digest = plant_digest(config)
     cases = [(n, s) for n in names for s in seeds]
     done = {}
     for n, s in cases:
@@ -367,7 +368,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
 
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
-                                            "warmup_s": plant_config(scenario, **plant).warmup, "rule": horizon_rule},
+                                            "warmup_s": config.warmup, "rule": horizon_rule},
            "seeds": seeds, "controllers": names, "skipped": skipped, "queue_max": queue_max, "table": table,
            "paired": paired, "paired_seeds": paired_seeds, "paired_note": paired_note, "baseline": BASELINE,
            **({"paired_vs_ramp_meter": vs_meter} if vs_meter else {}),
@@ -405,10 +406,9 @@ def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int],
     """With inlet controllers and the ramp meter alone (backstepping) in one comparison: the inlet
     controllers' paired differences against the ramp meter alone (does the second actuator add to
     it?), on the seeds of the main paired table; {} otherwise."""
-    from cosim.controllers import INLET_CONTROLLERS  # noqa: PLC0415
     from cosim.study.paired import paired_table  # noqa: PLC0415
 
-    inlet = [n for n in names if n in INLET_CONTROLLERS]
+    inlet = [n for n in names if "inlet" in controller_entry(n).actuators]
     if not inlet or RAMP_METER_ALONE not in names or not common:
         return {}
     sub = [r for r in rows if int(r["seed"]) in common and r["controller"] in (RAMP_METER_ALONE, *inlet)]
