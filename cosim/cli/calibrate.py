@@ -268,8 +268,6 @@ def _table(res, files) -> str:
 
 def run(args) -> int:
     """Run `cosim calibrate` for parsed arguments; returns the exit code (2 on bad input)."""
-    from calibration.fit import FitError  # noqa: F401, PLC0415
-
     try:
         res = _calibrate(args)
     except (ValueError, FileNotFoundError) as e:  # DataError and FitError are ValueErrors

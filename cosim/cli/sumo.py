@@ -128,8 +128,9 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_sumo)
 
     p = sub.add_parser("sumo-compare", help="controllers on SUMO over several seeds: table with means and spreads")
-    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
-                   help=f"comma-separated controllers (default {','.join(DEFAULT_CONTROLLERS)}); open-loop is the paired baseline")
+    p.add_argument("--controllers", default=None,
+                   help=f"comma-separated controllers (default {','.join(DEFAULT_CONTROLLERS)}, without those that do "
+                        "not apply to the scenario); open-loop is the paired baseline")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-20 or 1,3,7); the same for "
                    "every controller (paired comparison)")
@@ -281,9 +282,11 @@ def _gui() -> dict:
 
 
 def cmd_compare(args) -> int:
-    from cosim.study.sumo_compare import compare, format_paired_table, format_table, write_report  # noqa: PLC0415
+    from cosim.study.sumo_compare import (DEFAULT_CONTROLLERS, compare, format_paired_table,  # noqa: PLC0415
+                                          format_table, write_report)
 
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    names = ([n.strip() for n in args.controllers.split(",") if n.strip()] if args.controllers is not None
+             else list(DEFAULT_CONTROLLERS))
     if not names:
         raise ValueError(f"--controllers {args.controllers!r}: name at least one controller")
     seeds = _seeds(args.seeds)
@@ -296,10 +299,8 @@ def cmd_compare(args) -> int:
         check_count(args.workers, "--workers", "the number of local SUMO processes")
     check_calibration(args.calibration)
     out = Path(args.out or "out/sumo-compare")
-    from cosim.study.sumo_compare import DEFAULT_CONTROLLERS  # noqa: PLC0415
-
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
-                  skip_inapplicable=args.controllers == ",".join(DEFAULT_CONTROLLERS),
+                  skip_inapplicable=args.controllers is None,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
                   queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap,
                   vehicles=args.vehicles, scenario=args.scenario,

@@ -26,7 +26,6 @@ import numpy as np
 
 from sumo_net.demand import DemandProfile
 
-from .metering import MeterParams
 from .plant import SumoPlantConfig
 
 
