@@ -11,6 +11,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .fd import Greenshields, ThreeParameter
+
 
 RHO_M_TOL = 1e-2  # densities more than 1 % above rho_m are inadmissible (overshoot at a jam front: 0.14 % measured)
 
@@ -167,8 +169,6 @@ def step(rho, y, dt, dx, tau, q_in, queue_rate, kind, prm, out_rho, out_y, faces
 
 
 def fd_code(fd) -> tuple[int, np.ndarray]:
-    from .fd import Greenshields, ThreeParameter
-
     if isinstance(fd, Greenshields):
         return 0, np.array([fd.v_f, fd.rho_m, fd.gamma])
     if isinstance(fd, ThreeParameter):

@@ -40,9 +40,9 @@ def point_errors(net, params: np.ndarray, L: float, Ns=(100,), outlet_nx=(100,),
                  device: str = "cpu") -> dict:
     """Per point errors (relative to max|K|): 'triangle_N<N>' for each N, 'outlet_nx<nx>' for each nx,
     and 'max' over all of them. exact: optional {N: (Kw, Kv)} precomputed solver kernels (n, M)."""
-    import torch  # noqa: PLC0415
+    import torch  # lazy: torch (1.5 s import) only for a network's errors; the error maps need numpy only  # noqa: PLC0415
 
-    from .training import predict_kernels  # noqa: PLC0415
+    from .training import predict_kernels  # lazy: the training module imports torch at its top  # noqa: PLC0415
 
     params = np.atleast_2d(np.asarray(params, dtype=float))
     out = {}

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from .deeponet import FeedbackOperator, SequenceDeepONet
 
@@ -37,7 +38,6 @@ def _fit(net, loss_fn, n: int, cfg: ControlTrainConfig, gen: torch.Generator, pr
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415
         bar = tqdm(total=cfg.adam_steps, desc=desc, unit="step", mininterval=2.0)
     t0 = time.perf_counter()
     hist = {"step": [], "loss": []}

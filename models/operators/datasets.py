@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import qmc
 
 from ..kernels import solve_kernels
 from .box import KERNEL_BOX, ParameterBox
@@ -36,6 +35,8 @@ PAPER_TAU = 60.0
 
 def _sobol(d: int, n: int, seed: int) -> np.ndarray:
     """Scrambled Sobol points (the first n of the next power of two: balanced when n is one)."""
+    from scipy.stats import qmc  # lazy: scipy.stats (0.4 s) only for sampling; `cosim --help` loads this module
+
     m = max(0, math.ceil(math.log2(n)))
     return qmc.Sobol(d, scramble=True, seed=np.random.default_rng(seed)).random_base2(m)[:n]
 
@@ -44,6 +45,8 @@ def sample_box(box: ParameterBox, n: int, seed: int, method: str = "sobol") -> n
     """n parameter points (lambda1, lambda2, tau) in the box, seeded: scrambled Sobol or Latin hypercube,
     uniform in the parameters ("sobol", "lhs") or in their logarithms ("log-sobol", "log-lhs": denser
     at the low corner, where the kernels are steepest)."""
+    from scipy.stats import qmc  # lazy: scipy.stats (0.4 s) only for sampling; `cosim --help` loads this module
+
     if n < 1:
         raise ValueError(f"number of samples must be >= 1, got {n}")
     log = method.startswith("log-")
@@ -100,6 +103,8 @@ def sample_paper_lambda2(n: int, seed: int, lambda2: tuple[float, float] = (3.0,
     if method == "sobol":
         u = _sobol(1, n, seed)[:, 0]
     elif method == "lhs":
+        from scipy.stats import qmc  # lazy: scipy.stats (0.4 s) only for sampling; `cosim --help` loads this module
+
         u = qmc.LatinHypercube(1, seed=np.random.default_rng(seed)).random(n)[:, 0]
     elif method == "uniform-grid":
         u = (np.arange(n) + 0.5) / n
@@ -184,7 +189,7 @@ def generate_kernel_dataset(path: str | Path, params: np.ndarray, L: float = 500
     workers = workers or os.cpu_count() or 1
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415
+        from tqdm import tqdm  # lazy: tqdm only with a progress bar; `cosim --help` loads this module  # noqa: PLC0415
         bar = tqdm(total=n_chunks, initial=n_chunks - len(todo), desc=f"kernels {path.name}", unit="chunk")
     jobs = [(params[c * chunk:(c + 1) * chunk], L, N) for c in todo]
     if workers > 1 and len(todo) > 1:

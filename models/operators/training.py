@@ -22,11 +22,14 @@ the max abs error relative to that sample's max|K| (the accuracy criterion), plu
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+from numpy.polynomial import legendre
+from tqdm import tqdm
 
 from .box import ParameterBox
 from .datasets import KernelDataset, triangle_nodes
@@ -76,8 +79,6 @@ class KernelTrainConfig:
 
 def set_threads(n: int | None = None) -> None:
     """torch intra-op threads: n, or the number of CPU cores (at most 4)."""
-    import os  # noqa: PLC0415
-
     torch.set_num_threads(n or min(4, os.cpu_count() or 1))
 
 
@@ -171,7 +172,6 @@ def train_kernel_operator(train: KernelDataset, cfg: KernelTrainConfig, box: Par
     t0 = time.perf_counter()
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415
         bar = tqdm(total=cfg.adam_steps, desc="adam", unit="step", mininterval=2.0)
     step = -1
     for step in range(cfg.adam_steps):
@@ -319,8 +319,6 @@ def _lbfgs_fit(params, loss_fn, max_iter: int, history: int = 50) -> dict:
 def _legendre_products(xi: torch.Tensor, si: torch.Tensor, n: int) -> torch.Tensor:
     """The first n products P_a(2 x/L - 1) P_b(2 s/L - 1), by total degree a + b: smooth padding
     functions for the trunk targets beyond the significant POD modes."""
-    from numpy.polynomial import legendre  # noqa: PLC0415
-
     u, v = (2.0 * xi - 1.0).cpu().numpy(), (2.0 * si - 1.0).cpu().numpy()
     cols, deg = [], 0
     while len(cols) < n:
@@ -420,7 +418,6 @@ def train_kernel_two_step(train: KernelDataset, cfg: KernelTrainConfig, box: Par
     hist: dict = {"method": "two-step", "n_data": int(P.shape[0])}
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415
         bar = tqdm(total=4 + (cfg.finetune_steps > 0), desc="two-step", unit="phase")
 
     def tick(name):
