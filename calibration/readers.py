@@ -37,6 +37,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pcsv
 
 __all__ = [
     "DataError", "Trajectories", "Aggregated", "NGSIM_COLUMNS", "NGSIM_OPTIONAL_COLUMNS",
@@ -534,9 +536,6 @@ def write_ngsim(path, vehicle_id, t, x, v, lane, *, acc=None, lateral=None, leng
 
 def _write_table(path: Path, cols: dict, decimals: int) -> None:
     """CSV with an unquoted header; gzip (level 1) when the name ends in .gz."""
-    import pyarrow as pa  # noqa: PLC0415
-    import pyarrow.csv as pcsv  # noqa: PLC0415
-
     arrays = {k: (np.round(v, decimals) if v.dtype.kind == "f" else v) for k, v in cols.items()}
     table = pa.table(arrays)
     path.parent.mkdir(parents=True, exist_ok=True)

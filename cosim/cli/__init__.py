@@ -12,8 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim import metrics, plots
+from cosim.bench import run_bench
 from cosim.cli.checks import check_out_dir
-from cosim.scenarios import IC_NAMES, PLANTS, get_scenario, scenario_names
+from cosim.controllers import REGISTRY, controller_names, controllers_in, make_controller, unknown_controller
+from cosim.scenarios import IC_NAMES, PLANTS, InitialCondition, get_scenario, scenario_names
+from cosim.simulate import simulate
+from cosim.study.sumo_compare import (DEFAULT_DT, compare, default_horizon, design_scenario, format_paired_table,
+                                      format_table, write_report)
+from cosim.sumo.scenarios import DEFAULT_SCENARIO, read_scenario
+from cosim.sumo.scenarios import scenario_names as sumo_scenario_names
+from models.kernels import closed_form, kernel_errors, numerical_kernels
+from models.two_sided import convergence_times
 
 
 def _print(obj: dict, as_json: bool, table=None) -> None:
@@ -122,8 +132,6 @@ def _warn_before_run(sc) -> None:
 
 
 def load_ic_file(path: str, L: float):
-    from cosim.scenarios import InitialCondition  # noqa: PLC0415
-
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"--ic-file {path}: is a directory, not an .npz file")
@@ -153,10 +161,6 @@ def load_ic_file(path: str, L: float):
 
 
 def cmd_pde(args) -> int:
-    from cosim import metrics, plots  # noqa: PLC0415
-    from cosim.controllers import make_controller  # noqa: PLC0415
-    from cosim.simulate import simulate  # noqa: PLC0415
-
     sc = _scenario(args)
     ctrl = make_controller(args.controller, sc, N=args.N, kp=args.kp, ki=args.ki, **_operator_options(args))
     w = args.sensing_window
@@ -164,7 +168,6 @@ def cmd_pde(args) -> int:
         raise ValueError(f"--sensing-window {w:g}: must be a positive time (s)")
     _warn_before_run(sc)
     r = simulate(sc, ctrl, sensing_window=w)
-    from models.two_sided import convergence_times  # noqa: PLC0415
 
     out = {"scenario": sc.name, "plant": sc.plant, "ic": sc.ic.kind, "T_s": sc.T, "nx": sc.nx,
            **metrics.summary(r, sc.model.t_F), "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2,
@@ -196,8 +199,6 @@ def cmd_pde(args) -> int:
 
 def _operator_options(args) -> dict:
     """--operator-fallback / --operator-tol of the kernel operators (only these take them)."""
-    from cosim.controllers import REGISTRY  # noqa: PLC0415
-
     names = getattr(args, "controller", None) or ""
     is_operator = names in REGISTRY and REGISTRY[names].kind == "operator"
     w = getattr(args, "weights", None)
@@ -228,10 +229,6 @@ def compare_runs(sc, names: list[str], N: int = 100, skip_inapplicable: bool = F
     """Closed loops of the named controllers against exact backstepping on scenario sc. With
     skip_inapplicable, a controller that does not apply to the scenario (an operator outside its
     training box, the PINN away from its one point) is skipped and listed with the reason."""
-    from cosim import metrics  # noqa: PLC0415
-    from cosim.controllers import make_controller  # noqa: PLC0415
-    from cosim.simulate import simulate  # noqa: PLC0415
-
     ref = simulate(sc, make_controller("backstepping", sc))
     if sc.dt is None:  # every run on the reference's grid (inlet controllers would default to a shorter period)
         sc = sc.with_(dt=ref.timings["dt"])
@@ -276,14 +273,10 @@ def _compare_table(rep: dict) -> str:
 
 
 def cmd_compare(args) -> int:
-    from cosim import plots  # noqa: PLC0415
-    from cosim.controllers import controllers_in  # noqa: PLC0415
-
     sc = _scenario(args)
     names = args.controllers.split(",") if args.controllers else controllers_in("compare")
     if len(set(names)) != len(names):
         raise ValueError(f"--controllers {args.controllers}: lists a controller twice")
-    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
 
     for n in names:
         if n not in controller_names():
@@ -308,8 +301,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_kernels(args) -> int:
-    from models.kernels import closed_form, kernel_errors, numerical_kernels  # noqa: PLC0415
-
     check_solver_nodes(args.n, "--n")
     sc = get_scenario(args.scenario)
     exact = closed_form(sc.model, args.n)
@@ -327,8 +318,6 @@ def cmd_kernels(args) -> int:
     out = {"scenario": sc.name, "method": args.method, "N": args.n, **kernel_errors(k, exact), "solve_s": solve_s,
            "lambda1": sc.model.lambda1, "lambda2": sc.model.lambda2, "tau": sc.tau, "L": sc.L}
     if args.out:
-        from cosim import plots  # noqa: PLC0415
-
         d = Path(args.out)
         d.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(d / f"kernels_{sc.name}_{args.method}_N{args.n}.npz", Kw=k.Kw, Kv=k.Kv, grid=k.grid)
@@ -346,8 +335,6 @@ def cmd_kernels(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from cosim.bench import run_bench  # noqa: PLC0415  (imports the whole project: only for this command)
-
     rep = run_bench(quick=args.quick)
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
@@ -364,15 +351,9 @@ MAIN_SEEDS_NOTE = ("The main job runs {n} seeds (`cosim main --seeds N`) to stay
 def cmd_main(args) -> int:
     """The main job on embedded defaults: every controller on the SUMO freeway (paired over 5 seeds,
     3 t_F of control after the warm-up) and on the paper nominal case of both PDE plants; one report."""
-    from cosim import plots  # noqa: PLC0415
-    from cosim.controllers import controllers_in  # noqa: PLC0415
-    from cosim.study.sumo_compare import (compare, default_horizon, design_scenario,  # noqa: PLC0415
-                               format_paired_table, format_table, write_report)
-
     if args.seeds < 2:
         raise ValueError(f"--seeds {args.seeds}: need at least 2 seeds for the paired intervals")
-    from cosim.cli.sumo import check_count, check_duration  # noqa: PLC0415
-    from cosim.study.sumo_compare import DEFAULT_DT  # noqa: PLC0415
+    from cosim.cli.sumo import check_count, check_duration  # lazy: cosim.cli imports its sub-command modules only in build_parser  # noqa: PLC0415
 
     if args.seeds > 1000:
         raise ValueError(f"--seeds {args.seeds}: at most 1000 seeds (runs 1..N per controller)")
@@ -415,10 +396,6 @@ def cmd_main(args) -> int:
 def cmd_list(args) -> int:
     """What the names on the command line can be: controllers (with their actuators and kind), PDE
     scenario presets, SUMO scenario presets and the plants."""
-    from cosim.controllers import REGISTRY, controller_names  # noqa: PLC0415
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO, read_scenario  # noqa: PLC0415
-    from cosim.sumo.scenarios import scenario_names as sumo_scenario_names  # noqa: PLC0415
-
     ctrls = [{"name": n, "kind": REGISTRY[n].kind, "actuators": list(REGISTRY[n].actuators),
               "plants": list(REGISTRY[n].plants), "groups": sorted(REGISTRY[n].groups),
               "weights": REGISTRY[n].weights, "scenarios": REGISTRY[n].scenarios, "description": REGISTRY[n].description}
@@ -450,8 +427,6 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cosim.controllers import controller_names  # noqa: PLC0415
-
     ap = OneLineParser(prog="cosim", description="ARZ boundary control: PDE closed loops, kernels, "
                                  "operators, calibration, SUMO co-simulation")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -508,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
     p.set_defaults(func=cmd_main)
 
-    from cosim.cli import calibrate as cli_calibrate, study as cli_study, sumo as cli_sumo, train as cli_train  # noqa: PLC0415  (the sub-command modules)
+    from cosim.cli import calibrate as cli_calibrate, study as cli_study, sumo as cli_sumo, train as cli_train  # lazy: the sub-command modules load with the parser, not on `import cosim.cli` (python -m cosim.cli.train runs one as __main__)  # noqa: PLC0415
 
     for m in (cli_calibrate, cli_train, cli_sumo, cli_study):
         m.register(sub)

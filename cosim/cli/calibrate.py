@@ -16,6 +16,10 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from models.fd import ThreeParameter
+
 __all__ = ["register", "run", "build_parser"]
 
 
@@ -103,8 +107,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 def _reference(spec: str | None):
     if spec is None:
         return None
-    from calibration.calibrate import PAPER_FD  # noqa: PLC0415
-    from models.fd import ThreeParameter  # noqa: PLC0415
+    from calibration.calibrate import PAPER_FD  # lazy: calibration pulls in pandas and scipy.stats (1 s); `cosim --help` loads this module  # noqa: PLC0415
 
     if spec.strip().lower() == "paper":
         return PAPER_FD
@@ -157,7 +160,7 @@ def check_options(args) -> None:
         raise ValueError(f"--rho-star {args.rho_star:g} veh/km must be below the jam density --rho-m {args.rho_m:g} veh/km")
     _reference(args.reference)
     if args.lanes is not None:
-        from calibration.readers import parse_lanes  # noqa: PLC0415
+        from calibration.readers import parse_lanes  # lazy: calibration pulls in pandas and scipy.stats (1 s); `cosim --help` loads this module  # noqa: PLC0415
 
         try:
             parse_lanes(args.lanes)
@@ -166,7 +169,7 @@ def check_options(args) -> None:
 
 
 def _calibrate(args):
-    from calibration.calibrate import calibrate  # noqa: PLC0415
+    from calibration.calibrate import calibrate  # lazy: calibration pulls in pandas and scipy.stats (1 s); `cosim --help` loads this module  # noqa: PLC0415
 
     check_options(args)
 
@@ -278,7 +281,7 @@ def run(args) -> int:
         out = Path(args.out)
         files.append(str(res.save(out / "calibration.json")))
         if not args.no_plots:
-            from cosim.plots import calibration as calibration_plots  # noqa: PLC0415
+            from cosim.plots import calibration as calibration_plots  # lazy: imports calibration.fit (scipy.stats, 0.4 s); only with the plots  # noqa: PLC0415
 
             d = res.to_dict()
             ref = d["fit"].get("reference")
@@ -298,8 +301,6 @@ def run(args) -> int:
 
 
 def _jsonable(o):
-    import numpy as np  # noqa: PLC0415
-
     if isinstance(o, (np.floating, np.integer)):
         v = o.item()
         return None if isinstance(v, float) and not math.isfinite(v) else v

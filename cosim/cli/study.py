@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from cosim.study.report import write_report
+from cosim.study.robustness import load_study, run_study
+
 
 def register(sub) -> None:
     p = sub.add_parser("study", help="robustness study: scenario sweeps on a local or distributed Dask cluster")
@@ -20,9 +23,6 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from cosim.study.robustness import load_study, run_study  # noqa: PLC0415
-    from cosim.study.report import write_report  # noqa: PLC0415
-
     study = load_study(args.study)
     out = Path(args.out or f"out/study-{study.name}")
     if args.workers < 0:

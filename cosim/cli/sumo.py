@@ -4,7 +4,21 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
+
+from cosim.controllers import controller_names, unknown_controller
+from cosim.study.sumo_compare import (DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T, HORIZON_T_F, aggregate, compare,
+                                      format_paired_table, format_table, meter_overrides, run_case, write_report)
+from cosim.study.sumo_frontier import format_frontier, frontier, load_grid
+from cosim.sumo.calibrate_segment import calibrate_segment
+from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify, json_safe,
+                                 write_identified_calibration)
+from cosim.sumo.metering import MeterParams
+from cosim.sumo.plant import SensingParams, SumoPlantConfig
+from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats
+from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name
+from sumo_net.network import find_binary
 
 MAX_DURATION = 86400.0  # s: one day of SUMO time is the longest horizon a command accepts
 
@@ -43,8 +57,6 @@ def check_count(value: int | None, option: str, what: str, lo: int = 1) -> None:
 
 def check_scenario(value: str) -> None:
     """--scenario: a preset or a scenario file whose plant config is valid (before its calibration is looked up)."""
-    from cosim.sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
-
     load_sumo_scenario(value)
 
 
@@ -96,9 +108,6 @@ SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim, the default; sumo-st
 
 
 def register(sub) -> None:
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO  # noqa: PLC0415
-    from cosim.study.sumo_compare import DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T, HORIZON_T_F  # noqa: PLC0415
-
     p = sub.add_parser("sumo", help="one controller in closed loop with the SUMO freeway (ramp meter)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--controller", default="backstepping", help="controller name (`cosim list` shows them; default backstepping)")
@@ -200,14 +209,10 @@ def register(sub) -> None:
 
 
 def cmd_sumo(args) -> int:
-    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
-    from cosim.study.sumo_compare import run_case, write_report  # noqa: PLC0415
-
     if args.controller not in controller_names():
         raise unknown_controller(args.controller, "--controller")
     out = Path(args.out or f"out/sumo-{args.controller}")
     case = out / "runs" / f"{args.controller}_seed{args.seed}"
-    from cosim.study.sumo_compare import meter_overrides  # noqa: PLC0415
 
     check_seed(args.seed)
     check_duration(args.duration, dt=args.dt)
@@ -221,7 +226,6 @@ def cmd_sumo(args) -> int:
         raise ValueError(f"--r-max {args.r_max}: the highest metering rate must be in (0, 3600] veh/h")
     if not (0.0 <= args.amber <= 10.0):
         raise ValueError(f"--amber {args.amber}: must be in [0, 10] s")
-    from cosim.sumo.metering import MeterParams  # noqa: PLC0415
 
     m = MeterParams()
     r_max = m.r_max * 3600.0 if args.r_max is None else args.r_max
@@ -236,7 +240,6 @@ def cmd_sumo(args) -> int:
                    plant=plant, scenario=args.scenario)
     rep = {"scenario": args.scenario, "T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
            "errors": {}, "table": []}
-    from cosim.study.sumo_compare import aggregate  # noqa: PLC0415
 
     rep["table"] = aggregate([res["summary"]], [args.controller])
     report = write_report(rep, out)
@@ -255,10 +258,6 @@ def cmd_sumo(args) -> int:
 def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float | None = None) -> dict:
     """Plant overrides for the sensing window (s; None: the control period) and the vehicle mode,
     after checking the window against the warm-up (the first measurement's window lies in it)."""
-    import math  # noqa: PLC0415
-
-    from cosim.sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
-
     check_dt(dt)
     out: dict = {"vehicles": vehicles}
     if window is not None:
@@ -271,10 +270,6 @@ def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float 
 
 def _gui() -> dict:
     """Plant options for sumo-gui in the loop, after checking that a display and sumo-gui exist."""
-    import os  # noqa: PLC0415
-
-    from sumo_net.network import find_binary  # noqa: PLC0415
-
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise ValueError("--gui needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set)")
     find_binary("sumo-gui")  # FileNotFoundError naming the binary if it is missing
@@ -282,9 +277,6 @@ def _gui() -> dict:
 
 
 def cmd_compare(args) -> int:
-    from cosim.study.sumo_compare import (DEFAULT_CONTROLLERS, compare, format_paired_table,  # noqa: PLC0415
-                                          format_table, write_report)
-
     names = ([n.strip() for n in args.controllers.split(",") if n.strip()] if args.controllers is not None
              else list(DEFAULT_CONTROLLERS))
     if not names:
@@ -321,9 +313,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
-    from cosim.study.sumo_frontier import format_frontier, frontier, load_grid  # noqa: PLC0415
-
     if args.controller not in controller_names():
         raise unknown_controller(args.controller, "--controller")
     check_duration(args.duration)
@@ -346,9 +335,6 @@ def cmd_frontier(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from cosim.sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
-    from cosim.sumo.scenarios import load_sumo_scenario, scenario_calibration  # noqa: PLC0415
-
     check_seed(args.seed)
     check_duration(args.duration, what="the recorded open loop after the warm-up")
     config = load_sumo_scenario(args.scenario)
@@ -365,16 +351,11 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_identify(args) -> int:
-    from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify,  # noqa: PLC0415
-                                json_safe, write_identified_calibration)
-    from cosim.sumo.plant import SumoPlantConfig  # noqa: PLC0415
-
     seeds = _seeds(args.seeds)
     if not (0.0 < abs(args.dq) <= 0.3):
         raise ValueError(f"--dq {args.dq}: the step must be non-zero and at most 0.3 veh/s (1080 veh/h) in size")
     params = IdentifyParams(seeds=tuple(seeds), dq=args.dq)
     out = Path(args.out or "out/sumo-identify")
-    from cosim.sumo.scenarios import load_sumo_scenario  # noqa: PLC0415
 
     res = identify(load_sumo_scenario(args.scenario), params, progress=None if args.json else print)
     out.mkdir(parents=True, exist_ok=True)
@@ -393,11 +374,6 @@ def cmd_identify(args) -> int:
 
 def cmd_realism(args) -> int:
     """Realism statistics (cosim.sumo.realism) of I-80 and of the scenario's open loop, and their ratios."""
-    import math  # noqa: PLC0415
-
-    from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats  # noqa: PLC0415
-    from cosim.sumo.scenarios import load_sumo_scenario, scenario_name  # noqa: PLC0415
-
     check_seed(args.seed)
     if not (math.isfinite(args.duration) and 200.0 <= args.duration <= 7200.0 and args.duration % 20.0 == 0):
         raise ValueError(f"--duration {args.duration:g}: must be a multiple of 20 s in [200, 7200] s")

@@ -40,7 +40,7 @@ TARGETS = ("dataset", "no-kernels", "pino-kernels", "pinn-kernels", "no-control-
 
 def run(args) -> int:
     if args.target == "evaluate":
-        from models.operators.training import set_threads  # noqa: PLC0415
+        from models.operators.training import set_threads  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
         set_threads(args.threads)
         kept: dict = {}
