@@ -16,7 +16,9 @@ from models.fd import DesignModel
 from models.operators.shipped import SHIPPED, WEIGHTS_DIR
 from models.two_sided import TwoSidedBackstepping, VSLBackstepping
 
+from .operators import make_operator_controller
 from .scenarios import InitialCondition, Scenario
+from .simulate import simulate
 
 
 # The PI gain rule (docs/theory.md, section 3): a grid search on the linearized plant of the same design model,
@@ -27,8 +29,6 @@ PI_KI_GRID = (0.0, -1e-3, 1e-3, -3e-3, 3e-3)
 
 
 def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:
-    from .simulate import simulate  # noqa: PLC0415
-
     r = simulate(sc, PI(sc.model, kp, ki))
     return float(np.trapezoid(r.rel_norm, r.t) / r.t[-1]) if np.isfinite(r.rel_norm).all() else np.inf
 
@@ -36,11 +36,9 @@ def _pi_cost(sc: Scenario, kp: float, ki: float) -> float:
 @lru_cache(maxsize=32)
 def tune_pi(model: DesignModel) -> tuple[float, float, float]:
     """PI gains (kp, ki) by the documented grid search; returns (kp, ki, cost)."""
-    from .scenarios import Scenario as _S  # noqa: PLC0415
-
     eq = model.eq
-    sc = _S("pi-tuning", eq.fd, eq.rho_star, tau=model.tau, L=model.L, ic=InitialCondition("stop-and-go"),
-            T=4.0 * model.t_F, nx=100, plant="linear")
+    sc = Scenario("pi-tuning", eq.fd, eq.rho_star, tau=model.tau, L=model.L, ic=InitialCondition("stop-and-go"),
+                  T=4.0 * model.t_F, nx=100, plant="linear")
     costs = {}
     for kp in PI_KP_GRID:
         try:
@@ -95,8 +93,6 @@ def _pi(sc: Scenario, kp: float | None = None, ki: float | None = None, **_):
 
 def _operator(name: str):
     def build(sc: Scenario, **options):
-        from .operators import make_operator_controller  # noqa: PLC0415  (torch: only when used)
-
         return make_operator_controller(name, sc, **options)
     return build
 

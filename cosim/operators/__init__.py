@@ -6,6 +6,7 @@ A name is available when its shipped weights exist under models/weights/ (models
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from models.operators.shipped import SHIPPED, shipped_path
@@ -27,7 +28,7 @@ def make_operator_controller(name, sc, *, fallback: bool | str = False, operator
         raise ValueError(f"unknown operator controller {name!r}; allowed: {', '.join(ALL_OPERATOR_CONTROLLERS)}")
     if options:
         raise ValueError(f"unknown options for {name}: {', '.join(options)}")
-    from models.operators import control as oc  # noqa: PLC0415  (torch)
+    from models.operators import control as oc  # lazy: torch (1.5 s import) only when an operator controller is built  # noqa: PLC0415
 
     _one_thread()
 
@@ -45,9 +46,7 @@ def make_operator_controller(name, sc, *, fallback: bool | str = False, operator
 def _one_thread() -> None:
     """Operators are small networks evaluated per control step: one intra-op thread is fastest and
     leaves the other core to a parallel run. COSIM_TORCH_THREADS overrides it."""
-    import os  # noqa: PLC0415
-
-    import torch  # noqa: PLC0415
+    import torch  # lazy: torch (1.5 s import) only when an operator controller is built  # noqa: PLC0415
 
     n = int(os.environ.get("COSIM_TORCH_THREADS", "1"))
     if torch.get_num_threads() != n:

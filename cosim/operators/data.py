@@ -10,7 +10,12 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from cosim.scenarios import InitialCondition, Scenario
+from cosim.simulate import simulate
+from models.control import Backstepping
 from models.fd import Greenshields
+from models.measurement import Measurement
+from models.operators.box import PAPER_BOX
+from models.operators.datasets import sample_box
 
 
 # ---- scenarios of a parameter point ---------------------------------------------------------------
@@ -26,10 +31,6 @@ def scenario_for_params(lambda1: float, lambda2: float, tau: float, L: float = 5
 
 
 def _sequence_run(args):
-    from models.control import Backstepping  # noqa: PLC0415
-
-    from cosim.simulate import simulate  # noqa: PLC0415
-
     (l1, l2, tau), T, t_grid = args
     sc = scenario_for_params(l1, l2, tau, T=T)
     r = simulate(sc, Backstepping(sc.model, "closed-form"))
@@ -50,7 +51,7 @@ def _pmap(fn, jobs, workers, progress, desc):
     workers = workers or os.cpu_count() or 1
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415
+        from tqdm import tqdm  # lazy: tqdm only with a progress bar; `cosim --help` loads this module  # noqa: PLC0415
         bar = tqdm(total=len(jobs), desc=desc, unit="run")
     out = []
     if workers > 1 and len(jobs) > 1:
@@ -73,16 +74,12 @@ FEEDBACK_ICS = ("stop-and-go", "stop-and-go-density", "low-frequency", "linear")
 
 
 def _feedback_run(args):
-    from models.control import Backstepping  # noqa: PLC0415
-    from models.operators.control import riemann_fields  # noqa: PLC0415
-
-    from cosim.simulate import simulate  # noqa: PLC0415
+    from models.operators.control import riemann_fields  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     (l1, l2, tau), ic, amp, T, n_sensors, every, plant = args
     sc = scenario_for_params(l1, l2, tau, ic=ic, amplitude=amp, T=T, plant=plant)
     ctrl = Backstepping(sc.model, "closed-form")
     r = simulate(sc, ctrl)
-    from models.measurement import Measurement  # noqa: PLC0415
 
     W, Z, U = [], [], []
     for k in range(0, len(r.t) - 1, every):
@@ -101,9 +98,6 @@ def feedback_data(n_runs: int, seed: int, T: float = 200.0, n_sensors: int = 100
     random initial conditions (kind from FEEDBACK_ICS, amplitude in [0.02, 0.1]); every `every`-th step
     gives one sample (params, w, z on n_sensors cell centres, U = q_out - q*). Also linear-plant runs for
     one run in four. Returns params (n, 3), W, Z (n, S), U (n,), run index (n,)."""
-    from models.operators.box import PAPER_BOX  # noqa: PLC0415
-    from models.operators.datasets import sample_box  # noqa: PLC0415
-
     box = box or PAPER_BOX
     rng = np.random.default_rng(seed + 104729)
     P = sample_box(box, n_runs, seed, "sobol")

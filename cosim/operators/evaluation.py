@@ -8,9 +8,17 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim import metrics, plots
+from cosim.controllers import make_controller
+from cosim.operators import OPERATOR_CONTROLLERS
+from cosim.simulate import simulate
 from cosim.sumo.identify import IDENTIFIED_CALIBRATION
 from cosim.sumo.scenarios import PRESETS as SUMO_PRESETS
-from cosim.scenarios import get_scenario
+from cosim.scenarios import get_scenario, scenario_names
+from models.kernels import closed_form, kernel_errors, numerical_kernels
+from models.operators.accuracy import point_errors, worst_case
+from models.operators.box import KERNEL_BOX
+from models.operators.datasets import KernelDataset, kernel_sample, paper_lambda1, sample_box
 from models.operators.recipes import OUTLET_GRIDS, WORST_CASE_AXIS
 
 
@@ -37,10 +45,7 @@ def design_points(box=None) -> list[dict]:
     the identified one,
     the I-80 calibrations and the corners of the anticipated SUMO re-tune range. Each row: lambda1,
     lambda2, tau (s, at L = box.L), source, inside (the box)."""
-    from models.operators.control import at_training_length  # noqa: PLC0415
-    from models.operators.box import KERNEL_BOX  # noqa: PLC0415
-
-    from cosim.scenarios import scenario_names  # noqa: PLC0415
+    from models.operators.control import at_training_length  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     box = box or KERNEL_BOX
     rows = []
@@ -63,8 +68,7 @@ def design_points(box=None) -> list[dict]:
 def pinn_generalization(net, lambda2_values=(5.0, 10.0, 15.0, 18.0, 20.0, 22.0, 25.0)) -> list[dict]:
     """Errors of a (nominal) kernel network at other parameter values: lambda2 along the paper's family
     (lambda1 = (40 - lambda2)/2, tau = 60) and the demand / NGSIM presets."""
-    from models.operators.datasets import KernelDataset, kernel_sample, paper_lambda1  # noqa: PLC0415
-    from models.operators.training import evaluate_kernel_operator  # noqa: PLC0415
+    from models.operators.training import evaluate_kernel_operator  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     pts = [(float(paper_lambda1(l2)), l2, 60.0, "paper family") for l2 in lambda2_values]
     for nm in ("demand-high", "demand-low", "ngsim-calibrated"):
@@ -83,8 +87,7 @@ def gain_costs(model, operators: dict, N: int = 100, repeat: int = 20) -> dict:
     """Seconds to obtain the gains for a new parameter value: numerical kernel solve (N grid, whole
     triangle), closed form (whole triangle), and each kernel operator's inference at the N + 1 outlet
     points (what the controller uses) and on the whole triangle; best of `repeat`."""
-    from models.kernels import closed_form, numerical_kernels  # noqa: PLC0415
-    from models.operators.control import model_params  # noqa: PLC0415
+    from models.operators.control import model_params  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     def best(f, n=repeat):
         ts = []
@@ -114,9 +117,6 @@ def worst_case_report(ops: dict) -> tuple[dict, dict, list]:
     """Worst case of each box-trained kernel operator (not the PINN) over its box: the tensor grid
     (WORST_CASE_AXIS per axis) + the held-out Latin hypercube (box-test: seed 1, 200 points, solved
     here), N = 100 triangle and the outlet grids OUTLET_GRIDS; and the error of each design point."""
-    from models.operators.accuracy import point_errors, worst_case  # noqa: PLC0415
-    from models.operators.datasets import KernelDataset, kernel_sample, sample_box  # noqa: PLC0415
-
     wc, maps, dp = {}, {}, design_points()
     held = {}
     for n, op in ops.items():
@@ -166,13 +166,7 @@ def evaluate_operators(T: float = 300.0, plants=("nonlinear", "linear"), names=N
     traffic indices in % of backstepping, per-step cost; kernel errors; gain acquisition cost.
     keep: if given, filled with the kernels ("kernels": name -> Kernels, "exact") and the closed-loop
     results ("results": plant -> [Result, ...], the reference first) for the plots."""
-    from models.kernels import kernel_errors, numerical_kernels  # noqa: PLC0415
-    from models.operators.control import KernelOperator  # noqa: PLC0415
-
-    from cosim import metrics  # noqa: PLC0415
-    from cosim.controllers import make_controller  # noqa: PLC0415
-    from cosim.operators import OPERATOR_CONTROLLERS  # noqa: PLC0415
-    from cosim.simulate import simulate  # noqa: PLC0415
+    from models.operators.control import KernelOperator  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     names = list(names or OPERATOR_CONTROLLERS)
     rep = {"scenario": "paper-nominal", "T_s": T, "closed_loop": {}, "kernels": {}, "gain_cost": {}}
@@ -209,8 +203,6 @@ def write_evaluation_report(rep: dict, kept: dict, out: Path, text: str | None =
     """out/report.md: the evaluation tables (text: ``format_evaluation(rep)`` if not given) and plots of
     the kernels, the kernel errors against the numerical solver, the closed-loop density fields, q_out(t)
     and the relative norms."""
-    from cosim import plots  # noqa: PLC0415
-
     out.mkdir(parents=True, exist_ok=True)
     exact = kept["exact"]
     figs = [plots.kernels_plot(exact.Kw, exact.Kv, exact.L, out / "kernels_exact.png",

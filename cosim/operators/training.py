@@ -12,6 +12,10 @@ import numpy as np
 
 from cosim.operators.data import feedback_data, sequence_data
 from cosim.operators.evaluation import format_worst_case, pinn_generalization
+from models.operators.accuracy import worst_case
+from models.operators.box import KERNEL_BOX, PAPER_BOX, ParameterBox
+from models.operators.datasets import (BOUNDARY_PER_EDGE, BOUNDARY_PER_FACE, KernelDataset, kernel_sample,
+                                       load_kernel_dataset, sample_paper_lambda2, standard_datasets)
 from models.operators.recipes import (ABLATION_DEFAULTS, ABLATION_PHYSICS, ADAM_KERNEL_DEFAULTS, NOMINAL, OUTLET_GRIDS,
                                      WORST_CASE_AXIS)
 
@@ -40,11 +44,6 @@ def output_path(args, shipped_name: str) -> Path:
 
 # ---- commands ---------------------------------------------------------------------------------------
 def _datasets(args):
-    from models.operators.datasets import load_kernel_dataset, standard_datasets  # noqa: PLC0415
-
-    from models.operators.box import KERNEL_BOX  # noqa: PLC0415
-    from models.operators.datasets import BOUNDARY_PER_EDGE, BOUNDARY_PER_FACE  # noqa: PLC0415
-
     d = Path(args.data_dir)
     names = ("box-train", "box-test", "paper-lambda2-train", "paper-lambda2-test")
     if all((d / f"{n}.npz").exists() for n in names) and not getattr(args, "force", False):
@@ -67,13 +66,10 @@ def _print_metrics(title: str, m: dict) -> None:
 
 
 def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
-    import torch  # noqa: PLC0415
+    import torch  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
-    from models.operators.accuracy import worst_case  # noqa: PLC0415
-    from models.operators.box import KERNEL_BOX, PAPER_BOX  # noqa: PLC0415
-    from models.operators.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
-    from models.operators.datasets import KernelDataset, kernel_sample  # noqa: PLC0415
-    from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
+    from models.operators.checkpoint import load_checkpoint, save_checkpoint  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
+    from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
                                            set_threads, train_kernel_operator, train_kernel_two_step)
 
     set_threads(args.threads)
@@ -135,12 +131,11 @@ def _kernel_train(args, defaults: dict, name: str, pinn: bool = False) -> dict:
 
 
 def _no_control_paper(args) -> dict:
-    import torch  # noqa: PLC0415
+    import torch  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
-    from models.operators.checkpoint import save_checkpoint  # noqa: PLC0415
-    from models.operators.control_training import ControlTrainConfig, train_sequence_operator  # noqa: PLC0415
-    from models.operators.datasets import sample_paper_lambda2  # noqa: PLC0415
-    from models.operators.training import set_threads  # noqa: PLC0415
+    from models.operators.checkpoint import save_checkpoint  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
+    from models.operators.control_training import ControlTrainConfig, train_sequence_operator  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
+    from models.operators.training import set_threads  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     set_threads(args.threads)
     T = 300.0
@@ -169,7 +164,6 @@ def _no_control_paper(args) -> dict:
     out = output_path(args, "no_control_paper.pt")
     fam = {"lambda2": [3.0, 25.0], "v_f": 40.0, "tau": 60.0, "L": 500.0, "T": T, "n_t": int(len(t)),
            "ic": "stop-and-go", "plant": "nonlinear", "nx": 100}
-    from models.operators.box import ParameterBox  # noqa: PLC0415
 
     box = ParameterBox((7.5, 18.5), (3.0, 25.0), (60.0, 60.0), 500.0)
     save_checkpoint(out, net, box=box.to_dict(), train=dict(cfg.to_dict(), history=hist, n_runs=int(len(Ptr))),
@@ -180,12 +174,11 @@ def _no_control_paper(args) -> dict:
 
 
 def _no_control_feedback(args) -> dict:
-    import torch  # noqa: PLC0415
+    import torch  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
-    from models.operators.box import PAPER_BOX  # noqa: PLC0415
-    from models.operators.checkpoint import save_checkpoint  # noqa: PLC0415
-    from models.operators.control_training import ControlTrainConfig, train_feedback_operator  # noqa: PLC0415
-    from models.operators.training import set_threads  # noqa: PLC0415
+    from models.operators.checkpoint import save_checkpoint  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
+    from models.operators.control_training import ControlTrainConfig, train_feedback_operator  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
+    from models.operators.training import set_threads  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
 
     set_threads(args.threads)
     cache = Path(args.data_dir) / "no-control-feedback.npz"
@@ -220,8 +213,7 @@ def _no_control_feedback(args) -> dict:
 
 def ablation(args) -> list[dict]:
     """Data fraction x physics loss, each run with the same reduced budget; table to JSON and stdout."""
-    from models.operators.box import KERNEL_BOX  # noqa: PLC0415
-    from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # noqa: PLC0415
+    from models.operators.training import (KernelTrainConfig, evaluate_kernel_operator,  # lazy: torch (1.5 s import); `cosim --help` loads this module  # noqa: PLC0415
                                            set_threads, train_kernel_two_step)
 
     set_threads(args.threads)
