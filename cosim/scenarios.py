@@ -213,7 +213,7 @@ def scenario_from_calibration(path: str | Path) -> Scenario:
 
     The file's format_version must be the calibration tool's; tau (s) and L (m) default to 60 s and
     500 m only when absent, and are refused when present but not positive numbers."""
-    from calibration.calibrate import load_calibration  # noqa: PLC0415  (pulls in pandas: only when a file is read)
+    from calibration.calibrate import load_calibration  # lazy: pandas and scipy.stats (1 s import) only when a calibration file is read  # noqa: PLC0415
 
     path = Path(path)
     fd, rho_star, d = load_calibration(path)

@@ -10,10 +10,10 @@ from cosim.simulate import Result
 
 
 def _plt():
-    import matplotlib  # noqa: PLC0415
+    import matplotlib  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     return plt
 
@@ -124,8 +124,8 @@ def error_map_slices(maps: dict, path: str | Path, tol: float | None = 1e-3) -> 
     """Kernel-operator error over the box: for each operator (maps: name -> error map of
     models.operators.accuracy) the error over (lambda1, lambda2) at the lowest, middle and highest tau
     of the map's grid, log colour scale; cells above tol are outlined."""
-    from matplotlib.colors import LogNorm  # noqa: PLC0415
-    from matplotlib.ticker import NullFormatter  # noqa: PLC0415
+    from matplotlib.colors import LogNorm  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
+    from matplotlib.ticker import NullFormatter  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     plt = _plt()
     names = list(maps)
@@ -157,7 +157,7 @@ def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     plt.close(fig)
     return path

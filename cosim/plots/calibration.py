@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from calibration.fit import three_parameter_flow
 from models.fd import fd_from_dict
@@ -18,7 +19,7 @@ __all__ = ["plot_fd", "plot_fields", "plot_all"]
 
 
 def _figure(w: float, h: float):
-    from matplotlib.figure import Figure  # noqa: PLC0415
+    from matplotlib.figure import Figure  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     return Figure(figsize=(w, h), constrained_layout=True)
 
@@ -67,8 +68,6 @@ def plot_fd(d: dict, path, *, reference: dict | None = None) -> Path:
 
     reference: optional FD dict (models.fd to_dict form) drawn for comparison (e.g. the paper's).
     """
-    from scipy import stats  # noqa: PLC0415
-
     fd = fd_from_dict(d["fd"])
     k, q, used = _points(d)
     fig = _figure(12, 4.6)

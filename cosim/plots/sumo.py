@@ -8,10 +8,10 @@ import numpy as np
 
 
 def _plt():
-    import matplotlib  # noqa: PLC0415
+    import matplotlib  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     return plt
 

@@ -41,7 +41,7 @@ SCHEDULER_TIMEOUT_S = 5.0
 def connect_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
     """A dask.distributed Client of the scheduler at `address` (tcp://host:port), or a ValueError
     naming --scheduler within `timeout` seconds when none answers."""
-    from dask.distributed import Client  # noqa: PLC0415  (dask only when a cluster is used)
+    from dask.distributed import Client  # lazy: dask.distributed (0.5 s import) only with --scheduler  # noqa: PLC0415
 
     if not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://[^\s:/]+(:\d+)?/?|[^\s:/]+:\d+", address or ""):
         raise ValueError(f"--scheduler {address!r}: not a scheduler address (e.g. tcp://127.0.0.1:8786)")

@@ -60,7 +60,7 @@ def pct_differences(values: Mapping[int, float], base: Mapping[int, float]) -> n
 def t_interval(d: Iterable[float], level: float = LEVEL) -> tuple[float, float, float]:
     """(mean, lo, hi): the mean of d and its two-sided Student-t interval at ``level``; the interval
     is (nan, nan) for fewer than two values, (mean, mean) when they are all equal."""
-    from scipy.stats import t as student_t  # noqa: PLC0415
+    from scipy.stats import t as student_t  # lazy: scipy.stats (0.4 s import) only for the intervals; cosim --help loads this module  # noqa: PLC0415
 
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level!r}")

@@ -20,7 +20,7 @@ def _varied_axes(df) -> list[str]:
 
 def summarize(df):
     """Group rows by sweep, scenario family, plant, controller and perturbation values."""
-    import pandas as pd  # noqa: PLC0415
+    import pandas as pd  # lazy: pandas (0.5 s import) only for a report; `cosim --help` loads this module  # noqa: PLC0415
 
     if df.empty:
         return pd.DataFrame()
@@ -131,16 +131,16 @@ def write_report(out: str | Path) -> dict:
 
 
 def _as_df(rows):
-    import pandas as pd  # noqa: PLC0415
+    import pandas as pd  # lazy: pandas (0.5 s import) only for a report; `cosim --help` loads this module  # noqa: PLC0415
 
     return pd.DataFrame(rows)
 
 
 def _plots(df, out: Path) -> list[Path]:
-    import matplotlib  # noqa: PLC0415
+    import matplotlib  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
 
     files = []
     for (sweep, plant), g in df.groupby(["sweep", "plant"]):

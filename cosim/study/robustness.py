@@ -33,14 +33,23 @@ import os
 import time
 import tomllib
 import traceback
+import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from cosim import metrics
+from cosim.controllers import controller_names, make_controller, unknown_controller
+from cosim.simulate import simulate
 from cosim.study.cluster import connect_scheduler, ignore_ctrl_c_in_workers, save_artifact
-from cosim.scenarios import IC_NAMES, PLANTS, PRESETS, Scenario, get_scenario
+from cosim.study.sumo_points import run_sumo_point
+from cosim.scenarios import IC_NAMES, PLANTS, PRESETS, InitialCondition, Scenario, get_scenario
+from cosim.sumo.scenarios import scenario_names as sumo_scenario_names
+from models.control import Backstepping
+from models.fd import Greenshields, fd_from_dict
+from models.perturb import Quantized, SensorPerturbation
 
 STUDY_DIR = Path(__file__).resolve().parent / "studies"
 
@@ -118,7 +127,6 @@ def load_study(name_or_path: str) -> Study:
     sweeps = doc.get("sweep", [])
     if not isinstance(sweeps, list) or not sweeps:
         raise _err(path, "sweep", "a study needs at least one [[sweep]] table")
-    from cosim.controllers import controller_names, unknown_controller  # noqa: PLC0415
 
     ctrl_names = controller_names()
     runs = []
@@ -151,9 +159,8 @@ def load_study(name_or_path: str) -> Study:
             if ic not in IC_NAMES:
                 raise _err(path, at("ics"), f"unknown initial condition {ic!r}; allowed: {', '.join(IC_NAMES)}")
         scenarios = []
-        from cosim.sumo.scenarios import scenario_names  # noqa: PLC0415
 
-        sumo_names = scenario_names()
+        sumo_names = sumo_scenario_names()
         if ("sumo" in lists["plants"]) != all(s in sumo_names for s in lists["scenarios"]) or (
                 "sumo" in lists["plants"] and len(lists["plants"]) > 1):
             raise _err(path, at("plants"), f"the SUMO plant runs the SUMO scenarios ({', '.join(sumo_names)}) only, in a sweep of its own")
@@ -230,9 +237,7 @@ def run_id(spec: dict) -> str:
 
 def box_points(n: int, seed: int) -> list[dict]:
     """n points of the (lambda1, lambda2, tau) box, scrambled Sobol, seeded."""
-    from scipy.stats import qmc  # noqa: PLC0415
-
-    import warnings  # noqa: PLC0415
+    from scipy.stats import qmc  # lazy: scipy.stats (0.4 s import) only to sample a study; `cosim --help` loads this module  # noqa: PLC0415
 
     with warnings.catch_warnings():  # balance is best for powers of 2; any n is a valid sample
         warnings.simplefilter("ignore", UserWarning)
@@ -246,8 +251,6 @@ def box_points(n: int, seed: int) -> list[dict]:
 
 def box_scenario(lambda1: float, lambda2: float, tau: float) -> Scenario:
     """A Greenshields scenario (rho_m = 0.16 veh/m) with the given characteristic speeds."""
-    from models.fd import Greenshields  # noqa: PLC0415
-
     v_f = 2 * lambda1 + lambda2
     rho_m = 0.16
     return Scenario(f"box({lambda1:.2f},{lambda2:.2f},{tau:.0f})", Greenshields(v_f, rho_m),
@@ -277,20 +280,12 @@ def plant_scenario(spec: dict, design: Scenario) -> Scenario:
 @lru_cache(maxsize=64)
 def _reference(plant_json: str):
     """Exact backstepping designed on the true plant, no sensor or actuator perturbation."""
-    from models.control import Backstepping  # noqa: PLC0415
-
-    from cosim.simulate import simulate  # noqa: PLC0415
-
     d = json.loads(plant_json)
     sc = _scenario_from_json(d)
     return simulate(sc.with_(q_min=0.0, q_max=math.inf), Backstepping(sc.model))
 
 
 def _scenario_from_json(d: dict) -> Scenario:
-    from models.fd import fd_from_dict  # noqa: PLC0415
-
-    from cosim.scenarios import InitialCondition  # noqa: PLC0415
-
     return Scenario(d["name"], fd_from_dict(d["fd"]), d["rho_star"], tau=d["tau"], L=d["L"],
                     ic=InitialCondition(d["ic"]["kind"], d["ic"]["amplitude"]), T=d["T"], dt=d["dt"], nx=d["nx"],
                     plant=d["plant"], q_min=d["q_min"], q_max=math.inf if d["q_max"] is None else d["q_max"],
@@ -318,12 +313,6 @@ def run_one(spec: dict, artifacts_dir: str | None = None) -> dict:
 
 
 def _run_pde(spec: dict, artifacts_dir: str | None) -> dict:
-    from models.perturb import Quantized, SensorPerturbation  # noqa: PLC0415
-
-    from cosim import metrics  # noqa: PLC0415
-    from cosim.controllers import make_controller  # noqa: PLC0415
-    from cosim.simulate import simulate  # noqa: PLC0415
-
     design = design_scenario(spec)
     sc = plant_scenario(spec, design)
     ctrl = make_controller(spec["controller"], design)
@@ -355,8 +344,6 @@ def run_and_store(spec: dict, out: str) -> dict:
 
 
 def _run_sumo(spec: dict, artifacts_dir: str | None) -> dict:
-    from cosim.study.sumo_points import run_sumo_point  # noqa: PLC0415
-
     return run_sumo_point(spec, artifacts_dir)
 
 
@@ -375,8 +362,8 @@ class ResultStore:
         return {p.stem for p in self.results.glob("*.parquet")}
 
     def write(self, row: dict) -> None:
-        import pyarrow as pa  # noqa: PLC0415
-        import pyarrow.parquet as pq  # noqa: PLC0415
+        import pyarrow as pa  # lazy: pyarrow (0.1 s import) only when a result is stored; `cosim --help` loads this module  # noqa: PLC0415
+        import pyarrow.parquet as pq  # lazy: pyarrow (0.1 s import) only when a result is stored; `cosim --help` loads this module  # noqa: PLC0415
 
         self.results.mkdir(parents=True, exist_ok=True)
         tmp = self.results / f".{row['run_id']}.tmp"
@@ -385,7 +372,7 @@ class ResultStore:
         os.replace(tmp, self.results / f"{row['run_id']}.parquet")
 
     def load(self):
-        import pandas as pd  # noqa: PLC0415
+        import pandas as pd  # lazy: pandas (0.5 s import) only when the results are read; `cosim --help` loads this module  # noqa: PLC0415
 
         files = sorted(self.results.glob("*.parquet")) if self.results.is_dir() else []
         if not files:
@@ -417,7 +404,7 @@ def run_study(study: Study, out: str | Path, workers: int = 2, scheduler: str | 
     pending = [r for r in study.runs if r["run_id"] not in done]
     if max_runs is not None:
         pending = pending[:max_runs]
-    from tqdm import tqdm  # noqa: PLC0415
+    from tqdm import tqdm  # lazy: tqdm only when a study runs; `cosim --help` loads this module  # noqa: PLC0415
 
     bar = tqdm(total=len(pending), desc=f"study {study.name}", unit="run", disable=not progress)
     t0 = time.perf_counter()
@@ -453,7 +440,7 @@ def _run_pending(study, store, pending, art, bar, workers, scheduler, client, ow
             n_failed += row["status"] == "failed"
             bar.update()
     else:
-        from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
+        from dask.distributed import Client, LocalCluster, as_completed  # lazy: dask.distributed (0.5 s import) only for parallel runs; `cosim --help` loads this module  # noqa: PLC0415
 
         cluster = None
         own_client = client is None or own_remote

@@ -5,18 +5,16 @@ from __future__ import annotations
 import math
 
 from cosim.study.cluster import save_artifact
-
+from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
+from cosim.sumo.runner import run_sumo
 from cosim.sumo.scenarios import DEFAULT_SCENARIO as SUMO_SCENARIO  # the default SUMO scenario (cosim/sumo/presets)
+from models.perturb import Quantized, SensorPerturbation
+
 SUMO_DT = 30.0
 
 
 def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
     """One SUMO run of a study point, in this process (each Dask worker is its own process)."""
-    from models.perturb import Quantized, SensorPerturbation  # noqa: PLC0415
-
-    from cosim.sumo.runner import run_sumo  # noqa: PLC0415
-    from cosim.study.sumo_compare import build_controller, design_scenario, plant_config  # noqa: PLC0415
-
     scenario = spec.get("scenario") or SUMO_SCENARIO
     design = design_scenario(scenario=scenario)
     config = plant_config(scenario)
