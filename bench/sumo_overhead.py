@@ -22,6 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.study.sumo_compare import run_case
+from cosim.sumo.metering import write_signal_replay
+from cosim.sumo.plant import CONTEXT_RANGE
+from sumo_net import network as netmod
+from sumo_net.network import find_binary
+
 
 def _child_cpu() -> float:
     u = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -29,13 +35,7 @@ def _child_cpu() -> float:
 
 
 def measure(T: float = 600.0, scenario: str | None = None) -> dict:
-    import libsumo
-
-    from cosim.sumo.metering import write_signal_replay
-    from cosim.sumo.plant import CONTEXT_RANGE
-    from cosim.study.sumo_compare import run_case
-    from sumo_net import network as netmod
-    from sumo_net.network import find_binary
+    import libsumo  # lazy: libsumo starts only with the measurement (0.3 s import), not for --help
 
     d = Path(tempfile.mkdtemp(prefix="sumo_overhead_"))
     c0 = time.process_time()

@@ -19,6 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.study.paired import PAIRED_METRICS, format_paired, paired_table
+from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
+from cosim.sumo.runner import run_sumo
+
 
 class Detuned:
     """q* + gain (inner(t, m) - q*): the inner law's feedback scaled."""
@@ -35,9 +39,6 @@ class Detuned:
 
 
 def one(seed: int, gain: float, T: float, dt: float, scenario: str) -> dict:
-    from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
-    from cosim.sumo.runner import run_sumo
-
     design = design_scenario(None, scenario)
     config = plant_config(scenario, vehicles="all")
     ctrl = Detuned(build_controller("backstepping", design, config, scenario), design.eq.q_star, gain)
@@ -55,8 +56,6 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="out/detuned")
     a = ap.parse_args(argv)
-    from cosim.study.paired import PAIRED_METRICS, format_paired, paired_table
-
     lo, hi = (int(x) for x in a.seeds.split("-"))
     seeds = list(range(lo, hi + 1))
     rep = json.loads((Path(a.baseline) / "compare.json").read_text())

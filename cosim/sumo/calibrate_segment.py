@@ -29,6 +29,7 @@ be called from any process, repeatedly.
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import json
 import math
@@ -38,7 +39,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from .export import export_ngsim
 from .plant import SumoPlantConfig
+from .runner import ConstantOutflow, run_sumo
 
 DEFAULT_CALIBRATION = Path(__file__).with_name("presets") / "sumo-strong-waves_calibration.json"  # SumoPlantConfig()
 W99_CC0_DEFAULT = 1.5  # m, SUMO's default W99 standstill distance
@@ -54,9 +57,6 @@ def w99_jam_density(config: SumoPlantConfig) -> float:
 
 def _simulate_and_export(config: SumoPlantConfig, seed: int, T: float, dt: float, q: float, path: str) -> dict:
     """In the child process: run the open loop with trajectories kept and write the NGSIM table."""
-    from .export import export_ngsim
-    from .runner import ConstantOutflow, run_sumo
-
     t0 = time.perf_counter()
     out = run_sumo(config, ConstantOutflow(q, name="open-loop"), T=T, dt=dt, seed=seed, keep_trajectories=True)
     t_sim = time.perf_counter() - t0
@@ -86,7 +86,7 @@ def calibrate_segment(config: SumoPlantConfig | None = None, seed: int = 0, T: f
     NGSIM-style export there (default: a temporary file, deleted). bootstrap: block-bootstrap
     resamples for the intervals (0: none).
     """
-    from calibration.calibrate import calibrate
+    from calibration.calibrate import calibrate  # lazy: pandas and scipy.stats (1 s import) only for a calibration; `cosim --help` loads this module
 
     config = config or SumoPlantConfig()
     q_open = config.q_warmup
@@ -158,7 +158,7 @@ def regenerate_default(seed: int = 0, T: float = 1800.0):
 
 def load_default():
     """(fd, rho_star, result dict) of the shipped calibration (``calibration.calibrate.load_calibration``)."""
-    from calibration.calibrate import load_calibration
+    from calibration.calibrate import load_calibration  # lazy: pandas and scipy.stats (1 s import) only when the file is read; `cosim --help` loads this module
 
     return load_calibration(DEFAULT_CALIBRATION)
 
@@ -166,8 +166,6 @@ def load_default():
 def main(argv: list[str] | None = None) -> int:
     """``python -m cosim.sumo.calibrate_segment [--out PATH] [--seed S] [--T T]``: calibrate the default
     plant and print the summary (the project's CLI command is ``cosim sumo-calibrate``)."""
-    import argparse
-
     ap = argparse.ArgumentParser(prog="python -m cosim.sumo.calibrate_segment", description=main.__doc__)
     ap.add_argument("--out", default=None, help=f"result JSON (default: print only; the shipped file is {DEFAULT_CALIBRATION})")
     ap.add_argument("--seed", type=int, default=0)

@@ -53,6 +53,7 @@ from models.fd import DesignModel, Equilibrium, Greenshields
 from models.linear import LinearPlant
 
 from .plant import SumoPlantConfig
+from .runner import ConstantOutflow, ScheduledOutflow, run_sumo_isolated
 
 IDENTIFIED_CALIBRATION = Path(__file__).with_name("identified_calibration.json")
 
@@ -197,7 +198,7 @@ def fit_linear_model(drho: np.ndarray, q0: float, lambda1: float, L: float, p: I
     """Least-squares fit of (lambda2, tau) of the linearized ARZ response to the density difference
     drho (cells (t, x), veh/m) from t_up on; lambda1 and q* fixed. Returns the estimates, the RMS
     residual, the RMS of the data and the grid's cost surface."""
-    from scipy.optimize import least_squares
+    from scipy.optimize import least_squares  # lazy: scipy.optimize (0.4 s import) only for a fit; `cosim --help` loads this module
 
     n_t, nx = drho.shape
     T = n_t * p.dt_cell
@@ -240,8 +241,6 @@ def step_pair(config: SumoPlantConfig, p: IdentifyParams, seed: int) -> dict:
     """Run the step schedule and the constant command for one seed (two spawned SUMO processes, one
     after the other). Returns the difference fields (step - constant) on (t, x) cells and the
     equilibrium seen before the step."""
-    from .runner import ConstantOutflow, ScheduledOutflow, run_sumo_isolated
-
     q0 = config.q_warmup if p.q0 is None else p.q0
     times, values = p.schedule(q0)
     kw = dict(T=p.T, dt=p.dt, seed=seed, dt_fine=p.dt_cell)
@@ -266,7 +265,7 @@ def step_pair(config: SumoPlantConfig, p: IdentifyParams, seed: int) -> dict:
 
 
 def _interval(values) -> dict:
-    from scipy import stats
+    from scipy import stats  # lazy: scipy.stats (0.4 s import) only for the intervals; `cosim --help` loads this module
 
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
     if v.size == 0:

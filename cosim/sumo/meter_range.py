@@ -17,6 +17,7 @@ One SUMO process at a time (each rate in a fresh spawned process).
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -27,6 +28,7 @@ import numpy as np
 from sumo_net.demand import DemandProfile
 
 from .plant import SumoPlantConfig
+from .runner import ConstantOutflow, run_sumo_isolated
 
 
 def meter_config(cars_per_green: int = 1, ramp_lanes: int = 1, amber: float = 0.0, r_max: float | None = None,
@@ -44,8 +46,6 @@ def meter_config(cars_per_green: int = 1, ramp_lanes: int = 1, amber: float = 0.
 
 def measure_rates(config: SumoPlantConfig, rates, seed: int = 0, T: float = 600.0, dt: float = 30.0) -> list[dict]:
     """One run per commanded rate (veh/s); see the module docstring for the figures."""
-    from .runner import ConstantOutflow, run_sumo_isolated
-
     rows = []
     for r in rates:
         if not (config.meter.r_min <= r <= config.meter.r_max):
@@ -71,8 +71,6 @@ def measure_rates(config: SumoPlantConfig, rates, seed: int = 0, T: float = 600.
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-
     ap = argparse.ArgumentParser(prog="python -m cosim.sumo.meter_range", description=__doc__.split("\n\n")[0])
     ap.add_argument("--cars-per-green", type=int, default=1)
     ap.add_argument("--ramp-lanes", type=int, default=1)

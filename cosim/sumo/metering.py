@@ -39,8 +39,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
+
+from sumo_net.network import METER_TLS
 
 
 @dataclass(frozen=True)
@@ -208,10 +211,6 @@ def write_signal_replay(path, times, states, end: float, tls_id: str | None = No
     recorded signal: phase k shows states[k] from times[k] (SUMO time, s; times[0] = 0) to
     times[k + 1], the last one until ``end``. Loaded into SUMO it runs the same signal without a
     client (``cosim.bench.bench_sumo`` times SUMO alone on the closed loop's own signal)."""
-    from pathlib import Path
-
-    from sumo_net.network import METER_TLS
-
     t = np.asarray(times, dtype=float)
     if t.size == 0 or abs(t[0]) > 1e-9 or np.any(np.diff(t) <= 0) or end <= t[-1]:
         raise ValueError("signal replay needs change times from 0, increasing, before the end")
