@@ -12,13 +12,32 @@ function-level import cannot hide a cycle). Layers, lowest first:
 A module may import its own layer or a lower one. Inside cosim, only command-line modules
 (``cosim.cli*``) import command-line modules, and the SUMO plant package (``cosim.sumo``) imports
 nothing of cosim outside itself.
+
+Function-level imports (an ``import`` anywhere inside a function, method or lambda) of a project
+module or a third-party module are allowed only with a reason, on the statement's first line, in a
+comment that starts with ``# lazy:``; a ``# noqa: ...`` marker may follow or precede it:
+
+    import torch  # lazy: torch (1.5 s import) only when an operator controller is built  # noqa: PLC0415
+
+Everything else is imported at module level. Reasons that count: a heavy dependency (torch, pandas,
+scipy.stats/optimize, matplotlib, dask, pyarrow, libsumo, tqdm) in a module that a light entry point
+(``cosim --help``, ``import cosim.simulate``) loads, or a module that must not load at import time
+(the CLI's sub-command modules). Standard-library imports are exempt from the comment (they should
+simply be at module level). Files in ``PENDING`` are being changed on other branches and are checked
+once merged (the list is then emptied).
 """
 
 from __future__ import annotations
 
 import ast
+import io
+import re
+import sys
+import tokenize
 from collections import defaultdict
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("models", "calibration", "sumo_net", "cosim", "bench")
@@ -144,4 +163,97 @@ def test_command_line_and_sumo_package_boundaries():
 
 def test_the_graph_sees_function_level_imports():
     graph = import_graph(project_modules())
-    assert "cosim.bench" in graph["cosim.cli"]  # imported inside cmd_bench only
+    assert "cosim.cli.calibrate" in graph["cosim.cli"]  # imported inside build_parser only
+
+
+# ---- function-level imports: only with a '# lazy: <reason>' comment ---------------------------------
+
+# Files that other branches were changing when this rule came in, and whose function-level imports are
+# not yet moved or commented (64 of them). The lead empties this set after merging those branches;
+# test_pending_files_are_still_pending fails as soon as one of them is clean, so no entry outlives its reason.
+PENDING = {
+    "cosim/bench.py",
+    "cosim/study/sumo_compare.py",
+    "cosim/study/sumo_frontier.py",
+    "cosim/sumo/plant.py",
+    "cosim/sumo/realism.py",
+    "cosim/sumo/runner.py",
+    "sumo_net/network.py",
+}
+
+LAZY = re.compile(r"#\s*lazy:\s*(?P<reason>[^#]*?)\s*(?:#|$)")
+
+
+def _is_stdlib(name: str) -> bool:
+    return name.split(".")[0] in sys.stdlib_module_names
+
+
+def unjustified_imports(source: str, filename: str = "<source>") -> list[tuple[int, str]]:
+    """(line, first line) of each function-level import of a project or third-party module whose first
+    line carries no '# lazy: <reason>' comment (reason at least 10 characters)."""
+    comments: dict[int, str] = {}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            comments[tok.start[0]] = tok.string
+    lines = source.splitlines()
+    out = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            if in_function and isinstance(child, (ast.Import, ast.ImportFrom)):
+                if isinstance(child, ast.ImportFrom):
+                    names = [child.module or ""] if not child.level else []
+                else:
+                    names = [a.name for a in child.names]
+                if not names or not all(_is_stdlib(n) for n in names):  # relative = project
+                    m = LAZY.search(comments.get(child.lineno, ""))
+                    if not (m and len(m.group("reason")) >= 10):
+                        out.append((child.lineno, lines[child.lineno - 1].strip()))
+            visit(child, in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
+
+    visit(ast.parse(source, filename), False)
+    return out
+
+
+def test_the_lazy_rule_finds_an_uncommented_import():
+    src = (
+        "import numpy as np\n"
+        "def f():\n"
+        "    import torch\n"  # third party, no reason
+        "    import os\n"  # standard library: exempt
+        "    from .fd import Greenshields  # noqa: PLC0415\n"  # project, noqa is no reason
+        "    import pandas as pd  # lazy: pandas (0.5 s import) only for reports  # noqa: PLC0415\n"
+        "    import scipy  # noqa: PLC0415  # lazy: scipy only for the fit, heavy\n"
+        "    from models import (fd,  # lazy: x\n"  # reason too short
+        "                        arz)\n"
+        "    def g():\n"
+        "        from cosim import plots\n"  # nested function
+        "class C:\n"
+        "    import json\n"
+        "    def m(self):\n"
+        "        import matplotlib  # lazy:\n"  # empty reason
+    )
+    assert [ln for ln, _ in unjustified_imports(src)] == [3, 5, 8, 11, 15]
+
+
+def _python_files() -> dict[str, Path]:
+    return {p.relative_to(ROOT).as_posix(): p for layer in LAYERS for p in sorted((ROOT / layer).rglob("*.py"))}
+
+
+def test_function_level_imports_have_a_reason():
+    bad = []
+    for rel, p in _python_files().items():
+        if rel in PENDING:
+            continue
+        bad += [f"{rel}:{ln}: {text}" for ln, text in unjustified_imports(p.read_text(), rel)]
+    assert bad == [], ("function-level imports without a '# lazy: <reason>' comment (move them to module "
+                       "level, or say why they must stay local):\n" + "\n".join(bad))
+
+
+@pytest.mark.parametrize("rel", sorted(PENDING))
+def test_pending_files_are_still_pending(rel):
+    """A PENDING file that exists and is clean must leave the set (a missing one too)."""
+    p = ROOT / rel
+    assert p.is_file(), f"{rel}: in PENDING but gone; remove it from PENDING"
+    if not unjustified_imports(p.read_text(), rel):
+        pytest.fail(f"{rel}: no unjustified function-level import left; remove it from PENDING")
