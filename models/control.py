@@ -45,14 +45,18 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class ActuatorLimits:
-    """Bounds on the commanded outflow (veh/s), applied identically to every controller."""
+    """Bounds on a commanded flow (veh/s), applied identically to every controller; hold: the shortest
+    time (s) a value stays before the next command is taken (0: every control period)."""
 
     q_min: float = 0.0
     q_max: float = math.inf
+    hold: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.q_min >= 0.0 and self.q_max > self.q_min):
             raise ValueError(f"actuator limits need 0 <= q_min < q_max, got [{self.q_min}, {self.q_max}]")
+        if not (math.isfinite(self.hold) and self.hold >= 0.0):
+            raise ValueError(f"actuator hold time must be finite and >= 0 (s), got {self.hold!r}")
 
     def apply(self, q: float) -> float:
         return min(max(q, self.q_min), self.q_max)

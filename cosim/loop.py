@@ -1,0 +1,488 @@
+"""The one closed loop of the project, for every plant: ``closed_loop(plant, controller, horizon,
+control_period) -> Result``.
+
+- ``Plant``: the protocol every plant implements (the PDE plants through ``cosim.simulate.PDEPlant``,
+  SUMO through ``cosim.sumo.runner.SumoLoopPlant``). State is kept on the plant object.
+- ``Result``: one run of any plant (the measured fields, every named actuator's commanded and
+  achieved series, the plant-specific logs in ``extras``); it saves and loads itself (npz + JSON).
+- ``InflowPulse``: a plant wrapper (a pulse of the upstream inflow over a time window), composable with
+  the controller wrappers of ``models.perturb`` (sensor noise and delay, quantization) and with the
+  ``SensingWindow`` of the loop; it works on any plant with ``set_inflow_boost``.
+
+Failures: an error in ``plant.reset`` propagates as it is (the plant closed). An error after control
+has started (the controller, the plant, KeyboardInterrupt) closes the plant and keeps every completed
+control period as a Result with ``summary["complete"] = False`` and ``summary["error"]``; it is saved
+to ``save_to`` if given, and then the original exception is re-raised carrying it as ``.partial``
+(``on_error="raise"``, the default) or the partial Result is returned (``on_error="return"``; a
+KeyboardInterrupt is always re-raised).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import time
+import traceback
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from models.control import ActuatorLimits, Controller
+from models.measurement import Measurement
+
+FORMAT_VERSION = 2  # of Result.save: 1 had no commands/extras/summary (still loaded)
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What the loop needs of a plant. State lives on the object.
+
+    actuators: the named actuators it takes ("outlet": the outflow at x = L, "inlet": the inflow at
+    x = 0, veh/s); defaults: the command an actuator holds before (and whenever) the controller gives
+    none (e.g. the PDE outlet at q*); x: cell centres (m); t: plant time (s).
+    reset(seed): put the plant in its initial state (a failure here propagates, nothing measured).
+    measure(): the ``Measurement`` of now. step(commands, dt): advance dt seconds under the commands
+    (name -> veh/s, only actuators that have a command), return the achieved value of each actuator
+    (e.g. the outflow the plant could pass). close(): release what the plant holds (idempotent).
+    extras(periods_done, complete): plant-specific logs for ``Result.extras`` (arrays and scalars),
+    after close. meta(record): plant-specific scalars for ``Result.meta`` (record: the loop's commands,
+    achieved values, dt and the number of limited outlet commands).
+    Optional: ``equilibrium`` (rho*, v*) and ``dx`` for the relative norm, ``run_compiled`` (a compiled
+    fast path of the whole loop, see ``cosim.simulate.PDEPlant``), ``set_inflow_boost`` (``InflowPulse``).
+    """
+
+    actuators: tuple[str, ...]
+    defaults: Mapping[str, float]
+    x: np.ndarray
+
+    @property
+    def t(self) -> float: ...
+
+    def reset(self, seed: int = 0) -> None: ...
+
+    def measure(self) -> Measurement: ...
+
+    def step(self, commands: Mapping[str, float], dt: float) -> Mapping[str, float]: ...
+
+    def close(self) -> None: ...
+
+    def extras(self, periods_done: int, complete: bool) -> dict: ...
+
+    def meta(self, record: dict) -> dict: ...
+
+
+class PlantWrapper:
+    """Base of plant wrappers: every attribute the wrapper does not define is the inner plant's, so
+    wrappers compose (``InflowPulse(InflowPulse(plant, ...), ...)``). A wrapper hides the compiled
+    fast path (the loop runs in Python through the wrapper)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def __getattr__(self, name):
+        if name in ("run_compiled", "inner"):
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    @property
+    def t(self) -> float:
+        return self.inner.t
+
+    def reset(self, seed: int = 0) -> None:
+        self.inner.reset(seed)
+
+    def measure(self) -> Measurement:
+        return self.inner.measure()
+
+    def step(self, commands, dt):
+        return self.inner.step(commands, dt)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def extras(self, periods_done: int, complete: bool) -> dict:
+        return self.inner.extras(periods_done, complete)
+
+    def meta(self, record: dict) -> dict:
+        return self.inner.meta(record)
+
+
+class InflowPulse(PlantWrapper):
+    """An inflow pulse: over [start, start + duration) s of control time the upstream inflow is the
+    plant's nominal inflow times (1 + size) (a control period is inside the window when it starts
+    inside it). The plant realizes it with ``set_inflow_boost(factor or None)``: the PDE plants raise
+    the boundary inflow, SUMO inserts extra mainline vehicles (seeded by the run's seed)."""
+
+    def __init__(self, inner, size: float, start: float, duration: float):
+        super().__init__(inner)
+        if not (math.isfinite(size) and size > -1.0):
+            raise ValueError(f"inflow pulse size must be a finite relative change > -1, got {size!r}")
+        if not (math.isfinite(start) and start >= 0 and math.isfinite(duration) and duration > 0):
+            raise ValueError(f"inflow pulse needs start >= 0 and duration > 0 (s), got {start!r}, {duration!r}")
+        if not hasattr(inner, "set_inflow_boost"):
+            raise ValueError(f"plant {type(inner).__name__} cannot change its inflow (no set_inflow_boost)")
+        self.size, self.start, self.duration = float(size), float(start), float(duration)
+        self._k = 0
+        self._on = False
+        self._dt: float | None = None
+        self._n_max = math.inf
+
+    def reset(self, seed: int = 0) -> None:
+        self.inner.reset(seed)
+        self._k = 0
+        self._on = False
+        self._dt = None
+
+    def set_period(self, dt: float, n: int) -> None:
+        """The loop's control period and number of periods (so that measure can switch before step)."""
+        self._dt, self._n_max = float(dt), int(n)
+
+    def _switch(self, dt: float | None) -> None:
+        if dt is None:
+            return
+        t = self._k * dt  # the loop's own clock (k dt): period k is inside when it starts inside
+        on = self.start <= t < self.start + self.duration
+        if on != self._on:
+            self.inner.set_inflow_boost(1.0 + self.size if on else None)
+            self._on = on
+
+    def measure(self) -> Measurement:
+        # the measurement at the start of period k already sees the period's inflow (its q_in)
+        if self._k < self._n_max:
+            self._switch(self._dt)
+        return self.inner.measure()
+
+    def step(self, commands, dt):
+        self._dt = dt
+        self._switch(dt)
+        self._k += 1
+        return self.inner.step(commands, dt)
+
+
+@dataclass(frozen=True)
+class Result:
+    """A closed-loop run of any plant. Arrays: t (m,), x (nx,), rho, v (m, nx) in veh/m and m/s as
+    measured (m = n + 1 with record_every 1), q_cmd and q_out (n,) commanded and achieved outflow (veh/s)
+    on [t_k, t_k+1), rel_norm (m,) (None for plants without an equilibrium), q_in_cmd (n,) the commanded
+    inflow when an inlet actuator acted. commands: every named actuator's commanded series (n,), NaN
+    where it had no command. summary: complete, error, periods_done, periods_planned (every plant) and
+    scalar figures a runner adds (SUMO: ``cosim.metrics.sumo_summary``). extras: plant-specific logs
+    (arrays of any shape, nested dicts of arrays, JSON scalars)."""
+
+    scenario: dict
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    rho: np.ndarray
+    v: np.ndarray
+    q_cmd: np.ndarray
+    q_out: np.ndarray
+    rel_norm: np.ndarray | None
+    timings: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    q_in_cmd: np.ndarray | None = None  # commanded inflow (veh/s) on [t_k, t_k+1) when an inlet actuator acts
+    commands: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.commands:
+            c = {"outlet": self.q_cmd}
+            if self.q_in_cmd is not None:
+                c["inlet"] = self.q_in_cmd
+            object.__setattr__(self, "commands", c)
+
+    @property
+    def rho_star(self) -> float:
+        return self.scenario["rho_star"]
+
+    @property
+    def v_star(self) -> float:
+        return self.scenario["model"]["equilibrium"]["v_star"]
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.summary.get("complete", True))
+
+    # The mapping view of the SUMO runner's former result dict: r["q_cmd"], r["summary"], r["meta"] and
+    # the plant's extras by name (r["v_fine"], r["ramp_queue"], ...).
+    def __getitem__(self, key: str):
+        if key in ("t", "x", "rho", "v", "q_cmd", "q_out", "summary", "meta", "timings", "q_in_cmd",
+                   "commands", "rel_norm", "scenario", "controller") and (key != "q_in_cmd" or key not in self.extras):
+            return getattr(self, key)
+        return self.extras[key]
+
+    def __contains__(self, key: str) -> bool:
+        try:
+            self[key]
+        except KeyError:
+            return False
+        return True
+
+    def get(self, key: str, default=None):
+        try:
+            return self[key]
+        except KeyError:
+            return default
+
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write <path>.npz (arrays: the fields, commands of other actuators as cmd/<name>, array extras as
+        extras/<name> and extras/<name>/<key> for dicts of arrays) and <path>.json (the rest)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {"t": self.t, "x": self.x, "rho": self.rho, "v": self.v, "q_cmd": self.q_cmd, "q_out": self.q_out}
+        if self.rel_norm is not None:
+            arrays["rel_norm"] = self.rel_norm
+        if self.q_in_cmd is not None:
+            arrays["q_in_cmd"] = self.q_in_cmd
+        for name, a in self.commands.items():
+            if name not in ("outlet", "inlet"):
+                arrays[f"cmd/{name}"] = np.asarray(a)
+        scalars = {}
+        for k, val in self.extras.items():
+            if isinstance(val, np.ndarray):
+                arrays[f"extras/{k}"] = _storable(val)
+            elif isinstance(val, Mapping) and val and all(isinstance(a, np.ndarray) for a in val.values()):
+                arrays.update({f"extras/{k}/{j}": _storable(a) for j, a in val.items()})
+            else:
+                scalars[k] = val
+        npz = path.with_suffix(".npz")
+        np.savez_compressed(npz, **arrays)
+        js = path.with_suffix(".json")
+        js.write_text(json.dumps({"format_version": FORMAT_VERSION, "scenario": self.scenario,
+                                  "controller": self.controller, "complete": self.complete,
+                                  "error": self.summary.get("error"), "summary": self.summary,
+                                  "timings": self.timings, "meta": self.meta, "extras": scalars},
+                                 indent=2, default=_json_default))
+        return npz, js
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Result":
+        """Read what ``save`` wrote (format 1 or 2)."""
+        path = Path(path)
+        d = json.loads(path.with_suffix(".json").read_text())
+        fields_: dict = {}
+        commands: dict = {}
+        extras: dict = dict(d.get("extras", {}))
+        with np.load(path.with_suffix(".npz")) as a:
+            for k in a.files:
+                if k.startswith("cmd/"):
+                    commands[k[4:]] = a[k]
+                elif k.startswith("extras/"):
+                    parts = k.split("/", 2)
+                    if len(parts) == 3:
+                        extras.setdefault(parts[1], {})[parts[2]] = a[k]
+                    else:
+                        extras[parts[1]] = a[k]
+                else:
+                    fields_[k] = a[k]
+        fields_.setdefault("rel_norm", None)
+        if commands:
+            commands = {"outlet": fields_["q_cmd"], **({"inlet": fields_["q_in_cmd"]} if "q_in_cmd" in fields_ else {}),
+                        **commands}
+        return cls(d["scenario"], d["controller"], timings=d["timings"], meta=d["meta"], commands=commands,
+                   summary=d.get("summary", {}), extras=extras, **fields_)
+
+
+def _storable(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=str) if a.dtype == object else a
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return float(o)
+
+
+def relative_norm(rho: np.ndarray, v: np.ndarray, rho_star: float, v_star: float, dx: float) -> np.ndarray:
+    """||(rho~/rho*, v~/v*)||_L2(t) / ||.||_L2(0) for fields of shape (n_t, nx)."""
+    n = np.sqrt((((rho - rho_star) / rho_star) ** 2 + ((v - v_star) / v_star) ** 2).sum(axis=1) * dx)
+    return n / n[0] if n[0] > 0 else n
+
+
+MAX_RECORD_BYTES = 4 * 2**30  # the recorded rho, v fields of one run
+
+
+def check_allocation(n_steps: int, nx: int, record_every: int = 1) -> None:
+    """Refuse, before allocating, a run whose recorded fields would not fit (MAX_RECORD_BYTES)."""
+    need = 2 * 8 * (n_steps // record_every + 1) * nx
+    if need > MAX_RECORD_BYTES:
+        raise ValueError(f"the run would record {n_steps} steps x {nx} cells = {need / 2**30:.1f} GiB of fields "
+                         f"(limit {MAX_RECORD_BYTES / 2**30:.0f} GiB): shorten --T, use fewer cells (--nx) or a "
+                         "longer control period (--dt)")
+
+
+class SensingWindow:
+    """The measurement a controller sees with a sensing window: Edie's definitions over the last k
+    control periods, i.e. density and flow averaged over the last k plant measurements (the current
+    one included; fewer at the start), speed = flow / density (Edie's TTD / TTS; the last speed
+    where the density is 0), inflow averaged. k = 1 passes the plant's measurement unchanged."""
+
+    def __init__(self, k: int):
+        if k < 1:
+            raise ValueError(f"sensing window must hold at least one control period, got {k}")
+        self.k = int(k)
+        self._recent: collections.deque = collections.deque(maxlen=self.k)
+
+    def __call__(self, m: Measurement) -> Measurement:
+        if self.k == 1:
+            return m
+        self._recent.append(m)
+        rho = np.mean([r.rho for r in self._recent], axis=0)
+        q = np.mean([r.q for r in self._recent], axis=0)
+        v = np.divide(q, rho, out=np.array(m.v, dtype=float), where=rho > 0)
+        return Measurement(m.t, m.x, rho, v, q, float(np.mean([r.q_in for r in self._recent])))
+
+
+def closed_loop(plant, controller: Controller, horizon: float, control_period: float, *, seed: int = 0,
+                limits: Mapping[str, ActuatorLimits | None] | None = None, record_every: int = 1,
+                sensing_window: float | None = None, compiled: bool = True, on_error: str = "raise",
+                save_to: str | Path | None = None, scenario: dict | None = None) -> Result:
+    """Run plant and controller in closed loop for horizon s at control_period dt (s): every period,
+    measure the plant, let the controller command (a float means {"outlet": q}; a mapping names its
+    actuators), apply each actuator's limits (``ActuatorLimits``: clip, and hold a value ``hold`` s;
+    no limits: the command as it is), step the plant. A command once given is held until the next.
+
+    limits: actuator name -> ActuatorLimits (or None: none). sensing_window: None: the controller sees
+    the plant's measurement; a window (s): the average of the last round(window / dt) measurements
+    (``SensingWindow``); the Result records the plant's own. record_every: record every k-th
+    measurement. compiled: use the plant's ``run_compiled`` fast path where it applies (an unwrapped
+    plant, no sensing window, record_every 1, a controller without an inlet command). scenario: the Result's
+    scenario dict (default: {}). See the module docstring for failures."""
+    if on_error not in ("raise", "return"):
+        raise ValueError(f"on_error must be 'raise' or 'return', got {on_error!r}")
+    dt = float(control_period)
+    if not (math.isfinite(horizon) and horizon > 0 and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"need positive horizon and control period (s), got {horizon!r}, {control_period!r}")
+    n = int(round(horizon / dt))
+    nx = plant.x.size
+    check_allocation(n, nx, record_every)
+    sense = None
+    if sensing_window is not None:
+        if not (math.isfinite(sensing_window) and sensing_window > 0):
+            raise ValueError(f"sensing window must be positive (s), got {sensing_window!r}")
+        sense = SensingWindow(max(1, int(round(sensing_window / dt))))
+    names = tuple(plant.actuators)
+    limits = dict(limits or {})
+    defaults = dict(getattr(plant, "defaults", {}) or {})
+    controller.reset()
+    r0 = time.perf_counter()
+    plant.reset(seed)  # failures here propagate as they are (the plant closes itself)
+    reset_s = time.perf_counter() - r0
+    p = plant
+    while p is not None:  # wrappers that follow the loop's clock
+        if hasattr(type(p), "set_period"):
+            p.set_period(dt, n)
+        p = getattr(p, "inner", None) if isinstance(p, PlantWrapper) else None
+    nrec = n // record_every + 1
+    t_rec = np.empty(nrec)
+    rho_rec = np.empty((nrec, nx))
+    v_rec = np.empty((nrec, nx))
+    cmd = {a: np.full(n, np.nan) for a in names}
+    got = {a: np.full(n, np.nan) for a in names}
+    q_cmd = cmd.get("outlet", np.full(n, np.nan))
+    q_out = got.get("outlet", np.full(n, np.nan))
+    ctrl_s = 0.0
+    limited = 0
+    held: dict[str, float] = {}
+    t_change: dict[str, float] = {}
+    steps = measured = k0 = 0
+    failure: BaseException | None = None
+    t0 = time.perf_counter()
+    try:
+        fast = getattr(plant, "run_compiled", None) if compiled else None
+        if (fast is not None and sense is None and record_every == 1
+                and "inlet" not in getattr(controller, "actuators", ())):
+            k0, limited, ctrl_s = fast(controller, dt, n, limits.get("outlet"), t_rec, rho_rec, v_rec, q_cmd, q_out)
+            steps = measured = k0
+        for k in range(k0, n):
+            m = plant.measure()
+            measured += 1
+            if k % record_every == 0:
+                r = k // record_every
+                t_rec[r] = m.t
+                rho_rec[r] = m.rho
+                v_rec[r] = m.v
+            if sense is not None:
+                m = sense(m)
+            c0 = time.perf_counter()
+            raw = controller.command(m.t, m)
+            given = raw if isinstance(raw, Mapping) else {"outlet": raw}
+            if given is raw:
+                unknown = [a for a in raw if a not in names]
+                if unknown:
+                    raise ValueError(f"controller commands {', '.join(map(repr, unknown))}; the plant's actuators "
+                                     f"are {', '.join(names)}")
+            applied = {}
+            for a in names:
+                val = given.get(a)
+                if val is None:
+                    val = defaults.get(a)
+                if val is not None:
+                    lim = limits.get(a)
+                    if lim is None:
+                        held[a] = float(val)
+                    elif a not in held or lim.hold <= 0 or k * dt >= t_change[a] + lim.hold - 1e-9:
+                        q = lim.apply(float(val))
+                        if a == "outlet":
+                            limited += q != val
+                        held[a] = q
+                        t_change[a] = k * dt
+                if a in held:
+                    applied[a] = cmd[a][k] = held[a]
+            ctrl_s += time.perf_counter() - c0
+            achieved = plant.step(applied, dt)
+            steps += 1
+            for a, val in achieved.items():
+                got[a][k] = val
+        m = plant.measure()
+        measured += 1
+        if n % record_every == 0:
+            t_rec[-1], rho_rec[-1], v_rec[-1] = m.t, m.rho, m.v
+    except (Exception, KeyboardInterrupt) as e:
+        failure = e
+    wall = time.perf_counter() - t0
+    plant.close()
+    done = min(steps, measured - 1)  # periods with the step and the measurement after it
+    complete = failure is None
+    if complete:
+        if n % record_every != 0:  # (as the loop always did: the last recorded row is dropped then)
+            t_rec, rho_rec, v_rec = t_rec[:-1], rho_rec[:-1], v_rec[:-1]
+    else:
+        rows = done // record_every + 1
+        t_rec, rho_rec, v_rec = t_rec[:rows], rho_rec[:rows], v_rec[:rows]
+        cmd = {a: c[:done] for a, c in cmd.items()}
+        got = {a: g[:done] for a, g in got.items()}
+        q_cmd, q_out = cmd.get("outlet", q_cmd[:done]), got.get("outlet", q_out[:done])
+    eq = getattr(plant, "equilibrium", None)
+    rel = relative_norm(rho_rec, v_rec, eq[0], eq[1], plant.dx) if eq is not None and t_rec.size else None
+    q_in = cmd.get("inlet")
+    meta = {"record_every": record_every, **({"sensing_window_periods": sense.k} if sense is not None else {}),
+            **plant.meta({"commands": cmd, "achieved": got, "dt": dt, "limited": int(limited)})}
+    summary = {"complete": complete, "error": None if complete else f"{type(failure).__name__}: {failure}",
+               "periods_done": int(done), "periods_planned": n}
+    if not complete:
+        meta["error_traceback"] = "".join(traceback.format_exception(failure))
+    res = Result(dict(scenario or {}), getattr(controller, "name", type(controller).__name__), t_rec, plant.x.copy(),
+                 rho_rec, v_rec, q_cmd, q_out, rel,
+                 timings={"wall_s": wall, "controller_s": ctrl_s, "steps": n, "dt": dt,
+                          "per_step_controller_s": ctrl_s / max(n, 1), "compiled_steps": k0, "reset_s": reset_s},
+                 meta=meta, q_in_cmd=None if q_in is None or np.isnan(q_in).all() else q_in,
+                 commands=cmd, summary=summary, extras=plant.extras(done, complete))
+    if save_to is not None:
+        res.save(save_to)
+    if failure is not None:
+        if on_error == "raise" or isinstance(failure, KeyboardInterrupt):
+            try:
+                failure.partial = res
+            except AttributeError:  # an exception type without a __dict__
+                pass
+            raise failure
+        return res
+    return res
