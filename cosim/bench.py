@@ -179,9 +179,11 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
             wall = time.perf_counter() - t0
             cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
             horizon = r["meta"]["config"]["warmup"] + T
-            with np.load(Path(d) / "sumo_result.npz") as a:
-                replay = write_signal_replay(Path(d) / "replay.add.xml", a["signal_t"], a["signal_state"],
-                                             horizon + 1.0)
+            from cosim.loop import Result  # noqa: PLC0415
+
+            a = Result.load(Path(d) / "sumo_result")
+            replay = write_signal_replay(Path(d) / "replay.add.xml", a["signal_t"], a["signal_state"],
+                                         horizon + 1.0)
             cfg_text = (Path(d) / "run.sumocfg").read_text()
             added = re.search(r'<additional-files value="([^"]*)"', cfg_text).group(1)
             cmd = [find_binary("sumo"), "-c", str(Path(d) / "run.sumocfg"), "--end", f"{horizon:g}"]

@@ -229,6 +229,22 @@ class Result:
         except KeyError:
             return default
 
+    _VIEW = ("t", "x", "rho", "v", "q_cmd", "q_out", "summary", "meta")
+
+    def keys(self) -> list[str]:
+        """The mapping view's keys: the fields t, x, rho, v, q_cmd, q_out, summary, meta and the extras."""
+        return [*self._VIEW, *(k for k in self.extras if k not in self._VIEW)]
+
+    def __iter__(self):
+        return iter(self.keys())
+
+    def items(self):
+        return [(k, self[k]) for k in self.keys()]
+
+    def as_dict(self) -> dict:
+        """The mapping view as a plain dict (the SUMO runner's former result dict)."""
+        return dict(self.items())
+
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write <path>.npz (arrays: the fields, commands of other actuators as cmd/<name>, array extras as
         extras/<name> and extras/<name>/<key> for dicts of arrays) and <path>.json (the rest)."""
@@ -262,9 +278,11 @@ class Result:
 
     @classmethod
     def load(cls, path: str | Path) -> "Result":
-        """Read what ``save`` wrote (format 1 or 2)."""
+        """Read what ``save`` wrote (format 2, or format 1: the PDE Result, and the SUMO runner's former
+        sumo_result files, whose arrays other than the fields become extras, traj_* the trajectories)."""
         path = Path(path)
         d = json.loads(path.with_suffix(".json").read_text())
+        names = {"t", "x", "rho", "v", "q_cmd", "q_out", "rel_norm", "q_in_cmd"}
         fields_: dict = {}
         commands: dict = {}
         extras: dict = dict(d.get("extras", {}))
@@ -278,13 +296,19 @@ class Result:
                         extras.setdefault(parts[1], {})[parts[2]] = a[k]
                     else:
                         extras[parts[1]] = a[k]
-                else:
+                elif k.startswith("traj_"):  # format 1 of the SUMO runner
+                    extras.setdefault("trajectories", {})[k[5:]] = a[k]
+                elif k in names:
                     fields_[k] = a[k]
+                else:
+                    extras[k] = a[k]
         fields_.setdefault("rel_norm", None)
         if commands:
             commands = {"outlet": fields_["q_cmd"], **({"inlet": fields_["q_in_cmd"]} if "q_in_cmd" in fields_ else {}),
                         **commands}
-        return cls(d["scenario"], d["controller"], timings=d["timings"], meta=d["meta"], commands=commands,
+        meta = d.get("meta", {})
+        return cls(d.get("scenario", {}), d.get("controller", meta.get("controller", "")),
+                   timings=d.get("timings", meta.get("timings", {})), meta=meta, commands=commands,
                    summary=d.get("summary", {}), extras=extras, **fields_)
 
 
@@ -373,7 +397,11 @@ def closed_loop(plant, controller: Controller, horizon: float, control_period: f
     defaults = dict(getattr(plant, "defaults", {}) or {})
     controller.reset()
     r0 = time.perf_counter()
-    plant.reset(seed)  # failures here propagate as they are (the plant closes itself)
+    try:
+        plant.reset(seed)  # failures here propagate as they are, the plant closed
+    except BaseException:
+        plant.close()
+        raise
     reset_s = time.perf_counter() - r0
     p = plant
     while p is not None:  # wrappers that follow the loop's clock

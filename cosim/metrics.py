@@ -1,13 +1,21 @@
-"""Measures of docs/theory.md section 6, each a function of a Result (and a reference Result for errors)."""
+"""Every measure of a run, each a function of a Result (and a reference Result for errors), for every plant.
+
+Fields (any plant): convergence_time, rel_norm_at, wz_norm, acceleration, traffic_indices (fuel,
+comfort, TTT of the PDE fuel model, docs/theory.md section 6), errors_vs (MSE), speed_std,
+stop_and_go_waves / wave_metrics (speed std, waves, amplitude, slow share on a speed field), tracking_error.
+SUMO runs: sumo_summary (TTT, fuel and CO2 from SUMO's emission model, braking events, throughput, ramp
+queue, tracking, the VSL zone, waves on the fine Edie field), computed from the Result's extras and meta."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from models.fd import fd_from_dict
 from models.riemann import RiemannCoordinates
 
-from .simulate import Result
+from .loop import Result
 
 REL_NORM_TIMES = (50.0, 75.0, 100.0, 150.0, 300.0)
 # fuel model coefficients (docs/theory.md, section 6): b0 1/s, b1 1/m, b2 s^2/m^2, b3 s^3/m^2
@@ -96,3 +104,230 @@ def summary(r: Result, t_F: float | None = None) -> dict:
     if r.q_in_cmd is not None:
         out["q_in_cmd_range_veh_h"] = [float(np.nanmin(r.q_in_cmd)) * 3600, float(np.nanmax(r.q_in_cmd)) * 3600]
     return out
+
+
+V_SLOW = 20.0 / 3.6  # m/s: "slow" threshold of the time-share metrics (20 km/h)
+INLET_LENGTH = 200.0  # m: the inlet part of the segment, what the waves leave upstream
+
+
+
+def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) -> dict:
+    """Stop-and-go waves in a speed field v[t, x] (m/s) by hysteresis at every cell.
+
+    A wave at a cell is a passage from above v_go to below v_stop (a stop after going); its
+    amplitude is the highest speed since the previous stop minus the lowest speed in the stop.
+    Returns count (waves per cell, averaged over cells), amplitude (m/s, mean over all waves; NaN if
+    none) and the total number of waves.
+    """
+    v = np.asarray(v, dtype=float)
+    if v.ndim != 2:
+        raise ValueError(f"speed field must be 2-D [t, x], got shape {v.shape}")
+    if not v_stop < v_go:
+        raise ValueError("need v_stop < v_go")
+    amps: list[float] = []
+    total = 0
+    for j in range(v.shape[1]):
+        state, vmax, vmin = None, -np.inf, np.inf
+        for s in v[:, j]:
+            if not np.isfinite(s):
+                continue
+            if state == "stop":
+                vmin = min(vmin, s)
+                if s > v_go:
+                    amps.append(vmax - vmin)
+                    state, vmax, vmin = "go", s, np.inf
+            else:
+                vmax = max(vmax, s)
+                if state is None and s > v_go:
+                    state = "go"
+                if state == "go" and s < v_stop:
+                    total += 1
+                    state, vmin = "stop", s
+        if state == "stop":
+            amps.append(vmax - vmin)
+    return {
+        "count": total / max(v.shape[1], 1),
+        "amplitude": float(np.mean(amps)) if amps else math.nan,
+        "total": total,
+    }
+
+
+def wave_metrics(v: np.ndarray, x: np.ndarray, inlet_length: float = INLET_LENGTH, v_slow: float = V_SLOW,
+                 prefix: str = "") -> dict:
+    """Wave figures of a speed field v[t, x] (m/s) on cells centred at x (m, 0 = segment start), on
+    the whole field and on its inlet (cells with centre x < inlet_length: what leaves the segment
+    upstream; the fine fields start at x = 0, the buffer edge before it is not sampled).
+
+    Keys (with ``prefix``): speed_std (m/s, over all finite cells), waves_per_cell, wave_amplitude
+    (m/s) and wave_amplitude_kmh (``stop_and_go_waves``), slow_share (share of finite cells with
+    v < v_slow: the share of time below 20 km/h, averaged over the cells); the same with ``inlet_``
+    in front for the inlet cells, and inlet_length_m."""
+    v = np.asarray(v, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if v.ndim != 2 or v.shape[1] != x.size:
+        raise ValueError(f"speed field must be [t, x] with {x.size} cells, got shape {v.shape}")
+    if not (inlet_length > 0 and v_slow > 0):
+        raise ValueError(f"need inlet_length > 0 (m) and v_slow > 0 (m/s), got {inlet_length!r}, {v_slow!r}")
+
+    def figures(f):
+        fin = f[np.isfinite(f)]
+        w = stop_and_go_waves(f) if f.shape[1] else {"count": math.nan, "amplitude": math.nan}
+        return {"speed_std": float(np.std(fin)) if fin.size else math.nan,
+                "waves_per_cell": float(w["count"]),
+                "wave_amplitude": float(w["amplitude"]),
+                "wave_amplitude_kmh": float(w["amplitude"]) * 3.6,
+                "slow_share": float(np.mean(fin < v_slow)) if fin.size else math.nan}
+
+    out = figures(v)
+    out.update({f"inlet_{k}": val for k, val in figures(v[:, x < inlet_length]).items()})
+    out["inlet_length_m"] = float(inlet_length)
+    return {f"{prefix}{k}": val for k, val in out.items()}
+
+
+def tracking_error(commanded: np.ndarray, achieved: np.ndarray) -> dict:
+    """Tracking error of the achieved outflow (veh/s) against the command, per control period.
+
+    Returns mean (bias), RMS and mean absolute error in veh/s and the RMS in veh/h.
+    """
+    c = np.asarray(commanded, dtype=float)
+    a = np.asarray(achieved, dtype=float)
+    if c.shape != a.shape:
+        raise ValueError(f"commanded and achieved outflow differ in shape: {c.shape} vs {a.shape}")
+    e = a - c
+    if e.size == 0:
+        return {"bias": math.nan, "rms": math.nan, "mae": math.nan, "rms_veh_h": math.nan}
+    rms = float(np.sqrt(np.mean(e**2)))
+    return {"bias": float(e.mean()), "rms": rms, "mae": float(np.abs(e).mean()), "rms_veh_h": 3600.0 * rms}
+
+
+
+def speed_std(r: Result, fine: bool = True) -> float:
+    """Standard deviation (m/s) of the speed field over space and time: the fine Edie field of a SUMO run
+    (extras v_fine) when there is one and fine, else the measured field r.v (finite cells)."""
+    v = r.extras.get("v_fine") if fine else None
+    v = np.asarray(r.v if v is None else v, dtype=float)
+    fin = v[np.isfinite(v)]
+    return float(np.std(fin)) if fin.size else math.nan
+
+
+def sumo_summary(r: Result) -> dict:
+    """Scalar figures of a SUMO run (SI units, plus veh/h and km/h copies where useful), from its Result:
+    the extras of ``cosim.sumo.runner.SumoLoopPlant`` (per-period logs, fine fields, loops, SUMO totals)
+    and meta["config"] (the plant configuration, ``SumoPlantConfig.to_dict``).
+
+    speed_var: variance (m^2/s^2) of the fine Edie speed field over the segment and the run;
+    v_min, v_mean: its minimum and mean (m/s); waves_per_cell, wave_amplitude(_kmh), slow_share (share
+    of time below 20 km/h) and their inlet_* copies on the first 200 m: ``wave_metrics`` of the fine field;
+    ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
+    including vehicles waiting for insertion; ttt_upstream_veh_h: upstream of x = 0 (the buffer and the
+    VSL zone) plus the mainline vehicles waiting for insertion, what a VSL costs upstream; VSL zone
+    (``_vsl_summary``): v_limit_mean_kmh, v_limit_min_kmh, vsl_changes, vsl_active_share,
+    inlet_bias_veh_h, inlet_rms_veh_h; throughput_veh_h: mean achieved outflow at x = L;
+    arrived: vehicles that left the network; teleports, collisions: SUMO's counts; hard_braking /
+    emergency_braking: events of a vehicle decelerating beyond its vType's decel / at its
+    emergencyDecel (emergency_braking_ramp: those of ramp vehicles; emergency_braking_meter: those of
+    ramp vehicles before the meter's stop line), emergency_stops: SUMO's count;
+    fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
+    the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
+    achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
+    share of periods where C - q_cmd fell outside [r_min, r_max]; override_share: share of SUMO steps
+    with the spill-back limit (``MeterParams.queue_max``) holding the meter at r_max; with induction loops:
+    loop_count_in / loop_count_out (SUMO's e1 counts over the run at x = 0 / x = L, all lanes),
+    count_in / count_out (the plant's crossing counts there), loop_period (s).
+    """
+    out = r  # the mapping view: fields and extras by name
+    cfg = r.meta["config"]
+    T = r.summary.get("periods_done", r.q_cmd.size) * r.timings.get("dt", _period(r))
+    v = out["v_fine"]
+    finite = v[np.isfinite(v)]
+    waves = wave_metrics(v, out["x"])
+    m = cfg["meter"]
+    raw = m["capacity"] - out["q_cmd"]
+    sat = (raw < m["r_min"] - 1e-12) | (raw > m["r_max"] + 1e-12)
+    totals = r.extras.get("totals", {})
+    totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "tts_up", "fuel_seg", "fuel_net", "co2_seg",
+                                             "co2_net", "arrived", "teleports", "collisions", "hard_braking",
+                                             "emergency_braking", "emergency_braking_ramp", "emergency_braking_meter",
+                                             "emergency_stops")}
+
+    def mean(a):
+        return float(np.mean(a)) if np.size(a) else math.nan
+
+    def amax(a):
+        return float(np.max(a)) if np.size(a) else math.nan
+
+    extra = {}
+    if "loop_q_in" in out:
+        extra = {"loop_count_in": int(round(np.sum(out["loop_q_in"]) * _period(out))),
+                 "loop_count_out": int(round(np.sum(out["loop_q_out"]) * _period(out))),
+                 "count_in": int(round(np.sum(out["q_in"]) * _period(out))),
+                 "count_out": int(round(np.sum(out["q_out"]) * _period(out))),
+                 "loop_period": float(cfg.get("loop_period") or 0.0)}
+    return {**extra,
+        "speed_var": float(np.var(finite)) if finite.size else math.nan,
+        "v_min": float(finite.min()) if finite.size else math.nan,
+        "v_mean": float(finite.mean()) if finite.size else math.nan,
+        "v_mean_kmh": float(finite.mean() * 3.6) if finite.size else math.nan,
+        **{k: waves[k] for k in ("waves_per_cell", "wave_amplitude", "wave_amplitude_kmh", "slow_share",
+                                 "inlet_speed_std", "inlet_waves_per_cell", "inlet_wave_amplitude",
+                                 "inlet_wave_amplitude_kmh", "inlet_slow_share", "inlet_length_m")},
+        "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
+        "ttt_net_veh_h": totals["tts_net"] / 3600.0,
+        "ttt_upstream_veh_h": totals["tts_up"] / 3600.0,
+        **_vsl_summary(out, cfg["network"]["speed_mainline"]),
+        "throughput_veh_h": mean(out["q_out"]) * 3600.0,
+        "ramp_flow_veh_h": mean(out["ramp_flow"]) * 3600.0,
+        "bottleneck_veh_h": mean(out["q_bottleneck"]) * 3600.0,
+        "arrived": int(totals["arrived"]),
+        "teleports": int(totals["teleports"]),
+        "collisions": int(totals["collisions"]),
+        "hard_braking": _count(totals.get("hard_braking", 0)),
+        "emergency_braking": _count(totals.get("emergency_braking", 0)),
+        "emergency_braking_ramp": _count(totals.get("emergency_braking_ramp", 0)),
+        "emergency_braking_meter": _count(totals.get("emergency_braking_meter", 0)),
+        "emergency_stops": int(totals.get("emergency_stops", 0)),
+        "fuel_seg_g": totals["fuel_seg"] / 1000.0,
+        "fuel_net_g": totals["fuel_net"] / 1000.0,
+        "co2_seg_g": totals["co2_seg"] / 1000.0,
+        "co2_net_g": totals["co2_net"] / 1000.0,
+        "ramp_queue_mean": mean(out["ramp_queue"]),
+        "ramp_queue_max": amax(out["ramp_queue"]),
+        "tracking": tracking_error(out["q_cmd"], out["q_out"]),
+        "tracking_total": {"bias": mean(out["q_out"]) - mean(out["q_cmd"])},
+        "saturated_share": mean(sat),
+        "override_share": mean(out["override_share"]) if "override_share" in out else math.nan,
+        "T": T,
+    }
+
+
+def _vsl_summary(out: dict, road: float) -> dict:
+    """The VSL zone's figures: mean and lowest speed limit in force (km/h), number of changes, share of
+    periods below the road's own limit, the inflow at x = 0 against the command (bias and RMS, veh/h, on
+    the periods with a command); NaN without a zone (or without an inlet command). road: the zone's own
+    limit (m/s), in force before the first command."""
+    v = np.asarray(out.get("v_limit", ()), dtype=float)
+    qc = np.asarray(out.get("q_in_cmd", ()), dtype=float)
+    nan = math.nan
+    if not v.size or not np.isfinite(v).any():
+        return {"v_limit_mean_kmh": nan, "v_limit_min_kmh": nan, "vsl_changes": nan, "vsl_active_share": nan,
+                "inlet_bias_veh_h": nan, "inlet_rms_veh_h": nan}
+    fin = np.isfinite(qc)
+    err = (np.asarray(out["q_in"], dtype=float)[fin] - qc[fin]) * 3600.0
+    return {"v_limit_mean_kmh": float(np.nanmean(v)) * 3.6, "v_limit_min_kmh": float(np.nanmin(v)) * 3.6,
+            "vsl_changes": int(np.count_nonzero(np.diff(np.r_[road, v]) != 0)),
+            "vsl_active_share": float(np.mean(v < road - 1e-9)),
+            "inlet_bias_veh_h": float(err.mean()) if err.size else nan,
+            "inlet_rms_veh_h": float(np.sqrt(np.mean(err**2))) if err.size else nan}
+
+
+def _count(value) -> int | float:
+    """An event count as an int; NaN (not observed, e.g. braking in the sensed mode) stays NaN."""
+    return int(value) if math.isfinite(value) else math.nan
+
+
+def _period(out) -> float:
+    """Control period (s) of a result, from its measurement times (0 if fewer than two)."""
+    t = out["t"]
+    return float(t[1] - t[0]) if t.size > 1 else 0.0
+
+

@@ -11,7 +11,9 @@ function-level import cannot hide a cycle). Layers, lowest first:
 
 A module may import its own layer or a lower one. Inside cosim, only command-line modules
 (``cosim.cli*``) import command-line modules, and the SUMO plant package (``cosim.sumo``) imports
-nothing of cosim outside itself.
+of cosim outside itself only the core every plant shares: ``cosim.loop`` (the Plant protocol, the
+one closed loop, Result, the plant wrappers) and ``cosim.metrics`` (the measures of a Result); these
+two import nothing of cosim but each other (``cosim.metrics`` -> ``cosim.loop``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("models", "calibration", "sumo_net", "cosim", "bench")
+CORE = ("cosim.loop", "cosim.metrics")  # what every plant shares, cosim.sumo included
 
 
 def project_modules() -> dict[str, Path]:
@@ -137,8 +140,11 @@ def test_command_line_and_sumo_package_boundaries():
         for t in ts:
             if ".cli" in t and ".cli" not in m and not m.endswith("__main__"):
                 bad.append((m, t))  # library code importing the command line
-            if m.startswith("cosim.sumo.") and t.startswith("cosim.") and not t.startswith("cosim.sumo"):
-                bad.append((m, t))  # the SUMO plant package reaching up into the loop/CLI layer
+            if (m.startswith("cosim.sumo.") and t.startswith("cosim.") and not t.startswith("cosim.sumo")
+                    and t not in CORE):
+                bad.append((m, t))  # the SUMO plant package reaching up into the studies/CLI layer
+            if m in CORE and t.startswith("cosim.") and t not in CORE:
+                bad.append((m, t))  # the shared core depending on a plant, a study or the CLI
     assert bad == []
 
 

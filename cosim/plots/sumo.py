@@ -16,9 +16,11 @@ def _plt():
     return plt
 
 
-def _load(npz: Path) -> dict:
-    with np.load(npz) as a:
-        return {k: a[k] for k in a.files if not k.startswith("traj_")}
+def _load(npz: Path):
+    """A saved SUMO run (``cosim.loop.Result.load``; its mapping view gives the arrays by name)."""
+    from cosim.loop import Result  # noqa: PLC0415
+
+    return Result.load(Path(npz).with_suffix(""))
 
 
 def case_plots(name: str, npz: str | Path, png: str | Path) -> Path:

@@ -42,6 +42,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from cosim.metrics import tracking_error  # noqa: F401  (the measure lives with the others)
+
 
 @dataclass(frozen=True)
 class MeterParams:
@@ -185,22 +187,6 @@ class RampMeter:
             self.phase[k], self.time_in_state[k], self.served[k] = "G", 0.0, 0
             self.turn = (k + 1) % p.heads
         return "".join(self.phase)
-
-
-def tracking_error(commanded: np.ndarray, achieved: np.ndarray) -> dict:
-    """Tracking error of the achieved outflow (veh/s) against the command, per control period.
-
-    Returns mean (bias), RMS and mean absolute error in veh/s and the RMS in veh/h.
-    """
-    c = np.asarray(commanded, dtype=float)
-    a = np.asarray(achieved, dtype=float)
-    if c.shape != a.shape:
-        raise ValueError(f"commanded and achieved outflow differ in shape: {c.shape} vs {a.shape}")
-    e = a - c
-    if e.size == 0:
-        return {"bias": math.nan, "rms": math.nan, "mae": math.nan, "rms_veh_h": math.nan}
-    rms = float(np.sqrt(np.mean(e**2)))
-    return {"bias": float(e.mean()), "rms": rms, "mae": float(np.abs(e).mean()), "rms_veh_h": 3600.0 * rms}
 
 
 def write_signal_replay(path, times, states, end: float, tls_id: str | None = None) -> "Path":

@@ -30,15 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .metering import tracking_error
+from cosim.loop import InflowPulse, Result, closed_loop
+from cosim.metrics import INLET_LENGTH, V_SLOW, stop_and_go_waves, sumo_summary, wave_metrics  # noqa: F401
+
 from .plant import SumoPlant, SumoPlantConfig, SumoStartError
 
 __all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo",
-           "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "wave_metrics", "summarize", "save_result"]
-
-V_SLOW = 20.0 / 3.6  # m/s: "slow" threshold of the time-share metrics (20 km/h)
-INLET_LENGTH = 200.0  # m: the inlet part of the segment, what the waves leave upstream
-
+           "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "wave_metrics", "sumo_summary", "save_result",
+           "SumoLoopPlant"]
 
 class SumoRunError(RuntimeError):
     """A SUMO closed loop failed after control had started.
@@ -95,79 +94,6 @@ class ScheduledOutflow:
         pass
 
 
-def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) -> dict:
-    """Stop-and-go waves in a speed field v[t, x] (m/s) by hysteresis at every cell.
-
-    A wave at a cell is a passage from above v_go to below v_stop (a stop after going); its
-    amplitude is the highest speed since the previous stop minus the lowest speed in the stop.
-    Returns count (waves per cell, averaged over cells), amplitude (m/s, mean over all waves; NaN if
-    none) and the total number of waves.
-    """
-    v = np.asarray(v, dtype=float)
-    if v.ndim != 2:
-        raise ValueError(f"speed field must be 2-D [t, x], got shape {v.shape}")
-    if not v_stop < v_go:
-        raise ValueError("need v_stop < v_go")
-    amps: list[float] = []
-    total = 0
-    for j in range(v.shape[1]):
-        state, vmax, vmin = None, -np.inf, np.inf
-        for s in v[:, j]:
-            if not np.isfinite(s):
-                continue
-            if state == "stop":
-                vmin = min(vmin, s)
-                if s > v_go:
-                    amps.append(vmax - vmin)
-                    state, vmax, vmin = "go", s, np.inf
-            else:
-                vmax = max(vmax, s)
-                if state is None and s > v_go:
-                    state = "go"
-                if state == "go" and s < v_stop:
-                    total += 1
-                    state, vmin = "stop", s
-        if state == "stop":
-            amps.append(vmax - vmin)
-    return {
-        "count": total / max(v.shape[1], 1),
-        "amplitude": float(np.mean(amps)) if amps else math.nan,
-        "total": total,
-    }
-
-
-def wave_metrics(v: np.ndarray, x: np.ndarray, inlet_length: float = INLET_LENGTH, v_slow: float = V_SLOW,
-                 prefix: str = "") -> dict:
-    """Wave figures of a speed field v[t, x] (m/s) on cells centred at x (m, 0 = segment start), on
-    the whole field and on its inlet (cells with centre x < inlet_length: what leaves the segment
-    upstream; the fine fields start at x = 0, the buffer edge before it is not sampled).
-
-    Keys (with ``prefix``): speed_std (m/s, over all finite cells), waves_per_cell, wave_amplitude
-    (m/s) and wave_amplitude_kmh (``stop_and_go_waves``), slow_share (share of finite cells with
-    v < v_slow: the share of time below 20 km/h, averaged over the cells); the same with ``inlet_``
-    in front for the inlet cells, and inlet_length_m."""
-    v = np.asarray(v, dtype=float)
-    x = np.asarray(x, dtype=float)
-    if v.ndim != 2 or v.shape[1] != x.size:
-        raise ValueError(f"speed field must be [t, x] with {x.size} cells, got shape {v.shape}")
-    if not (inlet_length > 0 and v_slow > 0):
-        raise ValueError(f"need inlet_length > 0 (m) and v_slow > 0 (m/s), got {inlet_length!r}, {v_slow!r}")
-
-    def figures(f):
-        fin = f[np.isfinite(f)]
-        w = stop_and_go_waves(f) if f.shape[1] else {"count": math.nan, "amplitude": math.nan}
-        return {"speed_std": float(np.std(fin)) if fin.size else math.nan,
-                "waves_per_cell": float(w["count"]),
-                "wave_amplitude": float(w["amplitude"]),
-                "wave_amplitude_kmh": float(w["amplitude"]) * 3.6,
-                "slow_share": float(np.mean(fin < v_slow)) if fin.size else math.nan}
-
-    out = figures(v)
-    out.update({f"inlet_{k}": val for k, val in figures(v[:, x < inlet_length]).items()})
-    out["inlet_length_m"] = float(inlet_length)
-    return {f"{prefix}{k}": val for k, val in out.items()}
-
-
 def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, partial: bool = False):
     from calibration.edie import EdieFields, edie_fields
 
@@ -177,6 +103,102 @@ def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, part
         return EdieFields(x_edges=x_edges, t_edges=np.zeros(1), tts=z, ttd=z)
     t_edges = np.linspace(0.0, n_t * dt_fine, n_t + 1)
     return edie_fields(traj["vehicle_id"], traj["t"], traj["x"], x_edges, t_edges)
+
+
+class SumoLoopPlant:
+    """The SUMO plant as the loop's ``cosim.loop.Plant``: ``SumoPlant`` (state on the object: SUMO) with
+    actuators outlet (the meter realizes the outflow) and inlet (the VSL zone; refused by the plant
+    without one). step returns the achieved outflow at x = L and inflow at x = 0 (veh/s, the period's
+    crossing counts). close stops SUMO and keeps what it read; extras(periods_done, complete) are the
+    per-period logs, the fine Edie fields on dt_fine cells, the induction loops' counts, the signal log,
+    SUMO's totals (and the trajectories with keep_trajectories); see ``run_sumo`` for the keys.
+    set_inflow_boost(f): extra mainline vehicles at (f - 1) times the mainline demand of the time, Poisson
+    arrivals drawn from the run's seed (``SumoPlant.set_inflow_boost``), for ``cosim.loop.InflowPulse``."""
+
+    actuators = ("outlet", "inlet")
+    defaults: dict = {}
+
+    def __init__(self, config: SumoPlantConfig, work_dir=None, *, T: float, dt_fine: float = 10.0,
+                 keep_trajectories: bool = False):
+        self.config = config
+        self.plant = SumoPlant(config, work_dir=work_dir)
+        self.x = self.plant.x
+        self.dx = float(self.plant.x_edges[1] - self.plant.x_edges[0])
+        self.T, self.dt_fine, self.keep_trajectories = float(T), float(dt_fine), bool(keep_trajectories)
+        self._dt = None
+        self._q: list[np.ndarray] = []
+        self._kept = None
+
+    @property
+    def t(self) -> float:
+        return self.plant.t
+
+    def reset(self, seed: int = 0) -> None:
+        self._q, self._kept, self._dt = [], None, None
+        self.plant.reset(seed)
+
+    def measure(self):
+        m = self.plant.measure()
+        self._q.append(m.q)
+        return m
+
+    def step(self, commands, dt: float) -> dict:
+        q_in = commands.get("inlet")
+        self._dt = dt
+        self.plant.step(float(commands["outlet"]), dt, q_in=None if q_in is None else float(q_in))
+        lg = self.plant.log
+        return {"outlet": lg["q_out"][-1], "inlet": lg["q_in"][-1]}
+
+    def set_inflow_boost(self, factor: float | None) -> None:
+        self.plant.set_inflow_boost(factor)
+
+    def close(self) -> None:
+        p = self.plant
+        if self._kept is None and getattr(p, "_running", False):
+            # integer vehicle indices for the fine fields (sorting strings costs more); names at the end
+            self._kept = {"traj": p.trajectories(names=False) if hasattr(p, "_traj") else None,
+                          "signal": p.signal_log() if hasattr(p, "_signal_log") else None,
+                          "log": {k: np.asarray(v, dtype=float) for k, v in p.log.items()}}
+        p.close()
+
+    def meta(self, record: dict) -> dict:
+        return {"config": self.config.to_dict()}
+
+    def extras(self, periods_done: int, complete: bool) -> dict:
+        p, n_done = self.plant, periods_done
+        kept = self._kept or {"traj": None, "signal": None, "log": {}}
+        totals = p.totals() if hasattr(p, "_totals") else {}  # emissions are complete after close
+        dt = self._dt or 0.0
+        T_done = n_done * dt
+        traj, log = kept["traj"], kept["log"]
+        if not complete and traj is not None:
+            keep = traj["t"] <= T_done + 1e-9  # samples of the interrupted period are dropped
+            traj = {k: v[keep] for k, v in traj.items()}
+        fine = _fine_fields(traj, p.x_edges, T_done if not complete else self.T, self.dt_fine, partial=not complete)
+        nx = p.x.size
+        q = self._q[: n_done + 1]
+        per = ("rate_cmd", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending",
+               "override_share", "q_in_cmd", "v_limit", "rho_zone")
+        out = {
+            "q": np.stack(q) if q else np.zeros((0, nx)),
+            **{k: log.get(k, np.zeros(0))[:n_done] for k in per},
+            "t_fine": fine.t_centres,
+            "rho_fine": fine.density,
+            "v_fine": fine.speed,
+            "q_fine": fine.flow,
+        }
+        if kept["signal"] is not None:  # the meter's signal over the whole run (SUMO time), e.g. to replay it in SUMO alone
+            out["signal_t"], out["signal_state"] = kept["signal"]
+        loops = p.loop_data
+        if loops is not None and dt > 0:
+            out["loop_q_in"] = loops.per_period("in", p._t0, dt, n_done) / dt
+            out["loop_q_out"] = loops.per_period("out", p._t0, dt, n_done) / dt
+            if self.config.vehicles == "sensed":  # the sensed vehicles do not reach the count point: SUMO's loops there
+                out["q_bottleneck"] = loops.per_period("bn", p._t0, dt, n_done) / dt
+        out["totals"] = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in totals.items()}
+        if self.keep_trajectories and traj is not None:
+            out["trajectories"] = {**traj, "vehicle_id": p.vehicle_names(traj["vehicle_id"])}
+        return out
 
 
 def run_sumo(
@@ -190,28 +212,33 @@ def run_sumo(
     dt_fine: float = 10.0,
     keep_trajectories: bool = False,
     on_error: str = "raise",
-) -> dict:
-    """Run one SUMO closed loop for T seconds at control period dt (s) and summarize it.
+    inflow_pulse: tuple[float, float, float] | None = None,
+) -> Result:
+    """Run one SUMO closed loop for T seconds at control period dt (s) through the one loop
+    (``cosim.loop.closed_loop`` on ``SumoLoopPlant``) and summarize it (``cosim.metrics.sumo_summary``).
 
     config: the plant (network, demand, meter, sensing, warm-up); its demand horizon is extended to
     cover warm-up + T. seed: demand draw and SUMO --seed. out_dir: SUMO's work folder (network,
-    demand, tripinfo/summary outputs) and, if given, ``sumo_result.npz`` + ``sumo_result.json``.
+    demand, tripinfo/summary outputs) and, if given, ``sumo_result.npz`` + ``sumo_result.json``
+    (``Result.save``). inflow_pulse: (relative size, start s, duration s) of extra mainline demand
+    (``cosim.loop.InflowPulse``).
 
-    Returns a dict with
+    Returns a ``cosim.loop.Result`` (its mapping view r[key] gives the keys below by name):
       t (n+1,) measurement times (s, 0 = control start); x (nx,) cell centres (m);
-      rho, v, q (n+1, nx): Edie fields seen by the controller (veh/m, m/s, veh/s);
-      q_cmd, rate_cmd, q_out, q_in, q_bottleneck, ramp_flow, ramp_queue, main_pending (n,): per period
-        commanded outflow, metering rate, achieved outflow at x = L, inflow at x = 0, bottleneck
-        discharge, achieved ramp flow (veh/s), mean ramp queue (veh), mainline vehicles waiting to
-        be inserted; q_in_cmd, v_limit, rho_zone (n,): commanded inflow (veh/s, NaN without an inlet
-        command), speed limit of the VSL zone in force (m/s) and its density (veh/m) during the period
-        (NaN without a zone);
+      rho, v (n+1, nx) and extras q: Edie fields seen by the controller (veh/m, m/s, veh/s);
+      q_cmd, q_out (n,): commanded outflow, achieved outflow at x = L; commands["inlet"] / q_in_cmd:
+        the commanded inflow (NaN / None without an inlet command);
+      extras rate_cmd, q_in, q_bottleneck, ramp_flow, ramp_queue, main_pending (n,): per period
+        metering rate, inflow at x = 0, bottleneck discharge, achieved ramp flow (veh/s), mean ramp
+        queue (veh), mainline vehicles waiting to be inserted; q_in_cmd, v_limit, rho_zone (n,):
+        commanded inflow (veh/s, NaN without an inlet command), speed limit of the VSL zone in force (m/s)
+        and its density (veh/m) during the period (NaN without a zone);
       t_fine (m,), rho_fine, v_fine, q_fine (m, nx): Edie fields from all trajectory samples on
         dt_fine cells (for space-time plots; v NaN where empty);
       loop_q_in, loop_q_out (n,): SUMO's induction-loop counts per period at x = 0 and x = L, all
-        lanes (veh/s; with config.loops, the default);
-      summary: scalar figures (see ``summarize``) plus complete (bool), error (None or
-        "Type: message"), periods_done, periods_planned; meta: config, seed, controller, T_done,
+        lanes (veh/s; with config.loops, the default); totals: ``SumoPlant.totals``;
+      summary: scalar figures (``cosim.metrics.sumo_summary``) plus complete (bool), error (None or
+        "Type: message"), periods_done, periods_planned; meta: config, seed, controller, T, dt, T_done,
         timings (wall_s, setup_s, warmup_s, control_loop_s, controller_s, rtf = T_done /
         control_loop_s, rtf_with_warmup, rtf_wall), error_traceback on failure;
       trajectories (if keep_trajectories): vehicle_id, t, x, v, lane samples.
@@ -236,103 +263,47 @@ def run_sumo(
     config = replace(config, demand=replace(config.demand, horizon=horizon))
     if config.loops and config.loop_period is None:
         config = replace(config, loop_period=_loop_period(config.warmup, dt, config.step_length))
-    plant = SumoPlant(config, work_dir=out_dir)
+    sumo = SumoLoopPlant(config, out_dir, T=T, dt_fine=dt_fine, keep_trajectories=keep_trajectories)
+    plant = sumo if inflow_pulse is None else InflowPulse(sumo, *inflow_pulse)
     t_wall = time.perf_counter()
-    ctrl_time = 0.0
-    ms = []
     failure: BaseException | None = None
-    t_loop = None
     try:
-        controller.reset()
-        plant.reset(seed)  # failures here propagate as they are (nothing measured yet)
-        t_loop = time.perf_counter()
-        ms.append(plant.measure())
-        for _ in range(n):
-            c0 = time.perf_counter()
-            q = controller.command(plant.t, ms[-1])
-            ctrl_time += time.perf_counter() - c0
-            if isinstance(q, dict):  # named actuators (models.two_sided): the inlet is the VSL zone
-                plant.step(float(q["outlet"]), dt, q_in=None if q.get("inlet") is None else float(q["inlet"]))
-            else:
-                plant.step(float(q), dt)
-            ms.append(plant.measure())
+        res = closed_loop(plant, controller, T, dt, seed=seed, scenario={"plant": "sumo", **config.to_dict()})
     except (Exception, KeyboardInterrupt) as e:
-        if t_loop is None:  # before control started
-            plant.close()
+        res = getattr(e, "partial", None)
+        if res is None:  # before control started: as it is (the plant closed)
+            sumo.close()
             raise
         failure = e
-    t_end = time.perf_counter()
-    try:
-        # periods with both the step and the measurement after it completed
-        n_done = min(len(plant.log.get("q_cmd", ())), len(ms) - 1)
-        ms = ms[: n_done + 1]
-        # integer vehicle indices for the fine fields (sorting strings costs more); names at the end
-        traj = plant.trajectories(names=False) if hasattr(plant, "_traj") else None
-        signal = plant.signal_log() if hasattr(plant, "_signal_log") else None
-        log = {k: np.asarray(v, dtype=float) for k, v in plant.log.items()}
-    finally:
-        plant.close()
-    totals = plant.totals() if hasattr(plant, "_totals") else {}  # emissions are complete after close
     wall = time.perf_counter() - t_wall
+    n_done = res.summary["periods_done"]
     T_done = n_done * dt
-    if failure is not None and traj is not None:
-        keep = traj["t"] <= T_done + 1e-9  # samples of the interrupted period are dropped
-        traj = {k: v[keep] for k, v in traj.items()}
-    fine = _fine_fields(traj, plant.x_edges, T_done if failure is not None else T, dt_fine,
-                        partial=failure is not None)
-    nx = plant.x.size
-    per = ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending",
-           "override_share", "q_in_cmd", "v_limit", "rho_zone")
-    out = {
-        "t": np.array([m.t for m in ms]),
-        "x": plant.x.copy(),
-        "rho": np.stack([m.rho for m in ms]) if ms else np.zeros((0, nx)),
-        "v": np.stack([m.v for m in ms]) if ms else np.zeros((0, nx)),
-        "q": np.stack([m.q for m in ms]) if ms else np.zeros((0, nx)),
-        **{k: log.get(k, np.zeros(0))[:n_done] for k in per},
-        "t_fine": fine.t_centres,
-        "rho_fine": fine.density,
-        "v_fine": fine.speed,
-        "q_fine": fine.flow,
+    status = dict(res.summary)
+    res.summary.clear()
+    res.summary.update(sumo_summary(res))
+    res.summary.update(status)
+    pt = sumo.plant.timings
+    t_setup = pt.get("setup_s", math.nan)
+    t_warm = pt.get("warmup_s", math.nan)
+    loop_s = res.timings["wall_s"]
+    ctrl_time = res.timings["controller_s"]
+    timings = {
+        "wall_s": wall, "controller_s": ctrl_time, "per_step_controller_s": ctrl_time / max(n_done, 1),
+        "setup_s": t_setup, "warmup_s": t_warm, "control_loop_s": loop_s,
+        # real-time factors: simulated s per wall s, of the controlled run alone and with the warm-up
+        "rtf": T_done / loop_s if loop_s > 0 else math.nan,
+        "rtf_with_warmup": (config.warmup + T_done) / (t_warm + loop_s) if t_warm + loop_s > 0 else math.nan,
+        "rtf_wall": (config.warmup + T_done) / wall if wall > 0 else math.nan,
     }
-    if signal is not None:  # the meter's signal over the whole run (SUMO time), e.g. to replay it in SUMO alone
-        out["signal_t"], out["signal_state"] = signal
-    loops = plant.loop_data
-    if loops is not None:
-        out["loop_q_in"] = loops.per_period("in", plant._t0, dt, n_done) / dt
-        out["loop_q_out"] = loops.per_period("out", plant._t0, dt, n_done) / dt
-        if config.vehicles == "sensed":  # the sensed vehicles do not reach the count point: SUMO's loops there
-            out["q_bottleneck"] = loops.per_period("bn", plant._t0, dt, n_done) / dt
-    out["summary"] = summarize(out, totals, config, T_done)
-    out["summary"]["complete"] = failure is None
-    out["summary"]["error"] = None if failure is None else f"{type(failure).__name__}: {failure}"
-    out["summary"]["periods_done"] = n_done
-    out["summary"]["periods_planned"] = n
-    t_setup = plant.timings.get("setup_s", math.nan)
-    t_warm = plant.timings.get("warmup_s", math.nan)
-    loop_s = t_end - t_loop
-    out["meta"] = {
-        "config": config.to_dict(),
-        "seed": int(seed),
-        "controller": getattr(controller, "name", type(controller).__name__),
-        "T": T,
-        "dt": dt,
-        "T_done": T_done,
-        "timings": {
-            "wall_s": wall, "controller_s": ctrl_time, "per_step_controller_s": ctrl_time / max(n_done, 1),
-            "setup_s": t_setup, "warmup_s": t_warm, "control_loop_s": loop_s,
-            # real-time factors: simulated s per wall s, of the controlled run alone and with the warm-up
-            "rtf": T_done / loop_s if loop_s > 0 else math.nan,
-            "rtf_with_warmup": (config.warmup + T_done) / (t_warm + loop_s) if t_warm + loop_s > 0 else math.nan,
-            "rtf_wall": (config.warmup + T_done) / wall if wall > 0 else math.nan,
-        },
-    }
-    if failure is not None:
-        out["meta"]["error_traceback"] = "".join(traceback.format_exception(failure))
-    if keep_trajectories and traj is not None:
-        out["trajectories"] = {**traj, "vehicle_id": plant.vehicle_names(traj["vehicle_id"])}
+    res.timings.clear()
+    res.timings.update(timings, dt=dt, steps=n)
+    tb = res.meta.pop("error_traceback", None)
+    res.meta.update({"seed": int(seed), "controller": res.controller, "T": T, "dt": dt, "T_done": T_done,
+                     "timings": timings})
+    if tb is not None:
+        res.meta["error_traceback"] = tb
     if out_dir is not None:
-        save_result(out, Path(out_dir))
+        save_result(res, Path(out_dir))
     if failure is not None:
         if isinstance(failure, KeyboardInterrupt):
             raise failure
@@ -340,8 +311,8 @@ def run_sumo(
             where = f"; partial result saved in {out_dir}" if out_dir is not None else ""
             raise SumoRunError(
                 f"SUMO run failed after {n_done} of {n} control periods (t = {T_done:g} s): "
-                f"{out['summary']['error']}{where}", out) from failure
-    return out
+                f"{res.summary['error']}{where}", res) from failure
+    return res
 
 
 def _loop_period(warmup: float, dt: float, h: float) -> float:
@@ -350,135 +321,10 @@ def _loop_period(warmup: float, dt: float, h: float) -> float:
     return math.gcd(a, b) * h if b > 0 else dt
 
 
-def summarize(out: dict, totals: dict, config: SumoPlantConfig, T: float) -> dict:
-    """Scalar figures of a run (SI units, plus veh/h and km/h copies where useful).
-
-    speed_var: variance (m^2/s^2) of the fine Edie speed field over the segment and the run;
-    v_min, v_mean: its minimum and mean (m/s); waves_per_cell, wave_amplitude(_kmh), slow_share (share
-    of time below 20 km/h) and their inlet_* copies on the first 200 m: ``wave_metrics`` of the fine field;
-    ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
-    including vehicles waiting for insertion; ttt_upstream_veh_h: upstream of x = 0 (the buffer and the
-    VSL zone) plus the mainline vehicles waiting for insertion, what a VSL costs upstream; VSL zone
-    (``_vsl_summary``): v_limit_mean_kmh, v_limit_min_kmh, vsl_changes, vsl_active_share,
-    inlet_bias_veh_h, inlet_rms_veh_h; throughput_veh_h: mean achieved outflow at x = L;
-    arrived: vehicles that left the network; teleports, collisions: SUMO's counts; hard_braking /
-    emergency_braking: events of a vehicle decelerating beyond its vType's decel / at its
-    emergencyDecel (emergency_braking_ramp: those of ramp vehicles; emergency_braking_meter: those of
-    ramp vehicles before the meter's stop line), emergency_stops: SUMO's count;
-    fuel_*_g, co2_*_g: SUMO's HBEFA4 fuel and CO2 (g) on
-    the segment and the network; ramp_queue_mean/max (veh); tracking: ``tracking_error`` of the
-    achieved outflow per period; tracking_total: the same on the whole-run mean; saturated_share:
-    share of periods where C - q_cmd fell outside [r_min, r_max]; override_share: share of SUMO steps
-    with the spill-back limit (``MeterParams.queue_max``) holding the meter at r_max; with induction loops:
-    loop_count_in / loop_count_out (SUMO's e1 counts over the run at x = 0 / x = L, all lanes),
-    count_in / count_out (the plant's crossing counts there), loop_period (s).
-    """
-    v = out["v_fine"]
-    finite = v[np.isfinite(v)]
-    waves = wave_metrics(v, out["x"])
-    m = config.meter
-    raw = m.capacity - out["q_cmd"]
-    sat = (raw < m.r_min - 1e-12) | (raw > m.r_max + 1e-12)
-    totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "tts_up", "fuel_seg", "fuel_net", "co2_seg",
-                                             "co2_net", "arrived", "teleports", "collisions", "hard_braking",
-                                             "emergency_braking", "emergency_braking_ramp", "emergency_braking_meter",
-                                             "emergency_stops")}
-
-    def mean(a):
-        return float(np.mean(a)) if np.size(a) else math.nan
-
-    def amax(a):
-        return float(np.max(a)) if np.size(a) else math.nan
-
-    extra = {}
-    if "loop_q_in" in out:
-        extra = {"loop_count_in": int(round(np.sum(out["loop_q_in"]) * _period(out))),
-                 "loop_count_out": int(round(np.sum(out["loop_q_out"]) * _period(out))),
-                 "count_in": int(round(np.sum(out["q_in"]) * _period(out))),
-                 "count_out": int(round(np.sum(out["q_out"]) * _period(out))),
-                 "loop_period": float(config.loop_period or 0.0)}
-    return {**extra,
-        "speed_var": float(np.var(finite)) if finite.size else math.nan,
-        "v_min": float(finite.min()) if finite.size else math.nan,
-        "v_mean": float(finite.mean()) if finite.size else math.nan,
-        "v_mean_kmh": float(finite.mean() * 3.6) if finite.size else math.nan,
-        **{k: waves[k] for k in ("waves_per_cell", "wave_amplitude", "wave_amplitude_kmh", "slow_share",
-                                 "inlet_speed_std", "inlet_waves_per_cell", "inlet_wave_amplitude",
-                                 "inlet_wave_amplitude_kmh", "inlet_slow_share", "inlet_length_m")},
-        "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
-        "ttt_net_veh_h": totals["tts_net"] / 3600.0,
-        "ttt_upstream_veh_h": totals["tts_up"] / 3600.0,
-        **_vsl_summary(out, config.network.speed_mainline),
-        "throughput_veh_h": mean(out["q_out"]) * 3600.0,
-        "ramp_flow_veh_h": mean(out["ramp_flow"]) * 3600.0,
-        "bottleneck_veh_h": mean(out["q_bottleneck"]) * 3600.0,
-        "arrived": int(totals["arrived"]),
-        "teleports": int(totals["teleports"]),
-        "collisions": int(totals["collisions"]),
-        "hard_braking": _count(totals.get("hard_braking", 0)),
-        "emergency_braking": _count(totals.get("emergency_braking", 0)),
-        "emergency_braking_ramp": _count(totals.get("emergency_braking_ramp", 0)),
-        "emergency_braking_meter": _count(totals.get("emergency_braking_meter", 0)),
-        "emergency_stops": int(totals.get("emergency_stops", 0)),
-        "fuel_seg_g": totals["fuel_seg"] / 1000.0,
-        "fuel_net_g": totals["fuel_net"] / 1000.0,
-        "co2_seg_g": totals["co2_seg"] / 1000.0,
-        "co2_net_g": totals["co2_net"] / 1000.0,
-        "ramp_queue_mean": mean(out["ramp_queue"]),
-        "ramp_queue_max": amax(out["ramp_queue"]),
-        "tracking": tracking_error(out["q_cmd"], out["q_out"]),
-        "tracking_total": {"bias": mean(out["q_out"]) - mean(out["q_cmd"])},
-        "saturated_share": mean(sat),
-        "override_share": mean(out["override_share"]) if "override_share" in out else math.nan,
-        "T": T,
-    }
-
-
-def _vsl_summary(out: dict, road: float) -> dict:
-    """The VSL zone's figures: mean and lowest speed limit in force (km/h), number of changes, share of
-    periods below the road's own limit, the inflow at x = 0 against the command (bias and RMS, veh/h, on
-    the periods with a command); NaN without a zone (or without an inlet command). road: the zone's own
-    limit (m/s), in force before the first command."""
-    v = np.asarray(out.get("v_limit", ()), dtype=float)
-    qc = np.asarray(out.get("q_in_cmd", ()), dtype=float)
-    nan = math.nan
-    if not v.size or not np.isfinite(v).any():
-        return {"v_limit_mean_kmh": nan, "v_limit_min_kmh": nan, "vsl_changes": nan, "vsl_active_share": nan,
-                "inlet_bias_veh_h": nan, "inlet_rms_veh_h": nan}
-    fin = np.isfinite(qc)
-    err = (np.asarray(out["q_in"], dtype=float)[fin] - qc[fin]) * 3600.0
-    return {"v_limit_mean_kmh": float(np.nanmean(v)) * 3.6, "v_limit_min_kmh": float(np.nanmin(v)) * 3.6,
-            "vsl_changes": int(np.count_nonzero(np.diff(np.r_[road, v]) != 0)),
-            "vsl_active_share": float(np.mean(v < road - 1e-9)),
-            "inlet_bias_veh_h": float(err.mean()) if err.size else nan,
-            "inlet_rms_veh_h": float(np.sqrt(np.mean(err**2))) if err.size else nan}
-
-
-def _count(value) -> int | float:
-    """An event count as an int; NaN (not observed, e.g. braking in the sensed mode) stays NaN."""
-    return int(value) if math.isfinite(value) else math.nan
-
-
-def _period(out: dict) -> float:
-    """Control period (s) of a result, from its measurement times (0 if fewer than two)."""
-    t = out["t"]
-    return float(t[1] - t[0]) if t.size > 1 else 0.0
-
-
-def save_result(out: dict, folder: Path) -> tuple[Path, Path]:
-    """Write folder/sumo_result.npz (arrays) and folder/sumo_result.json (summary + meta)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    arrays = {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
-    if "trajectories" in out:
-        tr = out["trajectories"]
-        arrays.update({f"traj_{k}": (np.asarray(v, dtype=str) if k == "vehicle_id" else v) for k, v in tr.items()})
-    npz = folder / "sumo_result.npz"
-    np.savez_compressed(npz, **arrays)
-    js = folder / "sumo_result.json"
-    s = out["summary"]
-    js.write_text(json.dumps({"format_version": 1, "complete": s.get("complete", True), "error": s.get("error"),
-                              "summary": s, "meta": out["meta"]}, indent=2, default=float))
-    return npz, js
+def save_result(res: Result, folder: Path) -> tuple[Path, Path]:
+    """Write folder/sumo_result.npz (arrays) and folder/sumo_result.json (summary + meta): ``Result.save``
+    (format 2; ``Result.load(folder / "sumo_result")`` reads it back)."""
+    return res.save(Path(folder) / "sumo_result")
 
 
 def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: float = 1800.0,
