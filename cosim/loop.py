@@ -133,6 +133,10 @@ class InflowPulse(PlantWrapper):
 
     def reset(self, seed: int = 0) -> None:
         self.inner.reset(seed)
+        base = self.inner
+        while isinstance(base, PlantWrapper):
+            base = base.inner
+        base.__dict__.get("_inflow_pulses", {}).pop(id(self), None)
         self._k = 0
         self._on = False
         self._dt = None
@@ -147,7 +151,16 @@ class InflowPulse(PlantWrapper):
         t = self._k * dt  # the loop's own clock (k dt): period k is inside when it starts inside
         on = self.start <= t < self.start + self.duration
         if on != self._on:
-            self.inner.set_inflow_boost(1.0 + self.size if on else None)
+            # pulses compose: the plant's inflow factor is 1 + the sizes of the pulses on now
+            base = self.inner
+            while isinstance(base, PlantWrapper):
+                base = base.inner
+            active = base.__dict__.setdefault("_inflow_pulses", {})
+            if on:
+                active[id(self)] = self.size
+            else:
+                active.pop(id(self), None)
+            base.set_inflow_boost(1.0 + sum(active.values()) if active else None)
             self._on = on
 
     def measure(self) -> Measurement:

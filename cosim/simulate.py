@@ -115,7 +115,7 @@ class PDEPlant:
 
     @property
     def t(self) -> float:
-        return self.state.t
+        return 0.0 if self.state is None else self.state.t
 
     def reset(self, seed: int = 0) -> None:
         self._plant = self._base

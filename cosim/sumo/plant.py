@@ -62,7 +62,7 @@ from sumo_net.demand import DemandParams, DemandProfile, generate_departures, wr
 from sumo_net.detectors import (EmissionData, LoopData, bottleneck_position, read_emissions, read_loops,
                                 write_emissions, write_loops)
 from sumo_net.network import NetworkParams, build_network, find_binary
-from sumo_net.vtypes import VehicleMix, VehicleType
+from sumo_net.vtypes import CAR_TYPE, TRUCK_TYPE, VehicleMix, VehicleType
 
 from .metering import MeterParams, RampMeter
 from .vsl import VSLParams, speed_limit
@@ -461,7 +461,13 @@ class SumoPlant:
         # scheduled departure times per stream, to count vehicles waiting for insertion (SUMO's
         # pending list also holds vehicles loaded ahead of their departure time)
         self._scheduled = {k: np.sort(np.round(v[0], 2)) for k, v in generate_departures(demand).items()}
-        self._departed = {"main": 0, "ramp": 0}
+        self._departed = {"main": 0, "ramp": 0, "pulse": 0}
+        self._demand = demand
+        # the inflow pulse's own stream: an independent child of the demand's seed (generate_departures
+        # draws children 0 and 1)
+        self._pulse_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
+        self._boost: float | None = None
+        self.pulse_vehicles = 0
         self._end = demand.horizon
         scfg = SumoConfig(
             seed=seed,
@@ -642,7 +648,42 @@ class SumoPlant:
                 raise ValueError("an inflow command needs the network's VSL zone (NetworkParams.vsl_length > 0)")
             self._command_inlet(float(q_in))
         self._q_in_cmd = math.nan if q_in is None else float(q_in)
+        if self._boost is not None and self._boost > 1.0:
+            self._insert_pulse(float(dt))
         self._advance(float(q_out), float(dt), record=True)
+
+    def set_inflow_boost(self, factor: float | None) -> None:
+        """An upstream inflow pulse: from the next step on, until called with None, extra mainline vehicles
+        at (factor - 1) times the mainline demand rate of the time (Poisson arrivals by thinning, as the
+        demand's own; the truck share of the mix), drawn from the run's seed (an independent child stream
+        of the demand's), inserted on the mainline route like the demand's vehicles (departLane,
+        departSpeed) with ids pulse.<k>; ``pulse_vehicles`` counts them. factor <= 1 inserts nothing
+        (scheduled vehicles are not removed). For ``cosim.loop.InflowPulse``."""
+        if not self._running:
+            raise RuntimeError("SumoPlant.set_inflow_boost before reset (or after close)")
+        if factor is not None and not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"inflow factor must be finite and > 0, got {factor!r}")
+        self._boost = None if factor is None else float(factor)
+
+    def _insert_pulse(self, dt: float) -> None:
+        d = self._demand
+        extra = self._boost - 1.0
+        lam = d.mainline.max_rate() * extra
+        if lam <= 0:
+            return
+        h = self.config.step_length
+        t0 = self.sumo_time
+        rng = self._pulse_rng
+        n = rng.poisson(lam * dt)
+        t = np.sort(rng.uniform(t0, t0 + dt, size=n))
+        keep = rng.uniform(0.0, lam, size=n) < d.mainline.rate(t) * extra
+        truck = rng.uniform(size=n) < d.mix.truck_share
+        for ti, tr in zip(t[keep], truck[keep]):
+            depart = max(math.ceil(ti / h) * h, t0 + h)  # on the step grid, not in the past
+            self._ls.vehicle.add(f"pulse.{self.pulse_vehicles}", "main", typeID=TRUCK_TYPE if tr else CAR_TYPE,
+                                 depart=f"{depart:.2f}", departLane=d.mainline_depart_lane,
+                                 departSpeed=str(d.depart_speed))
+            self.pulse_vehicles += 1
 
     def _command_inlet(self, q_in: float) -> None:
         """Set the zone's speed limit for the commanded inflow (at most one change per hold time)."""
@@ -832,12 +873,12 @@ class SumoPlant:
         """A new vehicle index (departure order) and its per-vehicle state slots."""
         k = len(self._names)
         self._names[vid] = k
-        self._departed["ramp" if vid.startswith("ramp") else "main"] += 1
+        self._departed["ramp" if vid.startswith("ramp") else "pulse" if vid.startswith("pulse") else "main"] += 1
         if k >= self._prev_x.size:  # grow the per-vehicle arrays (amortized doubling)
             grow = self._prev_x.size
             for name, fill, dtype, width in _PER_VEHICLE:
                 setattr(self, name, np.concatenate([getattr(self, name), np.full((grow, *width), fill, dtype)]))
-        self._is_main[k] = vid.startswith("main")
+        self._is_main[k] = not vid.startswith("ramp")  # the demand's main.* and the inflow pulse's pulse.*
         if self._exact:  # braking thresholds: only the exact mode sees every vehicle's speed
             self._decel[k], self._edecel[k] = self._vtype_decel.get(self._ls.vehicle.getTypeID(vid),
                                                                     (np.inf, np.inf))

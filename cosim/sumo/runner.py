@@ -131,7 +131,7 @@ class SumoLoopPlant:
 
     @property
     def t(self) -> float:
-        return self.plant.t
+        return self.plant.t if hasattr(self.plant, "sumo_time") else 0.0
 
     def reset(self, seed: int = 0) -> None:
         self._q, self._kept, self._dt = [], None, None
@@ -196,6 +196,8 @@ class SumoLoopPlant:
             if self.config.vehicles == "sensed":  # the sensed vehicles do not reach the count point: SUMO's loops there
                 out["q_bottleneck"] = loops.per_period("bn", p._t0, dt, n_done) / dt
         out["totals"] = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in totals.items()}
+        if getattr(p, "pulse_vehicles", 0):
+            out["pulse_vehicles"] = int(p.pulse_vehicles)
         if self.keep_trajectories and traj is not None:
             out["trajectories"] = {**traj, "vehicle_id": p.vehicle_names(traj["vehicle_id"])}
         return out
