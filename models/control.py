@@ -63,14 +63,24 @@ class ActuatorLimits:
 
 
 class Limited:
-    """A controller whose command is clipped to actuator limits."""
+    """A controller whose outlet command is clipped to actuator limits: a float command, or the "outlet"
+    entry of a named-actuator command ({"inlet": q_in, "outlet": q_out}; the other entries as they are).
+    (The loop's own limits, ``cosim.loop.closed_loop(limits=...)``, clip after every controller wrapper;
+    this wrapper clips where it sits, e.g. under a quantizer.)"""
 
     def __init__(self, inner: Controller, limits: ActuatorLimits):
         self.inner, self.limits = inner, limits
         self.name = inner.name
+        self.actuators = getattr(inner, "actuators", ("outlet",))
 
-    def command(self, t: float, m: Measurement) -> float:
-        return self.limits.apply(self.inner.command(t, m))
+    def command(self, t: float, m: Measurement):
+        q = self.inner.command(t, m)
+        if isinstance(q, dict):
+            out = dict(q)
+            if "outlet" in out:
+                out["outlet"] = self.limits.apply(out["outlet"])
+            return out
+        return self.limits.apply(q)
 
     def reset(self) -> None:
         self.inner.reset()

@@ -119,16 +119,13 @@ def build_controller(name: str, design, config, scenario: str | None = None):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
     from models.control import ActuatorLimits, Limited  # noqa: PLC0415
 
-    from cosim.sumo.vsl import OutletLimited  # noqa: PLC0415
-
     check_applies([name])
     inlet = "inlet" in controller_entry(name).actuators
     if inlet:
         check_inlet([name], config, scenario)
     lo, hi = config.meter.outflow_range()
     inner = make_controller(name, design.with_(nx=int(round(design.L / config.sensing.dx))))
-    if inlet:  # {"inlet", "outlet"}: the meter's range on the outlet, the gantry's in the plant
-        return OutletLimited(inner, ActuatorLimits(max(lo, 0.0), hi))
+    # the meter's range on the outlet (of {"inlet", "outlet"} too: the gantry's speeds limit the inlet in the plant)
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
 
 

@@ -24,7 +24,6 @@ import json
 import math
 import multiprocessing
 import time
-import traceback
 from dataclasses import replace
 from pathlib import Path
 

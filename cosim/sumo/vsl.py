@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from models.control import ActuatorLimits
 
 KMH = 1.0 / 3.6  # m/s per km/h
 
@@ -75,26 +74,3 @@ def speed_limit(q_in: float, rho_zone: float, params: VSLParams) -> float:
         k = min(max(round(v / p.quantum), lo), hi)
         v = k * p.quantum
     return float(v)
-
-
-class OutletLimited:
-    """A controller with named actuators ({"inlet": q_in, "outlet": q_out}, veh/s) whose outlet
-    command is clipped to the ramp meter's outflow range (the inlet is limited by the gantry's speeds
-    in the plant). A plain float command (outlet only) is clipped as ``models.control.Limited`` does."""
-
-    def __init__(self, inner, limits: ActuatorLimits):
-        self.inner, self.limits = inner, limits
-        self.name = inner.name
-        self.actuators = getattr(inner, "actuators", ("outlet",))
-
-    def command(self, t: float, m):
-        q = self.inner.command(t, m)
-        if isinstance(q, dict):
-            out = dict(q)
-            if "outlet" in out:
-                out["outlet"] = self.limits.apply(out["outlet"])
-            return out
-        return self.limits.apply(q)
-
-    def reset(self) -> None:
-        self.inner.reset()
