@@ -225,3 +225,37 @@ def test_sumo_two_actuator_command(sumo):
     np.testing.assert_allclose(r.commands["inlet"][2:], 0.3)
     np.testing.assert_allclose(r.extras["q_in_cmd"][2:], 0.3)  # what the plant logged
     assert np.nanmin(r.extras["v_limit"]) < 27.0  # the zone's speed limit came down
+
+
+class _Interrupt(Failing):
+    def command(self, t, m):
+        if t >= self.fail_at - 1e-9:
+            raise KeyboardInterrupt
+        return self.q
+
+
+def test_ctrl_c_keeps_the_partial_result_and_is_re_raised():
+    sc = _pde("nonlinear")
+    with pytest.raises(KeyboardInterrupt) as e:
+        simulate(sc, _Interrupt(sc.eq.q_star, 5.0), on_error="return")  # Ctrl-C is never swallowed
+    p = e.value.partial
+    assert p.summary["complete"] is False and p.summary["periods_done"] == 5 and p.t.size == 6
+    assert p.summary["error"].startswith("KeyboardInterrupt")
+
+
+def test_load_reads_the_sumo_runners_format_1_files(tmp_path):
+    """The files `run_sumo` wrote before the one loop (flat arrays, summary + meta) load as a Result."""
+    n, nx = 3, 4
+    arrays = {"t": np.arange(n + 1.0), "x": np.arange(nx) + 0.5, "rho": np.ones((n + 1, nx)), "v": np.ones((n + 1, nx)),
+              "q": np.ones((n + 1, nx)), "q_cmd": np.full(n, 0.7), "q_out": np.full(n, 0.69), "q_in_cmd": np.full(n, np.nan),
+              "ramp_queue": np.arange(n * 1.0), "v_fine": np.ones((2, nx)), "traj_t": np.arange(5.0),
+              "traj_vehicle_id": np.array(["main.0"] * 5)}
+    np.savez_compressed(tmp_path / "sumo_result.npz", **arrays)
+    (tmp_path / "sumo_result.json").write_text(json.dumps(
+        {"format_version": 1, "complete": True, "error": None, "summary": {"complete": True, "arrived": 7},
+         "meta": {"controller": "open-loop", "timings": {"wall_s": 1.0}}}))
+    r = Result.load(tmp_path / "sumo_result")
+    assert r.controller == "open-loop" and r.summary["arrived"] == 7 and r.timings == {"wall_s": 1.0}
+    np.testing.assert_array_equal(r["ramp_queue"], arrays["ramp_queue"])
+    np.testing.assert_array_equal(r.q_cmd, arrays["q_cmd"])
+    assert r.extras["trajectories"]["vehicle_id"].tolist() == ["main.0"] * 5 and r.rel_norm is None

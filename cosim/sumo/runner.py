@@ -1,9 +1,12 @@
-"""One SUMO closed loop: ``run_sumo(config, controller, T, dt, seed, out_dir) -> dict``.
+"""One SUMO closed loop: ``run_sumo(config, controller, T, dt, seed, out_dir) -> cosim.loop.Result``.
 
-The controller is any object with ``command(t, measurement) -> q_out`` (veh/s) and ``reset()``
-(``models.control`` controllers, or ``ConstantOutflow`` for the open loop). Every control period dt
-the plant is measured (Edie fields of the last window), the controller commands the segment outflow,
-and the ramp meter realizes it for dt seconds.
+The controller is any object with ``command(t, measurement) -> q_out`` (veh/s, or named actuators
+{"inlet": q_in, "outlet": q_out}) and ``reset()`` (``models.control`` controllers, or
+``ConstantOutflow`` for the open loop). ``SumoLoopPlant`` is the SUMO plant as the loop's
+``cosim.loop.Plant``; ``run_sumo`` builds it and runs the project's one loop
+(``cosim.loop.closed_loop``): every control period dt the plant is measured (Edie fields of the last
+window), the controller commands the segment outflow, and the ramp meter realizes it for dt seconds.
+The run's figures are ``cosim.metrics.sumo_summary`` of the Result.
 
 libsumo runs one simulation per process; ``run_sumo_isolated`` runs ``run_sumo`` in a fresh spawned
 process (the controller and the config must be picklable) so that several runs, or a run inside a
