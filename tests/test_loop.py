@@ -192,8 +192,9 @@ def test_sumo_in_the_one_loop_shape_extras_and_round_trip(sumo):
     for k in ("v_fine", "ramp_queue", "signal_state", "q"):
         np.testing.assert_array_equal(back.extras[k], r.extras[k], err_msg=k)
     assert _js(back.extras["totals"]) == _js(r.extras["totals"]) and _js(back.summary) == _js(r.summary)
-    from cosim.metrics import sumo_summary
+    from cosim.metrics import speed_std, sumo_summary
 
+    assert speed_std(back) == pytest.approx(math.sqrt(r.summary["speed_var"]), rel=1e-12)
     s = sumo_summary(back)  # the measures of a loaded Result: the same figures
     assert _js(s) == _js({k: r.summary[k] for k in s})
 
