@@ -164,6 +164,11 @@ def _sumo_runs(folder: str) -> dict:
     vsl = SumoPlantConfig(demand=demand, warmup=60.0, network=NetworkParams(vsl_length=250.0))
     out["two"] = run_sumo(vsl, TwoActuators(0.75, 0.3, 60.0), T=150.0, dt=30.0, seed=3)
     out["is_plant"] = isinstance(SumoLoopPlant(cfg, T=60.0), Plant)
+    from cosim.study.sumo_points import run_sumo_point  # a robustness point on SUMO with an inflow pulse
+
+    out["point"] = run_sumo_point({"controller": "open-loop", "noise": 0.0, "delay_s": 0.0, "quantization_veh_h": 0.0,
+                                   "horizon": 60.0, "seed": 1, "inflow_pulse": 0.3, "pulse_window_s": (0.0, 60.0),
+                                   "run_id": "pulse"}, None)
     return out
 
 
@@ -219,6 +224,11 @@ def test_sumo_inflow_pulse_inserts_seeded_extra_mainline_vehicles(sumo):
 
 
 @needs_sumo
+def test_a_robustness_point_runs_the_pulse_on_sumo(sumo):
+    assert sumo["point"]["status"] == "ok" and sumo["point"]["throughput_veh_h"] > 0
+
+
+@needs_sumo
 def test_sumo_two_actuator_command(sumo):
     r = sumo["two"]
     assert r.summary["complete"]
@@ -260,3 +270,32 @@ def test_load_reads_the_sumo_runners_format_1_files(tmp_path):
     np.testing.assert_array_equal(r["ramp_queue"], arrays["ramp_queue"])
     np.testing.assert_array_equal(r.q_cmd, arrays["q_cmd"])
     assert r.extras["trajectories"]["vehicle_id"].tolist() == ["main.0"] * 5 and r.rel_norm is None
+
+
+def test_a_robustness_sweep_takes_the_inflow_pulse_on_sumo(tmp_path):
+    """The pulse is a plant wrapper that SUMO takes too: a SUMO sweep accepts a positive pulse (its
+    points carry it to run_sumo) and refuses a negative one in one line (SUMO's pulse only adds vehicles)."""
+    from cosim.study.robustness import StudyError, load_study
+
+    text = """
+[study]
+name = "sumo-pulse"
+horizon = 60.0
+[defaults]
+scenarios = ["sumo-ngsim"]
+ics = ["stop-and-go"]
+plants = ["sumo"]
+controllers = ["backstepping"]
+[[sweep]]
+name = "pulse"
+seed = [1]
+inflow_pulse = [PULSE]
+"""
+    p = tmp_path / "s.toml"
+    p.write_text(text.replace("PULSE", "0.3"))
+    study = load_study(str(p))
+    assert [run["inflow_pulse"] for run in study.runs] == [0.3]
+    p.write_text(text.replace("PULSE", "-0.3"))
+    with pytest.raises(StudyError, match="negative pulse is not available on the SUMO plant") as e:
+        load_study(str(p))
+    assert "\n" not in str(e.value)

@@ -158,9 +158,12 @@ def load_study(name_or_path: str) -> Study:
                 "sumo" in lists["plants"] and len(lists["plants"]) > 1):
             raise _err(path, at("plants"), f"the SUMO plant runs the SUMO scenarios ({', '.join(sumo_names)}) only, in a sweep of its own")
         if "sumo" in lists["plants"]:
-            for key in ("tau_factor", "inflow_pulse", "q_max_factor", "q_min_factor"):
+            for key in ("tau_factor", "q_max_factor", "q_min_factor"):  # the inflow pulse runs on SUMO too
                 if key in merged and any(v != AXES[key][0] for v in merged[key]):
                     raise _err(path, at(key), "not available on the SUMO plant (the meter sets the actuator range)")
+            if any(v < 0 for v in merged.get("inflow_pulse", ())):
+                raise _err(path, at("inflow_pulse"), "a negative pulse is not available on the SUMO plant (its pulse "
+                           "inserts extra vehicles; scheduled ones are not removed)")
         for s in lists["scenarios"]:
             if s in sumo_names:
                 scenarios.append({"scenario": s})
@@ -357,7 +360,7 @@ def run_and_store(spec: dict, out: str) -> dict:
 def _run_sumo(spec: dict, artifacts_dir: str | None) -> dict:
     from cosim.study.sumo_points import run_sumo_point  # noqa: PLC0415
 
-    return run_sumo_point(spec, artifacts_dir)
+    return run_sumo_point({**spec, "pulse_window_s": (PULSE_START_S, PULSE_DURATION_S)}, artifacts_dir)
 
 
 # ---- the store ---------------------------------------------------------------------------------------

@@ -26,7 +26,11 @@ def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
     if spec["quantization_veh_h"]:
         ctrl = Quantized(ctrl, spec["quantization_veh_h"] / 3600.0)
     T = float(spec["horizon"]) if not isinstance(spec["horizon"], str) else 900.0
-    out = run_sumo(config, ctrl, T=T, dt=SUMO_DT, seed=int(spec["seed"]))
+    pulse = None
+    if spec.get("inflow_pulse"):  # cosim.loop.InflowPulse on SUMO: extra mainline vehicles, seeded
+        start, duration = spec["pulse_window_s"]  # the study's window (cosim.study.robustness)
+        pulse = (float(spec["inflow_pulse"]), float(start), float(duration))
+    out = run_sumo(config, ctrl, T=T, dt=SUMO_DT, seed=int(spec["seed"]), inflow_pulse=pulse)
     s = out["summary"]
     if artifacts_dir:
         save_artifact(artifacts_dir, spec["run_id"], t=out["t"], q_cmd=out["q_cmd"], q_out=out["q_out"],
