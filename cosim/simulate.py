@@ -161,7 +161,10 @@ class PDEPlant:
                 **inlet_cost(record["commands"]["inlet"], record["dt"], q_star)}
 
     def run_compiled(self, controller, dt, n, limits, t_rec, rho_rec, v_rec, q_cmd, q_out) -> tuple[int, int, float]:
-        """The compiled loop (``_fused_loop``) from the current state: (steps done, limited, controller s)."""
+        """The compiled loop (``_fused_loop``) from the current state: (steps done, limited, controller s);
+        none without outlet limits (the compiled loop clips to them)."""
+        if limits is None:
+            return 0, 0, 0.0
         k, self.state, limited, ctrl_s = _fused_loop(self._plant, self.state, controller, dt, n, limits, t_rec,
                                                     rho_rec, v_rec, q_cmd, q_out)
         return k, limited, ctrl_s
