@@ -110,7 +110,6 @@ V_SLOW = 20.0 / 3.6  # m/s: "slow" threshold of the time-share metrics (20 km/h)
 INLET_LENGTH = 200.0  # m: the inlet part of the segment, what the waves leave upstream
 
 
-
 def stop_and_go_waves(v: np.ndarray, v_stop: float = 5.0, v_go: float = 10.0) -> dict:
     """Stop-and-go waves in a speed field v[t, x] (m/s) by hysteresis at every cell.
 

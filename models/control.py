@@ -122,26 +122,35 @@ class _RiemannOutflowLaw:
         pass
 
 
-class OpenLoop:
-    """No control: the outlet passes the equilibrium flow q*."""
+class ConstantOutflow:
+    """Open loop: a constant commanded outflow q (veh/s) (on SUMO: the meter at the rate C - q)."""
 
-    name = "open-loop"
+    def __init__(self, q: float, name: str = "open-loop"):
+        if not (math.isfinite(q) and q >= 0):
+            raise ValueError(f"q must be finite and >= 0 (veh/s), got {q!r}")
+        self.q = float(q)
+        self.name = name
 
-    def __init__(self, model: DesignModel):
-        self.model = model
-
-    def command(self, t: float, m: Measurement) -> float:
-        return self.model.eq.q_star
-
-    def affine_law(self, x: np.ndarray):
-        """The open loop as an affine law with zero gains (see Backstepping.affine_law)."""
-        if type(self).command is not OpenLoop.command:
-            return None
-        eq = self.model.eq
-        return eq.q_star, np.zeros(x.shape[0]), np.zeros(x.shape[0]), eq.rho_star, eq.v_star
+    def command(self, t: float, m) -> float:
+        return self.q
 
     def reset(self) -> None:
         pass
+
+
+class OpenLoop(ConstantOutflow):
+    """No control: the outlet passes the equilibrium flow q* of the design model."""
+
+    def __init__(self, model: DesignModel):
+        super().__init__(model.eq.q_star, "open-loop")
+        self.model = model
+
+    def affine_law(self, x: np.ndarray):
+        """The open loop as an affine law with zero gains (see Backstepping.affine_law)."""
+        if type(self).command is not ConstantOutflow.command:
+            return None
+        eq = self.model.eq
+        return self.q, np.zeros(x.shape[0]), np.zeros(x.shape[0]), eq.rho_star, eq.v_star
 
 
 class Backstepping(_RiemannOutflowLaw):

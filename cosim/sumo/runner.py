@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.loop import InflowPulse, Result, closed_loop
+from models.control import ConstantOutflow  # noqa: F401  (the open loop; re-exported for the SUMO callers)
 from cosim.metrics import INLET_LENGTH, V_SLOW, stop_and_go_waves, sumo_summary, wave_metrics  # noqa: F401
 
 from .plant import SumoPlant, SumoPlantConfig, SumoStartError
@@ -55,22 +56,6 @@ class SumoRunError(RuntimeError):
 
     def __str__(self) -> str:
         return str(self.args[0])
-
-
-class ConstantOutflow:
-    """Open loop: a constant commanded outflow q (veh/s)."""
-
-    def __init__(self, q: float, name: str = "open-loop"):
-        if not (math.isfinite(q) and q >= 0):
-            raise ValueError(f"q must be finite and >= 0 (veh/s), got {q!r}")
-        self.q = float(q)
-        self.name = name
-
-    def command(self, t: float, m) -> float:
-        return self.q
-
-    def reset(self) -> None:
-        pass
 
 
 class ScheduledOutflow:
