@@ -435,6 +435,7 @@ def closed_loop(plant, controller: Controller, horizon: float, control_period: f
     t_change: dict[str, float] = {}
     steps = measured = k0 = 0
     failure: BaseException | None = None
+    acts = [(a, limits.get(a), cmd[a]) for a in names]
     t0 = time.perf_counter()
     try:
         fast = getattr(plant, "run_compiled", None) if compiled else None
@@ -454,29 +455,30 @@ def closed_loop(plant, controller: Controller, horizon: float, control_period: f
                 m = sense(m)
             c0 = time.perf_counter()
             raw = controller.command(m.t, m)
-            given = raw if isinstance(raw, Mapping) else {"outlet": raw}
-            if given is raw:
+            if isinstance(raw, float) or not isinstance(raw, Mapping):  # a float: the outlet
+                given = {"outlet": raw}
+            else:
+                given = raw
                 unknown = [a for a in raw if a not in names]
                 if unknown:
                     raise ValueError(f"controller commands {', '.join(map(repr, unknown))}; the plant's actuators "
                                      f"are {', '.join(names)}")
             applied = {}
-            for a in names:
+            for a, lim, rec in acts:
                 val = given.get(a)
                 if val is None:
                     val = defaults.get(a)
                 if val is not None:
-                    lim = limits.get(a)
                     if lim is None:
                         held[a] = float(val)
-                    elif a not in held or lim.hold <= 0 or k * dt >= t_change[a] + lim.hold - 1e-9:
+                    elif lim.hold <= 0 or a not in held or k * dt >= t_change[a] + lim.hold - 1e-9:
                         q = lim.apply(float(val))
                         if a == "outlet":
                             limited += q != val
                         held[a] = q
                         t_change[a] = k * dt
                 if a in held:
-                    applied[a] = cmd[a][k] = held[a]
+                    applied[a] = rec[k] = held[a]
             ctrl_s += time.perf_counter() - c0
             achieved = plant.step(applied, dt)
             steps += 1
