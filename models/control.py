@@ -45,28 +45,42 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class ActuatorLimits:
-    """Bounds on the commanded outflow (veh/s), applied identically to every controller."""
+    """Bounds on a commanded flow (veh/s), applied identically to every controller; hold: the shortest
+    time (s) a value stays before the next command is taken (0: every control period)."""
 
     q_min: float = 0.0
     q_max: float = math.inf
+    hold: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.q_min >= 0.0 and self.q_max > self.q_min):
             raise ValueError(f"actuator limits need 0 <= q_min < q_max, got [{self.q_min}, {self.q_max}]")
+        if not (math.isfinite(self.hold) and self.hold >= 0.0):
+            raise ValueError(f"actuator hold time must be finite and >= 0 (s), got {self.hold!r}")
 
     def apply(self, q: float) -> float:
         return min(max(q, self.q_min), self.q_max)
 
 
 class Limited:
-    """A controller whose command is clipped to actuator limits."""
+    """A controller whose outlet command is clipped to actuator limits: a float command, or the "outlet"
+    entry of a named-actuator command ({"inlet": q_in, "outlet": q_out}; the other entries as they are).
+    (The loop's own limits, ``cosim.loop.closed_loop(limits=...)``, clip after every controller wrapper;
+    this wrapper clips where it sits, e.g. under a quantizer.)"""
 
     def __init__(self, inner: Controller, limits: ActuatorLimits):
         self.inner, self.limits = inner, limits
         self.name = inner.name
+        self.actuators = getattr(inner, "actuators", ("outlet",))
 
-    def command(self, t: float, m: Measurement) -> float:
-        return self.limits.apply(self.inner.command(t, m))
+    def command(self, t: float, m: Measurement):
+        q = self.inner.command(t, m)
+        if isinstance(q, dict):
+            out = dict(q)
+            if "outlet" in out:
+                out["outlet"] = self.limits.apply(out["outlet"])
+            return out
+        return self.limits.apply(q)
 
     def reset(self) -> None:
         self.inner.reset()
@@ -108,26 +122,35 @@ class _RiemannOutflowLaw:
         pass
 
 
-class OpenLoop:
-    """No control: the outlet passes the equilibrium flow q*."""
+class ConstantOutflow:
+    """Open loop: a constant commanded outflow q (veh/s) (on SUMO: the meter at the rate C - q)."""
 
-    name = "open-loop"
+    def __init__(self, q: float, name: str = "open-loop"):
+        if not (math.isfinite(q) and q >= 0):
+            raise ValueError(f"q must be finite and >= 0 (veh/s), got {q!r}")
+        self.q = float(q)
+        self.name = name
 
-    def __init__(self, model: DesignModel):
-        self.model = model
-
-    def command(self, t: float, m: Measurement) -> float:
-        return self.model.eq.q_star
-
-    def affine_law(self, x: np.ndarray):
-        """The open loop as an affine law with zero gains (see Backstepping.affine_law)."""
-        if type(self).command is not OpenLoop.command:
-            return None
-        eq = self.model.eq
-        return eq.q_star, np.zeros(x.shape[0]), np.zeros(x.shape[0]), eq.rho_star, eq.v_star
+    def command(self, t: float, m) -> float:
+        return self.q
 
     def reset(self) -> None:
         pass
+
+
+class OpenLoop(ConstantOutflow):
+    """No control: the outlet passes the equilibrium flow q* of the design model."""
+
+    def __init__(self, model: DesignModel):
+        super().__init__(model.eq.q_star, "open-loop")
+        self.model = model
+
+    def affine_law(self, x: np.ndarray):
+        """The open loop as an affine law with zero gains (see Backstepping.affine_law)."""
+        if type(self).command is not ConstantOutflow.command:
+            return None
+        eq = self.model.eq
+        return self.q, np.zeros(x.shape[0]), np.zeros(x.shape[0]), eq.rho_star, eq.v_star
 
 
 class Backstepping(_RiemannOutflowLaw):
