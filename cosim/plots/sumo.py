@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.loop import Result
+
 
 def _plt():
     import matplotlib  # lazy: matplotlib (0.4 s import) only when a plot is drawn  # noqa: PLC0415
@@ -18,8 +20,6 @@ def _plt():
 
 def _load(npz: Path):
     """A saved SUMO run (``cosim.loop.Result.load``; its mapping view gives the arrays by name)."""
-    from cosim.loop import Result  # noqa: PLC0415
-
     return Result.load(Path(npz).with_suffix(""))
 
 
