@@ -78,12 +78,21 @@ def run_bench(quick: bool = False) -> dict:
     out["loop_overhead"] = loop_overhead(sc, 1 if quick else 5)
     out["gain_acquisition_s"] = bench_gain_acquisition(sc)
     out["study_throughput"] = bench_study_throughput(12 if quick else 120)
-    out["sumo"] = bench_sumo(300.0 if quick else 900.0)
+    out["sumo"] = bench_sumo(300.0 if quick else 900.0, sensing="detectors")
+    # the plant's default sensing (every vehicle near the segment read each step), the key before
+    out["sumo_trajectory_sensing"] = bench_sumo(300.0 if quick else 900.0)
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
     }
     return out
+
+
+def bench_sumo_only(quick: bool = False) -> dict:
+    """The SUMO entries of ``run_bench`` alone (``python -m bench --only sumo``)."""
+    T = 300.0 if quick else 900.0
+    return {"machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
+            "quick": quick, "sumo": bench_sumo(T, sensing="detectors"), "sumo_trajectory_sensing": bench_sumo(T)}
 
 
 def loop_overhead(sc, repeat: int = 5) -> dict:
@@ -143,7 +152,7 @@ def bench_gain_acquisition(sc) -> dict:
     return res
 
 
-def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
+def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "trajectories") -> dict:
     """Real-time factor of the default SUMO scenario with exact backstepping in the loop (libsumo),
     and, as this machine's reference in the same run, the SUMO binary alone on the configuration that
     run wrote (same network, demand, detectors and emission output; no TraCI) with the meter's signal
@@ -155,7 +164,13 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
     closed_loop_over_sumo_alone is the ratio of the wall times; on a machine shared with other jobs
     the two runs see different loads, so the CPU times (this process plus its children, e.g.
     netconvert; the SUMO binary as a child) and their ratio are reported as well, with the load
-    average before and after. vehicles: the plant's ``SumoPlantConfig.vehicles`` mode."""
+    average before and after. vehicles: the plant's ``SumoPlantConfig.vehicles`` mode; sensing: its
+    ``SensingParams.source`` ("trajectories": the default, every vehicle near the segment read each
+    step; "detectors": SUMO's cell detectors, which the SUMO-alone run then evaluates too, since they
+    are part of the configuration).
+
+    ``cosim bench`` reports ``sumo`` with the detectors (the closed loop's fast mode) and
+    ``sumo_trajectory_sensing`` with the default sensing, each with its own SUMO-alone reference."""
     import re  # noqa: PLC0415
     import resource  # noqa: PLC0415
     import subprocess  # noqa: PLC0415
@@ -175,7 +190,13 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
 
         with tempfile.TemporaryDirectory() as d:
             t0, c0, k0 = time.perf_counter(), cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
-            r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=d, plant={"vehicles": vehicles})
+            from dataclasses import replace  # noqa: PLC0415
+
+            from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
+
+            sens = replace(plant_config().sensing, source=sensing)
+            r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=d,
+                         plant={"vehicles": vehicles, "sensing": sens})
             wall = time.perf_counter() - t0
             cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
             horizon = r["meta"]["config"]["warmup"] + T
@@ -198,6 +219,7 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed") -> dict:
         return {"error": f"{type(e).__name__}: {e}"}
     s = r["summary"]
     return {"controlled_s": T, "warmup_s": r["meta"]["config"].get("warmup", None), "vehicles": vehicles,
+            "sensing": sensing,
             "wall_s": wall,
             "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"],
             "sumo_alone_s": alone, "sumo_alone_real_time_factor": horizon / alone,
@@ -256,7 +278,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", choices=("all", "sumo"), default="all",
+                    help="sumo: only the SUMO closed loop's entries (sumo, sumo_trajectory_sensing)")
     args = ap.parse_args(argv)
-    rep = run_bench(args.quick)
+    rep = run_bench(args.quick) if args.only == "all" else bench_sumo_only(args.quick)
     print(json.dumps(rep, indent=None if args.json else 2))
     return 0

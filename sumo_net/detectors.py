@@ -182,3 +182,91 @@ def read_emissions(path: Path | str) -> EmissionData:
     cols = list(zip(*rows)) if rows else [(), (), (), (), ()]
     return EmissionData(np.asarray(cols[0], float), np.asarray(cols[1], float), np.asarray(cols[2], dtype=object),
                         np.asarray(cols[3], float), np.asarray(cols[4], float))
+
+
+# ---------------------------------------------------------------------------------------- cell detectors
+CELL_PREFIX = "cell"
+FRONT_PREFIX = "front"
+
+
+def cell_detector_id(vtype: str, lane: int, cell: int) -> str:
+    """Id of the lane-area detector of a vType on a lane of ``seg`` and a sensing cell."""
+    return f"{CELL_PREFIX}_{vtype}_{lane}_{cell}"
+
+
+def write_cells(path: Path | str, params: NetworkParams, x_edges, vtypes, period: float,
+                output_file: Path | str, front: tuple[str, float] | None = None) -> Path:
+    """Lane-area (e2) detectors whose totals are the front-point Edie totals of the sensing cells.
+
+    A SUMO lane-area detector on [s, e] holds a vehicle of length l while any part of it is on
+    [s, e], i.e. while its front is in (s, e + l); SUMO credits the fraction of each step the vehicle
+    spends there (``sampledSeconds``, entry and exit times interpolated linearly for the Euler update)
+    and its speed weighted by that time (``meanSpeed``). One detector per vType (``vTypes``: only
+    that type counts), per lane of ``seg`` and per cell [x_j, x_{j+1}) on [x_j, x_{j+1} - l] therefore
+    holds a vehicle exactly while its front is in the cell: sampledSeconds is the cell's time spent
+    and meanSpeed x sampledSeconds the distance travelled in it, Edie's totals by the front position,
+    summed over the lanes and types. vtypes: (id, length in m) pairs; every length must be shorter
+    than the smallest cell. period: aggregation interval (s); output_file: SUMO's e2 output.
+    front: (edge before ``seg``, its length in m): also the front-crossing loops of
+    ``front_loop_rows`` at x = 0 and x = L, into the same output (written before the flush detectors).
+    """
+    _check_time("cell detector period", period)
+    xe = np.asarray(x_edges, dtype=float)
+    if xe.ndim != 1 or xe.size < 2 or np.any(np.diff(xe) <= 0) or xe[0] < 0 or xe[-1] > params.segment_length + 1e-9:
+        raise ValueError(f"cell edges must increase within [0, {params.segment_length:g}] m")
+    out = str(Path(output_file).resolve())
+    rows = []
+    for vtype, length in vtypes:
+        if not (math.isfinite(length) and 0 < length < float(np.diff(xe).min()) - 0.1):
+            raise ValueError(f"vType {vtype}: length {length!r} m must be positive and shorter than the "
+                             f"cells ({float(np.diff(xe).min()):g} m) by at least 0.1 m")
+        for i in range(params.lanes):
+            for j in range(xe.size - 1):
+                rows.append(dict(id=cell_detector_id(vtype, i, j), lane=f"{EDGE_SEG}_{i}", pos=f"{xe[j]:.6f}",
+                                 endPos=f"{xe[j + 1] - length:.6f}", period=f"{period:g}", file=out,
+                                 vTypes=vtype))
+    loops = front_loop_rows(params, vtypes, period, out, *front) if front is not None else []
+    # SUMO's file output is buffered (not flushed at an interval's end): lane-area detectors of the
+    # same period written after the cells, off the segment, push the cells' lines of each interval out of
+    # the buffer before the next step (the plant checks that every interval it reads is complete)
+    for k in range(FLUSH_DETECTORS):
+        rows.append(dict(id=f"{FLUSH_PREFIX}_{k}", lane=f"{EDGE_DOWN}_0", pos="0", endPos="1",
+                         period=f"{period:g}", file=out))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def line(tag, r):
+        return f"    <{tag} " + " ".join(f"{k}={quoteattr(v)}" for k, v in r.items()) + "/>"
+
+    body = [line("laneAreaDetector", r) for r in rows[: len(rows) - FLUSH_DETECTORS]]
+    body += [line("inductionLoop", r) for r in loops]
+    body += [line("laneAreaDetector", r) for r in rows[len(rows) - FLUSH_DETECTORS:]]
+    path.write_text('<?xml version="1.0" encoding="UTF-8"?>\n<additional>\n' + "\n".join(body) + "\n</additional>\n")
+    return path
+
+
+FLUSH_PREFIX = "flush"
+FLUSH_DETECTORS = 24  # x about 640 bytes per line at --precision 6: more than a 8 KiB stream buffer
+
+
+def front_loop_rows(params: NetworkParams, vtypes, period: float, output_file: str, upstream_edge: str,
+                    upstream_length: float) -> list[dict]:
+    """e1 loops that count a vehicle when its FRONT crosses x = 0 and x = L (ids
+    ``front_in_<vtype>_<lane>``, ``front_out_<vtype>_<lane>``; attribute dicts).
+
+    SUMO's e1 loop counts a vehicle in ``nVehContrib`` when it has passed the loop completely, i.e.
+    when its back passes; a loop of one vType placed l metres before a point (l its length) counts it
+    when its front passes the point. For x = 0 the loops lie on the last l metres of the edge before
+    ``seg`` (``upstream_edge`` of length ``upstream_length``), for x = L on ``seg``."""
+    rows = []
+    for vtype, length in vtypes:
+        if not (math.isfinite(length) and 0 < length < min(upstream_length, params.segment_length)):
+            raise ValueError(f"vType {vtype}: length {length!r} m does not fit before x = 0 or x = L")
+        for i in range(params.lanes):
+            rows.append(dict(id=f"{FRONT_PREFIX}_{LOOP_IN}_{vtype}_{i}", lane=f"{upstream_edge}_{i}",
+                             pos=f"{upstream_length - length:.6f}", period=f"{period:g}", file=output_file,
+                             vTypes=vtype))
+            rows.append(dict(id=f"{FRONT_PREFIX}_{LOOP_OUT}_{vtype}_{i}", lane=f"{EDGE_SEG}_{i}",
+                             pos=f"{params.segment_length - length:.6f}", period=f"{period:g}", file=output_file,
+                             vTypes=vtype))
+    return rows

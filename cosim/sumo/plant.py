@@ -161,19 +161,31 @@ def _capture_stderr():
             out[0] = tmp.read().decode("utf-8", "replace")
 
 
+# Where the cells' Edie totals come from: "trajectories" (default): the plant reads the vehicles near the
+# segment every SUMO step and computes Edie's totals (calibration.edie); "detectors": SUMO's lane-area
+# detectors aggregate them inside SUMO (cosim.sumo.detector_sensing; no vehicle is read per step);
+# "both": the trajectories feed the controller and the detectors run beside them (to compare the two
+# on the same run; ``SumoPlant.detector_measurements``).
+SENSING_SOURCES = ("trajectories", "detectors", "both")
+FINE_DT = 10.0  # s: the runner's fine space-time cells (run_sumo's dt_fine default), a multiple of the detector interval
+
+
 @dataclass(frozen=True)
 class SensingParams:
     """Edie sensing. dx: cell length (m, must divide L); window: time window (s) ending at the
-    measurement time (None: the last control period)."""
+    measurement time (None: the last control period); source: one of ``SENSING_SOURCES``."""
 
     dx: float = 25.0
     window: float | None = None
+    source: str = "trajectories"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dx) and self.dx > 0):
             raise ValueError(f"sensing dx must be positive (m), got {self.dx!r}")
         if self.window is not None and not (math.isfinite(self.window) and self.window > 0):
             raise ValueError(f"sensing window must be positive (s) or None, got {self.window!r}")
+        if self.source not in SENSING_SOURCES:
+            raise ValueError(f"sensing source must be one of {', '.join(SENSING_SOURCES)}, got {self.source!r}")
 
 
 @dataclass(frozen=True)
@@ -251,6 +263,13 @@ class SumoPlantConfig:
             raise ValueError("gui=True needs backend='traci' (libsumo has no GUI)")
         if self.vehicles not in VEHICLE_MODES:
             raise ValueError(f"vehicles must be one of {', '.join(VEHICLE_MODES)}, got {self.vehicles!r}")
+        if self.sensing.source == "detectors":
+            if self.vehicles != "sensed":
+                raise ValueError("sensing source 'detectors' reads no vehicle per step: it needs vehicles='sensed'")
+            if self.trajectory_range is not None:
+                raise ValueError("sensing source 'detectors' records no trajectories: trajectory_range must be None")
+            if self.sample_warmup:
+                raise ValueError("sensing source 'detectors' samples no vehicles: sample_warmup must be False")
         if self.vehicles == "sensed" and self.trajectory_range is not None:
             lo, hi = self.trajectory_range
             if lo < -SENSE_MARGIN or hi > L + SENSE_MARGIN:
@@ -267,7 +286,9 @@ class SumoPlantConfig:
             "network": self.network.to_dict(),
             "demand": self.demand.to_dict(),
             "meter": self.meter.to_dict(),
-            "sensing": asdict(self.sensing),
+            # the source only where it is not the default: digests of configurations from before the option stay
+            "sensing": {k: v for k, v in asdict(self.sensing).items()
+                        if k != "source" or v != "trajectories"},
             "step_length": self.step_length,
             "warmup": self.warmup,
             "warmup_q_out": self.q_warmup,
@@ -480,11 +501,16 @@ class SumoPlant:
             self._loop_file = self.work_dir / "output" / "loops.xml"
             additional.append(write_loops(self.work_dir / "loops.add.xml", cfg.network,
                                           cfg.loop_period or 60.0, self._loop_file))
+        self._cells = None
+        det_args: list[str] = []
+        if cfg.sensing.source != "trajectories":
+            additional += self._write_cell_detectors(demand)
+            det_args = ["--precision", "6"]  # the detectors' totals to 1e-6 in SUMO's output (default: 2 decimals)
         sumocfg = write_sumocfg(self.work_dir / "run.sumocfg", files.net, [routes], scfg,
                                 additional_files=additional, output_dir=self.work_dir / "output")
         binary = find_binary("sumo-gui" if cfg.gui else "sumo")
         gui_args = ["--start", "--quit-on-end"] if cfg.gui else []
-        self._start_sumo([binary, "-c", str(sumocfg), *gui_args, *cfg.sumo_args])
+        self._start_sumo([binary, "-c", str(sumocfg), *gui_args, *det_args, *cfg.sumo_args])
         self.seed = seed
         self.meter = RampMeter(cfg.meter)
         tc = libsumo.constants
@@ -495,6 +521,8 @@ class SumoPlant:
         self._lanes = _LaneTable(self._classify_edge)
         self._sampling = False
         self._exact = cfg.vehicles == "all"
+        self._det_only = cfg.sensing.source == "detectors"  # no vehicle read per step
+        self.detector_measurements: list[tuple[float, np.ndarray, np.ndarray]] = []  # "both": (t, tts, ttd)
         # the meter's stop line: the junction lanes behind it (one per head) and the edge to the merge
         self._meter_lanes = tuple(f":{netmod.METER_TLS}_0_{i}" for i in range(cfg.meter.heads))
         self._names: dict[str, int] = {}
@@ -511,7 +539,7 @@ class SumoPlant:
         self.sumo_time = 0.0
         self._signal = "G" * cfg.meter.heads
         self.log: dict[str, list] = collections.defaultdict(list)
-        self._counts = dict(out=0, inn=0, ramp=0, bn=0)
+        self._counts = dict(out=0, inn=0, ramp=0, bn=0, out_det=0, inn_det=0)
         # bottleneck discharge counted 100 m into the lane-drop edge (or its middle if shorter)
         self._x_bn = self._offsets[netmod.EDGE_DOWN] + bottleneck_position(cfg.network)
         # the VSL zone: its lanes, the limit in force (the network's own until the first command), the
@@ -552,6 +580,29 @@ class SumoPlant:
             self._totals["emergency_braking_meter"] = math.nan
             self._eb0 = self._sumo_emergency_braking()
 
+    def _write_cell_detectors(self, demand) -> list[Path]:
+        """The cell detectors (e2 per vType, lane and cell) and the front-crossing loops at x = 0 and
+        x = L in the same output (``sumo_net.detectors.write_cells``, ``front_loop_rows``), aggregated every
+        ``self._cell_period`` s; their readers."""
+        from sumo_net.detectors import cell_detector_id, write_cells
+
+        from .detector_sensing import CellOutput, interval
+
+        cfg = self.config
+        net = cfg.network
+        h = cfg.step_length
+        self._cell_period = interval(cfg.warmup, h, cfg.sensing.window, cfg.loop_period or 60.0, FINE_DT)
+        vtypes = [(vt.id, vt.length) for vt in demand.mix.types()]
+        out = self.work_dir / "output" / "cells.xml"
+        up, up_len = ((netmod.EDGE_VSL, net.vsl_length) if net.has_vsl
+                      else (netmod.EDGE_UP, net.buffer_length))
+        paths = [write_cells(self.work_dir / "cells.add.xml", net, self.x_edges, vtypes, self._cell_period, out,
+                             front=(up, up_len))]
+        columns = {cell_detector_id(v, i, j): j for v, _ in vtypes for i in range(net.lanes)
+                   for j in range(self.x.size)}
+        self._cells = CellOutput(out, columns, self.x.size, self._cell_period, h)
+        return paths
+
     @property
     def t(self) -> float:
         """Plant time (s): SUMO time minus the warm-up."""
@@ -573,6 +624,8 @@ class SumoPlant:
                 self.loop_data = read_loops(self._loop_file)
             except ValueError:
                 self.loop_data = None
+        if was_running and getattr(self, "_cells", None) is not None:
+            self._cells.poll()  # the intervals SUMO wrote before it closed
         if was_running and getattr(self, "_emission_file", None) is not None:
             try:  # SUMO writes the last (partial) interval when it closes
                 self.emission_data = read_emissions(self._emission_file)
@@ -680,7 +733,7 @@ class SumoPlant:
         n = int(round(dt / h))
         if n < 1 or abs(n * h - dt) > 1e-6:
             raise ValueError(f"dt = {dt} s is not a whole number of SUMO steps of {h} s")
-        sample = sample or record  # a recorded period needs the samples
+        sample = (sample or record) and not self._det_only  # a recorded period needs the samples (or the detectors)
         if sample and not self._sampling:
             self._start_sampling()
         rate = cfg.meter.rate(q_out)
@@ -710,6 +763,7 @@ class SumoPlant:
         zone = netmod.EDGE_VSL if self._zone_lanes else None
         up_edges = self._up_edges
         zone_sum = 0
+        t_start = self.sumo_time
         for _ in range(n):
             ls.simulationStep()
             self.sumo_time = ls.simulation.getTime()
@@ -788,11 +842,12 @@ class SumoPlant:
             queue = ls.edge.getLastStepVehicleNumber(netmod.EDGE_RAMP) + pend_ramp
             if record:
                 queue_sum += queue
-                r = (x >= lo) & (x <= hi)
-                self._traj.add(im[r], self.t, x[r], v[r], lane[r])
-                g = (x >= 0.0) & (x < L)
-                tot["tts_seg"] += np.count_nonzero(g) * h
-                tot["ttd_seg"] += float(v[g].sum()) * h
+                if sample:  # (the detector mode: the segment's totals from the cell detectors, ``totals``)
+                    r = (x >= lo) & (x <= hi)
+                    self._traj.add(im[r], self.t, x[r], v[r], lane[r])
+                    g = (x >= 0.0) & (x < L)
+                    tot["tts_seg"] += np.count_nonzero(g) * h
+                    tot["ttd_seg"] += float(v[g].sum()) * h
                 running = ls.vehicle.getIDCount() if exact else self._n_running
                 tot["tts_net"] += (running + pend_ramp + self._waiting("main")) * h
                 tot["arrived"] += arrived
@@ -807,6 +862,10 @@ class SumoPlant:
             if state != self._signal:
                 self._set_signal(state)
         self._last_dt = dt
+        if record and self._cells is not None:  # front crossings at x = 0 and x = L from SUMO's loops
+            k_in, k_out = ("inn", "out") if self._det_only else ("inn_det", "out_det")
+            self._counts[k_in] += self._cells.crossed("in", t_start, self.sumo_time)
+            self._counts[k_out] += self._cells.crossed("out", t_start, self.sumo_time)
         if zone is not None:  # Edie density of the zone over this advance (veh/m, all lanes pooled)
             self._rho_zone = zone_sum * h / (cfg.network.vsl_length * n * h)
         if record and not exact:
@@ -827,6 +886,9 @@ class SumoPlant:
             lg["q_in_cmd"].append(getattr(self, "_q_in_cmd", math.nan))
             lg["v_limit"].append(self._v_limit)
             lg["rho_zone"].append(self._rho_zone)
+            if self._cells is not None and not self._det_only:  # "both": the front loops beside the plant's counts
+                lg["q_out_det"].append((self._counts["out_det"] - c0["out_det"]) / dt)
+                lg["q_in_det"].append((self._counts["inn_det"] - c0["inn_det"]) / dt)
 
     def _register(self, vid: str) -> int:
         """A new vehicle index (departure order) and its per-vehicle state slots."""
@@ -916,12 +978,46 @@ class SumoPlant:
         return EdieFields(x_edges=self.x_edges, t_edges=np.array([start * h, now * h]), tts=tts[None],
                           ttd=ttd[None])
 
+    def detector_fields(self, w: float):
+        """Edie fields (pooled) of the window [now - w, now] from SUMO's cell detectors (the sensing
+        sources "detectors" and "both"; ``cosim.sumo.detector_sensing``)."""
+        from calibration.edie import EdieFields
+
+        if self._cells is None:
+            raise RuntimeError("no cell detectors: SensingParams.source is 'trajectories'")
+        lo = max(self.sumo_time - w, 0.0)
+        tts, ttd = self._cells.totals(lo, self.sumo_time)
+        return EdieFields(x_edges=self.x_edges, t_edges=np.array([self.sumo_time - w, self.sumo_time]),
+                          tts=tts[None], ttd=ttd[None])
+
+    def detector_grid(self, T: float, dt: float, partial: bool = False):
+        """Edie fields of the cell detectors on cells of dt seconds from control start over T seconds
+        (plant time; ``EdieFields`` with t_edges in plant time), e.g. the runner's fine fields. After
+        ``close`` too. partial: only the whole cells of T (a run cut short)."""
+        from calibration.edie import EdieFields
+
+        if self._cells is None:
+            raise RuntimeError("no cell detectors: SensingParams.source is 'trajectories'")
+        n_t = int(math.floor(T / dt + 1e-9)) if partial else max(int(round(T / dt)), 1)
+        t_edges = np.linspace(0.0, n_t * dt, n_t + 1)
+        if n_t < 1:
+            z = np.zeros((0, self.x.size))
+            return EdieFields(x_edges=self.x_edges, t_edges=np.zeros(1), tts=z, ttd=z)
+        tts, ttd = self._cells.grid(self._t0, n_t, dt)
+        return EdieFields(x_edges=self.x_edges, t_edges=t_edges, tts=tts, ttd=ttd)
+
     def measure(self) -> Measurement:
         """Edie fields (all lanes pooled) of the last sensing window on the segment's cells."""
         if not self._running:
             raise RuntimeError("SumoPlant.measure before reset (or after close)")
         w = self.config.sensing.window or self._last_dt or 60.0
-        f = self._sliding_edie(w)
+        if self._det_only:
+            f = self.detector_fields(w)
+        else:
+            f = self._sliding_edie(w)
+            if self._cells is not None:  # "both": the detectors' totals of the same window, for comparison
+                d = self.detector_fields(w)
+                self.detector_measurements.append((self.t, d.tts[0], d.ttd[0]))
         rho = f.density[0]
         q = f.flow[0]
         v = fill_speed(f.speed[0], self.config.network.speed_mainline)
@@ -961,6 +1057,11 @@ class SumoPlant:
         closes: they are NaN before ``close`` (or if the output is unreadable). The segment is the
         edge ``seg`` with the junction lanes at its start; the network is every edge, ramp included."""
         out = dict(self._totals)
+        if getattr(self, "_det_only", False) and self.sumo_time > self._t0:  # the segment's totals from the detectors
+            per = self._cell_period
+            t_hi = self._t0 + math.floor((self.sumo_time - self._t0) / per + 1e-9) * per  # whole intervals
+            tts, ttd = self._cells.totals(self._t0, t_hi)
+            out["tts_seg"], out["ttd_seg"] = float(tts.sum()), float(ttd.sum())
         em: EmissionData | None = self.emission_data
         t0 = getattr(self, "_t0", 0.0)
         if em is None:

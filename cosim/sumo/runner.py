@@ -179,6 +179,14 @@ def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, part
     return edie_fields(traj["vehicle_id"], traj["t"], traj["x"], x_edges, t_edges)
 
 
+def _plant_fine_fields(plant, traj, T: float, dt_fine: float, partial: bool):
+    """The fine fields: from the trajectory samples, or, when the plant senses by SUMO's cell detectors
+    (``SensingParams.source = "detectors"``), from the detectors' intervals (the same Edie totals)."""
+    if plant.config.sensing.source == "detectors":
+        return plant.detector_grid(T, dt_fine, partial=partial)
+    return _fine_fields(traj, plant.x_edges, T, dt_fine, partial=partial)
+
+
 def run_sumo(
     config: SumoPlantConfig,
     controller,
@@ -229,6 +237,8 @@ def run_sumo(
         raise ValueError(f"need positive T and dt (s), got T={T!r}, dt={dt!r}")
     if on_error not in ("raise", "return"):
         raise ValueError(f"on_error must be 'raise' or 'return', got {on_error!r}")
+    if keep_trajectories and config.sensing.source == "detectors":
+        raise ValueError("keep_trajectories needs the trajectory samples: sensing source 'detectors' reads none")
     n = int(round(T / dt))
     if abs(n * dt - T) > 1e-6 * max(T, 1.0):
         raise ValueError(f"T = {T} s is not a whole number of control periods dt = {dt} s")
@@ -278,8 +288,7 @@ def run_sumo(
     if failure is not None and traj is not None:
         keep = traj["t"] <= T_done + 1e-9  # samples of the interrupted period are dropped
         traj = {k: v[keep] for k, v in traj.items()}
-    fine = _fine_fields(traj, plant.x_edges, T_done if failure is not None else T, dt_fine,
-                        partial=failure is not None)
+    fine = _plant_fine_fields(plant, traj, T_done if failure is not None else T, dt_fine, failure is not None)
     nx = plant.x.size
     per = ("q_cmd", "rate_cmd", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending",
            "override_share", "q_in_cmd", "v_limit", "rho_zone")
