@@ -145,11 +145,11 @@ def measure(T: float = 900.0, seed: int = 1, controller: str = "backstepping", s
         "density_abs_max_veh_km": float(np.nanmax(np.abs(rho_d - rho_t)) * 1000.0),
         "fine_density": _rel(fd.density, ft.density, floor_rho), "fine_flow": _rel(fd.flow, ft.flow, 1e-6),
         "fine_speed": _rel(fd.speed, ft.speed, 1e-3),
-        # the runner's fine fields from trajectories recorded on [0, L] only lose the pieces crossing x = 0
+        # the runner's fine fields from trajectories recorded on [0, L] from control start on lose the pieces crossing x = 0
         # and x = L; the interior cells compare like the measurements
-        "fine_density_interior": _rel(fd.density[:, inner], ft.density[:, inner], floor_rho),
-        "fine_flow_interior": _rel(fd.flow[:, inner], ft.flow[:, inner], 1e-6),
-        "fine_speed_interior": _rel(fd.speed[:, inner], ft.speed[:, inner], 1e-3),
+        "fine_density_interior": _rel(fd.density[1:, inner], ft.density[1:, inner], floor_rho),
+        "fine_flow_interior": _rel(fd.flow[1:, inner], ft.flow[1:, inner], 1e-6),
+        "fine_speed_interior": _rel(fd.speed[1:, inner], ft.speed[1:, inner], 1e-3),
         "q_in_count_diff_per_period": [int(round(x)) for x in (r["q_in"][0] - r["q_in"][1]) * dt],
         "q_out_count_diff_per_period": [int(round(x)) for x in (r["q_out"][0] - r["q_out"][1]) * dt],
         "count_in": [int(round(r["q_in"][0].sum() * dt)), int(round(r["q_in"][1].sum() * dt))],

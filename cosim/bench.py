@@ -81,6 +81,7 @@ def run_bench(quick: bool = False) -> dict:
     out["sumo"] = bench_sumo(300.0 if quick else 900.0, sensing="detectors")
     # the plant's default sensing (every vehicle near the segment read each step), the key before
     out["sumo_trajectory_sensing"] = bench_sumo(300.0 if quick else 900.0)
+    out["sumo_detectors_over_trajectory_sensing"] = _modes_ratio(out["sumo"], out["sumo_trajectory_sensing"])
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
@@ -91,8 +92,21 @@ def run_bench(quick: bool = False) -> dict:
 def bench_sumo_only(quick: bool = False) -> dict:
     """The SUMO entries of ``run_bench`` alone (``python -m bench --only sumo``)."""
     T = 300.0 if quick else 900.0
+    det, tra = bench_sumo(T, sensing="detectors"), bench_sumo(T)
     return {"machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
-            "quick": quick, "sumo": bench_sumo(T, sensing="detectors"), "sumo_trajectory_sensing": bench_sumo(T)}
+            "quick": quick, "sumo": det, "sumo_trajectory_sensing": tra,
+            "sumo_detectors_over_trajectory_sensing": _modes_ratio(det, tra)}
+
+
+def _modes_ratio(det: dict, tra: dict) -> dict:
+    """The closed loop's own cost with the detector sensing over that with the trajectory sensing (wall
+    and CPU; above 1: the detector mode is slower in absolute terms, whatever its ratio to SUMO alone)."""
+    try:
+        return {"closed_loop_wall": det["wall_s"] / tra["wall_s"],
+                "closed_loop_cpu": det["closed_loop_cpu_s"] / tra["closed_loop_cpu_s"],
+                "sumo_alone_cpu": det["sumo_alone_cpu_s"] / tra["sumo_alone_cpu_s"]}
+    except (KeyError, ZeroDivisionError):  # one of the two runs failed (its entry holds the error)
+        return {"error": "a SUMO bench run failed"}
 
 
 def loop_overhead(sc, repeat: int = 5) -> dict:

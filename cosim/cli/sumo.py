@@ -110,6 +110,10 @@ def register(sub) -> None:
     p.add_argument("--vehicles", default="sensed", choices=("sensed", "all"),
                    help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
                         "(exact per-vehicle mode: network-wide braking events)")
+    p.add_argument("--sensing", default="trajectories", choices=("trajectories", "detectors"),
+                   help="where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
+                        "(default) or SUMO's lane-area detectors per cell (no vehicle read per step; needs --vehicles "
+                        "sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
     p.add_argument("--seed", type=int, default=1, help="seed of the demand draw and of SUMO (default 1)")
     p.add_argument("--calibration", default=None,
                    help="design model: a calibration .json, 'fd' (default: the shipped FD calibration) or 'identified'")
@@ -144,9 +148,13 @@ def register(sub) -> None:
     p.add_argument("--bootstrap", type=int, default=0,
                    help="also a percentile bootstrap interval of the paired means with this many resamples (>= 100)")
     p.add_argument("--queue-max", type=int, default=None, help="spill-back limit of the meter (vehicles; default: none)")
-    p.add_argument("--vehicles", default="all", choices=("sensed", "all"),
-                   help="vehicles read every SUMO step: all (default here: the table's braking events) or only "
-                        "those near the segment (faster; no hard braking, no ramp share)")
+    p.add_argument("--vehicles", default=None, choices=("sensed", "all"),
+                   help="vehicles read every SUMO step: all (default here: the table's braking events; sensed with "
+                        "--sensing detectors) or only those near the segment (faster; no hard braking, no ramp share)")
+    p.add_argument("--sensing", default="trajectories", choices=("trajectories", "detectors"),
+                   help="where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
+                        "(default) or SUMO's lane-area detectors per cell (no vehicle read per step; needs --vehicles "
+                        "sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
     p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default) or 'identified'")
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -231,7 +239,7 @@ def cmd_sumo(args) -> int:
                          f"and --ramp-lanes {args.ramp_lanes} the meter's shortest cycle allows at most {bound:.0f} veh/h")
     plant.update(meter_overrides(args.queue_max, args.cars_per_green, args.ramp_lanes, args.amber,
                                  None if args.r_max is None else r_max / 3600.0))
-    plant.update(sensing_overrides(args.window, args.vehicles, args.dt))
+    plant.update(sensing_overrides(args.window, args.vehicles, args.dt, args.sensing))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
                    plant=plant, scenario=args.scenario)
     rep = {"scenario": args.scenario, "T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
@@ -252,9 +260,11 @@ def cmd_sumo(args) -> int:
     return 0
 
 
-def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float | None = None) -> dict:
-    """Plant overrides for the sensing window (s; None: the control period) and the vehicle mode,
-    after checking the window against the warm-up (the first measurement's window lies in it)."""
+def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float | None = None,
+                      source: str = "trajectories") -> dict:
+    """Plant overrides for the sensing window (s; None: the control period), the vehicle mode and the
+    sensing source (``SensingParams.source``), after checking the window against the warm-up (the
+    first measurement's window lies in it) and the source against the vehicle mode."""
     import math  # noqa: PLC0415
 
     from cosim.sumo.plant import SensingParams, SumoPlantConfig  # noqa: PLC0415
@@ -266,6 +276,10 @@ def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float 
         if not (math.isfinite(window) and 0 < window <= warmup):
             raise ValueError(f"--window {window:g}: must be in (0, {warmup:g}] s (at most the warm-up)")
         out["sensing"] = SensingParams(window=float(window))
+    if source != "trajectories":
+        if vehicles != "sensed":
+            raise ValueError(f"--sensing {source} reads no vehicle per step: it needs --vehicles sensed, got {vehicles}")
+        out["sensing"] = SensingParams(window=None if window is None else float(window), source=source)
     return out
 
 
@@ -299,12 +313,14 @@ def cmd_compare(args) -> int:
         check_count(args.workers, "--workers", "the number of local SUMO processes")
     check_calibration(args.calibration)
     out = Path(args.out or "out/sumo-compare")
+    if args.vehicles is None:  # all (the table's braking events), or sensed where the detectors sense
+        args.vehicles = "sensed" if args.sensing == "detectors" else "all"
     rep = compare(names, seeds, out, T=args.duration, dt=args.dt, workers=args.workers,
                   skip_inapplicable=args.controllers is None,
                   calibration=args.calibration, resume=not args.no_resume, progress=not args.json,
                   queue_max=args.queue_max, scheduler=args.scheduler, n_boot=args.bootstrap,
                   vehicles=args.vehicles, scenario=args.scenario,
-                  plant={k: v for k, v in sensing_overrides(args.window, args.vehicles, args.dt).items()
+                  plant={k: v for k, v in sensing_overrides(args.window, args.vehicles, args.dt, args.sensing).items()
                          if k != "vehicles"})
     report = write_report(rep, out)
     rep["report"] = str(report)

@@ -1,0 +1,139 @@
+"""Sensing by SUMO's cell detectors (``SensingParams.source = "detectors"``): the same fields as the
+project's Edie implementation on the same run, and the same simulation as without detectors."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import multiprocessing
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+pytest.importorskip("libsumo")
+
+from sumo_marks import needs_sumo  # noqa: E402
+
+from cosim.sumo.metering import MeterParams  # noqa: E402
+from cosim.sumo.plant import SensingParams, SumoPlantConfig  # noqa: E402
+from cosim.sumo.runner import ConstantOutflow, run_sumo_isolated  # noqa: E402
+from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
+
+pytestmark = needs_sumo
+
+WARMUP = 300.0
+T = 300.0
+DT = 30.0
+
+
+def short_config(source: str = "trajectories") -> SumoPlantConfig:
+    """300 s warm-up (queue built by a 3600 veh/h mainline), then 2772 veh/h; ramp 792 veh/h."""
+    demand = DemandParams(mainline=DemandProfile.step(1.0, 0.77, WARMUP), ramp=DemandProfile.constant(0.22))
+    return SumoPlantConfig(demand=demand, warmup=WARMUP, meter=MeterParams(capacity=0.95),
+                           sensing=SensingParams(source=source))
+
+
+def _both(work_dir: str) -> dict:
+    from bench.detector_sensing import run_both
+
+    r = run_both(short_config(), ConstantOutflow(0.75), T, DT, 0, __import__("pathlib").Path(work_dir))
+    fd, ft = r.pop("fine")
+    r.pop("signal")
+    r["fine"] = ((fd.tts, fd.ttd), (ft.tts, ft.ttd))
+    return r
+
+
+def _tripinfo(folder) -> list[dict]:
+    return sorted((e.attrib for e in ET.parse(folder / "output" / "tripinfo.xml").getroot().iter("tripinfo")),
+                  key=lambda a: a["id"])
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory) -> dict:
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+        return ex.submit(_both, str(tmp_path_factory.mktemp("both"))).result()
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """The same seed and open-loop command sensed by the detectors and by the trajectories."""
+    out = {}
+    for source in ("detectors", "trajectories"):
+        d = tmp_path_factory.mktemp(source)
+        out[source] = (run_sumo_isolated(short_config(source), ConstantOutflow(0.75), T=T, dt=DT, seed=0, out_dir=d), d)
+    return out
+
+
+def _rel(a, b, floor):
+    a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+    m = np.abs(b) > floor
+    return np.abs(a[m] - b[m]) / np.abs(b[m])
+
+
+def test_detector_fields_equal_the_edie_fields_on_the_same_run(both):
+    (rho_d, rho_t), (q_d, q_t), (v_d, v_t) = both["rho"], both["q"], both["v"]
+    assert rho_d.shape == rho_t.shape == (int(T / DT) + 1, 40)
+    # distance travelled: the same in every cell (SUMO's time-weighted speed x time on the detector)
+    assert _rel(q_d, q_t, 1e-6).max() < 1e-5
+    # time spent: the same in the interior cells; the first also holds the plant's 0.1 m junction lane
+    # before x = 0, the last (queue at the merge) differs by up to a few per cent (docs/sumo.md)
+    assert _rel(rho_d[:, 1:-1], rho_t[:, 1:-1], 1e-6).max() < 1e-3
+    assert _rel(v_d[:, 1:-1], v_t[:, 1:-1], 1e-3).max() < 1e-3
+    assert _rel(rho_d[:, 0], rho_t[:, 0], 1e-6).max() < 0.01
+    assert _rel(rho_d[:, -1], rho_t[:, -1], 1e-6).max() < 0.05
+    (tts_d, ttd_d), (tts_t, ttd_t) = both["fine"]
+    # the fine 10 s cells: the same inside; the trajectories recorded from control start on and on [0, L]
+    # only miss the first half step and the pieces crossing x = 0 and x = L
+    assert _rel(tts_d[1:, 1:-1], tts_t[1:, 1:-1], 1e-3).max() < 1e-3
+    assert _rel(ttd_d[1:, 1:-1], ttd_t[1:, 1:-1], 1e-3).max() < 1e-5
+    # front crossings at x = 0 and x = L: SUMO's loops one vehicle length before them, the plant's counts
+    assert np.array_equal(np.round(both["q_in"][0] * DT), np.round(both["q_in"][1] * DT))
+    assert np.array_equal(np.round(both["q_out"][0] * DT), np.round(both["q_out"][1] * DT))
+    tts_det, tts_plant = both["tts_seg"]
+    assert abs(tts_det - tts_plant) < 0.005 * tts_plant
+
+
+def test_the_detector_mode_leaves_the_simulation_unchanged(pair):
+    (det, d_dir), (tra, t_dir) = pair["detectors"], pair["trajectories"]
+    assert np.array_equal(det["signal_t"], tra["signal_t"]) and np.array_equal(det["signal_state"], tra["signal_state"])
+    a, b = _tripinfo(d_dir), _tripinfo(t_dir)
+    assert [x["id"] for x in a] == [x["id"] for x in b] and len(a) > 100
+    for x, y in zip(a, b):  # the detector mode writes SUMO's outputs at --precision 6, the other at 2 decimals
+        for k in ("depart", "arrival", "duration", "routeLength", "timeLoss"):
+            assert abs(float(x[k]) - float(y[k])) <= 0.0051, (x["id"], k)
+    for k in ("loop_q_in", "loop_q_out", "q_bottleneck", "ramp_flow", "ramp_queue", "q_out", "q_in"):
+        assert np.allclose(det[k], tra[k], rtol=0, atol=1e-12), k
+
+
+def test_the_detector_mode_gives_the_fields_and_metrics_of_the_trajectories(pair):
+    det, tra = pair["detectors"][0], pair["trajectories"][0]
+    assert _rel(det["q"], tra["q"], 1e-6).max() < 1e-5
+    assert _rel(det["rho"][:, 1:-1], tra["rho"][:, 1:-1], 1e-6).max() < 1e-3
+    assert np.isfinite(det["v_fine"][:, 1:-1]).all() and det["rho_fine"].shape == tra["rho_fine"].shape
+    s, r = det["summary"], tra["summary"]
+    assert abs(s["ttt_seg_veh_h"] - r["ttt_seg_veh_h"]) < 0.005 * r["ttt_seg_veh_h"]
+    assert s["count_out"] == r["count_out"] and s["arrived"] == r["arrived"]
+    for k in ("waves_per_cell", "speed_var"):  # from the fine fields (the detectors' ends are the better ones)
+        assert abs(s[k] - r[k]) <= 0.05 * abs(r[k]) + 1e-9, k
+
+
+def test_detector_mode_refuses_what_it_cannot_give():
+    with pytest.raises(ValueError, match="vehicles='sensed'"):
+        SumoPlantConfig(vehicles="all", sensing=SensingParams(source="detectors"))
+    with pytest.raises(ValueError, match="trajectory_range"):
+        SumoPlantConfig(trajectory_range=(0.0, 100.0), sensing=SensingParams(source="detectors"))
+    with pytest.raises(ValueError, match="sensing source"):
+        SensingParams(source="loops")
+    from cosim.sumo.runner import run_sumo
+
+    with pytest.raises(ValueError, match="keep_trajectories"):
+        run_sumo(short_config("detectors"), ConstantOutflow(0.75), T=T, dt=DT, keep_trajectories=True)
+
+
+def test_default_config_digest_is_unchanged_by_the_option():
+    assert "source" not in SumoPlantConfig().to_dict()["sensing"]
+    d = dataclasses.replace(SumoPlantConfig(), sensing=SensingParams(source="detectors")).to_dict()
+    assert d["sensing"]["source"] == "detectors"
+    assert SumoPlantConfig.from_dict(d).sensing.source == "detectors"
