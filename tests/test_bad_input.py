@@ -349,6 +349,8 @@ for cmd in ("sumo", "sumo-compare"):
                       ("cal_fv99", "format_version 99"), ("randomjson", "randomjson.json")):
         case(cmd, f"--calibration {{{f}}}", needle, cid=f"{cmd}-calibration-{f}")
     case(cmd, "--vehicles some", "--vehicles")
+    case(cmd, "--sensing loops", "--sensing")
+    case(cmd, "--sensing detectors --vehicles all", "--sensing detectors reads no vehicle per step: it needs --vehicles sensed")
     case(cmd, "--out {afile}", "--out", cid=f"{cmd}-out-is-a-file")
     case(cmd, "--out /proc/x", "--out /proc/x", cid=f"{cmd}-out-proc")
 values("sumo", "--seed", ("-1", "abc", "4294967296"))

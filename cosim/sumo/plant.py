@@ -37,6 +37,11 @@ subscription, the default) or of every vehicle (``"all"``, the exact per-vehicle
 else (crossing counts, meter passages, braking, sensing and trajectory samples) is array arithmetic
 on vehicle indices assigned at departure.
 
+With ``SensingParams.source = "detectors"`` no vehicle is read per step for sensing: SUMO's lane-area
+detectors per vType, lane and cell aggregate the cells' Edie totals and e1 loops one vehicle length
+before x = 0 and x = L count the front crossings (``cosim.sumo.detector_sensing``); the plant reads
+their output at each control period. "both" runs them beside the default sampling (for comparisons).
+
 libsumo is imported only inside methods, so importing this module needs no SUMO installation.
 """
 
@@ -216,7 +221,9 @@ class SumoPlantConfig:
     segment totals as "all", tested; the bottleneck discharge then comes from SUMO's loops at the count
     point, emergency braking from SUMO's own count, hard braking and the ramp share of emergency
     braking are not available: NaN); "all" subscribes every vehicle (the exact per-vehicle mode:
-    braking events of every vehicle, trajectories anywhere).
+    braking events of every vehicle, trajectories anywhere). sensing.source = "detectors" needs
+    "sensed" and no trajectory_range (it records no trajectories); its detector interval divides the
+    warm-up, the window, the loop period and 10 s, and every control period must be a multiple of it.
     demand.horizon is extended to cover warmup + the run by the runner. The default mainline demand
     steps down at 600 s, the default warm-up: change the two together.
     """
