@@ -92,6 +92,14 @@ def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, part
     return edie_fields(traj["vehicle_id"], traj["t"], traj["x"], x_edges, t_edges)
 
 
+def _plant_fine_fields(plant, traj, T: float, dt_fine: float, partial: bool):
+    """The fine fields: from the trajectory samples, or, when the plant senses by SUMO's cell detectors
+    (``SensingParams.source = "detectors"``), from the detectors' intervals (the same Edie totals)."""
+    if plant.config.sensing.source == "detectors":
+        return plant.detector_grid(T, dt_fine, partial=partial)
+    return _fine_fields(traj, plant.x_edges, T, dt_fine, partial=partial)
+
+
 class SumoLoopPlant:
     """The SUMO plant as the loop's ``cosim.loop.Plant``: ``SumoPlant`` (state on the object: SUMO) with
     actuators outlet (the meter realizes the outflow) and inlet (the VSL zone; refused by the plant
@@ -161,7 +169,7 @@ class SumoLoopPlant:
         if not complete and traj is not None:
             keep = traj["t"] <= T_done + 1e-9  # samples of the interrupted period are dropped
             traj = {k: v[keep] for k, v in traj.items()}
-        fine = _fine_fields(traj, p.x_edges, T_done if not complete else self.T, self.dt_fine, partial=not complete)
+        fine = _plant_fine_fields(p, traj, T_done if not complete else self.T, self.dt_fine, partial=not complete)
         nx = p.x.size
         q = self._q[: n_done + 1]
         per = ("rate_cmd", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue", "main_pending",
@@ -245,6 +253,8 @@ def run_sumo(
         raise ValueError(f"need positive T and dt (s), got T={T!r}, dt={dt!r}")
     if on_error not in ("raise", "return"):
         raise ValueError(f"on_error must be 'raise' or 'return', got {on_error!r}")
+    if keep_trajectories and config.sensing.source == "detectors":
+        raise ValueError("keep_trajectories needs the trajectory samples: sensing source 'detectors' reads none")
     n = int(round(T / dt))
     if abs(n * dt - T) > 1e-6 * max(T, 1.0):
         raise ValueError(f"T = {T} s is not a whole number of control periods dt = {dt} s")
