@@ -78,10 +78,9 @@ def run_bench(quick: bool = False) -> dict:
     out["loop_overhead"] = loop_overhead(sc, 1 if quick else 5)
     out["gain_acquisition_s"] = bench_gain_acquisition(sc)
     out["study_throughput"] = bench_study_throughput(12 if quick else 120)
-    out["sumo"] = bench_sumo(300.0 if quick else 900.0, sensing="detectors")
-    # the plant's default sensing (every vehicle near the segment read each step), the key before
-    out["sumo_trajectory_sensing"] = bench_sumo(300.0 if quick else 900.0)
-    out["sumo_detectors_over_trajectory_sensing"] = _modes_ratio(out["sumo"], out["sumo_trajectory_sensing"])
+    out["sumo_detector_sensing"] = bench_sumo(300.0 if quick else 900.0, sensing="detectors")
+    out["sumo"] = bench_sumo(300.0 if quick else 900.0)  # the default sensing: what the comparisons run
+    out["sumo_detectors_over_trajectory_sensing"] = _modes_ratio(out["sumo_detector_sensing"], out["sumo"])
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
@@ -94,7 +93,7 @@ def bench_sumo_only(quick: bool = False) -> dict:
     T = 300.0 if quick else 900.0
     det, tra = bench_sumo(T, sensing="detectors"), bench_sumo(T)
     return {"machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
-            "quick": quick, "sumo": det, "sumo_trajectory_sensing": tra,
+            "quick": quick, "sumo": tra, "sumo_detector_sensing": det,
             "sumo_detectors_over_trajectory_sensing": _modes_ratio(det, tra)}
 
 
@@ -183,8 +182,10 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
     step; "detectors": SUMO's cell detectors, which the SUMO-alone run then evaluates too, since they
     are part of the configuration).
 
-    ``cosim bench`` reports ``sumo`` with the detectors (the closed loop's fast mode) and
-    ``sumo_trajectory_sensing`` with the default sensing, each with its own SUMO-alone reference."""
+    ``cosim bench`` reports ``sumo`` with the default sensing (what the comparisons run) and
+    ``sumo_detector_sensing`` with SUMO's cell detectors, each against SUMO alone on its own
+    configuration; ``sumo_detectors_over_trajectory_sensing`` compares the two loops' own costs (the
+    detectors make SUMO itself slower, so their lower ratio is not a faster loop)."""
     import re  # noqa: PLC0415
     import resource  # noqa: PLC0415
     import subprocess  # noqa: PLC0415
@@ -295,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", choices=("all", "sumo"), default="all",
-                    help="sumo: only the SUMO closed loop's entries (sumo, sumo_trajectory_sensing)")
+                    help="sumo: only the SUMO closed loop's entries (sumo, sumo_detector_sensing)")
     args = ap.parse_args(argv)
     rep = run_bench(args.quick) if args.only == "all" else bench_sumo_only(args.quick)
     print(json.dumps(rep, indent=None if args.json else 2))
