@@ -25,6 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.study.sumo_compare import plant_config, run_case
+from cosim.sumo.metering import write_signal_replay
+from sumo_net.network import find_binary
+
 
 def _child_cpu() -> float:
     u = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -32,9 +36,6 @@ def _child_cpu() -> float:
 
 
 def measure(T: float = 900.0, repeat: int = 2) -> dict:
-    from cosim.study.sumo_compare import plant_config, run_case
-    from cosim.sumo.metering import write_signal_replay
-    from sumo_net.network import find_binary
 
     d = Path(tempfile.mkdtemp(prefix="detector_cost_"))
     sens = replace(plant_config().sensing, source="detectors")
