@@ -4,7 +4,8 @@
 
 CANDIDATES.json: a list of {"name": ..., "car": {VehicleType fields}, "cf_params": {...},
 "main_before", "main_after", "ramp", "q_out", "warmup", "meter": {MeterParams fields}, "network": {...},
-"truck": {...}, "truck_cf_params": {...}, "truck_share", "base": preset} overrides of a preset (default
+"truck": {...}, "truck_cf_params": {...}, "truck_share", "variants": [{"id", "share", "car": {...},
+"cf_params": {...}}] (further car types: copies of the candidate's car with these overrides), "base": preset} overrides of a preset (default
 sumo-strong-waves); prints one line of ratios per candidate and seed with the objective J = max |log ratio|
 over the eight statistics, and appends JSON lines to --log (default realism_search.jsonl).
 """
@@ -22,6 +23,7 @@ from dataclasses import replace
 from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats
 from cosim.sumo.scenarios import load_sumo_scenario
 from sumo_net.demand import DemandProfile
+from sumo_net.vtypes import CarVariant
 
 
 def build(c: dict, base: str = "sumo-strong-waves"):
@@ -35,7 +37,13 @@ def build(c: dict, base: str = "sumo-strong-waves"):
     if "truck" in c or "truck_cf_params" in c:
         tcf = {**dict(truck.cf_params), **c.get("truck_cf_params", {})}
         truck = replace(truck, **c.get("truck", {}), cf_params=tuple(tcf.items()))
-    mix = replace(cfg.demand.mix, car=car, truck=truck, truck_share=c.get("truck_share", cfg.demand.mix.truck_share))
+    variants = cfg.demand.mix.variants
+    if "variants" in c:  # [{"id", "share", "car": {...}, "cf_params": {...}}]: each a copy of the car, overridden
+        variants = tuple(CarVariant(replace(car, id=v["id"], **v.get("car", {}),
+                                            cf_params=tuple({**cf, **v.get("cf_params", {})}.items())), v["share"])
+                         for v in c["variants"])
+    mix = replace(cfg.demand.mix, car=car, truck=truck, truck_share=c.get("truck_share", cfg.demand.mix.truck_share),
+                  variants=variants)
     warm = c.get("warmup", cfg.warmup)
     dem = cfg.demand
     main = DemandProfile.step(c.get("main_before", dem.mainline.base), c.get("main_after", dem.mainline.high), warm)

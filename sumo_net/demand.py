@@ -16,7 +16,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from .network import MAINLINE_ROUTE, RAMP_ROUTE
-from .vtypes import CAR_TYPE, TRUCK_TYPE, VehicleMix
+from .vtypes import VehicleMix
 
 PROFILE_KINDS = ("constant", "peak", "step")
 
@@ -137,13 +137,24 @@ def poisson_departures(profile: DemandProfile, horizon: float, rng: np.random.Ge
 
 def generate_departures(params: DemandParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """{"main": (times, is_truck), "ramp": (times, is_truck)}, from independent child seeds."""
+    return {name: (t, types == params.mix.truck.id) for name, (t, types) in generate_typed_departures(params).items()}
+
+
+def generate_typed_departures(params: DemandParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{"main": (times, type ids), "ramp": (times, type ids)}, from independent child seeds: per stream
+    the Poisson times, then the truck draw, then (only with car variants) the car type draw."""
     ss = np.random.SeedSequence(int(params.seed))
+    mix = params.mix
     out = {}
     for (name, profile), child in zip((("main", params.mainline), ("ramp", params.ramp)), ss.spawn(2)):
         rng = np.random.default_rng(child)
         t = poisson_departures(profile, params.horizon, rng)
-        truck = rng.uniform(size=t.size) < params.mix.truck_share
-        out[name] = (t, truck)
+        truck = rng.uniform(size=t.size) < mix.truck_share
+        types = np.full(t.size, mix.car.id, dtype=object)
+        if mix.variants:
+            types[:] = mix.draw_car_types(rng.uniform(size=t.size))
+        types[truck] = mix.truck.id
+        out[name] = (t, types)
     return out
 
 
@@ -153,16 +164,16 @@ def write_routes(params: DemandParams, path: Path | str, mainline_route: tuple[s
     the network has one)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    deps = generate_departures(params)
+    deps = generate_typed_departures(params)
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     lines += ["    " + vt.to_xml() for vt in params.mix.types()]
     lines.append(f'    <route id="main" edges={quoteattr(" ".join(mainline_route))}/>')
     lines.append(f'    <route id="ramp" edges={quoteattr(" ".join(RAMP_ROUTE))}/>')
     rows = []
-    for name, (times, truck) in deps.items():
+    for name, (times, types) in deps.items():
         lane = params.mainline_depart_lane if name == "main" else "best"
-        for k, (t, tr) in enumerate(zip(times, truck)):
-            rows.append((round(float(t), 2), name, k, TRUCK_TYPE if tr else CAR_TYPE, lane))
+        for k, (t, vt) in enumerate(zip(times, types)):
+            rows.append((round(float(t), 2), name, k, str(vt), lane))
     rows.sort(key=lambda r: (r[0], r[1], r[2]))
     for t, name, k, vt, lane in rows:
         lines.append(

@@ -24,6 +24,11 @@ Why these values produce stop-and-go waves in the open loop (measured in docs/su
 
 A truck share (``VehicleMix.truck_share``, default 0) adds a second type; it is off by default so
 that the open-loop numbers in docs/sumo.md are for passenger cars only.
+
+A heterogeneous car population (``VehicleMix.variants``, default none): further car types, each with
+its share of the cars (the rest drive ``car``), e.g. timid and aggressive W99 drivers whose ``cc1`` and
+standstill gap differ. The demand generator draws each non-truck vehicle's type from the seeded demand
+stream (after the truck draw, so a mix without variants writes the same route file as before).
 """
 
 from __future__ import annotations
@@ -100,19 +105,67 @@ DEFAULT_TRUCK = VehicleType(
 
 
 @dataclass(frozen=True)
+class CarVariant:
+    """A further car type and its share (0..1] of the non-truck vehicles."""
+
+    vtype: VehicleType
+    share: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.vtype, VehicleType):
+            raise ValueError(f"car variant: vtype must be a VehicleType, got {type(self.vtype).__name__}")
+        ok = isinstance(self.share, (int, float)) and not isinstance(self.share, bool)
+        if not (ok and math.isfinite(self.share) and 0.0 < self.share <= 1.0):
+            raise ValueError(f"car variant {self.vtype.id}: share must be in (0, 1], got {self.share!r}")
+
+
+@dataclass(frozen=True)
 class VehicleMix:
-    """The vehicle types and the share of trucks (0..1) drawn per vehicle by the demand generator."""
+    """The vehicle types and the share of trucks (0..1) drawn per vehicle by the demand generator.
+
+    variants: further car types with their shares of the non-truck vehicles (sum <= 1); the rest of
+    the cars drive ``car``. Type ids must be distinct.
+    """
 
     car: VehicleType = DEFAULT_CAR
     truck: VehicleType = DEFAULT_TRUCK
     truck_share: float = 0.0
+    variants: tuple[CarVariant, ...] = ()
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.truck_share <= 1.0:
             raise ValueError(f"truck_share must be in [0, 1], got {self.truck_share!r}")
+        object.__setattr__(self, "variants", tuple(self.variants))
+        for v in self.variants:
+            if not isinstance(v, CarVariant):
+                raise ValueError(f"variants must be CarVariant entries, got {type(v).__name__}")
+        ids = [self.car.id, self.truck.id] + [v.vtype.id for v in self.variants]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"vehicle type ids must be distinct, got {ids}")
+        total = sum(v.share for v in self.variants)
+        if total > 1.0 + 1e-9:
+            raise ValueError(f"the car variants' shares must sum to at most 1, got {total:g}")
+
+    def car_shares(self) -> list[tuple[VehicleType, float]]:
+        """The car types with their shares of the non-truck vehicles (``car`` first, with the rest)."""
+        rest = 1.0 - sum(v.share for v in self.variants)
+        return [(self.car, max(rest, 0.0))] + [(v.vtype, v.share) for v in self.variants]
 
     def types(self) -> list[VehicleType]:
-        return [self.car, self.truck] if self.truck_share > 0 else [self.car]
+        cars = [vt for vt, share in self.car_shares() if share > 0 or vt is self.car]
+        return cars + [self.truck] if self.truck_share > 0 else cars
+
+    def draw_car_types(self, u: "np.ndarray") -> list[str]:
+        """Car type ids for uniforms u in [0, 1): the type whose cumulative share interval holds u."""
+        import numpy as np  # noqa: PLC0415
+
+        shares = self.car_shares()
+        edges = np.cumsum([s for _, s in shares])
+        idx = np.minimum(np.searchsorted(edges, np.asarray(u), side="right"), len(shares) - 1)
+        return [shares[i][0].id for i in idx]
 
     def to_dict(self) -> dict:
-        return {"car": asdict(self.car), "truck": asdict(self.truck), "truck_share": self.truck_share}
+        d = {"car": asdict(self.car), "truck": asdict(self.truck), "truck_share": self.truck_share}
+        if self.variants:  # only when used, so the existing presets keep their files
+            d["variants"] = [{"vtype": asdict(v.vtype), "share": v.share} for v in self.variants]
+        return d

@@ -62,7 +62,7 @@ from sumo_net.demand import DemandParams, DemandProfile, generate_departures, wr
 from sumo_net.detectors import (EmissionData, LoopData, bottleneck_position, read_emissions, read_loops,
                                 write_emissions, write_loops)
 from sumo_net.network import NetworkParams, build_network, find_binary
-from sumo_net.vtypes import VehicleMix, VehicleType
+from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
 from .metering import MeterParams, RampMeter
 from .vsl import VSLParams, speed_limit
@@ -321,6 +321,12 @@ def _vtype(d: dict) -> VehicleType:
     return VehicleType(**d)
 
 
+def _variant(v) -> CarVariant:
+    if not isinstance(v, dict) or set(v) != {"vtype", "share"}:
+        raise ValueError(f"car variant must be an object with keys share, vtype; got {v!r}")
+    return CarVariant(vtype=_vtype(v["vtype"]), share=v["share"])
+
+
 def _config_from_dict(d: dict) -> SumoPlantConfig:
     d = _known(SumoPlantConfig, d, "SUMO plant config")
     if "network" in d:
@@ -335,6 +341,8 @@ def _config_from_dict(d: dict) -> SumoPlantConfig:
             for k in ("car", "truck"):
                 if k in mix:
                     mix[k] = _vtype(mix[k])
+            if "variants" in mix:
+                mix["variants"] = tuple(_variant(v) for v in mix["variants"])
             dd["mix"] = VehicleMix(**mix)
         d["demand"] = DemandParams(**dd)
     if "meter" in d:
