@@ -1,0 +1,107 @@
+"""Candidates for bench/realism_search.py, third search (docs/sumo.md, "The search", third search): overrides
+of the sumo-ngsim preset (its meter, demand and open-loop rate r = 0.09 veh/s) with a heterogeneous car
+population (``VehicleMix.variants``), trucks, the bottleneck geometry.
+
+    python bench/realism_candidates3.py BATCH > batch.json      # BATCH: mix, trucks, geometry, ...
+    cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 1 --log realism_search_log.jsonl
+"""
+
+import json
+import sys
+
+BASE_CF = {"cc0": 6.0, "cc1": 1.4, "cc2": 8.0, "cc4": -1.0, "cc5": 1.0, "cc7": 0.25, "cc8": 4.5, "cc9": 2.0}
+
+
+def cand(name: str, types: list[tuple[float, float, float, dict]], **kw) -> dict:
+    """types: [(share, cc1, minGap (= cc0), extra cf_params)]; the first is the preset's 'car', the others variants."""
+    (s0, cc1, mg, extra), rest = types[0], types[1:]
+    c = {"base": "sumo-ngsim", "name": name, "car": {"minGap": mg, **extra.pop("car", {}), **kw.pop("car", {})},
+         "cf_params": {**BASE_CF, "cc0": mg, "cc1": cc1, **extra}, "cf_replace": True}
+    if rest:
+        c["variants"] = [{"id": f"car{i + 1}", "share": s, "car": {"minGap": m, **x.pop("car", {})},
+                          "cf_params": {"cc0": m, "cc1": t, **x}} for i, (s, t, m, x) in enumerate(rest)]
+    c.update(kw)
+    return c
+
+
+def half(name, a, b, **kw):
+    """Two equal halves: a = (cc1, minGap), b = (cc1, minGap)."""
+    return cand(name, [(0.5, a[0], a[1], {}), (0.5, b[0], b[1], {})], **kw)
+
+
+def batch_mix() -> list[dict]:
+    out = [
+        half("mix 1.1/4 1.8/6", (1.1, 4.0), (1.8, 6.0)),
+        half("mix 1.1/4 1.7/8", (1.1, 4.0), (1.7, 8.0)),
+        half("mix 1.2/5 1.6/7", (1.2, 5.0), (1.6, 7.0)),
+        half("mix cc1 1.1 1.7 mg6", (1.1, 6.0), (1.7, 6.0)),
+        half("mix mg 4 8 cc1 1.4", (1.4, 4.0), (1.4, 8.0)),
+        half("mix 1.1/8 1.7/4", (1.1, 8.0), (1.7, 4.0)),
+        cand("mix3 1.0/4 1.4/6 1.8/8", [(1 / 3, 1.0, 4.0, {}), (1 / 3, 1.4, 6.0, {}), (1 / 3, 1.8, 8.0, {})]),
+        cand("mix 80% 1.25/5.5 20% 2.0/8", [(0.8, 1.25, 5.5, {}), (0.2, 2.0, 8.0, {})]),
+        cand("mix cc2 6/10", [(0.5, 1.4, 6.0, {"cc2": 6.0}), (0.5, 1.4, 6.0, {"cc2": 10.0})]),
+        cand("mix 1.1/4 cc2 6, 1.7/8 cc2 10", [(0.5, 1.1, 4.0, {"cc2": 6.0}), (0.5, 1.7, 8.0, {"cc2": 10.0})]),
+    ]
+    return out
+
+
+def one(name, cc1=1.4, mg=6.0, extra=None, **kw):
+    return cand(name, [(1.0, cc1, mg, extra or {})], **kw)
+
+
+def batch_react() -> list[dict]:
+    """Reaction delays: the action step (decisions every 1-2 s instead of every 0.5 s step) and the
+    startup delay after a stop (the time shift between successive vehicles, Newell's tau)."""
+    out = [one(f"asl {a:g}", car={"actionStepLength": a}) for a in (1.0, 1.5, 2.0)]
+    out += [one(f"startup {d:g}", car={"startupDelay": d}) for d in (0.5, 1.0, 2.0)]
+    out += [one("asl 1 mg5", mg=5.0, car={"actionStepLength": 1.0}),
+            one("asl 1 mg5 cc1 1.2", cc1=1.2, mg=5.0, car={"actionStepLength": 1.0}),
+            one("asl 1.5 mg5 cc1 1.2", cc1=1.2, mg=5.0, car={"actionStepLength": 1.5}),
+            one("asl 1 cc1 1.2", cc1=1.2, car={"actionStepLength": 1.0})]
+    return out
+
+
+def batch_react2() -> list[dict]:
+    """The action step slows the waves (1.5 s: wave speed 1.2) but deepens them: damp the oscillation
+    (cc2, cc4/cc5) and mix reaction times."""
+    out = []
+    for a in (1.0, 1.5):
+        for cc2 in (4.0, 6.0):
+            out.append(one(f"asl {a:g} cc2 {cc2:g}", extra={"cc2": cc2}, car={"actionStepLength": a}))
+    for a, c45 in ((1.5, 1.2), (1.5, 1.5), (1.0, 1.2)):
+        out.append(one(f"asl {a:g} cc45 {c45:g}", extra={"cc4": -c45, "cc5": c45}, car={"actionStepLength": a}))
+    out.append(one("asl 1.5 cc2 6 cc45 1.2", extra={"cc2": 6.0, "cc4": -1.2, "cc5": 1.2}, car={"actionStepLength": 1.5}))
+    out.append(cand("mix asl 1.5 / 0.5", [(0.5, 1.4, 6.0, {"car": {"actionStepLength": 1.5}}), (0.5, 1.4, 6.0, {"car": {"actionStepLength": 0.5}})]))
+    out.append(cand("mix asl 2 / 0.5 cc2 6", [(0.5, 1.4, 6.0, {"cc2": 6.0, "car": {"actionStepLength": 2.0}}), (0.5, 1.4, 6.0, {"cc2": 6.0, "car": {"actionStepLength": 0.5}})]))
+    return out
+
+
+def batch_geom() -> list[dict]:
+    """The bottleneck: where the lane drop is, how long the acceleration lane is, or no lane drop at all
+    (3 -> 3: the on-ramp merge is the bottleneck, so a longer cc1 keeps the discharge; more demand)."""
+    out = [one(f"pre_drop {d:g}", network={"pre_drop_length": d}) for d in (50.0, 600.0)]
+    out.append(one("accel 500", network={"accel_length": 500.0}))
+    nodrop = {"network": {"bottleneck_lanes": 3}, "main_before": 1.9, "main_after": 1.5}
+    for cc1, mg in ((1.4, 6.0), (1.8, 6.0), (2.2, 6.0), (1.8, 4.0), (2.2, 4.0)):
+        out.append(one(f"nodrop cc1 {cc1:g} mg{mg:g}", cc1=cc1, mg=mg, **json.loads(json.dumps(nodrop))))
+    out.append(one("nodrop cc1 1.8 asl 1", cc1=1.8, car={"actionStepLength": 1.0}, **json.loads(json.dumps(nodrop))))
+    return out
+
+
+def batch_react3() -> list[dict]:
+    """The action step with a shorter headway cc1, so that the effective time gap (about cc1 + the
+    action step) and hence the discharge stay those of the preset."""
+    out = []
+    for a, cc1s in ((1.0, (0.8, 1.0, 1.2)), (1.5, (0.6, 0.8, 1.0))):
+        for cc1 in cc1s:
+            out.append(one(f"asl {a:g} cc1 {cc1:g}", cc1=cc1, car={"actionStepLength": a}))
+    out.append(one("asl 1.5 cc1 0.8 mg 5", cc1=0.8, mg=5.0, car={"actionStepLength": 1.5}))
+    out.append(one("asl 1.5 cc1 0.8 mg 7", cc1=0.8, mg=7.0, car={"actionStepLength": 1.5}))
+    out.append(one("asl 1.5 cc1 0.8 pre600", cc1=0.8, car={"actionStepLength": 1.5}, network={"pre_drop_length": 600.0}))
+    return out
+
+
+BATCHES = {"mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3}
+
+if __name__ == "__main__":
+    json.dump(BATCHES[sys.argv[1]](), sys.stdout, indent=0)
