@@ -101,7 +101,44 @@ def batch_react3() -> list[dict]:
     return out
 
 
-BATCHES = {"mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3}
+def batch_cc6() -> list[dict]:
+    """W99's cc6 (speed dependency of the oscillation, SUMO default 11.44): on the 1000 m segment cc6 = 0
+    gave wave speed 1.19 (first search); untried on the 2000 m preset."""
+    out = [one(f"cc6 {v:g}", extra={"cc6": v}) for v in (0.0, 3.0, 6.0)]
+    out += [one(f"cc6 0 cc2 {c:g}", extra={"cc6": 0.0, "cc2": c}) for c in (6.0, 7.0)]
+    out += [one("cc6 0 cc3 -15", extra={"cc6": 0.0, "cc3": -15.0}),
+            one("cc6 0 cc1 1.3 mg5", cc1=1.3, mg=5.0, extra={"cc6": 0.0}),
+            cand("cc6 0 mix 1.2/5 1.6/7", [(0.5, 1.2, 5.0, {"cc6": 0.0}), (0.5, 1.6, 7.0, {"cc6": 0.0})])]
+    return out
+
+
+def batch_cc6b() -> list[dict]:
+    """cc6 between 0 and 6, and what might lengthen the period / shallow the waves at cc6 0-3:
+    a slower oscillation (cc7), cc4/cc5, cc2."""
+    out = [one(f"cc6 {v:g}", extra={"cc6": v}) for v in (2.0, 4.0, 5.0)]
+    out += [one(f"cc6 {v:g} cc7 {c:g}", extra={"cc6": v, "cc7": c}) for v in (0.0, 3.0) for c in (0.1, 0.15)]
+    out += [one(f"cc6 3 cc2 {c:g}", extra={"cc6": 3.0, "cc2": c}) for c in (7.0, 9.0)]
+    out += [one("cc6 0 cc45 1.2", extra={"cc6": 0.0, "cc4": -1.2, "cc5": 1.2}),
+            one("cc6 3 cc45 1.2", extra={"cc6": 3.0, "cc4": -1.2, "cc5": 1.2}),
+            cand("cc6 3 mix 1.1/4 1.7/8", [(0.5, 1.1, 4.0, {"cc6": 3.0}), (0.5, 1.7, 8.0, {"cc6": 3.0})])]
+    return out
+
+
+def batch_speedneck() -> list[dict]:
+    """No lane drop; the bottleneck is a speed limit on ``down`` (NetworkParams.speed_bottleneck): its
+    capacity, about 3 / (cc1 + s_jam / limit), no longer needs a short headway, so I-80's triangular
+    state (cc1 about 1.7 s, s_jam about 10 m: w = 21 km/h) can carry I-80's flow."""
+    out = []
+    for cc1, mg in ((1.4, 6.0), (1.7, 5.0), (1.7, 6.0)):
+        for vl in (8.0, 11.0):
+            out.append(one(f"vneck {vl:g} cc1 {cc1:g} mg{mg:g}", cc1=cc1, mg=mg, main_before=1.9, main_after=1.5,
+                           network={"bottleneck_lanes": 3, "speed_bottleneck": vl}))
+    out.append(one("drop vdown 36 cc1 1.7 mg5", cc1=1.7, mg=5.0, network={"speed_bottleneck": 36.0}))
+    return out
+
+
+BATCHES = {"speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+           "cc6": batch_cc6}
 
 if __name__ == "__main__":
     json.dump(BATCHES[sys.argv[1]](), sys.stdout, indent=0)

@@ -80,6 +80,9 @@ class NetworkParams:
     vsl_length: length (m) of the variable-speed-limit zone, the last stretch of the buffer before
         x = 0 as its own edge ``vsl`` (0, the default: no zone, the same files as before this option);
         it must leave at least MIN_INSERTION m of ``up`` for the insertion of vehicles.
+    speed_bottleneck: speed limit (m/s) of ``down``, after the lane drop (0, the default: speed_mainline,
+        the same files as before this option); a lower limit there is a second bottleneck (capacity
+        about lanes / (headway + jam spacing / limit)) that does not depend on the lane drop's merge.
     """
 
     segment_length: float = 1000.0
@@ -96,6 +99,7 @@ class NetworkParams:
     lane_width: float = 3.2
     ramp_lanes: int = 1
     vsl_length: float = 0.0
+    speed_bottleneck: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -122,6 +126,9 @@ class NetworkParams:
                 and 0.0 <= self.vsl_length <= self.buffer_length - MIN_INSERTION):
             raise ValueError(f"vsl_length must be in [0, buffer_length - {MIN_INSERTION:g}] = "
                              f"[0, {self.buffer_length - MIN_INSERTION:g}] m (0: no VSL zone), got {self.vsl_length!r}")
+        if not (isinstance(self.speed_bottleneck, (int, float)) and math.isfinite(self.speed_bottleneck)
+                and 0.0 <= self.speed_bottleneck <= 70.0):
+            raise ValueError(f"speed_bottleneck must be in [0, 70] m/s (0: the mainline speed), got {self.speed_bottleneck!r}")
         if not isinstance(self.ramp_lanes, int) or self.ramp_lanes not in (1, 2):
             raise ValueError(f"ramp_lanes must be 1 or 2 (lanes at the meter), got {self.ramp_lanes!r}")
         if self.accel_length < 100.0:
@@ -148,6 +155,8 @@ class NetworkParams:
         d = asdict(self)
         if not self.vsl_length:
             del d["vsl_length"]
+        if not self.speed_bottleneck:
+            del d["speed_bottleneck"]
         return d
 
     @property
@@ -260,7 +269,8 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
         dict(id=EDGE_PRE, **{"from": "n_accend"}, to="n_drop", numLanes=p.lanes,
              length=_f(p.pre_drop_length), **main),
         dict(id=EDGE_DOWN, **{"from": "n_drop"}, to="n_end", numLanes=p.bottleneck_lanes,
-             length=_f(p.downstream_length), **main),
+             length=_f(p.downstream_length),
+             **({**main, "speed": _f(p.speed_bottleneck)} if p.speed_bottleneck else main)),
         dict(id=EDGE_RAMP, **{"from": "n_ramp"}, to=METER_TLS, type="ramp", numLanes=p.ramp_lanes,
              speed=_f(p.speed_ramp), length=_f(p.ramp_length)),
         dict(id=EDGE_RAMP_OUT, **{"from": METER_TLS}, to="n_merge", type="ramp", numLanes=1,

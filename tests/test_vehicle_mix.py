@@ -83,3 +83,21 @@ def test_bad_variant_in_a_preset_is_refused():
     d["demand"]["mix"]["variants"] = [{"vtype": {"id": "x"}, "shares": 0.5}]
     with pytest.raises(ValueError, match="car variant"):
         SumoPlantConfig.from_dict(d)
+
+
+# ------------------------------------------------------------------ the speed-limit bottleneck (network)
+def test_speed_bottleneck_sets_only_the_down_edge(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from sumo_net.network import EDGE_DOWN, NetworkParams, write_plain_xml
+
+    files = write_plain_xml(NetworkParams(bottleneck_lanes=3, speed_bottleneck=11.0), tmp_path)
+    speeds = {e.get("id"): float(e.get("speed")) for e in ET.parse(files.edges).getroot()}
+    assert speeds[EDGE_DOWN] == 11.0
+    assert all(v == pytest.approx(27.78) for k, v in speeds.items() if k not in (EDGE_DOWN, "ramp", "ramp_out"))
+    default = NetworkParams()
+    assert "speed_bottleneck" not in default.to_dict()  # the presets without it keep their files
+    assert NetworkParams(**NetworkParams(speed_bottleneck=11.0).to_dict()).speed_bottleneck == 11.0
+    for bad in (-1.0, float("nan"), 100.0):
+        with pytest.raises(ValueError, match="speed_bottleneck"):
+            NetworkParams(speed_bottleneck=bad)
