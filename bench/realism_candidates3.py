@@ -137,7 +137,80 @@ def batch_speedneck() -> list[dict]:
     return out
 
 
-BATCHES = {"speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_speedneck2() -> list[dict]:
+    """The speed-limit bottleneck with a longer headway (wave speed s_jam / cc1: 11 m / 1.9 s = 21 km/h)
+    and a higher limit (capacity about 3 v / (s_jam + cc1 v + cc2 / 2)), with and without cc6 3."""
+    out = []
+    for cc1, mg, vl, cc6 in ((1.7, 6.0, 14.0, None), (1.9, 6.0, 16.7, None), (1.9, 6.0, 20.0, None),
+                             (1.9, 5.0, 16.7, None), (2.2, 5.0, 20.0, None), (1.4, 6.0, 14.0, 3.0),
+                             (1.7, 6.0, 16.7, 3.0), (1.4, 6.0, 13.0, None)):
+        extra = {} if cc6 is None else {"cc6": cc6}
+        out.append(one(f"vneck {vl:g} cc1 {cc1:g} mg{mg:g}" + ("" if cc6 is None else f" cc6 {cc6:g}"), cc1=cc1,
+                       mg=mg, extra=extra, main_before=1.9, main_after=1.5,
+                       network={"bottleneck_lanes": 3, "speed_bottleneck": vl}))
+    return out
+
+
+def batch_speedneck3() -> list[dict]:
+    """The speed-limit bottleneck (slow share 0.7-0.9, std about 1 at 11 m/s) with what slows the waves and
+    raises the flow spread on the lane-drop plant (cc6 0-3, the action step 1 s)."""
+    out = []
+    nk = dict(main_before=1.9, main_after=1.5)
+    for vl in (11.0, 12.5):
+        for cc6 in (0.0, 2.0):
+            out.append(one(f"vneck {vl:g} cc6 {cc6:g}", extra={"cc6": cc6}, **nk,
+                           network={"bottleneck_lanes": 3, "speed_bottleneck": vl}))
+    out.append(one("vneck 11 asl 1", car={"actionStepLength": 1.0}, **nk,
+                   network={"bottleneck_lanes": 3, "speed_bottleneck": 11.0}))
+    out.append(one("vneck 12.5 asl 1", car={"actionStepLength": 1.0}, **nk,
+                   network={"bottleneck_lanes": 3, "speed_bottleneck": 12.5}))
+    out.append(one("vneck 11 cc6 0 cc2 9", extra={"cc6": 0.0, "cc2": 9.0}, **nk,
+                   network={"bottleneck_lanes": 3, "speed_bottleneck": 11.0}))
+    out.append(cand("vneck 11 cc6 0 mix 1.1/4 1.7/8", [(0.5, 1.1, 4.0, {"cc6": 0.0}), (0.5, 1.7, 8.0, {"cc6": 0.0})],
+                    **nk, network={"bottleneck_lanes": 3, "speed_bottleneck": 11.0}))
+    return out
+
+
+def vneck(name, vl=12.5, cc1=1.4, mg=6.0, extra=None, network=None, **kw):
+    return one(name, cc1=cc1, mg=mg, extra=extra, main_before=1.9, main_after=1.5,
+               network={"bottleneck_lanes": 3, "speed_bottleneck": vl, **(network or {})}, **kw)
+
+
+def batch_speedneck4() -> list[dict]:
+    """Around 'vneck 12.5 cc6 0' (J 0.82: period 0.44, wave 1.36, flow cv 0.63 out): what lengthens the period."""
+    out = [vneck("vn12.5 cc6 0 seg3000", extra={"cc6": 0.0}, network={"segment_length": 3000.0}),
+           vneck("vn12.5 cc6 1", extra={"cc6": 1.0}),
+           vneck("vn12 cc6 0", vl=12.0, extra={"cc6": 0.0}),
+           vneck("vn13 cc6 0", vl=13.0, extra={"cc6": 0.0}),
+           vneck("vn12.5 cc6 0 cc2 9", extra={"cc6": 0.0, "cc2": 9.0}),
+           vneck("vn12.5 cc6 0 cc2 7", extra={"cc6": 0.0, "cc2": 7.0}),
+           vneck("vn12.5 cc6 0 asl 1", extra={"cc6": 0.0}, car={"actionStepLength": 1.0}),
+           vneck("vn12.5 cc6 0 cc45 0.8", extra={"cc6": 0.0, "cc4": -0.8, "cc5": 0.8}),
+           vneck("vn12.5 cc6 0 cc1 1.6", cc1=1.6, extra={"cc6": 0.0}),
+           vneck("vn12.5 cc6 0 trucks 0.08", extra={"cc6": 0.0}, truck_share=0.08),
+           cand("vn12.5 cc6 0 mix 1.1/4 1.7/8", [(0.5, 1.1, 4.0, {"cc6": 0.0}), (0.5, 1.7, 8.0, {"cc6": 0.0})],
+                main_before=1.9, main_after=1.5, network={"bottleneck_lanes": 3, "speed_bottleneck": 12.5})]
+    return out
+
+
+def batch_speedneck5() -> list[dict]:
+    """The 3000 m segment (period 0.81 against 0.44 at 2000 m) with what damps the amplitude (cc2 7,
+    cc1 1.6) and raises the flow spread (cc4/cc5 0.8, the mix, trucks)."""
+    S = {"segment_length": 3000.0}
+    out = [vneck("vn12.5 cc6 0 seg3k cc2 7", extra={"cc6": 0.0, "cc2": 7.0}, network=S),
+           vneck("vn12.5 cc6 0 seg3k cc1 1.6", cc1=1.6, extra={"cc6": 0.0}, network=S),
+           vneck("vn12.5 cc6 0 seg3k cc2 6", extra={"cc6": 0.0, "cc2": 6.0}, network=S),
+           vneck("vn12.5 cc6 0 seg3k cc1 1.6 cc45 .8", cc1=1.6, extra={"cc6": 0.0, "cc4": -0.8, "cc5": 0.8}, network=S),
+           vneck("vn13 cc6 0 seg3k cc2 7", vl=13.0, extra={"cc6": 0.0, "cc2": 7.0}, network=S),
+           vneck("vn12.5 cc6 2 seg3k", extra={"cc6": 2.0}, network=S),
+           cand("vn12.5 cc6 0 seg3k mix 1.2/5 1.6/7 cc2 7", [(0.5, 1.2, 5.0, {"cc6": 0.0, "cc2": 7.0}),
+                                                           (0.5, 1.6, 7.0, {"cc6": 0.0, "cc2": 7.0})],
+                main_before=1.9, main_after=1.5, network={"bottleneck_lanes": 3, "speed_bottleneck": 12.5, **S}),
+           vneck("vn12.5 cc6 0 seg3k cc2 7 trucks .05", extra={"cc6": 0.0, "cc2": 7.0}, truck_share=0.05, network=S)]
+    return out
+
+
+BATCHES = {"speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":
