@@ -210,7 +210,29 @@ def batch_speedneck5() -> list[dict]:
     return out
 
 
-BATCHES = {"speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_cc6c() -> list[dict]:
+    """The lane-drop plant with cc6 0 (6 of 8 within range: slow share 2.9 and period 0.26 out): a looser
+    queue (longer standstill gap, shorter cc1), the 3000 m segment, cc6 1 with cc2 7."""
+    out = [one(f"cc6 0 cc1 {c:g} mg{m:g}", cc1=c, mg=m, extra={"cc6": 0.0}) for c, m in ((1.2, 7.0), (1.2, 8.0), (1.0, 8.0))]
+    out += [one("cc6 0 seg3k", extra={"cc6": 0.0}, network={"segment_length": 3000.0}),
+            one("cc6 1 cc2 7", extra={"cc6": 1.0, "cc2": 7.0})]
+    return out
+
+
+def batch_cc6d() -> list[dict]:
+    """Around 'cc6 0 cc1 1 mg8' (J 0.63: a looser queue, slow share 1.37, wave 1.87)."""
+    out = [one("cc6 0 cc1 1 mg8 cc45 1.2", cc1=1.0, mg=8.0, extra={"cc6": 0.0, "cc4": -1.2, "cc5": 1.2}),
+           one("cc6 0 cc1 0.9 mg9", cc1=0.9, mg=9.0, extra={"cc6": 0.0}),
+           one("cc6 0 cc1 1 mg8 seg3k", cc1=1.0, mg=8.0, extra={"cc6": 0.0}, network={"segment_length": 3000.0}),
+           one("cc6 2 cc1 1 mg8", cc1=1.0, mg=8.0, extra={"cc6": 2.0}),
+           one("cc6 0 cc1 1.1 mg8", cc1=1.1, mg=8.0, extra={"cc6": 0.0}),
+           one("cc6 0 cc1 1 mg8 cc2 9", cc1=1.0, mg=8.0, extra={"cc6": 0.0, "cc2": 9.0}),
+           cand("vn12.5 cc6 0 mix 1.3/5 1.9/7", [(0.5, 1.3, 5.0, {"cc6": 0.0}), (0.5, 1.9, 7.0, {"cc6": 0.0})],
+                main_before=1.9, main_after=1.5, network={"bottleneck_lanes": 3, "speed_bottleneck": 12.5})]
+    return out
+
+
+BATCHES = {"cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":

@@ -1,0 +1,47 @@
+"""Write a new scenario preset from a bench/realism_search.py candidate (docs/sumo.md, "The search", third search).
+
+    PYTHONPATH=. python bench/make_realism_preset.py CANDIDATE.json NAME "DESCRIPTION" [--mainline 1.9]
+
+CANDIDATE.json: one candidate object (as in the search's candidate lists). The meter capacity C is
+measured on the candidate's plant with ``measure_capacity`` (ramp closed, mainline at --mainline veh/s,
+600 s warm-up + 1800 s, seed 0) and the open-loop command set to q_out = C - RATE, so the open loop
+meters at r = RATE = 0.09 veh/s as in the search (the ramp rate r = C - q_out is what the plant sees).
+Writes cosim/sumo/presets/NAME.json; the calibration is then ``cosim sumo-calibrate --scenario NAME``.
+"""
+
+import argparse
+import concurrent.futures
+import json
+import multiprocessing
+from dataclasses import replace
+
+from cosim.sumo.runner import measure_capacity
+from cosim.sumo.scenarios import PRESETS, write_scenario
+
+from realism_search import build  # bench/ is on sys.path when run as a script
+
+RATE = 0.09  # veh/s: the open-loop metering rate of sumo-ngsim and of the search
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("candidate")
+    ap.add_argument("name")
+    ap.add_argument("description")
+    ap.add_argument("--mainline", type=float, default=1.9, help="oversaturating mainline demand (veh/s) for C")
+    a = ap.parse_args()
+    cand = json.load(open(a.candidate))
+    cfg = build(cand, cand.get("base", "sumo-ngsim"))
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as ex:  # libsumo: one run per process
+        cap = ex.submit(measure_capacity, cfg, 0, 1800.0, 600.0, a.mainline).result()
+    print(json.dumps(cap))
+    if not cap["queued"]:
+        raise SystemExit("no queue stood at the bottleneck: C was not measured (raise --mainline)")
+    C = round(cap["capacity"], 3)
+    cfg = replace(cfg, meter=replace(cfg.meter, capacity=C), warmup_q_out=round(C - RATE, 3))
+    print(write_scenario(PRESETS / f"{a.name}.json", a.name, cfg, a.description))
+
+
+if __name__ == "__main__":
+    main()
