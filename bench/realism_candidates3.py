@@ -232,7 +232,30 @@ def batch_cc6d() -> list[dict]:
     return out
 
 
-BATCHES = {"cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_cc6e() -> list[dict]:
+    """The lane-drop plant with cc6 0 and the geometry that loosened the baseline's queue (pre_drop 600 m:
+    speed 1.02, slow share 1.12; accel lane 500 m), and with a startup delay."""
+    out = [one("cc6 0 pre600", extra={"cc6": 0.0}, network={"pre_drop_length": 600.0}),
+           one("cc6 0 pre300", extra={"cc6": 0.0}, network={"pre_drop_length": 300.0}),
+           one("cc6 0 accel500", extra={"cc6": 0.0}, network={"accel_length": 500.0}),
+           one("cc6 0 cc1 1.1 mg8 pre600", cc1=1.1, mg=8.0, extra={"cc6": 0.0}, network={"pre_drop_length": 600.0}),
+           one("cc6 0 startup 2", extra={"cc6": 0.0}, car={"startupDelay": 2.0}),
+           one("cc6 0 pre600 accel500", extra={"cc6": 0.0}, network={"pre_drop_length": 600.0, "accel_length": 500.0})]
+    return out
+
+
+def batch_cc6f() -> list[dict]:
+    """cc6 0 on the lane-drop plant with what might raise the discharge or damp the stops without a
+    shorter headway: lane-change calm, faster starts, a softer braking bound, more uniform desired speeds."""
+    return [one("cc6 0 lcSpeedGain 0.2", extra={"cc6": 0.0}, car={"lcSpeedGain": 0.2}),
+            one("cc6 0 lcKeepRight 0", extra={"cc6": 0.0}, car={"lcKeepRight": 0.0}),
+            one("cc6 0 sf sd 0.05", extra={"cc6": 0.0}, car={"speedFactor": "normc(1,0.05,0.9,1.1)"}),
+            one("cc6 0 cc8 6 cc9 3 accel 6", extra={"cc6": 0.0, "cc8": 6.0, "cc9": 3.0}, car={"accel": 6.0}),
+            one("cc6 0 decel 3", extra={"cc6": 0.0}, car={"decel": 3.0}),
+            one("cc6 0 lcAssertive 3", extra={"cc6": 0.0}, car={"lcAssertive": 3.0})]
+
+
+BATCHES = {"cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":
