@@ -255,7 +255,46 @@ def batch_cc6f() -> list[dict]:
             one("cc6 0 lcAssertive 3", extra={"cc6": 0.0}, car={"lcAssertive": 3.0})]
 
 
-BATCHES = {"cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_mix2() -> list[dict]:
+    """Heterogeneity across the cc6 trade-off: cc6-0 drivers (slow waves, more flow spread) mixed with
+    looser / default drivers (a faster queue)."""
+    Z = {"cc6": 0.0}
+    return [cand("mix cc6 0 1.4/6 + 1.0/8", [(0.5, 1.4, 6.0, dict(Z)), (0.5, 1.0, 8.0, dict(Z))]),
+            cand("mix cc6 0 1.4/6 + cc6 def 1.4/6", [(0.5, 1.4, 6.0, dict(Z)), (0.5, 1.4, 6.0, {})]),
+            cand("mix cc6 0 1.4/6 + cc6 def 1.0/8", [(0.5, 1.4, 6.0, dict(Z)), (0.5, 1.0, 8.0, {})]),
+            cand("mix cc6 0 1.2/6 + 1.0/8 + 1.6/6", [(1 / 3, 1.2, 6.0, dict(Z)), (1 / 3, 1.0, 8.0, dict(Z)), (1 / 3, 1.6, 6.0, dict(Z))]),
+            cand("mix 70% cc6 0 1.4/6 + 30% 0.9/9", [(0.7, 1.4, 6.0, dict(Z)), (0.3, 0.9, 9.0, dict(Z))])]
+
+
+TRUCK_I80 = {"length": 15.0, "minGap": 6.0, "accel": 1.5}  # a tractor-trailer-like length; W99 like the cars, slower
+TRUCK_I80_CF = {"cc0": 6.0, "cc1": 1.8, "cc2": 8.0, "cc7": 0.25, "cc8": 1.5, "cc9": 0.8}
+
+
+def batch_trucks() -> list[dict]:
+    """(b): trucks of 15 m (I-80's heavy vehicles are 12-20 m) with W99 parameters of their own, with the
+    best mix and with cc6 0."""
+    T = dict(truck=dict(TRUCK_I80), truck_cf_params=dict(TRUCK_I80_CF))
+    out = []
+    for ts in (0.05, 0.1):
+        out.append(half(f"mix 1.2/5 1.6/7 trucks15 {ts:g}", (1.2, 5.0), (1.6, 7.0), truck_share=ts, **json.loads(json.dumps(T))))
+    out.append(one("preset trucks15 0.05", truck_share=0.05, **json.loads(json.dumps(T))))
+    out.append(one("cc6 0 trucks15 0.05", extra={"cc6": 0.0}, truck_share=0.05, **json.loads(json.dumps(T))))
+    out.append(one("cc6 0 cc1 1.1 mg8 trucks15 0.05", cc1=1.1, mg=8.0, extra={"cc6": 0.0}, truck_share=0.05,
+                   **json.loads(json.dumps(T))))
+    return out
+
+
+def batch_mix3() -> list[dict]:
+    """A variant inherits the car's cf_params unless it overrides them, so the 'cc6 def' mixes of batch mix2
+    were all cc6 0 (identical to their cc6-0 twins); here the default-cc6 half says cc6 = 11.44 (SUMO's
+    W99 default) explicitly. And cc6 11.44 / 8 alone (cc6 6 gave exactly the preset's numbers)."""
+    Z = {"cc6": 0.0}
+    return [one("cc6 11.44", extra={"cc6": 11.44}), one("cc6 8", extra={"cc6": 8.0}),
+            cand("mix cc6 0 1.4/6 + cc6 11.44 1.4/6", [(0.5, 1.4, 6.0, dict(Z)), (0.5, 1.4, 6.0, {"cc6": 11.44})]),
+            cand("mix cc6 0 1.4/6 + cc6 11.44 1.0/8", [(0.5, 1.4, 6.0, dict(Z)), (0.5, 1.0, 8.0, {"cc6": 11.44})])]
+
+
+BATCHES = {"mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":
