@@ -294,7 +294,51 @@ def batch_mix3() -> list[dict]:
             cand("mix cc6 0 1.4/6 + cc6 11.44 1.0/8", [(0.5, 1.4, 6.0, dict(Z)), (0.5, 1.0, 8.0, {"cc6": 11.44})])]
 
 
-BATCHES = {"mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_last() -> list[dict]:
+    """The two best seed-0 candidates combined (cc6 5; mix 1.2/5 1.6/7), and cc6 4-5 with a looser queue."""
+    return [cand("mix 1.2/5 1.6/7 cc6 5", [(0.5, 1.2, 5.0, {"cc6": 5.0}), (0.5, 1.6, 7.0, {})]),
+            one("cc6 5 seg3k", extra={"cc6": 5.0}, network={"segment_length": 3000.0}),
+            one("cc6 4 cc1 1.1 mg8", cc1=1.1, mg=8.0, extra={"cc6": 4.0}),
+            one("cc6 5 cc1 1.2 mg7", cc1=1.2, mg=7.0, extra={"cc6": 5.0})]
+
+
+def batch_models() -> list[dict]:
+    """A minority of drivers with a stable car-following model (IDM, Krauss) among W99 drivers: IDM and
+    Krauss alone jam the lane drop or queue without waves (first and second search)."""
+    out = []
+    idm = {"id": "car1", "car": {"carFollowModel": "IDM", "accel": 1.5, "decel": 2.0, "tau": 1.0, "minGap": 2.5},
+           "cf_params": {"delta": 4.0}, "cf_replace": True}
+    krauss = {"id": "car1", "car": {"carFollowModel": "Krauss", "accel": 2.6, "decel": 4.5, "tau": 1.0, "minGap": 2.5,
+                                    "sigma": 0.5}, "cf_params": {}, "cf_replace": True}
+    for name, v, share, cc6 in (("30% IDM, W99 cc6 0", idm, 0.3, 0.0), ("50% IDM, W99 cc6 0", idm, 0.5, 0.0),
+                                ("30% IDM, W99 preset", idm, 0.3, None), ("30% Krauss, W99 cc6 0", krauss, 0.3, 0.0)):
+        c = one(name, extra={} if cc6 is None else {"cc6": cc6})
+        c["variants"] = [{**json.loads(json.dumps(v)), "share": share}]
+        out.append(c)
+    return out
+
+
+def batch_models2() -> list[dict]:
+    """30 % IDM among the preset's W99 drivers slowed the waves (1.20) and spread the flow (0.98) but
+    jammed (speed 0.76, slow share 4.2): fewer, brisker IDM drivers; Krauss minorities."""
+    def idm(a, T, mg):
+        return {"id": "car1", "car": {"carFollowModel": "IDM", "accel": a, "decel": 2.0, "tau": T, "minGap": mg},
+                "cf_params": {"delta": 4.0}, "cf_replace": True}
+
+    def krauss(sig):
+        return {"id": "car1", "car": {"carFollowModel": "Krauss", "accel": 2.6, "decel": 4.5, "tau": 1.0,
+                                      "minGap": 2.5, "sigma": sig}, "cf_params": {}, "cf_replace": True}
+    out = []
+    for name, v, share in (("15% IDM a1.5 T1", idm(1.5, 1.0, 2.5), 0.15), ("30% IDM a2 T0.8 mg2", idm(2.0, 0.8, 2.0), 0.3),
+                           ("15% IDM a2 T0.8 mg2", idm(2.0, 0.8, 2.0), 0.15), ("30% IDM a2.5 T0.6 mg2", idm(2.5, 0.6, 2.0), 0.3),
+                           ("30% Krauss s0.5, W99 preset", krauss(0.5), 0.3), ("30% Krauss s0.2, W99 preset", krauss(0.2), 0.3)):
+        c = one(name)
+        c["variants"] = [{**v, "share": share}]
+        out.append(c)
+    return out
+
+
+BATCHES = {"models2": batch_models2, "models": batch_models, "last": batch_last, "mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":

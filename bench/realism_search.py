@@ -5,7 +5,8 @@
 CANDIDATES.json: a list of {"name": ..., "car": {VehicleType fields}, "cf_params": {...},
 "main_before", "main_after", "ramp", "q_out", "warmup", "meter": {MeterParams fields}, "network": {...},
 "truck": {...}, "truck_cf_params": {...}, "truck_share", "variants": [{"id", "share", "car": {...},
-"cf_params": {...}}] (further car types: copies of the candidate's car with these overrides), "base": preset} overrides of a preset (default
+"cf_params": {...}, "cf_replace"}] (further car types: copies of the candidate's car with these overrides; its
+cf_params replaced instead of updated with cf_replace), "base": preset} overrides of a preset (default
 sumo-strong-waves); prints one line of ratios per candidate and seed with the objective J = max |log ratio|
 over the eight statistics, and appends JSON lines to --log (default realism_search.jsonl).
 """
@@ -39,8 +40,8 @@ def build(c: dict, base: str = "sumo-strong-waves"):
         truck = replace(truck, **c.get("truck", {}), cf_params=tuple(tcf.items()))
     variants = cfg.demand.mix.variants
     if "variants" in c:  # [{"id", "share", "car": {...}, "cf_params": {...}}]: each a copy of the car, overridden
-        variants = tuple(CarVariant(replace(car, id=v["id"], **v.get("car", {}),
-                                            cf_params=tuple({**cf, **v.get("cf_params", {})}.items())), v["share"])
+        variants = tuple(CarVariant(replace(car, id=v["id"], **v.get("car", {}), cf_params=tuple(
+            (v["cf_params"] if v.get("cf_replace") else {**cf, **v.get("cf_params", {})}).items())), v["share"])
                          for v in c["variants"])
     mix = replace(cfg.demand.mix, car=car, truck=truck, truck_share=c.get("truck_share", cfg.demand.mix.truck_share),
                   variants=variants)
