@@ -338,7 +338,43 @@ def batch_models2() -> list[dict]:
     return out
 
 
-BATCHES = {"models2": batch_models2, "models": batch_models, "last": batch_last, "mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_models3() -> list[dict]:
+    """Around '30% IDM a2.5 T0.6 mg2' (J 0.74: flow 0.98, wave 1.54, flow cv 0.80, but density 1.10, slow
+    share 2.09): a looser queue from longer gaps of either population."""
+    def idm(a, T, mg):
+        return {"id": "car1", "car": {"carFollowModel": "IDM", "accel": a, "decel": 2.0, "tau": T, "minGap": mg},
+                "cf_params": {"delta": 4.0}, "cf_replace": True}
+    out = []
+    for name, cc1, mg, v, share in (("30% IDM a2.5 T0.6 mg2 + W99 1.1/8", 1.1, 8.0, idm(2.5, 0.6, 2.0), 0.3),
+                                    ("30% IDM a2.5 T0.6 mg4", 1.4, 6.0, idm(2.5, 0.6, 4.0), 0.3),
+                                    ("30% IDM a2.5 T0.8 mg4", 1.4, 6.0, idm(2.5, 0.8, 4.0), 0.3),
+                                    ("30% IDM a2.5 T0.6 mg6", 1.4, 6.0, idm(2.5, 0.6, 6.0), 0.3),
+                                    ("20% IDM a2.5 T0.6 mg2 + W99 1.2/7", 1.2, 7.0, idm(2.5, 0.6, 2.0), 0.2)):
+        c = one(name, cc1=cc1, mg=mg)
+        c["variants"] = [{**v, "share": share}]
+        out.append(c)
+    return out
+
+
+def batch_models4() -> list[dict]:
+    """Around '30% IDM a2.5 T0.6 mg2 + W99 1.1/8' (6 of 8 in range on seed 0: slow share 1.75, wave 1.78 out)."""
+    def idm(a, T, mg):
+        return {"id": "car1", "car": {"carFollowModel": "IDM", "accel": a, "decel": 2.0, "tau": T, "minGap": mg},
+                "cf_params": {"delta": 4.0}, "cf_replace": True}
+    out = []
+    for name, cc1, mg, extra, v, share in (
+            ("30% IDM + W99 1.1/9", 1.1, 9.0, {}, idm(2.5, 0.6, 2.0), 0.3),
+            ("30% IDM + W99 1.0/8", 1.0, 8.0, {}, idm(2.5, 0.6, 2.0), 0.3),
+            ("40% IDM + W99 1.1/8", 1.1, 8.0, {}, idm(2.5, 0.6, 2.0), 0.4),
+            ("30% IDM + W99 1.1/8 cc6 3", 1.1, 8.0, {"cc6": 3.0}, idm(2.5, 0.6, 2.0), 0.3),
+            ("30% IDM T0.5 + W99 1.1/8", 1.1, 8.0, {}, idm(2.5, 0.5, 2.0), 0.3)):
+        c = one(name, cc1=cc1, mg=mg, extra=extra)
+        c["variants"] = [{**v, "share": share}]
+        out.append(c)
+    return out
+
+
+BATCHES = {"models4": batch_models4, "models3": batch_models3, "models2": batch_models2, "models": batch_models, "last": batch_last, "mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":

@@ -60,6 +60,9 @@ def test_preset_round_trip_and_jam_density():
     # a standing queue: half at 5 + 4 m, half at 5 + 6 m spacing -> 3 lanes / 10 m
     assert w99_jam_density(cfg) == pytest.approx(0.3)
     assert "variants" not in SumoPlantConfig().to_dict()["demand"]["mix"]  # old presets keep their files
+    idm = VehicleType(id="idm", carFollowModel="IDM", minGap=2.0, cf_params=(("delta", 4.0),))
+    mixed = replace(cfg, demand=replace(cfg.demand, mix=replace(cfg.demand.mix, variants=(CarVariant(idm, 0.5),))))
+    assert w99_jam_density(mixed) == pytest.approx(3 / (0.5 * 9.0 + 0.5 * 7.0))  # IDM: length + minGap
 
 
 @pytest.mark.parametrize(

@@ -47,9 +47,14 @@ W99_CC0_DEFAULT = 1.5  # m, SUMO's default W99 standstill distance
 def w99_jam_density(config: SumoPlantConfig) -> float:
     """Jam density (veh/m) of a standing queue of the config's cars on all mainline lanes:
     lanes / (length + cc0), cc0 = W99 standstill distance (from the vType's cf_params, default 1.5 m);
-    with car variants (a heterogeneous population) the share-weighted mean of length + cc0."""
-    spacing = sum(share * (vt.length + float(dict(vt.cf_params).get("cc0", W99_CC0_DEFAULT)))
-                  for vt, share in config.demand.mix.car_shares())
+    with car variants (a heterogeneous population) the share-weighted mean of length + standstill gap
+    (a variant with another car-following model: its minGap)."""
+    def gap(vt) -> float:
+        if vt.carFollowModel != "W99":
+            return vt.minGap
+        return float(dict(vt.cf_params).get("cc0", W99_CC0_DEFAULT))
+
+    spacing = sum(share * (vt.length + gap(vt)) for vt, share in config.demand.mix.car_shares())
     return config.network.lanes / spacing
 
 
