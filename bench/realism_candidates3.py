@@ -374,7 +374,28 @@ def batch_models4() -> list[dict]:
     return out
 
 
-BATCHES = {"models4": batch_models4, "models3": batch_models3, "models2": batch_models2, "models": batch_models, "last": batch_last, "mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
+def batch_models5() -> list[dict]:
+    """Around '30% IDM + W99 1.1/9' (J 0.64): slower waves (cc6 4-5) and a looser queue (longer W99 gaps),
+    softer or brisker IDM drivers."""
+    def idm(a, T, mg, b=2.0):
+        return {"id": "car1", "car": {"carFollowModel": "IDM", "accel": a, "decel": b, "tau": T, "minGap": mg},
+                "cf_params": {"delta": 4.0}, "cf_replace": True}
+    out = []
+    for name, cc1, mg, extra, v, share in (
+            ("30% IDM + W99 1.1/9 cc6 5", 1.1, 9.0, {"cc6": 5.0}, idm(2.5, 0.6, 2.0), 0.3),
+            ("30% IDM + W99 1.1/9 cc6 4", 1.1, 9.0, {"cc6": 4.0}, idm(2.5, 0.6, 2.0), 0.3),
+            ("30% IDM + W99 1.2/9", 1.2, 9.0, {}, idm(2.5, 0.6, 2.0), 0.3),
+            ("30% IDM + W99 1.1/10", 1.1, 10.0, {}, idm(2.5, 0.6, 2.0), 0.3),
+            ("20% IDM + W99 1.1/9", 1.1, 9.0, {}, idm(2.5, 0.6, 2.0), 0.2),
+            ("30% IDM b1.5 + W99 1.1/9", 1.1, 9.0, {}, idm(2.5, 0.6, 2.0, b=1.5), 0.3),
+            ("30% IDM a3 + W99 1.1/9", 1.1, 9.0, {}, idm(3.0, 0.6, 2.0), 0.3)):
+        c = one(name, cc1=cc1, mg=mg, extra=extra)
+        c["variants"] = [{**v, "share": share}]
+        out.append(c)
+    return out
+
+
+BATCHES = {"models5": batch_models5, "models4": batch_models4, "models3": batch_models3, "models2": batch_models2, "models": batch_models, "last": batch_last, "mix3": batch_mix3, "trucks": batch_trucks, "mix2": batch_mix2, "cc6f": batch_cc6f, "cc6e": batch_cc6e, "cc6d": batch_cc6d, "cc6c": batch_cc6c, "speedneck5": batch_speedneck5, "speedneck4": batch_speedneck4, "speedneck3": batch_speedneck3, "speedneck2": batch_speedneck2, "speedneck": batch_speedneck, "cc6b": batch_cc6b, "mix": batch_mix, "react": batch_react, "react2": batch_react2, "geom": batch_geom, "react3": batch_react3,
            "cc6": batch_cc6}
 
 if __name__ == "__main__":
