@@ -37,6 +37,8 @@ import math
 from dataclasses import asdict, dataclass
 from xml.sax.saxutils import quoteattr
 
+import numpy as np
+
 CAR_TYPE = "car"
 TRUCK_TYPE = "truck"
 
@@ -155,10 +157,8 @@ class VehicleMix:
         cars = [vt for vt, share in self.car_shares() if share > 0 or vt is self.car]
         return cars + [self.truck] if self.truck_share > 0 else cars
 
-    def draw_car_types(self, u: "np.ndarray") -> list[str]:
+    def draw_car_types(self, u: np.ndarray) -> list[str]:
         """Car type ids for uniforms u in [0, 1): the type whose cumulative share interval holds u."""
-        import numpy as np  # noqa: PLC0415
-
         shares = self.car_shares()
         edges = np.cumsum([s for _, s in shares])
         idx = np.minimum(np.searchsorted(edges, np.asarray(u), side="right"), len(shares) - 1)
