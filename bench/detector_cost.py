@@ -23,8 +23,6 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 
 def _child_cpu() -> float:
     u = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -38,10 +36,9 @@ def measure(T: float = 900.0, repeat: int = 2) -> dict:
 
     d = Path(tempfile.mkdtemp(prefix="detector_cost_"))
     sens = replace(plant_config().sensing, source="detectors")
-    r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=str(d), plant={"vehicles": "sensed", "sensing": sens})
-    horizon = r["meta"]["config"]["warmup"] + T
-    with np.load(d / "sumo_result.npz") as a:
-        replay = write_signal_replay(d / "replay.add.xml", a["signal_t"], a["signal_state"], horizon + 1.0)
+    r = run_case("backstepping", 1, T=T, out_dir=str(d), plant={"vehicles": "sensed", "sensing": sens})
+    horizon = r.meta["config"]["warmup"] + T
+    replay = write_signal_replay(d / "replay.add.xml", r.extras["signal_t"], r.extras["signal_state"], horizon + 1.0)
     added = re.search(r'<additional-files value="([^"]*)"', (d / "run.sumocfg").read_text()).group(1).split(",")
     base = [a for a in added if not a.endswith("cells.add.xml")]
     cells = (d / "cells.add.xml").read_text()
@@ -78,7 +75,7 @@ def measure(T: float = 900.0, repeat: int = 2) -> dict:
     shutil.rmtree(d, ignore_errors=True)  # SUMO's outputs (the instantaneous loops' alone: about 40 MB)
     return {"T_s": T, "horizon_s": horizon, "cells": int(cells.count("<laneAreaDetector")),
             "boundary_loops": len(loops), "instant_output_bytes": size,
-            "sumo_cpu_s": cpu, "closed_loop_wall_s": r["summary"]["wall_s"]}
+            "sumo_cpu_s": cpu, "closed_loop_wall_s": r.summary["wall_s"]}
 
 
 def main(argv=None) -> int:

@@ -123,7 +123,7 @@ def measure(T: float = 900.0, seed: int = 1, controller: str = "backstepping", s
         plain = run_sumo_isolated(config, build_controller(controller, design, config, scenario or DEFAULT_SCENARIO),
                                   T=T, dt=dt, seed=seed, out_dir=plain_dir)
         out_both, out_plain = sumo_outputs(both_dir), sumo_outputs(plain_dir)
-    sig_b, sig_p = r["signal"], (plain["signal_t"], plain["signal_state"])
+    sig_b, sig_p = r["signal"], (plain.extras["signal_t"], plain.extras["signal_state"])
     floor_rho = 1e-6
     rho_d, rho_t = r["rho"]
     q_d, q_t = r["q"]

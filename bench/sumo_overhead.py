@@ -20,8 +20,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from cosim.study.sumo_compare import run_case
 from cosim.sumo.metering import write_signal_replay
 from cosim.sumo.plant import CONTEXT_RANGE
@@ -40,20 +38,19 @@ def measure(T: float = 600.0, scenario: str | None = None) -> dict:
     d = Path(tempfile.mkdtemp(prefix="sumo_overhead_"))
     c0 = time.process_time()
     k0 = _child_cpu()
-    r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=str(d), plant={"vehicles": "sensed"},
+    r = run_case("backstepping", 1, T=T, out_dir=str(d), plant={"vehicles": "sensed"},
                  scenario=scenario)
     loop_cpu = time.process_time() - c0 + _child_cpu() - k0
-    horizon = r["meta"]["config"]["warmup"] + T
-    with np.load(d / "sumo_result.npz") as a:
-        replay = write_signal_replay(d / "replay.add.xml", a["signal_t"], a["signal_state"], horizon + 1.0)
+    horizon = r.meta["config"]["warmup"] + T
+    replay = write_signal_replay(d / "replay.add.xml", r.extras["signal_t"], r.extras["signal_state"], horizon + 1.0)
     added = re.search(r'<additional-files value="([^"]*)"', (d / "run.sumocfg").read_text()).group(1)
     base = ["-c", str(d / "run.sumocfg"), "--additional-files", f"{added},{replay}"]
     k0 = _child_cpu()
     subprocess.run([find_binary("sumo"), *base, "--end", f"{horizon:g}"], check=True, capture_output=True)
     binary = _child_cpu() - k0
-    h = r["meta"]["config"]["step_length"]
+    h = r.meta["config"]["step_length"]
     n = int(round(horizon / h))
-    sample_from = r["meta"]["config"]["warmup"] - 62.0  # the plant samples the last window of the warm-up
+    sample_from = r.meta["config"]["warmup"] - 62.0  # the plant samples the last window of the warm-up
     tc = libsumo.constants
     variables = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED)
 

@@ -22,7 +22,7 @@ q_arr = 0.6
 cfg = replace(cfg, warmup=300.0, demand=replace(cfg.demand, mainline=DemandProfile.constant(q_arr),
                                                  ramp=DemandProfile.constant(0.1)))
 out = run_sumo(cfg, Steps(), T=900.0, dt=30.0, seed=1)
-print(json.dumps({"t": out["t"][:-1].tolist(), "v_limit_kmh": np.round(out["v_limit"] * 3.6).tolist(),
-                  "q_in_veh_h": np.round(out["q_in"] * 3600).tolist(),
-                  "rho_zone_veh_km": np.round(out["rho_zone"] * 1000, 1).tolist(),
-                  "ttt_upstream_veh_h": out["summary"]["ttt_upstream_veh_h"]}))
+print(json.dumps({"t": out.t[:-1].tolist(), "v_limit_kmh": np.round(out.extras["v_limit"] * 3.6).tolist(),
+                  "q_in_veh_h": np.round(out.extras["q_in"] * 3600).tolist(),
+                  "rho_zone_veh_km": np.round(out.extras["rho_zone"] * 1000, 1).tolist(),
+                  "ttt_upstream_veh_h": out.summary["ttt_upstream_veh_h"]}))

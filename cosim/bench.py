@@ -210,15 +210,15 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
             from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
 
             sens = replace(plant_config().sensing, source=sensing)
-            r = run_case("backstepping", 1, T=T, keep_fields=False, out_dir=d,
+            r = run_case("backstepping", 1, T=T, out_dir=d,
                          plant={"vehicles": vehicles, "sensing": sens})
             wall = time.perf_counter() - t0
             cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
-            horizon = r["meta"]["config"]["warmup"] + T
+            horizon = r.meta["config"]["warmup"] + T
             from cosim.loop import Result  # noqa: PLC0415
 
             a = Result.load(Path(d) / "sumo_result")
-            replay = write_signal_replay(Path(d) / "replay.add.xml", a["signal_t"], a["signal_state"],
+            replay = write_signal_replay(Path(d) / "replay.add.xml", a.extras["signal_t"], a.extras["signal_state"],
                                          horizon + 1.0)
             cfg_text = (Path(d) / "run.sumocfg").read_text()
             added = re.search(r'<additional-files value="([^"]*)"', cfg_text).group(1)
@@ -234,8 +234,8 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
             fixed, _ = alone_run([])  # the meter's shipped fixed program (other traffic on the ramp)
     except Exception as e:  # noqa: BLE001
         return {"error": f"{type(e).__name__}: {e}"}
-    s = r["summary"]
-    return {"controlled_s": T, "warmup_s": r["meta"]["config"].get("warmup", None), "vehicles": vehicles,
+    s = r.summary
+    return {"controlled_s": T, "warmup_s": r.meta["config"].get("warmup", None), "vehicles": vehicles,
             "sensing": sensing,
             "wall_s": wall,
             "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"],

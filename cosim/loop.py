@@ -221,43 +221,6 @@ class Result:
     def complete(self) -> bool:
         return bool(self.summary.get("complete", True))
 
-    # The mapping view of the SUMO runner's former result dict: r["q_cmd"], r["summary"], r["meta"] and
-    # the plant's extras by name (r["v_fine"], r["ramp_queue"], ...).
-    def __getitem__(self, key: str):
-        if key in ("t", "x", "rho", "v", "q_cmd", "q_out", "summary", "meta", "timings", "q_in_cmd",
-                   "commands", "rel_norm", "scenario", "controller") and (key != "q_in_cmd" or key not in self.extras):
-            return getattr(self, key)
-        return self.extras[key]
-
-    def __contains__(self, key: str) -> bool:
-        try:
-            self[key]
-        except KeyError:
-            return False
-        return True
-
-    def get(self, key: str, default=None):
-        try:
-            return self[key]
-        except KeyError:
-            return default
-
-    _VIEW = ("t", "x", "rho", "v", "q_cmd", "q_out", "summary", "meta")
-
-    def keys(self) -> list[str]:
-        """The mapping view's keys: the fields t, x, rho, v, q_cmd, q_out, summary, meta and the extras."""
-        return [*self._VIEW, *(k for k in self.extras if k not in self._VIEW)]
-
-    def __iter__(self):
-        return iter(self.keys())
-
-    def items(self):
-        return [(k, self[k]) for k in self.keys()]
-
-    def as_dict(self) -> dict:
-        """The mapping view as a plain dict (the SUMO runner's former result dict)."""
-        return dict(self.items())
-
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write <path>.npz (arrays: the fields, commands of other actuators as cmd/<name>, array extras as
         extras/<name> and extras/<name>/<key> for dicts of arrays) and <path>.json (the rest)."""

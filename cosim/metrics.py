@@ -234,14 +234,14 @@ def sumo_summary(r: Result) -> dict:
     loop_count_in / loop_count_out (SUMO's e1 counts over the run at x = 0 / x = L, all lanes),
     count_in / count_out (the plant's crossing counts there), loop_period (s).
     """
-    out = r  # the mapping view: fields and extras by name
+    ex = r.extras
     cfg = r.meta["config"]
     T = r.summary.get("periods_done", r.q_cmd.size) * r.timings.get("dt", _period(r))
-    v = out["v_fine"]
+    v = ex["v_fine"]
     finite = v[np.isfinite(v)]
-    waves = wave_metrics(v, out["x"])
+    waves = wave_metrics(v, r.x)
     m = cfg["meter"]
-    raw = m["capacity"] - out["q_cmd"]
+    raw = m["capacity"] - r.q_cmd
     sat = (raw < m["r_min"] - 1e-12) | (raw > m["r_max"] + 1e-12)
     totals = r.extras.get("totals", {})
     totals = {k: totals.get(k, 0) for k in ("tts_seg", "tts_net", "tts_up", "fuel_seg", "fuel_net", "co2_seg",
@@ -256,11 +256,11 @@ def sumo_summary(r: Result) -> dict:
         return float(np.max(a)) if np.size(a) else math.nan
 
     extra = {}
-    if "loop_q_in" in out:
-        extra = {"loop_count_in": int(round(np.sum(out["loop_q_in"]) * _period(out))),
-                 "loop_count_out": int(round(np.sum(out["loop_q_out"]) * _period(out))),
-                 "count_in": int(round(np.sum(out["q_in"]) * _period(out))),
-                 "count_out": int(round(np.sum(out["q_out"]) * _period(out))),
+    if "loop_q_in" in ex:
+        extra = {"loop_count_in": int(round(np.sum(ex["loop_q_in"]) * _period(r))),
+                 "loop_count_out": int(round(np.sum(ex["loop_q_out"]) * _period(r))),
+                 "count_in": int(round(np.sum(ex["q_in"]) * _period(r))),
+                 "count_out": int(round(np.sum(r.q_out) * _period(r))),
                  "loop_period": float(cfg.get("loop_period") or 0.0)}
     return {**extra,
         "speed_var": float(np.var(finite)) if finite.size else math.nan,
@@ -273,10 +273,10 @@ def sumo_summary(r: Result) -> dict:
         "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,
         "ttt_net_veh_h": totals["tts_net"] / 3600.0,
         "ttt_upstream_veh_h": totals["tts_up"] / 3600.0,
-        **_vsl_summary(out, cfg["network"]["speed_mainline"]),
-        "throughput_veh_h": mean(out["q_out"]) * 3600.0,
-        "ramp_flow_veh_h": mean(out["ramp_flow"]) * 3600.0,
-        "bottleneck_veh_h": mean(out["q_bottleneck"]) * 3600.0,
+        **_vsl_summary(r, cfg["network"]["speed_mainline"]),
+        "throughput_veh_h": mean(r.q_out) * 3600.0,
+        "ramp_flow_veh_h": mean(ex["ramp_flow"]) * 3600.0,
+        "bottleneck_veh_h": mean(ex["q_bottleneck"]) * 3600.0,
         "arrived": int(totals["arrived"]),
         "teleports": int(totals["teleports"]),
         "collisions": int(totals["collisions"]),
@@ -289,29 +289,30 @@ def sumo_summary(r: Result) -> dict:
         "fuel_net_g": totals["fuel_net"] / 1000.0,
         "co2_seg_g": totals["co2_seg"] / 1000.0,
         "co2_net_g": totals["co2_net"] / 1000.0,
-        "ramp_queue_mean": mean(out["ramp_queue"]),
-        "ramp_queue_max": amax(out["ramp_queue"]),
-        "tracking": tracking_error(out["q_cmd"], out["q_out"]),
-        "tracking_total": {"bias": mean(out["q_out"]) - mean(out["q_cmd"])},
+        "ramp_queue_mean": mean(ex["ramp_queue"]),
+        "ramp_queue_max": amax(ex["ramp_queue"]),
+        "tracking": tracking_error(r.q_cmd, r.q_out),
+        "tracking_total": {"bias": mean(r.q_out) - mean(r.q_cmd)},
         "saturated_share": mean(sat),
-        "override_share": mean(out["override_share"]) if "override_share" in out else math.nan,
+        "override_share": mean(ex["override_share"]) if "override_share" in ex else math.nan,
         "T": T,
     }
 
 
-def _vsl_summary(out: dict, road: float) -> dict:
+def _vsl_summary(r: Result, road: float) -> dict:
     """The VSL zone's figures: mean and lowest speed limit in force (km/h), number of changes, share of
     periods below the road's own limit, the inflow at x = 0 against the command (bias and RMS, veh/h, on
     the periods with a command); NaN without a zone (or without an inlet command). road: the zone's own
     limit (m/s), in force before the first command."""
-    v = np.asarray(out.get("v_limit", ()), dtype=float)
-    qc = np.asarray(out.get("q_in_cmd", ()), dtype=float)
+    v = np.asarray(r.extras.get("v_limit", ()), dtype=float)
+    qc = r.extras["q_in_cmd"] if "q_in_cmd" in r.extras else r.q_in_cmd  # the plant's log, else the loop's field
+    qc = np.asarray(() if qc is None else qc, dtype=float)
     nan = math.nan
     if not v.size or not np.isfinite(v).any():
         return {"v_limit_mean_kmh": nan, "v_limit_min_kmh": nan, "vsl_changes": nan, "vsl_active_share": nan,
                 "inlet_bias_veh_h": nan, "inlet_rms_veh_h": nan}
     fin = np.isfinite(qc)
-    err = (np.asarray(out["q_in"], dtype=float)[fin] - qc[fin]) * 3600.0
+    err = (np.asarray(r.extras["q_in"], dtype=float)[fin] - qc[fin]) * 3600.0
     return {"v_limit_mean_kmh": float(np.nanmean(v)) * 3.6, "v_limit_min_kmh": float(np.nanmin(v)) * 3.6,
             "vsl_changes": int(np.count_nonzero(np.diff(np.r_[road, v]) != 0)),
             "vsl_active_share": float(np.mean(v < road - 1e-9)),
@@ -324,9 +325,9 @@ def _count(value) -> int | float:
     return int(value) if math.isfinite(value) else math.nan
 
 
-def _period(out) -> float:
+def _period(r: Result) -> float:
     """Control period (s) of a result, from its measurement times (0 if fewer than two)."""
-    t = out["t"]
+    t = r.t
     return float(t[1] - t[0]) if t.size > 1 else 0.0
 
 

@@ -190,7 +190,7 @@ def test_sumo_in_the_one_loop_shape_extras_and_round_trip(sumo):
     assert r.summary["complete"] and r.summary["periods_done"] == 5
     for k in ("ramp_queue", "rate_cmd", "loop_q_out", "q_in"):
         assert r.extras[k].shape == (5,), k
-    assert r.extras["v_fine"].shape[1] == r.x.size and r["v_fine"] is r.extras["v_fine"]  # the mapping view
+    assert r.extras["v_fine"].shape[1] == r.x.size
     assert math.isfinite(r.summary["ttt_seg_veh_h"]) and r.extras["totals"]["arrived"] == r.summary["arrived"]
     back = Result.load(f"{sumo['folder']}/plain/sumo_result")
     _same(r, back)
@@ -254,6 +254,17 @@ def test_ctrl_c_keeps_the_partial_result_and_is_re_raised():
     assert p.summary["error"].startswith("KeyboardInterrupt")
 
 
+def test_a_result_is_read_by_attribute_not_as_a_mapping():
+    """One way to read a Result: its fields and ``extras`` (the SUMO runner's former result dict is gone)."""
+    r = Result({}, "hand", np.arange(2.0), np.zeros(3), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(1), np.zeros(1),
+               None, extras={"ramp_queue": np.ones(1)})
+    for name in ("__getitem__", "__contains__", "__iter__", "get", "keys", "items", "as_dict"):
+        assert not hasattr(r, name), name
+    with pytest.raises(TypeError):
+        r["ramp_queue"]  # noqa: B018
+    assert r.extras["ramp_queue"].tolist() == [1.0] and r.commands["outlet"] is r.q_cmd
+
+
 def test_load_reads_the_sumo_runners_format_1_files(tmp_path):
     """The files `run_sumo` wrote before the one loop (flat arrays, summary + meta) load as a Result."""
     n, nx = 3, 4
@@ -267,7 +278,7 @@ def test_load_reads_the_sumo_runners_format_1_files(tmp_path):
          "meta": {"controller": "open-loop", "timings": {"wall_s": 1.0}}}))
     r = Result.load(tmp_path / "sumo_result")
     assert r.controller == "open-loop" and r.summary["arrived"] == 7 and r.timings == {"wall_s": 1.0}
-    np.testing.assert_array_equal(r["ramp_queue"], arrays["ramp_queue"])
+    np.testing.assert_array_equal(r.extras["ramp_queue"], arrays["ramp_queue"])
     np.testing.assert_array_equal(r.q_cmd, arrays["q_cmd"])
     assert r.extras["trajectories"]["vehicle_id"].tolist() == ["main.0"] * 5 and r.rel_norm is None
 

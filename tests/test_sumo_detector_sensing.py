@@ -97,22 +97,23 @@ def test_detector_fields_equal_the_edie_fields_on_the_same_run(both):
 
 def test_the_detector_mode_leaves_the_simulation_unchanged(pair):
     (det, d_dir), (tra, t_dir) = pair["detectors"], pair["trajectories"]
-    assert np.array_equal(det["signal_t"], tra["signal_t"]) and np.array_equal(det["signal_state"], tra["signal_state"])
+    assert np.array_equal(det.extras["signal_t"], tra.extras["signal_t"]) and np.array_equal(det.extras["signal_state"], tra.extras["signal_state"])
     a, b = _tripinfo(d_dir), _tripinfo(t_dir)
     assert [x["id"] for x in a] == [x["id"] for x in b] and len(a) > 100
     for x, y in zip(a, b):  # the detector mode writes SUMO's outputs at --precision 6, the other at 2 decimals
         for k in ("depart", "arrival", "duration", "routeLength", "timeLoss"):
             assert abs(float(x[k]) - float(y[k])) <= 0.0051, (x["id"], k)
-    for k in ("loop_q_in", "loop_q_out", "q_bottleneck", "ramp_flow", "ramp_queue", "q_out", "q_in"):
-        assert np.allclose(det[k], tra[k], rtol=0, atol=1e-12), k
+    assert np.allclose(det.q_out, tra.q_out, rtol=0, atol=1e-12)
+    for k in ("loop_q_in", "loop_q_out", "q_bottleneck", "ramp_flow", "ramp_queue", "q_in"):
+        assert np.allclose(det.extras[k], tra.extras[k], rtol=0, atol=1e-12), k
 
 
 def test_the_detector_mode_gives_the_fields_and_metrics_of_the_trajectories(pair):
     det, tra = pair["detectors"][0], pair["trajectories"][0]
-    assert _rel(det["q"], tra["q"], 1e-6).max() < 1e-5
-    assert _rel(det["rho"][:, 1:-1], tra["rho"][:, 1:-1], 1e-6).max() < 1e-3
-    assert np.isfinite(det["v_fine"][:, 1:-1]).all() and det["rho_fine"].shape == tra["rho_fine"].shape
-    s, r = det["summary"], tra["summary"]
+    assert _rel(det.extras["q"], tra.extras["q"], 1e-6).max() < 1e-5
+    assert _rel(det.rho[:, 1:-1], tra.rho[:, 1:-1], 1e-6).max() < 1e-3
+    assert np.isfinite(det.extras["v_fine"][:, 1:-1]).all() and det.extras["rho_fine"].shape == tra.extras["rho_fine"].shape
+    s, r = det.summary, tra.summary
     assert abs(s["ttt_seg_veh_h"] - r["ttt_seg_veh_h"]) < 0.005 * r["ttt_seg_veh_h"]
     assert s["count_out"] == r["count_out"] and s["arrived"] == r["arrived"]
     for k in ("waves_per_cell", "speed_var"):  # from the fine fields (the detectors' ends are the better ones)

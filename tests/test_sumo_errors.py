@@ -14,6 +14,7 @@ import sys
 import numpy as np
 import pytest
 
+from cosim.loop import Result
 from cosim.sumo.plant import SumoPlant, SumoPlantConfig, SumoStartError
 from cosim.sumo.runner import ConstantOutflow, SumoRunError, run_sumo
 from sumo_net.demand import DemandParams, DemandProfile
@@ -185,16 +186,17 @@ def test_run_failing_mid_way_keeps_and_saves_the_completed_periods(scenarios, na
     if cause:
         assert cause in e["message"] and "controller bug" in e["message"]
     p = e["partial"]
-    s = p["summary"]
+    s = p.summary
     assert s["complete"] is False and s["periods_done"] == 2 and s["periods_planned"] == 5
     assert s["error"] and s["error"] in e["message"]
-    np.testing.assert_allclose(p["t"], [0.0, 30.0, 60.0])
-    assert p["rho"].shape == (3, 40) and np.all(np.isfinite(p["rho"]))
-    for k in ("q_cmd", "q_out", "ramp_flow", "loop_q_out"):
-        assert p[k].shape == (2,), k
-    assert p["t_fine"].size == 6 and p["v_fine"].shape == (6, 40)
+    np.testing.assert_allclose(p.t, [0.0, 30.0, 60.0])
+    assert p.rho.shape == (3, 40) and np.all(np.isfinite(p.rho))
+    for k, a in (("q_cmd", p.q_cmd), ("q_out", p.q_out), ("ramp_flow", p.extras["ramp_flow"]),
+                 ("loop_q_out", p.extras["loop_q_out"])):
+        assert a.shape == (2,), k
+    assert p.extras["t_fine"].size == 6 and p.extras["v_fine"].shape == (6, 40)
     assert np.isfinite(s["ttt_seg_veh_h"]) and s["ttt_seg_veh_h"] > 0
-    assert "Traceback" in p["meta"]["error_traceback"]
+    assert "Traceback" in p.meta["error_traceback"]
     # saved, marked incomplete
     assert e["json"]["complete"] is False and e["json"]["summary"]["periods_done"] == 2
     np.testing.assert_allclose(e["npz_t"], [0.0, 30.0, 60.0])
@@ -203,19 +205,22 @@ def test_run_failing_mid_way_keeps_and_saves_the_completed_periods(scenarios, na
 @needs_sumo
 def test_partial_result_can_be_returned_and_the_process_runs_sumo_again(scenarios):
     r = scenarios["returned"]
-    assert r["summary"]["complete"] is False and r["summary"]["periods_done"] == 1
-    assert r["summary"]["error"].startswith("ZeroDivisionError")
+    assert r.summary["complete"] is False and r.summary["periods_done"] == 1
+    assert r.summary["error"].startswith("ZeroDivisionError")
     ok = scenarios["after"]  # every failed plant was closed: libsumo starts a new simulation
-    assert ok["summary"]["complete"] is True and ok["summary"]["error"] is None
-    assert ok["t"].shape == (3,) and ok["q_out"].shape == (2,)
+    assert ok.summary["complete"] is True and ok.summary["error"] is None
+    assert ok.t.shape == (3,) and ok.q_out.shape == (2,)
 
 
 def test_sumo_run_error_pickles_with_its_partial_result():
     import pickle
 
-    e = pickle.loads(pickle.dumps(SumoRunError("failed after 1 of 3", {"t": np.arange(2.0)})))
+    partial = Result({}, "hand", np.arange(2.0), np.zeros(3), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(1),
+                     np.zeros(1), None, summary={"complete": False}, extras={"ramp_queue": np.ones(1)})
+    e = pickle.loads(pickle.dumps(SumoRunError("failed after 1 of 3", partial)))
     assert str(e) == "failed after 1 of 3" and isinstance(e, RuntimeError)
-    np.testing.assert_array_equal(e.partial["t"], [0.0, 1.0])
+    np.testing.assert_array_equal(e.partial.t, [0.0, 1.0])
+    assert e.partial.summary == {"complete": False} and e.partial.extras["ramp_queue"].tolist() == [1.0]
 
 
 @needs_sumo
@@ -225,8 +230,8 @@ def test_partial_result_crosses_the_process_boundary_of_run_sumo_isolated():
     with pytest.raises(SumoRunError, match=r"after 1 of 3 control periods.*ZeroDivisionError") as e:
         run_sumo_isolated(tiny_config(), FailingController(30.0), T=90.0, dt=30.0, seed=0)
     p = e.value.partial
-    assert p["summary"]["complete"] is False and p["summary"]["periods_done"] == 1
-    assert p["q_out"].shape == (1,) and p["t"].shape == (2,)
+    assert p.summary["complete"] is False and p.summary["periods_done"] == 1
+    assert p.q_out.shape == (1,) and p.t.shape == (2,)
 
 
 def test_gui_without_a_display_is_refused(monkeypatch):

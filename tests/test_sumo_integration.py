@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 pytest.importorskip("libsumo")
 
+from cosim.loop import Result  # noqa: E402
 from cosim.sumo.metering import MeterParams  # noqa: E402
 from cosim.sumo.plant import SumoPlantConfig  # noqa: E402
 from cosim.sumo.runner import ConstantOutflow, run_sumo  # noqa: E402
@@ -42,13 +44,13 @@ def config() -> SumoPlantConfig:
     return SumoPlantConfig(demand=demand, warmup=WARMUP, meter=MeterParams(capacity=0.95))
 
 
-def _run(q: float) -> dict:
+def _run(q: float) -> Result:
     out = run_sumo(config(), ConstantOutflow(q), T=T, dt=DT, seed=4)
-    return {k: v for k, v in out.items() if k not in ("rho_fine", "v_fine", "q_fine")}
+    return replace(out, extras={k: v for k, v in out.extras.items() if k not in ("rho_fine", "v_fine", "q_fine")})
 
 
 @pytest.fixture(scope="module")
-def runs() -> dict:
+def runs() -> dict[float, Result]:
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=2, mp_context=ctx) as ex:
         futs = {q: ex.submit(_run, q) for q in COMMANDS}
@@ -58,7 +60,7 @@ def runs() -> dict:
 @pytest.mark.parametrize("q", COMMANDS)
 def test_edie_fields_and_plant_counts_agree_with_sumo_induction_loops(runs, q):
     out = runs[q]
-    s = out["summary"]
+    s = out.summary
     assert s["complete"] and s["loop_period"] == DT
     n_in, n_out = s["loop_count_in"], s["loop_count_out"]
     assert n_out > 0.6 * q * T and n_in > 0.6 * q * T  # a few hundred vehicles each way
@@ -67,27 +69,27 @@ def test_edie_fields_and_plant_counts_agree_with_sumo_induction_loops(runs, q):
     # passed completely, which in a stop takes a while)
     assert abs(s["count_in"] - n_in) <= max(3, 0.01 * n_in)
     assert abs(s["count_out"] - n_out) <= max(3, 0.01 * n_out)
-    np.testing.assert_allclose(out["loop_q_out"] * DT, out["q_out"] * DT, atol=4)
-    np.testing.assert_allclose(out["loop_q_in"] * DT, out["q_in"] * DT, atol=4)
+    np.testing.assert_allclose(out.extras["loop_q_out"] * DT, out.q_out * DT, atol=4)
+    np.testing.assert_allclose(out.extras["loop_q_in"] * DT, out.extras["q_in"] * DT, atol=4)
     # Edie flow of the first and last cell (what the controller sees) integrated over the run
-    edie_in = float(np.sum(out["q"][1:, 0]) * DT)
-    edie_out = float(np.sum(out["q"][1:, -1]) * DT)
+    edie_in = float(np.sum(out.extras["q"][1:, 0]) * DT)
+    edie_out = float(np.sum(out.extras["q"][1:, -1]) * DT)
     assert edie_in == pytest.approx(n_in, rel=0.03)
     assert edie_out == pytest.approx(n_out, rel=0.03)
 
 
 def test_outflow_responds_to_the_metering_rate_with_the_commanded_sign_and_size(runs):
     lo, hi = runs[0.75], runs[0.85]
-    np.testing.assert_allclose(lo["rate_cmd"], 0.20)
-    np.testing.assert_allclose(hi["rate_cmd"], 0.10)
+    np.testing.assert_allclose(lo.extras["rate_cmd"], 0.20)
+    np.testing.assert_allclose(hi.extras["rate_cmd"], 0.10)
     d_cmd = 0.10
-    d_out = hi["q_out"].mean() - lo["q_out"].mean()
-    d_ramp = hi["ramp_flow"].mean() - lo["ramp_flow"].mean()
+    d_out = hi.q_out.mean() - lo.q_out.mean()
+    d_ramp = hi.extras["ramp_flow"].mean() - lo.extras["ramp_flow"].mean()
     assert d_out == pytest.approx(d_cmd, abs=0.04)  # more mainline outflow for the higher command
     assert d_ramp == pytest.approx(-d_cmd, abs=0.01)  # paid for by the ramp
     # the bottleneck discharges the same either way: outflow + ramp flow = C
-    assert hi["q_bottleneck"].mean() == pytest.approx(lo["q_bottleneck"].mean(), abs=0.03)
+    assert hi.extras["q_bottleneck"].mean() == pytest.approx(lo.extras["q_bottleneck"].mean(), abs=0.03)
     for out in (lo, hi):
-        assert out["summary"]["tracking_total"]["bias"] == pytest.approx(0.0, abs=0.04)
-        assert out["v"][1:, -4:].mean() < 8.0  # the segment end congested: the merge limits the outflow
-        assert out["ramp_queue"].mean() > 5  # the meter, not the ramp demand, sets the ramp flow
+        assert out.summary["tracking_total"]["bias"] == pytest.approx(0.0, abs=0.04)
+        assert out.v[1:, -4:].mean() < 8.0  # the segment end congested: the merge limits the outflow
+        assert out.extras["ramp_queue"].mean() > 5  # the meter, not the ramp demand, sets the ramp flow

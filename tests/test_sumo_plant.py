@@ -11,6 +11,7 @@ import pytest
 pytest.importorskip("libsumo")
 pytest.importorskip("calibration.edie", reason="calibration.edie (Edie's definitions) not in the tree yet")
 
+from cosim.loop import Result  # noqa: E402
 from cosim.sumo.metering import MeterParams  # noqa: E402
 from cosim.sumo.plant import SumoPlantConfig  # noqa: E402
 from cosim.sumo.runner import ConstantOutflow, ScheduledOutflow, run_sumo_isolated  # noqa: E402
@@ -27,33 +28,34 @@ def short_config() -> SumoPlantConfig:
     return SumoPlantConfig(demand=demand, warmup=WARMUP, meter=MeterParams(capacity=0.95))
 
 
-def run(q: float, seed: int, **kw) -> dict:
+def run(q: float, seed: int, **kw) -> Result:
     return run_sumo_isolated(short_config(), ConstantOutflow(q), T=T, dt=DT, seed=seed, **kw)
 
 
 @pytest.fixture(scope="module")
-def base() -> dict:
+def base() -> Result:
     return run(0.75, seed=0, keep_trajectories=True)
 
 
 def test_open_loop_run_gives_finite_fields_of_the_right_shape(base):
     n, nx = int(T / DT), 40
-    assert base["t"].shape == (n + 1,)
-    np.testing.assert_allclose(base["t"], np.arange(n + 1) * DT)
-    np.testing.assert_allclose(base["x"], 12.5 + 25.0 * np.arange(nx))
-    for k in ("rho", "v", "q"):
-        assert base[k].shape == (n + 1, nx)
-        assert np.all(np.isfinite(base[k])), k
-    assert np.all(base["rho"] >= 0) and np.all(base["q"] >= -1e-9)
-    assert np.all((base["v"] >= 0) & (base["v"] <= 45.0))
+    assert base.t.shape == (n + 1,)
+    np.testing.assert_allclose(base.t, np.arange(n + 1) * DT)
+    np.testing.assert_allclose(base.x, 12.5 + 25.0 * np.arange(nx))
+    for k, a in (("rho", base.rho), ("v", base.v), ("q", base.extras["q"])):
+        assert a.shape == (n + 1, nx)
+        assert np.all(np.isfinite(a)), k
+    assert np.all(base.rho >= 0) and np.all(base.extras["q"] >= -1e-9)
+    assert np.all((base.v >= 0) & (base.v <= 45.0))
     # congested downstream end (the queue of the warm-up stands there), faster upstream
-    v_up, v_down = base["v"][1:, :8].mean(), base["v"][1:, -8:].mean()
+    v_up, v_down = base.v[1:, :8].mean(), base.v[1:, -8:].mean()
     assert v_down < 0.7 * v_up and v_down < 15.0
-    assert base["rho"][1:, -8:].mean() > 2 * base["rho"][1:, :8].mean()
-    for k in ("q_cmd", "rate_cmd", "q_out", "q_in", "ramp_flow", "ramp_queue", "q_bottleneck"):
-        assert base[k].shape == (n,) and np.all(np.isfinite(base[k])), k
-    np.testing.assert_allclose(base["rate_cmd"], 0.95 - 0.75)
-    s = base["summary"]
+    assert base.rho[1:, -8:].mean() > 2 * base.rho[1:, :8].mean()
+    for k, a in (("q_cmd", base.q_cmd), ("q_out", base.q_out),
+                 *((k, base.extras[k]) for k in ("rate_cmd", "q_in", "ramp_flow", "ramp_queue", "q_bottleneck"))):
+        assert a.shape == (n,) and np.all(np.isfinite(a)), k
+    np.testing.assert_allclose(base.extras["rate_cmd"], 0.95 - 0.75)
+    s = base.summary
     for k in ("speed_var", "v_min", "ttt_seg_veh_h", "throughput_veh_h", "fuel_seg_g", "co2_net_g"):
         assert math.isfinite(s[k]) and s[k] >= 0, k
     assert s["fuel_net_g"] > s["fuel_seg_g"] > 0
@@ -67,15 +69,15 @@ def test_open_loop_run_gives_finite_fields_of_the_right_shape(base):
 
 def test_edie_outflow_matches_counted_outflow(base):
     # mass consistency between the sensing (Edie flow in the last cell) and the crossing counts at x = L
-    edie_q = base["q"][1:, -1].mean()
-    counted = base["q_out"].mean()
+    edie_q = base.extras["q"][1:, -1].mean()
+    counted = base.q_out.mean()
     assert edie_q == pytest.approx(counted, rel=0.1)
     # the inflow counted at x = 0 and the Edie flow of the first cell agree as well
-    assert base["q"][1:, 0].mean() == pytest.approx(base["q_in"].mean(), rel=0.1)
+    assert base.extras["q"][1:, 0].mean() == pytest.approx(base.extras["q_in"].mean(), rel=0.1)
 
 
 def test_trajectory_samples_for_export(base):
-    tr = base["trajectories"]
+    tr = base.extras["trajectories"]
     n = tr["t"].size
     assert n > 10000
     assert all(tr[k].shape == (n,) for k in ("vehicle_id", "x", "v", "lane"))
@@ -88,11 +90,13 @@ def test_trajectory_samples_for_export(base):
 @pytest.mark.slow
 def test_same_seed_same_numbers_and_other_seed_differs(base):
     again = run(0.75, seed=0)
-    for k in ("rho", "v", "q", "q_out", "ramp_flow", "ramp_queue"):
-        np.testing.assert_array_equal(again[k], base[k], err_msg=k)
-    assert again["summary"]["fuel_net_g"] == base["summary"]["fuel_net_g"]
+    for k in ("rho", "v", "q_out"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(base, k), err_msg=k)
+    for k in ("q", "ramp_flow", "ramp_queue"):
+        np.testing.assert_array_equal(again.extras[k], base.extras[k], err_msg=k)
+    assert again.summary["fuel_net_g"] == base.summary["fuel_net_g"]
     other = run(0.75, seed=1)
-    assert not np.array_equal(other["rho"], base["rho"])
+    assert not np.array_equal(other.rho, base.rho)
 
 
 def test_traci_backend_gives_the_same_run_as_libsumo(base):
@@ -102,10 +106,12 @@ def test_traci_backend_gives_the_same_run_as_libsumo(base):
     pytest.importorskip("traci")
     via = run_sumo_isolated(dataclasses.replace(short_config(), backend="traci"), ConstantOutflow(0.75),
                             T=T, dt=DT, seed=0)
-    for k in ("rho", "v", "q", "q_out", "q_in", "ramp_flow", "ramp_queue"):
-        np.testing.assert_array_equal(via[k], base[k], err_msg=k)
-    assert via["summary"]["fuel_net_g"] == base["summary"]["fuel_net_g"]
-    assert via["meta"]["config"]["backend"] == "traci"
+    for k in ("rho", "v", "q_out"):
+        np.testing.assert_array_equal(getattr(via, k), getattr(base, k), err_msg=k)
+    for k in ("q", "q_in", "ramp_flow", "ramp_queue"):
+        np.testing.assert_array_equal(via.extras[k], base.extras[k], err_msg=k)
+    assert via.summary["fuel_net_g"] == base.summary["fuel_net_g"]
+    assert via.meta["config"]["backend"] == "traci"
 
 
 def test_backend_and_gui_options_are_checked():
@@ -123,10 +129,10 @@ def test_spill_back_limit_releases_the_ramp_queue(base):
     cfg = short_config()
     limited = run_sumo_isolated(dataclasses.replace(cfg, meter=dataclasses.replace(cfg.meter, queue_max=4)),
                                 ConstantOutflow(0.75), T=T, dt=DT, seed=0)
-    s, b = limited["summary"], base["summary"]
+    s, b = limited.summary, base.summary
     assert b["override_share"] == 0.0 and s["override_share"] > 0.3
     assert s["ramp_queue_mean"] < b["ramp_queue_mean"]
-    assert limited["ramp_flow"].mean() > base["ramp_flow"].mean() + 0.01  # r_max 0.25 instead of 0.20 veh/s
+    assert limited.extras["ramp_flow"].mean() > base.extras["ramp_flow"].mean() + 0.01  # r_max 0.25 instead of 0.20 veh/s
 
 
 def test_sampling_the_whole_warmup_changes_nothing(base):
@@ -136,10 +142,12 @@ def test_sampling_the_whole_warmup_changes_nothing(base):
 
     full = run_sumo_isolated(dataclasses.replace(short_config(), sample_warmup=True), ConstantOutflow(0.75),
                              T=T, dt=DT, seed=0)
-    for k in ("rho", "v", "q", "q_out", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue"):
-        np.testing.assert_array_equal(full[k], base[k], err_msg=k)
+    for k in ("rho", "v", "q_out"):
+        np.testing.assert_array_equal(getattr(full, k), getattr(base, k), err_msg=k)
+    for k in ("q", "q_in", "q_bottleneck", "ramp_flow", "ramp_queue"):
+        np.testing.assert_array_equal(full.extras[k], base.extras[k], err_msg=k)
     for k in ("fuel_net_g", "co2_seg_g", "ttt_seg_veh_h", "speed_var"):
-        assert full["summary"][k] == base["summary"][k], k
+        assert full.summary[k] == base.summary[k], k
 
 
 @pytest.mark.slow
@@ -147,10 +155,10 @@ def test_meter_realizes_the_commanded_rates(base):
     # r = clip(C - q_out): a lower commanded outflow gives a higher ramp rate; with a ramp queue the
     # achieved ramp flow equals the rate
     low_rate = run(0.85, seed=0)  # r = 0.10 veh/s
-    assert base["ramp_flow"].mean() == pytest.approx(0.20, abs=0.01)
-    assert low_rate["ramp_flow"].mean() == pytest.approx(0.10, abs=0.01)
-    assert low_rate["ramp_queue"].mean() > base["ramp_queue"].mean()
-    assert "tracking" in low_rate["summary"] and math.isfinite(low_rate["summary"]["tracking"]["rms"])
+    assert base.extras["ramp_flow"].mean() == pytest.approx(0.20, abs=0.01)
+    assert low_rate.extras["ramp_flow"].mean() == pytest.approx(0.10, abs=0.01)
+    assert low_rate.extras["ramp_queue"].mean() > base.extras["ramp_queue"].mean()
+    assert "tracking" in low_rate.summary and math.isfinite(low_rate.summary["tracking"]["rms"])
 
 
 def test_ngsim_export_round_trips(base, tmp_path):
@@ -159,7 +167,7 @@ def test_ngsim_export_round_trips(base, tmp_path):
     from cosim.sumo.export import export_ngsim, ngsim_lanes
 
     np.testing.assert_array_equal(ngsim_lanes(np.array([-1, 0, 1, 2]), 3), [4, 3, 2, 1])
-    tr = base["trajectories"]
+    tr = base.extras["trajectories"]
     path = tmp_path / "sumo_ngsim.csv"
     ids = export_ngsim(tr, path)
     assert len(ids) == np.unique(tr["vehicle_id"]).size
@@ -173,10 +181,10 @@ def test_commands_follow_the_controller_period_by_period():
     # a step of the commanded outflow at t = 150 s: the metering rate follows it in the next period
     ctrl = ScheduledOutflow([0.0, 150.0], [0.75, 0.85])
     out = run_sumo_isolated(short_config(), ctrl, T=T, dt=DT, seed=2)
-    np.testing.assert_allclose(out["q_cmd"], [0.75] * 5 + [0.85] * 5)
-    np.testing.assert_allclose(out["rate_cmd"], [0.20] * 5 + [0.10] * 5)
-    assert out["ramp_flow"][:5].mean() > out["ramp_flow"][5:].mean() + 0.05
-    assert out["meta"]["controller"] == "scheduled"
+    np.testing.assert_allclose(out.q_cmd, [0.75] * 5 + [0.85] * 5)
+    np.testing.assert_allclose(out.extras["rate_cmd"], [0.20] * 5 + [0.10] * 5)
+    assert out.extras["ramp_flow"][:5].mean() > out.extras["ramp_flow"][5:].mean() + 0.05
+    assert out.meta["controller"] == "scheduled"
 
 
 def test_a_models_controller_runs_on_the_sumo_plant():
@@ -191,9 +199,9 @@ def test_a_models_controller_runs_on_the_sumo_plant():
     design = DesignModel(Equilibrium.from_demand(fd, 0.75), tau=60.0, L=1000.0)
     # a factory: the controller is built in the SUMO process (Backstepping holds a lambda)
     out = run_sumo_isolated(short_config(), functools.partial(Backstepping, design), T=T, dt=DT, seed=0)
-    assert np.all(np.isfinite(out["q_cmd"])) and np.ptp(out["q_cmd"]) > 0
-    np.testing.assert_allclose(out["rate_cmd"], np.clip(0.95 - out["q_cmd"], 0.05, 0.25))
-    assert out["meta"]["controller"] == "backstepping"
+    assert np.all(np.isfinite(out.q_cmd)) and np.ptp(out.q_cmd) > 0
+    np.testing.assert_allclose(out.extras["rate_cmd"], np.clip(0.95 - out.q_cmd, 0.05, 0.25))
+    assert out.meta["controller"] == "backstepping"
 
 
 def _emission_totals_vs_vehicle_queries(seed: int) -> tuple[dict, dict, float, float]:
@@ -234,7 +242,7 @@ def test_fuel_and_co2_from_sumo_edge_data_equal_the_per_vehicle_sums():
 
 
 @pytest.fixture(scope="module")
-def exact(base) -> dict:
+def exact(base) -> Result:
     """The run of ``base`` in the exact per-vehicle mode (every vehicle subscribed)."""
     import dataclasses
 
@@ -244,21 +252,23 @@ def exact(base) -> dict:
 
 def test_sensed_vehicles_give_the_exact_modes_fields_counts_and_trajectories(base, exact):
     # the context subscription around the segment holds every vehicle the sensing needs: bit for bit
-    for k in ("rho", "v", "q", "q_out", "q_in", "ramp_flow", "ramp_queue", "main_pending", "rho_fine", "v_fine",
-              "q_fine", "loop_q_in", "loop_q_out"):
-        np.testing.assert_array_equal(base[k], exact[k], err_msg=k)
+    for k in ("rho", "v", "q_out"):
+        np.testing.assert_array_equal(getattr(base, k), getattr(exact, k), err_msg=k)
+    for k in ("q", "q_in", "ramp_flow", "ramp_queue", "main_pending", "rho_fine", "v_fine", "q_fine", "loop_q_in",
+              "loop_q_out"):
+        np.testing.assert_array_equal(base.extras[k], exact.extras[k], err_msg=k)
     for k in ("vehicle_id", "t", "x", "v", "lane"):
-        np.testing.assert_array_equal(base["trajectories"][k], exact["trajectories"][k], err_msg=k)
+        np.testing.assert_array_equal(base.extras["trajectories"][k], exact.extras["trajectories"][k], err_msg=k)
     for k in ("ttt_seg_veh_h", "ttt_net_veh_h", "arrived", "count_in", "count_out", "fuel_net_g", "speed_var",
               "waves_per_cell", "emergency_stops"):
-        assert base["summary"][k] == exact["summary"][k], k
+        assert base.summary[k] == exact.summary[k], k
     # the bottleneck discharge: SUMO's loops at the count point (a vehicle counted when it has passed
     # the loop) against the exact mode's front crossings, per 30 s period and over the run
-    n_loop, n_front = base["q_bottleneck"] * DT, exact["q_bottleneck"] * DT
+    n_loop, n_front = base.extras["q_bottleneck"] * DT, exact.extras["q_bottleneck"] * DT
     assert np.max(np.abs(n_loop - n_front)) <= 3
     assert abs(n_loop.sum() - n_front.sum()) <= 3
     # braking: SUMO's own emergency count in the sensed mode, the plant's events in the exact one
-    se, sx = base["summary"], exact["summary"]
+    se, sx = base.summary, exact.summary
     assert 0 <= sx["emergency_braking_ramp"] <= sx["emergency_braking"] <= sx["hard_braking"]
     assert abs(se["emergency_braking"] - sx["emergency_braking"]) <= max(3, 0.05 * sx["emergency_braking"])
 
@@ -274,13 +284,14 @@ def test_sliding_window_at_a_short_period_equals_the_period_window_where_both_me
     T_short = 120.0
     slow = run_sumo_isolated(cfg, ConstantOutflow(0.75), T=T_short, dt=30.0, seed=3)
     fast = run_sumo_isolated(cfg, ConstantOutflow(0.75), T=T_short, dt=5.0, seed=3)
-    assert fast["t"].size == int(T_short / 5.0) + 1
-    common = np.isin(fast["t"], slow["t"])
-    np.testing.assert_array_equal(fast["t"][common], slow["t"])
-    for k in ("rho", "q", "v"):
-        np.testing.assert_allclose(fast[k][common], slow[k], rtol=1e-12, atol=1e-15, err_msg=k)
+    assert fast.t.size == int(T_short / 5.0) + 1
+    common = np.isin(fast.t, slow.t)
+    np.testing.assert_array_equal(fast.t[common], slow.t)
+    for k in ("rho", "v"):
+        np.testing.assert_allclose(getattr(fast, k)[common], getattr(slow, k), rtol=1e-12, atol=1e-15, err_msg=k)
+    np.testing.assert_allclose(fast.extras["q"][common], slow.extras["q"], rtol=1e-12, atol=1e-15, err_msg="q")
     # in between it slides: the 5 s updates are not a copy of the last 30 s measurement
-    assert not np.allclose(fast["rho"][1:6], fast["rho"][0])
+    assert not np.allclose(fast.rho[1:6], fast.rho[0])
 
 
 def _braking_vs_sumo_warnings(seed: int) -> tuple[dict, int]:
@@ -329,10 +340,10 @@ def test_the_meters_signal_replayed_in_sumo_alone_gives_the_same_simulation(tmp_
 
     out = run_sumo_isolated(short_config(), ConstantOutflow(0.8), T=60.0, dt=DT, seed=4, out_dir=tmp_path)
     horizon = WARMUP + 60.0
-    assert out["signal_t"][0] == 0.0 and set(np.unique(out["signal_state"])) == {"G", "r"}
+    assert out.extras["signal_t"][0] == 0.0 and set(np.unique(out.extras["signal_state"])) == {"G", "r"}
     loops_cl = read_loops(tmp_path / "output" / "loops.xml")
     trips_cl = (tmp_path / "output" / "tripinfo.xml").read_text()
-    replay = write_signal_replay(tmp_path / "replay.add.xml", out["signal_t"], out["signal_state"], horizon + 1.0)
+    replay = write_signal_replay(tmp_path / "replay.add.xml", out.extras["signal_t"], out.extras["signal_state"], horizon + 1.0)
     added = re.search(r'<additional-files value="([^"]*)"', (tmp_path / "run.sumocfg").read_text()).group(1)
     subprocess.run([find_binary("sumo"), "-c", str(tmp_path / "run.sumocfg"), "--end", f"{horizon:g}",
                     "--additional-files", f"{added},{replay}"], check=True, capture_output=True)
@@ -349,7 +360,7 @@ def test_the_meters_signal_replayed_in_sumo_alone_gives_the_same_simulation(tmp_
         write_signal_replay(tmp_path / "bad.xml", [1.0, 2.0], ["G", "r"], 10.0)
 
 
-def _meter_run(meter: MeterParams, ramp_lanes: int = 1, q: float = 0.75) -> dict:
+def _meter_run(meter: MeterParams, ramp_lanes: int = 1, q: float = 0.75) -> Result:
     """The short plant with a ramp demand of 0.4 veh/s (a queue stands behind the meter)."""
     from dataclasses import replace
 
@@ -362,14 +373,14 @@ def _meter_run(meter: MeterParams, ramp_lanes: int = 1, q: float = 0.75) -> dict
 @pytest.mark.slow
 def test_bulk_metering_two_cars_per_green_realizes_the_rate():
     out = _meter_run(MeterParams(capacity=0.95, cars_per_green=2, r_max=0.4))  # r = 0.20 veh/s
-    assert out["ramp_queue"].min() > 5  # the queue stands: the meter sets the ramp flow
-    assert out["ramp_flow"][1:].mean() == pytest.approx(0.20, abs=0.01)
-    assert out["summary"]["collisions"] == 0 and out["summary"]["teleports"] == 0
+    assert out.extras["ramp_queue"].min() > 5  # the queue stands: the meter sets the ramp flow
+    assert out.extras["ramp_flow"][1:].mean() == pytest.approx(0.20, abs=0.01)
+    assert out.summary["collisions"] == 0 and out.summary["teleports"] == 0
 
 
 @pytest.mark.slow
 def test_two_lane_metering_realizes_the_rate():
     out = _meter_run(MeterParams(capacity=0.95, heads=2, r_max=0.5), ramp_lanes=2, q=0.80)  # r = 0.15 veh/s
-    assert out["ramp_queue"].min() > 5
-    assert out["ramp_flow"][1:].mean() == pytest.approx(0.15, abs=0.01)
-    assert out["summary"]["collisions"] == 0 and out["summary"]["teleports"] == 0
+    assert out.extras["ramp_queue"].min() > 5
+    assert out.extras["ramp_flow"][1:].mean() == pytest.approx(0.15, abs=0.01)
+    assert out.summary["collisions"] == 0 and out.summary["teleports"] == 0

@@ -12,6 +12,7 @@ from dataclasses import replace
 
 import pytest
 
+from cosim.loop import Result
 from cosim.sumo.vsl import KMH, VSLParams, speed_limit
 from sumo_net.network import (EDGE_SEG, EDGE_UP, EDGE_VSL, MAINLINE_ROUTE, MIN_INSERTION, NetworkParams,
                               build_network, find_binary, write_plain_xml)
@@ -145,23 +146,23 @@ def test_speed_limit_is_set_on_every_lane_of_the_zone_and_held():
     assert all(x > 0 for x in r["rho_zone"]) and r["tts_up"] > 0
 
 
-def _inlet_case(name: str, tmp: str) -> dict:
+def _inlet_case(name: str, tmp: str) -> Result:
     from cosim.study.sumo_compare import run_case
 
-    return run_case(name, 1, 120.0, 30.0, tmp, None, True, {"vehicles": "sensed"}, "sumo-strong-waves-vsl")
+    return run_case(name, 1, 120.0, 30.0, tmp, None, {"vehicles": "sensed"}, "sumo-strong-waves-vsl")
 
 
 @pytest.mark.parametrize("name", ["vsl-backstepping", "two-sided-backstepping"])
 def test_inlet_controllers_run_on_the_vsl_scenario(name, tmp_path):
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
         r = ex.submit(_inlet_case, name, str(tmp_path)).result()
-    s = r["summary"]
+    s = r.summary
     assert s["complete"] and math.isfinite(s["v_limit_mean_kmh"]) and 30.0 - 1e-6 <= s["v_limit_min_kmh"] <= 100.0
     assert s["ttt_upstream_veh_h"] > 0 and math.isfinite(s["inlet_rms_veh_h"])
     case = json.loads((tmp_path / "case.json").read_text())
     assert case["plant_config"]["network"]["vsl_length"] == 250.0 and "vsl" in case["plant_config"]
     if name == "vsl-backstepping":  # the outlet holds q*: the meter's command is constant
-        assert len(set(r["q_cmd"].tolist())) == 1
+        assert len(set(r.q_cmd.tolist())) == 1
 
 
 def test_inflow_command_without_a_zone_is_refused():
@@ -192,7 +193,7 @@ BEFORE_VSL = {"ttt_net_veh_h": 30.59861111111111, "ttt_seg_veh_h": 18.4638888888
 def _default_case() -> dict:
     from cosim.study.sumo_compare import run_case
 
-    return run_case("backstepping", 1, 300.0, 30.0, None, None, False, {"vehicles": "all"}, "sumo-strong-waves")["summary"]
+    return run_case("backstepping", 1, 300.0, 30.0, None, None, {"vehicles": "all"}, "sumo-strong-waves").summary
 
 
 def test_default_scenario_run_is_bit_identical_to_before_the_vsl_option():

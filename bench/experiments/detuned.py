@@ -42,7 +42,7 @@ def one(seed: int, gain: float, T: float, dt: float, scenario: str) -> dict:
     design = design_scenario(None, scenario)
     config = plant_config(scenario, vehicles="all")
     ctrl = Detuned(build_controller("backstepping", design, config, scenario), design.eq.q_star, gain)
-    s = dict(run_sumo(config, ctrl, T=T, dt=dt, seed=seed)["summary"])
+    s = dict(run_sumo(config, ctrl, T=T, dt=dt, seed=seed).summary)
     s.update(controller=ctrl.name, seed=seed,
              speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan)
     return s

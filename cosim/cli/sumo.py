@@ -244,14 +244,14 @@ def cmd_sumo(args) -> int:
     plant.update(meter_overrides(args.queue_max, args.cars_per_green, args.ramp_lanes, args.amber,
                                  None if args.r_max is None else r_max / 3600.0))
     plant.update(sensing_overrides(args.window, args.vehicles, args.dt, args.sensing))
-    res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration, keep_fields=False,
+    res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration,
                    plant=plant, scenario=args.scenario)
     rep = {"scenario": args.scenario, "T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],
            "errors": {}, "table": []}
 
-    rep["table"] = aggregate([res["summary"]], [args.controller])
+    rep["table"] = aggregate([res.summary], [args.controller])
     report = write_report(rep, out)
-    s = res["summary"]
+    s = res.summary
     s["report"] = str(report)
     if args.json:
         print(json.dumps(s, default=float))

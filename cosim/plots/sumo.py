@@ -18,8 +18,8 @@ def _plt():
     return plt
 
 
-def _load(npz: Path):
-    """A saved SUMO run (``cosim.loop.Result.load``; its mapping view gives the arrays by name)."""
+def _load(npz: Path) -> Result:
+    """A saved SUMO run (``cosim.loop.Result.load`` of sumo_result.npz/json)."""
     return Result.load(Path(npz).with_suffix(""))
 
 
@@ -27,21 +27,21 @@ def case_plots(name: str, npz: str | Path, png: str | Path) -> Path:
     plt = _plt()
     d = _load(Path(npz))
     fig, ax = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
-    x, tf = d["x"], d["t_fine"]
+    x, tf = d.x, d.extras["t_fine"]
     ext = [x[0] - 0.5 * (x[1] - x[0]), x[-1] + 0.5 * (x[1] - x[0]), tf[0], tf[-1]]
-    im = ax[0, 0].imshow(d["v_fine"] * 3.6, origin="lower", aspect="auto", extent=ext, cmap="RdYlGn", vmin=0, vmax=60)
+    im = ax[0, 0].imshow(d.extras["v_fine"] * 3.6, origin="lower", aspect="auto", extent=ext, cmap="RdYlGn", vmin=0, vmax=60)
     fig.colorbar(im, ax=ax[0, 0], label="speed (km/h)")
-    im = ax[0, 1].imshow(d["rho_fine"] * 1e3, origin="lower", aspect="auto", extent=ext, cmap="viridis_r")
+    im = ax[0, 1].imshow(d.extras["rho_fine"] * 1e3, origin="lower", aspect="auto", extent=ext, cmap="viridis_r")
     fig.colorbar(im, ax=ax[0, 1], label="density (veh/km, all lanes)")
     for a in ax[0]:
         a.set_xlabel("x (m)")
         a.set_ylabel("t (s)")
-    t = d["t"][:-1]
-    ax[1, 0].step(t, d["q_cmd"] * 3600, where="post", label="commanded q_out")
-    ax[1, 0].step(t, d["q_out"] * 3600, where="post", label="achieved q(L)")
+    t = d.t[:-1]
+    ax[1, 0].step(t, d.q_cmd * 3600, where="post", label="commanded q_out")
+    ax[1, 0].step(t, d.q_out * 3600, where="post", label="achieved q(L)")
     ax[1, 0].set_ylabel("veh/h")
     ax[1, 0].legend(fontsize=8)
-    metering_panel(ax[1, 1], t, d["rate_cmd"], d["ramp_queue"])
+    metering_panel(ax[1, 1], t, d.extras["rate_cmd"], d.extras["ramp_queue"])
     for a in ax[1]:
         a.set_xlabel("t (s)")
     fig.suptitle(f"SUMO closed loop: {name}")
@@ -68,8 +68,8 @@ def speed_panels(cases: list[tuple[str, Path]], png: str | Path) -> Path:
     im = None
     for a, (name, d) in zip(axs[0], cases):
         r = _load(Path(d) / "sumo_result.npz")
-        x, tf = r["x"], r["t_fine"]
-        im = a.imshow(r["v_fine"] * 3.6, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0, vmax=60,
+        x, tf = r.x, r.extras["t_fine"]
+        im = a.imshow(r.extras["v_fine"] * 3.6, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0, vmax=60,
                       extent=[x[0], x[-1], tf[0], tf[-1]])
         a.set_title(name)
         a.set_xlabel("x (m)")

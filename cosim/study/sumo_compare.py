@@ -169,9 +169,10 @@ def check_inlet(names: list[str], config, scenario: str | None = None, option: s
 
 
 def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT, out_dir: str | None = None,
-             calibration: str | None = None, keep_fields: bool = True, plant: dict | None = None,
-             scenario: str | None = None) -> dict:
-    """One SUMO closed loop (in this process). Returns summary, meta and, with keep_fields, arrays.
+             calibration: str | None = None, plant: dict | None = None, scenario: str | None = None) -> Result:
+    """One SUMO closed loop (in this process). Returns run_sumo's ``cosim.loop.Result`` with the case's
+    summary: run_sumo's figures plus controller, seed, scenario, wall_s, rtf, the plant and design digests
+    (what case.json holds).
     plant: SumoPlantConfig fields to override (e.g. backend="traci", gui=True; see ``plant_config``);
     scenario: a SUMO scenario preset name or file (default ``DEFAULT_SCENARIO``)."""
     from cosim.sumo.runner import run_sumo  # noqa: PLC0415
@@ -183,23 +184,19 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     t0 = time.perf_counter()
     out = run_sumo(config, ctrl, T=T, dt=dt, seed=seed, out_dir=out_dir)
     wall = time.perf_counter() - t0
-    s = dict(out["summary"])
+    s = dict(out.summary)
     s.update(controller=name, seed=seed, scenario=scenario_name(scenario or DEFAULT_SCENARIO), wall_s=wall, rtf=(config.warmup + T) / wall,
              queue_max=config.meter.queue_max, weights=_weights_digest(name), vehicles=config.vehicles,
-             per_step_controller_s=out["meta"]["timings"]["per_step_controller_s"],
+             per_step_controller_s=out.meta["timings"]["per_step_controller_s"],
              dt_s=dt, plant_config=plant_digest(config),
              speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
              design={"rho_star": design.rho_star, "lambda1": design.model.lambda1, "lambda2": design.model.lambda2,
                      "tau": design.tau, "L": design.L, "t_F": design.model.t_F})
-    res = {"summary": s, "meta": out.get("meta", {})}
     if out_dir:  # run_sumo wrote sumo_result.npz/json there; case.json marks the case finished (written atomically)
         tmp = Path(out_dir, ".case.json.tmp")
         tmp.write_text(json.dumps(s, indent=1, default=_jsonable))
         os.replace(tmp, Path(out_dir, "case.json"))
-    if keep_fields:
-        res.update({k: out[k] for k in ("t", "x", "q_cmd", "q_out", "rate_cmd", "ramp_queue", "t_fine", "rho_fine",
-                                        "v_fine") if k in out})
-    return res
+    return replace(out, summary=s)
 
 
 def _weights_digest(name: str) -> str | None:
@@ -245,7 +242,7 @@ def _reusable(prev: dict, T: float, dt: float, design, queue_max, weights, plant
 def _summary_of_case(name, seed, T, dt, case_dir, calibration, plant, scenario=None) -> dict:
     """One case on a Dask worker (a process of its own; libsumo runs one simulation at a time per
     process, and a closed plant can be started again in the same process)."""
-    return run_case(name, seed, T, dt, case_dir, calibration, False, plant, scenario)["summary"]
+    return run_case(name, seed, T, dt, case_dir, calibration, plant, scenario).summary
 
 
 def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None = None, dt: float = DEFAULT_DT,

@@ -29,10 +29,10 @@ def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
         start, duration = spec["pulse_window_s"]  # the study's window (cosim.study.robustness)
         pulse = (float(spec["inflow_pulse"]), float(start), float(duration))
     out = run_sumo(config, ctrl, T=T, dt=SUMO_DT, seed=int(spec["seed"]), inflow_pulse=pulse)
-    s = out["summary"]
+    s = out.summary
     if artifacts_dir:
-        save_artifact(artifacts_dir, spec["run_id"], t=out["t"], q_cmd=out["q_cmd"], q_out=out["q_out"],
-                       ramp_queue=out["ramp_queue"], v_fine=out["v_fine"])
+        save_artifact(artifacts_dir, spec["run_id"], t=out.t, q_cmd=out.q_cmd, q_out=out.q_out,
+                       ramp_queue=out.extras["ramp_queue"], v_fine=out.extras["v_fine"])
     return {"status": "ok", "T_s": T, "t_F_s": design.model.t_F, "lambda1": design.model.lambda1,
             "lambda2": design.model.lambda2,
             "speed_std_kmh": math.sqrt(s["speed_var"]) * 3.6 if math.isfinite(s["speed_var"]) else math.nan,

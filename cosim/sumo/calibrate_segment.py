@@ -60,9 +60,9 @@ def _simulate_and_export(config: SumoPlantConfig, seed: int, T: float, dt: float
     t0 = time.perf_counter()
     out = run_sumo(config, ConstantOutflow(q, name="open-loop"), T=T, dt=dt, seed=seed, keep_trajectories=True)
     t_sim = time.perf_counter() - t0
-    tr = out["trajectories"]
+    tr = out.extras["trajectories"]
     export_ngsim(tr, path, lanes=config.network.lanes, vehicle_length=config.demand.mix.car.length)
-    s = out["summary"]
+    s = out.summary
     return {"n_samples": int(tr["t"].size), "n_vehicles": int(len(set(tr["vehicle_id"].tolist()))),
             "sim_wall_s": t_sim, "export_wall_s": time.perf_counter() - t0 - t_sim,
             "throughput_veh_h": s["throughput_veh_h"], "v_mean_kmh": s["v_mean_kmh"],

@@ -21,7 +21,7 @@ def ngsim_lanes(lane: np.ndarray, lanes: int) -> np.ndarray:
 
 def export_ngsim(trajectories: dict, path: str | Path, lanes: int = 3, vehicle_length: float = 5.0) -> dict:
     """Write the samples of ``SumoPlant.trajectories()`` (or ``run_sumo(..., keep_trajectories=True)
-    ["trajectories"]``) as an NGSIM native table; returns the map SUMO id -> written Vehicle_ID."""
+    .extras["trajectories"]``) as an NGSIM native table; returns the map SUMO id -> written Vehicle_ID."""
     from calibration.readers import write_ngsim  # lazy: pandas (0.5 s import) only for an export; `cosim --help` loads this module
 
     tr = trajectories

@@ -247,19 +247,19 @@ def step_pair(config: SumoPlantConfig, p: IdentifyParams, seed: int) -> dict:
     step = run_sumo_isolated(config, ScheduledOutflow(times, values, name="identify-steps"), **kw)
     const = run_sumo_isolated(config, ConstantOutflow(q0), **kw)
     t_edges = np.arange(int(round(p.T / p.dt_cell)) + 1) * p.dt_cell
-    dx = float(np.diff(step["x"][:2])[0]) if step["x"].size > 1 else config.sensing.dx
+    dx = float(np.diff(step.x[:2])[0]) if step.x.size > 1 else config.sensing.dx
     # the equilibrium before the step: Edie speed = total distance / total time (q / rho pooled)
     n0 = int(round(p.t_up / p.dt_cell))
-    rho0 = np.concatenate([step["rho_fine"][:n0], const["rho_fine"][:n0]])
-    q0f = np.concatenate([step["q_fine"][:n0], const["q_fine"][:n0]])
+    rho0 = np.concatenate([step.extras["rho_fine"][:n0], const.extras["rho_fine"][:n0]])
+    q0f = np.concatenate([step.extras["q_fine"][:n0], const.extras["q_fine"][:n0]])
     mean_rho = float(np.nanmean(rho0))
     out = {
-        "seed": seed, "t_edges": t_edges, "x": step["x"], "dx": dx,
-        "drho": step["rho_fine"] - const["rho_fine"], "dq": step["q_fine"] - const["q_fine"],
+        "seed": seed, "t_edges": t_edges, "x": step.x, "dx": dx,
+        "drho": step.extras["rho_fine"] - const.extras["rho_fine"], "dq": step.extras["q_fine"] - const.extras["q_fine"],
         "rho_mean_pre": mean_rho, "q_mean_pre": float(np.nanmean(q0f)), "v_star": float(np.nanmean(q0f) / mean_rho),
-        "q_out_step": np.asarray(step["q_out"]), "q_out_const": np.asarray(const["q_out"]),
-        "t_period": np.asarray(step["t"][1:]),
-        "summary_step": {k: step["summary"][k] for k in ("emergency_braking_ramp", "ramp_queue_max", "complete")},
+        "q_out_step": np.asarray(step.q_out), "q_out_const": np.asarray(const.q_out),
+        "t_period": np.asarray(step.t[1:]),
+        "summary_step": {k: step.summary[k] for k in ("emergency_braking_ramp", "ramp_queue_max", "complete")},
     }
     return out
 

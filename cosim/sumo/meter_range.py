@@ -52,15 +52,15 @@ def measure_rates(config: SumoPlantConfig, rates, seed: int = 0, T: float = 600.
             raise ValueError(f"rate {r} veh/s outside [r_min, r_max] = [{config.meter.r_min}, {config.meter.r_max}]")
         q = config.meter.capacity - r
         out = run_sumo_isolated(config, ConstantOutflow(q), T=T, dt=dt, seed=seed)
-        s = out["summary"]
-        flow = np.asarray(out["ramp_flow"])[1:]
+        s = out.summary
+        flow = np.asarray(out.extras["ramp_flow"])[1:]
         rows.append({
             "rate_cmd": float(r),
             "ramp_flow": float(flow.mean()),
             "ramp_flow_sd_period": float(flow.std()),
-            "ramp_queue_min": float(np.min(out["ramp_queue"])),
+            "ramp_queue_min": float(np.min(out.extras["ramp_queue"])),
             "ramp_queue_mean": float(s["ramp_queue_mean"]),
-            "q_out": float(np.mean(out["q_out"])),
+            "q_out": float(np.mean(out.q_out)),
             "emergency_braking_ramp": int(s["emergency_braking_ramp"]),
             "emergency_braking_meter": int(s.get("emergency_braking_meter", 0)),
             "hard_braking": int(s["hard_braking"]),

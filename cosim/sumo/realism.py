@@ -271,7 +271,7 @@ def spot_windows(L: float, T: float, length: float = SUMO_WINDOW_LENGTH, spots=S
 
 
 def trajectory_stats(traj: dict, L: float, T: float, spots=SUMO_SPOTS) -> dict:
-    """Statistics of SUMO trajectory samples (``run_sumo(..., keep_trajectories=True)["trajectories"]``)
+    """Statistics of SUMO trajectory samples (``run_sumo(..., keep_trajectories=True).extras["trajectories"]``)
     at each spot of the segment (length L) over [0, T]; the result's statistics are the medians over
     the spots, ``spots`` holds each spot's own."""
     keep = traj["lane"] >= 0  # mainline lanes only (the acceleration lane is beyond the segment anyway)
@@ -293,13 +293,13 @@ def sumo_stats(config, seed: int = 0, T: float = SUMO_DURATION, dt: float = 20.0
     run = run_sumo_isolated if isolated else run_sumo
     out = run(config, ConstantOutflow(config.q_warmup), T=T, dt=dt, seed=seed, keep_trajectories=True)
     L = config.network.segment_length
-    res = trajectory_stats(out["trajectories"], L, T)
-    v = out["v_fine"]
-    xs = out["x"]
+    res = trajectory_stats(out.extras["trajectories"], L, T)
+    v = out.extras["v_fine"]
+    xs = out.x
     res["end_speed_kmh"] = float(np.nanmean(v[:, xs >= L - 100.0])) * KMH
     res["segment_speed_kmh"] = float(np.nanmean(v)) * KMH
-    res["outflow_veh_h"] = float(np.mean(out["q_out"])) * 3600.0
+    res["outflow_veh_h"] = float(np.mean(out.q_out)) * 3600.0
     res["seed"] = int(seed)
     res["T_s"] = T
-    res["wall_s"] = out["meta"]["timings"]["wall_s"]
+    res["wall_s"] = out.meta["timings"]["wall_s"]
     return res

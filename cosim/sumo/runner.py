@@ -45,12 +45,12 @@ __all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartErro
 class SumoRunError(RuntimeError):
     """A SUMO closed loop failed after control had started.
 
-    partial: the result of the completed control periods (the keys of a complete ``run_sumo``
-    result, summary["complete"] = False, summary["error"] = the failure); it was saved to out_dir
+    partial: the ``cosim.loop.Result`` of the completed control periods (the fields and extras of a
+    complete ``run_sumo`` result, summary["complete"] = False, summary["error"] = the failure); it was saved to out_dir
     when one was given. The message names the original error (also chained as __cause__ in the
     process where it happened)."""
 
-    def __init__(self, message: str, partial: dict | None = None):
+    def __init__(self, message: str, partial: Result | None = None):
         super().__init__(message, partial)
         self.partial = partial
 
@@ -220,7 +220,8 @@ def run_sumo(
     (``Result.save``). inflow_pulse: (relative size, start s, duration s) of extra mainline demand
     (``cosim.loop.InflowPulse``).
 
-    Returns a ``cosim.loop.Result`` (its mapping view r[key] gives the keys below by name):
+    Returns a ``cosim.loop.Result`` r; its fields (r.t, r.q_cmd, r.summary, ...) and its extras
+    (r.extras["v_fine"], ...) are:
       t (n+1,) measurement times (s, 0 = control start); x (nx,) cell centres (m);
       rho, v (n+1, nx) and extras q: Edie fields seen by the controller (veh/m, m/s, veh/s);
       q_cmd, q_out (n,): commanded outflow, achieved outflow at x = L; commands["inlet"] / q_in_cmd:
@@ -345,8 +346,8 @@ def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: fl
                      ramp=DemandProfile.constant(0.0))
     cfg = replace(config, demand=demand, warmup=warmup)
     out = run_sumo(cfg, ConstantOutflow(0.0, name="capacity"), T=T, dt=60.0, seed=seed)
-    qb = out["q_bottleneck"]
-    v_end = out["v"][1:, -4:]
+    qb = out.extras["q_bottleneck"]
+    v_end = out.v[1:, -4:]
     return {
         "capacity": float(qb.mean()),
         "capacity_veh_h": float(qb.mean() * 3600.0),
@@ -357,7 +358,7 @@ def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: fl
     }
 
 
-def _run_in_child(kwargs: dict) -> dict:
+def _run_in_child(kwargs: dict) -> Result:
     c = kwargs["controller"]
     if not hasattr(c, "command") and callable(c):
         kwargs = dict(kwargs, controller=c())
@@ -365,7 +366,7 @@ def _run_in_child(kwargs: dict) -> dict:
 
 
 def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, seed: int = 0,
-                      out_dir: str | Path | None = None, **kw) -> dict:
+                      out_dir: str | Path | None = None, **kw) -> Result:
     """``run_sumo`` in a fresh spawned process (libsumo allows one simulation per process).
 
     controller: a picklable controller, or a picklable zero-argument factory that builds it in the
@@ -408,8 +409,8 @@ def main(argv: list[str] | None = None) -> int:
             eq = d["equilibrium"]
             ctrl = Backstepping(DesignModel(Equilibrium(fd, rho_star), tau=eq["tau"], L=eq["L"]))
         out = run_sumo(SumoPlantConfig(), ctrl, T=a.T, dt=a.dt, seed=a.seed, out_dir=a.out)
-        res = {**out["summary"], "timings": out["meta"]["timings"], "controller": out["meta"]["controller"],
-               "q_cmd_min": float(out["q_cmd"].min()), "q_cmd_max": float(out["q_cmd"].max())}
+        res = {**out.summary, "timings": out.meta["timings"], "controller": out.meta["controller"],
+               "q_cmd_min": float(out.q_cmd.min()), "q_cmd_max": float(out.q_cmd.max())}
     print(json.dumps(res, indent=1, default=float))
     return 0
 
