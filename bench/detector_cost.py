@@ -23,6 +23,10 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
+from cosim.study.sumo_compare import plant_config, run_case
+from cosim.sumo.metering import write_signal_replay
+from sumo_net.network import find_binary
+
 
 def _child_cpu() -> float:
     u = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -30,10 +34,6 @@ def _child_cpu() -> float:
 
 
 def measure(T: float = 900.0, repeat: int = 2) -> dict:
-    from cosim.study.sumo_compare import plant_config, run_case
-    from cosim.sumo.metering import write_signal_replay
-    from sumo_net.network import find_binary
-
     d = Path(tempfile.mkdtemp(prefix="detector_cost_"))
     sens = replace(plant_config().sensing, source="detectors")
     r = run_case("backstepping", 1, T=T, out_dir=str(d), plant={"vehicles": "sensed", "sensing": sens})

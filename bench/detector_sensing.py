@@ -25,6 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from calibration.edie import edie_fields
+from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
+from cosim.sumo.plant import FINE_DT, SumoPlant
+from cosim.sumo.runner import run_sumo_isolated
+from cosim.sumo.scenarios import DEFAULT_SCENARIO
+
 
 def _rel(a: np.ndarray, b: np.ndarray, floor: float) -> dict:
     """Relative difference |a - b| / |b| over the entries with |b| > floor: mean, max, entries."""
@@ -38,9 +44,6 @@ def _rel(a: np.ndarray, b: np.ndarray, floor: float) -> dict:
 def run_both(config, controller, T: float, dt: float, seed: int, work_dir: Path) -> dict:
     """One closed loop with the trajectory sensing feeding the controller and the cell detectors beside
     it; the per-measurement totals of both, the fine fields of both, counts and SUMO's outputs."""
-    from calibration.edie import edie_fields
-    from cosim.sumo.plant import FINE_DT, SumoPlant
-
     cfg = replace(config, sensing=replace(config.sensing, source="both"), loop_period=math.gcd(
         int(round(config.warmup / config.step_length)), int(round(dt / config.step_length))) * config.step_length)
     cfg = replace(cfg, demand=replace(cfg.demand, horizon=cfg.warmup + T + 60.0))
@@ -108,10 +111,6 @@ def same_outputs(a, b, tol: float = 0.0051) -> bool:
 
 
 def measure(T: float = 900.0, seed: int = 1, controller: str = "backstepping", scenario: str | None = None) -> dict:
-    from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
-    from cosim.sumo.runner import run_sumo_isolated
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO
-
     config = plant_config(scenario)
     design = design_scenario(None, scenario)
     dt = 30.0

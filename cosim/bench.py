@@ -7,13 +7,30 @@ JIT compilation (numba) and caches are warmed before timing.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
+import re
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
+
+from cosim.controllers import controller_names, make_controller
+from cosim.loop import Result
+from cosim.scenarios import get_scenario
+from cosim.simulate import control_period, initial_state, make_plant, simulate
+from cosim.study.robustness import load_study, run_study
+from cosim.study.sumo_compare import plant_config, run_case
+from cosim.sumo.metering import write_signal_replay
+from models.kernels import closed_form, closed_form_outlet, numerical_kernels
+from sumo_net.network import find_binary
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -26,13 +43,6 @@ def _median_time(fn, repeat: int) -> float:
 
 
 def run_bench(quick: bool = False) -> dict:
-    import numpy as np  # noqa: PLC0415
-
-    from cosim.controllers import make_controller  # noqa: PLC0415
-    from cosim.scenarios import get_scenario  # noqa: PLC0415
-    from cosim.simulate import make_plant, simulate  # noqa: PLC0415
-    from models.kernels import closed_form, closed_form_outlet, numerical_kernels  # noqa: PLC0415
-
     rep_k = 5 if quick else 20
     sc = get_scenario("paper-nominal")
     model = sc.model
@@ -49,8 +59,6 @@ def run_bench(quick: bool = False) -> dict:
     out["closed_form_grid_eval_s_N100"] = _median_time(lambda: closed_form(model, 100), 50)
     # per-step controller cost on a nonlinear-plant measurement
     plant = make_plant(sc)
-    from cosim.simulate import initial_state  # noqa: PLC0415
-
     m = plant.measure(initial_state(sc, plant))
     per = {}
     for name in ("open-loop", "backstepping", "backstepping-numerical", "pi"):
@@ -115,8 +123,6 @@ def loop_overhead(sc, repeat: int = 5) -> dict:
     1 when simulate runs its compiled loop, which also saves the Python call of each plant step).
     python_loop_ratio: the same with simulate(compiled=False) (the Python loop that perturbation
     wrappers, PI, ALINEA and the inlet laws use)."""
-    from cosim.controllers import make_controller  # noqa: PLC0415
-    from cosim.simulate import control_period, initial_state, make_plant, simulate  # noqa: PLC0415
 
     s = sc.with_(nx=100, T=300.0)
 
@@ -143,8 +149,6 @@ def loop_overhead(sc, repeat: int = 5) -> dict:
 def bench_gain_acquisition(sc) -> dict:
     """Cost to obtain the controller gains for a new parameter value: numerical kernel solve, closed
     form, and (when shipped) operator inference, each building the controller and its gains on 100 cells."""
-    from cosim.controllers import controller_names, make_controller  # noqa: PLC0415
-    from cosim.simulate import initial_state, make_plant  # noqa: PLC0415
 
     plant = make_plant(sc)
     m = plant.measure(initial_state(sc, plant))
@@ -186,12 +190,7 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
     ``sumo_detector_sensing`` with SUMO's cell detectors, each against SUMO alone on its own
     configuration; ``sumo_detectors_over_trajectory_sensing`` compares the two loops' own costs (the
     detectors make SUMO itself slower, so their lower ratio is not a faster loop)."""
-    import re  # noqa: PLC0415
-    import resource  # noqa: PLC0415
-    import subprocess  # noqa: PLC0415
-    import tempfile  # noqa: PLC0415
-
-    import numpy as np  # noqa: PLC0415
+    import resource  # lazy: resource is POSIX-only and `cosim --help` loads this module  # noqa: PLC0415
 
     def cpu(who):
         u = resource.getrusage(who)
@@ -199,24 +198,14 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
 
     load_before = os.getloadavg()
     try:
-        from cosim.sumo.metering import write_signal_replay  # noqa: PLC0415
-        from cosim.study.sumo_compare import run_case  # noqa: PLC0415
-        from sumo_net.network import find_binary  # noqa: PLC0415
-
         with tempfile.TemporaryDirectory() as d:
             t0, c0, k0 = time.perf_counter(), cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
-            from dataclasses import replace  # noqa: PLC0415
-
-            from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
-
             sens = replace(plant_config().sensing, source=sensing)
             r = run_case("backstepping", 1, T=T, out_dir=d,
                          plant={"vehicles": vehicles, "sensing": sens})
             wall = time.perf_counter() - t0
             cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
             horizon = r.meta["config"]["warmup"] + T
-            from cosim.loop import Result  # noqa: PLC0415
-
             a = Result.load(Path(d) / "sumo_result")
             replay = write_signal_replay(Path(d) / "replay.add.xml", a.extras["signal_t"], a.extras["signal_state"],
                                          horizon + 1.0)
@@ -250,10 +239,6 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
 def bench_study_throughput(n_runs: int = 40) -> dict:
     """Runs per minute of a study of n independent PDE runs: serial in-process vs 2 local Dask process
     workers (cluster start-up and worker warm-up timed apart; both sides warmed before timing)."""
-    import tempfile  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
-
-    from cosim.study.robustness import load_study, run_study  # noqa: PLC0415
 
     factors = [round(0.5 + 1.5 * k / (n_runs - 1), 6) for k in range(n_runs)]
     text = ("[study]\nname = \"bench\"\nhorizon = 300.0\nnx = 100\n[defaults]\nscenarios = [\"paper-nominal\"]\n"
@@ -267,7 +252,7 @@ def bench_study_throughput(n_runs: int = 40) -> dict:
         warm.write_text(text.replace(f"tau_factor = {factors}", "tau_factor = [0.9, 1.1]"))
         run_study(load_study(str(warm)), Path(d) / "w0", workers=0, progress=False)
         serial = run_study(st, Path(d) / "serial", workers=0, progress=False)
-        from dask.distributed import Client, LocalCluster  # noqa: PLC0415
+        from dask.distributed import Client, LocalCluster  # lazy: dask (heavy) only for this bench  # noqa: PLC0415
 
         t0 = time.perf_counter()
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -290,8 +275,6 @@ def bench_study_throughput(n_runs: int = 40) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse  # noqa: PLC0415
-
     ap = argparse.ArgumentParser(prog="python -m bench")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quick", action="store_true")

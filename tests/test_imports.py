@@ -178,12 +178,8 @@ def test_the_graph_sees_function_level_imports():
 # not yet moved or commented (64 of them). The lead empties this set after merging those branches;
 # test_pending_files_are_still_pending fails as soon as one of them is clean, so no entry outlives its reason.
 PENDING = {
-    "cosim/bench.py",
-    "cosim/study/sumo_compare.py",
     "cosim/study/sumo_frontier.py",
-    "cosim/sumo/plant.py",
     "cosim/sumo/realism.py",
-    "cosim/sumo/runner.py",
     "sumo_net/network.py",
 }
 

@@ -13,10 +13,13 @@ intervals (``cosim.study.paired``).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import os
+import sys
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,7 +27,16 @@ import numpy as np
 
 from cosim.study.cluster import connect_scheduler, ignore_ctrl_c_in_workers
 from cosim.controllers import controller_entry, controller_names, controllers_in, make_controller, unknown_controller
+from cosim.loop import Result
+from cosim.operators import weights_file
+from cosim.plots.sumo import case_plots, speed_panels
+from cosim.scenarios import scenario_from_calibration
 from cosim.study.paired import PAIRED_METRICS as PAIRED_LABELS
+from cosim.study.paired import format_paired, paired_table
+from cosim.sumo.identify import IDENTIFIED_CALIBRATION
+from cosim.sumo.runner import run_sumo
+from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name
+from models.control import ActuatorLimits, Limited
 
 DEFAULT_CONTROLLERS = tuple(controllers_in("sumo-compare", "sumo"))  # the registry's default group for SUMO
 DEFAULT_T = 900.0  # controlled horizon of a single `cosim sumo` run (15 minutes, after warm-up)
@@ -39,13 +51,7 @@ def design_scenario(calibration: str | Path | None = None, scenario: str | None 
     calibration: a calibration .json, "fd" or None (the shipped FD calibration of the SUMO scenario,
     ``cosim.sumo.scenarios``, the default) or "identified" (the model identified from outflow steps on
     the sumo-strong-waves plant, ``cosim sumo-identify``; refused on other scenarios)."""
-    from cosim.scenarios import scenario_from_calibration  # noqa: PLC0415
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_calibration  # noqa: PLC0415
-
     if calibration == "identified":
-        from cosim.sumo.identify import IDENTIFIED_CALIBRATION  # noqa: PLC0415
-        from cosim.sumo.scenarios import scenario_name  # noqa: PLC0415
-
         name = scenario_name(scenario or DEFAULT_SCENARIO)
         if name not in IDENTIFIED_FOR:
             raise ValueError(f"--calibration identified: the shipped identified model was identified on "
@@ -64,8 +70,6 @@ def plant_config(scenario: str | None = None, **overrides):
     SumoPlantConfig fields replaced. Relative overrides change the scenario's own parts:
     ``meter_fields`` / ``network_fields`` (dicts of MeterParams / NetworkParams fields) and ``cc2``
     (W99 following variation of every vehicle type, m)."""
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario  # noqa: PLC0415
-
     config = load_sumo_scenario(scenario or DEFAULT_SCENARIO)
     meter_fields = overrides.pop("meter_fields", None)
     network_fields = overrides.pop("network_fields", None)
@@ -117,8 +121,6 @@ def plant_digest(config) -> dict:
 
 def build_controller(name: str, design, config, scenario: str | None = None):
     """The named controller designed on the segment's model, limited to the meter's outflow range."""
-    from models.control import ActuatorLimits, Limited  # noqa: PLC0415
-
     check_applies([name])
     inlet = "inlet" in controller_entry(name).actuators
     if inlet:
@@ -175,9 +177,6 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
     (what case.json holds).
     plant: SumoPlantConfig fields to override (e.g. backend="traci", gui=True; see ``plant_config``);
     scenario: a SUMO scenario preset name or file (default ``DEFAULT_SCENARIO``)."""
-    from cosim.sumo.runner import run_sumo  # noqa: PLC0415
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
-
     design = design_scenario(calibration, scenario)
     config = plant_config(scenario, **(plant or {}))
     ctrl = build_controller(name, design, config, scenario or DEFAULT_SCENARIO)
@@ -202,10 +201,6 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
 def _weights_digest(name: str) -> str | None:
     """sha256 of an operator controller's shipped checkpoint (None for the others): a finished case is
     reused only with the same weights."""
-    import hashlib  # noqa: PLC0415
-
-    from cosim.operators import weights_file  # noqa: PLC0415
-
     f = weights_file(name)
     return hashlib.sha256(f.read_bytes()).hexdigest() if f is not None and f.is_file() else None
 
@@ -263,7 +258,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     braking events of every vehicle, which the faster "sensed" mode does not observe. scenario: the SUMO
     scenario (preset name or file; default ``cosim.sumo.scenarios.DEFAULT_SCENARIO``): its plant and its
     shipped design model."""
-    from tqdm import tqdm  # noqa: PLC0415
+    from tqdm import tqdm  # lazy: tqdm (heavy) only when a comparison runs  # noqa: PLC0415
 
     allowed = controller_names()
     for n in names:
@@ -285,11 +280,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     if not (math.isfinite(T) and T > 0 and math.isfinite(dt) and dt > 0):
         raise ValueError(f"--duration and --dt must be positive (s), got {T!r}, {dt!r}")
     plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO as _default  # noqa: PLC0415
-
     config = plant_config(scenario, **plant)  # the same plant for every case
-    check_inlet(names, config, scenario or _default, option="--controllers")
-    names, skipped = _applicable(names, design, config, scenario or _default,
+    check_inlet(names, config, scenario or DEFAULT_SCENARIO, option="--controllers")
+    names, skipped = _applicable(names, design, config, scenario or DEFAULT_SCENARIO,
                                  skip_inapplicable)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -314,11 +307,9 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
         bar = None  # made once connected: an unreachable scheduler is then one line, without a progress bar
         cluster = client = None
         try:
-            from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
+            from dask.distributed import Client, LocalCluster, as_completed  # lazy: dask (heavy) only when cases run  # noqa: PLC0415
 
             if scheduler is None:
-                import warnings  # noqa: PLC0415
-
                 with warnings.catch_warnings():  # the scheduler's HTTP port taken by another cluster: it picks another
                     warnings.filterwarnings("ignore", message="Port .* is already in use")
                     cluster = LocalCluster(n_workers=min(workers, len(todo)), threads_per_worker=1, processes=True,
@@ -359,8 +350,6 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     table = aggregate(rows, names)
     paired, paired_seeds, paired_note = _paired(rows, names, seeds, n_boot)
     vs_meter = _paired_vs_ramp_meter(rows, names, paired_seeds, n_boot)
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name  # noqa: PLC0415
-
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "T_s": T, "dt_s": dt, "horizon": {"T_s": T, "t_F_s": design.model.t_F, "T_over_t_F": T / design.model.t_F,
                                             "warmup_s": config.warmup, "rule": horizon_rule},
            "seeds": seeds, "controllers": names, "skipped": skipped, "queue_max": queue_max, "table": table,
@@ -370,8 +359,6 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
            "wall_s": time.perf_counter() - t0, "out": str(out)}
     (out / "compare.json").write_text(json.dumps(rep, indent=1, default=_jsonable))
     if interrupted:
-        import sys  # noqa: PLC0415
-
         print(f"interrupted: kept {len(done)} of {len(cases)} finished runs in {out}/runs ({reused} reused, "
               f"{len(done) - reused} new); rerun the same command to run the other {len(cases) - len(done)}",
               file=sys.stderr, flush=True)
@@ -400,8 +387,6 @@ def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int],
     """With inlet controllers and the ramp meter alone (backstepping) in one comparison: the inlet
     controllers' paired differences against the ramp meter alone (does the second actuator add to
     it?), on the seeds of the main paired table; {} otherwise."""
-    from cosim.study.paired import paired_table  # noqa: PLC0415
-
     inlet = [n for n in names if "inlet" in controller_entry(n).actuators]
     if not inlet or RAMP_METER_ALONE not in names or not common:
         return {}
@@ -411,8 +396,6 @@ def _paired_vs_ramp_meter(rows: list[dict], names: list[str], common: list[int],
 
 def _paired(rows: list[dict], names: list[str], seeds: list[int], n_boot: int) -> tuple[dict, list[int], str]:
     """Paired table on the seeds every controller finished (all of them unless a run failed)."""
-    from cosim.study.paired import paired_table  # noqa: PLC0415
-
     if BASELINE not in names:
         return {}, [], f"no paired differences: the baseline {BASELINE} is not among the controllers"
     have = {n: {int(r["seed"]) for r in rows if r["controller"] == n} for n in names}
@@ -477,8 +460,6 @@ def format_table(rep: dict) -> str:
 def format_paired_table(rep: dict) -> str:
     """The paired table of a comparison: mean difference against the fixed-rate meter in % of its value,
     95 % t interval, 'n.s.' where the interval holds 0; with a one-line heading naming seeds and horizon."""
-    from cosim.study.paired import format_paired  # noqa: PLC0415
-
     if not rep.get("paired"):
         return rep.get("paired_note") or "no paired differences"
     seeds = rep["paired_seeds"]
@@ -513,8 +494,6 @@ def _seed_text(seeds: list[int]) -> str:
 
 def write_report(rep: dict, out: str | Path) -> Path:
     """Markdown report with the table and the plots of the first seed."""
-    from cosim.plots.sumo import case_plots, speed_panels  # noqa: PLC0415
-
     out = Path(out)
     seed = rep["seeds"][0]
     files = []

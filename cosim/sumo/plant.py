@@ -60,15 +60,17 @@ from pathlib import Path
 
 import numpy as np
 
+from calibration.edie import EdieFields, edie_fields
 from models.measurement import Measurement
 from sumo_net import network as netmod
 from sumo_net.config import SumoConfig, write_sumocfg
 from sumo_net.demand import DemandParams, DemandProfile, generate_departures, write_routes
-from sumo_net.detectors import (EmissionData, LoopData, bottleneck_position, read_emissions, read_loops,
-                                write_emissions, write_loops)
+from sumo_net.detectors import (EmissionData, LoopData, bottleneck_position, cell_detector_id, read_emissions,
+                                read_loops, write_cells, write_emissions, write_loops)
 from sumo_net.network import NetworkParams, build_network, find_binary
 from sumo_net.vtypes import CAR_TYPE, TRUCK_TYPE, VehicleMix, VehicleType
 
+from .detector_sensing import CellOutput, interval
 from .metering import MeterParams, RampMeter
 from .vsl import VSLParams, speed_limit
 
@@ -136,9 +138,9 @@ def _import_backend(name: str):
     (SUMO in a child process over a socket: slower, but it can drive sumo-gui). Both have the same API."""
     try:
         if name == "libsumo":
-            import libsumo  # only here: the SUMO plant is the only user of libsumo
+            import libsumo  # lazy: libsumo (SUMO itself) only when a plant starts; its only user
             return libsumo
-        import traci
+        import traci  # lazy: traci only for the socket backend (sumo-gui)
         return traci
     except ImportError as e:
         raise SumoStartError(f"{name} is not installed (or does not load): pip install {name} eclipse-sumo "
@@ -597,10 +599,6 @@ class SumoPlant:
         """The cell detectors (e2 per vType, lane and cell) and the front-crossing loops at x = 0 and
         x = L in the same output (``sumo_net.detectors.write_cells``, ``front_loop_rows``), aggregated every
         ``self._cell_period`` s; their readers."""
-        from sumo_net.detectors import cell_detector_id, write_cells
-
-        from .detector_sensing import CellOutput, interval
-
         cfg = self.config
         net = cfg.network
         h = cfg.step_length
@@ -979,8 +977,6 @@ class SumoPlant:
 
     def edie(self, window: float | None = None, per_lane: bool = False):
         """Edie fields (``calibration.edie.EdieFields``) on the segment cells over the last window."""
-        from calibration.edie import edie_fields
-
         w = window or self.config.sensing.window or self._last_dt or 60.0
         vid, t, x, _, lane = self.sensing_samples(w)
         t_edges = np.array([self.sumo_time - w, self.sumo_time])
@@ -993,8 +989,6 @@ class SumoPlant:
         past it (Edie's totals are additive over adjacent time intervals: the segments that cross a
         block edge are split there exactly). A window equal to the control period is one block, as
         computed by ``edie``; so is every measurement before the first period (no period yet)."""
-        from calibration.edie import EdieFields, edie_fields
-
         h = self.config.step_length
         n_w = int(round(w / h))
         dt = self._last_dt
@@ -1029,8 +1023,6 @@ class SumoPlant:
     def detector_fields(self, w: float):
         """Edie fields (pooled) of the window [now - w, now] from SUMO's cell detectors (the sensing
         sources "detectors" and "both"; ``cosim.sumo.detector_sensing``)."""
-        from calibration.edie import EdieFields
-
         if self._cells is None:
             raise RuntimeError("no cell detectors: SensingParams.source is 'trajectories'")
         lo = max(self.sumo_time - w, 0.0)
@@ -1042,8 +1034,6 @@ class SumoPlant:
         """Edie fields of the cell detectors on cells of dt seconds from control start over T seconds
         (plant time; ``EdieFields`` with t_edges in plant time), e.g. the runner's fine fields. After
         ``close`` too. partial: only the whole cells of T (a run cut short)."""
-        from calibration.edie import EdieFields
-
         if self._cells is None:
             raise RuntimeError("no cell detectors: SensingParams.source is 'trajectories'")
         n_t = int(math.floor(T / dt + 1e-9)) if partial else max(int(round(T / dt)), 1)

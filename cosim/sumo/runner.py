@@ -22,6 +22,7 @@ the plant, keeps every completed control period as a normal result marked
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import json
 import math
@@ -32,11 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
+from calibration.edie import EdieFields, edie_fields
 from cosim.loop import InflowPulse, Result, closed_loop
+from models.control import Backstepping
 from models.control import ConstantOutflow  # noqa: F401  (the open loop; re-exported for the SUMO callers)
+from models.fd import DesignModel, Equilibrium
 from cosim.metrics import INLET_LENGTH, V_SLOW, stop_and_go_waves, sumo_summary, wave_metrics  # noqa: F401
+from sumo_net.demand import DemandProfile
 
 from .plant import SumoPlant, SumoPlantConfig, SumoStartError
+from .scenarios import scenario_calibration
 
 __all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo",
            "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "wave_metrics", "sumo_summary", "save_result",
@@ -82,8 +88,6 @@ class ScheduledOutflow:
 
 
 def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, partial: bool = False):
-    from calibration.edie import EdieFields, edie_fields
-
     n_t = int(math.floor(T / dt_fine + 1e-9)) if partial else max(int(round(T / dt_fine)), 1)
     if n_t < 1 or traj is None:  # a run interrupted before one fine cell was complete
         z = np.zeros((0, x_edges.size - 1))
@@ -339,8 +343,6 @@ def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: fl
     measurement is a discharge, not a demand).
     Run it in its own process (libsumo): ``run_sumo_isolated``-style, or from a script.
     """
-    from sumo_net.demand import DemandProfile
-
     config = config or SumoPlantConfig()
     demand = replace(config.demand, mainline=DemandProfile.constant(mainline_demand),
                      ramp=DemandProfile.constant(0.0))
@@ -382,8 +384,6 @@ def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, 
 def main(argv: list[str] | None = None) -> int:
     """``python -m cosim.sumo.runner``: one open-loop run (or a capacity measurement) on the default
     plant, summary printed as JSON. (The project's CLI is ``cosim sumo``; this is for docs/sumo.md.)"""
-    import argparse
-
     ap = argparse.ArgumentParser(prog="python -m cosim.sumo.runner", description=main.__doc__)
     ap.add_argument("--T", type=float, default=1800.0, help="controlled horizon (s)")
     ap.add_argument("--dt", type=float, default=30.0, help="control period (s)")
@@ -399,11 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         ctrl = ConstantOutflow(a.q_out)
         if a.backstepping:
-            from calibration.calibrate import load_calibration
-            from models.control import Backstepping
-            from models.fd import DesignModel, Equilibrium
-
-            from .scenarios import scenario_calibration
+            from calibration.calibrate import load_calibration  # lazy: it loads pandas and scipy.optimize
 
             fd, rho_star, d = load_calibration(scenario_calibration("sumo-strong-waves"))  # = SumoPlantConfig()
             eq = d["equilibrium"]
