@@ -44,7 +44,6 @@ def _rel(a: np.ndarray, b: np.ndarray, floor: float) -> dict:
 def run_both(config, controller, T: float, dt: float, seed: int, work_dir: Path) -> dict:
     """One closed loop with the trajectory sensing feeding the controller and the cell detectors beside
     it; the per-measurement totals of both, the fine fields of both, counts and SUMO's outputs."""
-
     cfg = replace(config, sensing=replace(config.sensing, source="both"), loop_period=math.gcd(
         int(round(config.warmup / config.step_length)), int(round(dt / config.step_length))) * config.step_length)
     cfg = replace(cfg, demand=replace(cfg.demand, horizon=cfg.warmup + T + 60.0))
@@ -112,7 +111,6 @@ def same_outputs(a, b, tol: float = 0.0051) -> bool:
 
 
 def measure(T: float = 900.0, seed: int = 1, controller: str = "backstepping", scenario: str | None = None) -> dict:
-
     config = plant_config(scenario)
     design = design_scenario(None, scenario)
     dt = 30.0
@@ -124,7 +122,7 @@ def measure(T: float = 900.0, seed: int = 1, controller: str = "backstepping", s
         plain = run_sumo_isolated(config, build_controller(controller, design, config, scenario or DEFAULT_SCENARIO),
                                   T=T, dt=dt, seed=seed, out_dir=plain_dir)
         out_both, out_plain = sumo_outputs(both_dir), sumo_outputs(plain_dir)
-    sig_b, sig_p = r["signal"], (plain["signal_t"], plain["signal_state"])
+    sig_b, sig_p = r["signal"], (plain.extras["signal_t"], plain.extras["signal_state"])
     floor_rho = 1e-6
     rho_d, rho_t = r["rho"]
     q_d, q_t = r["q"]

@@ -22,6 +22,7 @@ the plant, keeps every completed control period as a normal result marked
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import json
 import math
@@ -32,11 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
+from calibration.edie import EdieFields, edie_fields
 from cosim.loop import InflowPulse, Result, closed_loop
+from models.control import Backstepping
 from models.control import ConstantOutflow  # noqa: F401  (the open loop; re-exported for the SUMO callers)
+from models.fd import DesignModel, Equilibrium
 from cosim.metrics import INLET_LENGTH, V_SLOW, stop_and_go_waves, sumo_summary, wave_metrics  # noqa: F401
+from sumo_net.demand import DemandProfile
 
 from .plant import SumoPlant, SumoPlantConfig, SumoStartError
+from .scenarios import scenario_calibration
 
 __all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo",
            "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "wave_metrics", "sumo_summary", "save_result",
@@ -45,12 +51,12 @@ __all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartErro
 class SumoRunError(RuntimeError):
     """A SUMO closed loop failed after control had started.
 
-    partial: the result of the completed control periods (the keys of a complete ``run_sumo``
-    result, summary["complete"] = False, summary["error"] = the failure); it was saved to out_dir
+    partial: the ``cosim.loop.Result`` of the completed control periods (the fields and extras of a
+    complete ``run_sumo`` result, summary["complete"] = False, summary["error"] = the failure); it was saved to out_dir
     when one was given. The message names the original error (also chained as __cause__ in the
     process where it happened)."""
 
-    def __init__(self, message: str, partial: dict | None = None):
+    def __init__(self, message: str, partial: Result | None = None):
         super().__init__(message, partial)
         self.partial = partial
 
@@ -82,8 +88,6 @@ class ScheduledOutflow:
 
 
 def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, partial: bool = False):
-    from calibration.edie import EdieFields, edie_fields
-
     n_t = int(math.floor(T / dt_fine + 1e-9)) if partial else max(int(round(T / dt_fine)), 1)
     if n_t < 1 or traj is None:  # a run interrupted before one fine cell was complete
         z = np.zeros((0, x_edges.size - 1))
@@ -220,7 +224,8 @@ def run_sumo(
     (``Result.save``). inflow_pulse: (relative size, start s, duration s) of extra mainline demand
     (``cosim.loop.InflowPulse``).
 
-    Returns a ``cosim.loop.Result`` (its mapping view r[key] gives the keys below by name):
+    Returns a ``cosim.loop.Result`` r; its fields (r.t, r.q_cmd, r.summary, ...) and its extras
+    (r.extras["v_fine"], ...) are:
       t (n+1,) measurement times (s, 0 = control start); x (nx,) cell centres (m);
       rho, v (n+1, nx) and extras q: Edie fields seen by the controller (veh/m, m/s, veh/s);
       q_cmd, q_out (n,): commanded outflow, achieved outflow at x = L; commands["inlet"] / q_in_cmd:
@@ -338,15 +343,13 @@ def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: fl
     measurement is a discharge, not a demand).
     Run it in its own process (libsumo): ``run_sumo_isolated``-style, or from a script.
     """
-    from sumo_net.demand import DemandProfile
-
     config = config or SumoPlantConfig()
     demand = replace(config.demand, mainline=DemandProfile.constant(mainline_demand),
                      ramp=DemandProfile.constant(0.0))
     cfg = replace(config, demand=demand, warmup=warmup)
     out = run_sumo(cfg, ConstantOutflow(0.0, name="capacity"), T=T, dt=60.0, seed=seed)
-    qb = out["q_bottleneck"]
-    v_end = out["v"][1:, -4:]
+    qb = out.extras["q_bottleneck"]
+    v_end = out.v[1:, -4:]
     return {
         "capacity": float(qb.mean()),
         "capacity_veh_h": float(qb.mean() * 3600.0),
@@ -357,7 +360,7 @@ def measure_capacity(config: SumoPlantConfig | None = None, seed: int = 0, T: fl
     }
 
 
-def _run_in_child(kwargs: dict) -> dict:
+def _run_in_child(kwargs: dict) -> Result:
     c = kwargs["controller"]
     if not hasattr(c, "command") and callable(c):
         kwargs = dict(kwargs, controller=c())
@@ -365,7 +368,7 @@ def _run_in_child(kwargs: dict) -> dict:
 
 
 def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, seed: int = 0,
-                      out_dir: str | Path | None = None, **kw) -> dict:
+                      out_dir: str | Path | None = None, **kw) -> Result:
     """``run_sumo`` in a fresh spawned process (libsumo allows one simulation per process).
 
     controller: a picklable controller, or a picklable zero-argument factory that builds it in the
@@ -381,8 +384,6 @@ def run_sumo_isolated(config: SumoPlantConfig, controller, T: float, dt: float, 
 def main(argv: list[str] | None = None) -> int:
     """``python -m cosim.sumo.runner``: one open-loop run (or a capacity measurement) on the default
     plant, summary printed as JSON. (The project's CLI is ``cosim sumo``; this is for docs/sumo.md.)"""
-    import argparse
-
     ap = argparse.ArgumentParser(prog="python -m cosim.sumo.runner", description=main.__doc__)
     ap.add_argument("--T", type=float, default=1800.0, help="controlled horizon (s)")
     ap.add_argument("--dt", type=float, default=30.0, help="control period (s)")
@@ -398,18 +399,14 @@ def main(argv: list[str] | None = None) -> int:
     else:
         ctrl = ConstantOutflow(a.q_out)
         if a.backstepping:
-            from calibration.calibrate import load_calibration
-            from models.control import Backstepping
-            from models.fd import DesignModel, Equilibrium
-
-            from .scenarios import scenario_calibration
+            from calibration.calibrate import load_calibration  # lazy: it loads pandas and scipy.optimize
 
             fd, rho_star, d = load_calibration(scenario_calibration("sumo-strong-waves"))  # = SumoPlantConfig()
             eq = d["equilibrium"]
             ctrl = Backstepping(DesignModel(Equilibrium(fd, rho_star), tau=eq["tau"], L=eq["L"]))
         out = run_sumo(SumoPlantConfig(), ctrl, T=a.T, dt=a.dt, seed=a.seed, out_dir=a.out)
-        res = {**out["summary"], "timings": out["meta"]["timings"], "controller": out["meta"]["controller"],
-               "q_cmd_min": float(out["q_cmd"].min()), "q_cmd_max": float(out["q_cmd"].max())}
+        res = {**out.summary, "timings": out.meta["timings"], "controller": out.meta["controller"],
+               "q_cmd_min": float(out.q_cmd.min()), "q_cmd_max": float(out.q_cmd.max())}
     print(json.dumps(res, indent=1, default=float))
     return 0
 
