@@ -27,6 +27,52 @@ def test_grid_file_points_and_overrides(tmp_path):
     assert load_grid(js) == {"dt_s": [30.0]}
 
 
+def test_ramp_demand_sets_the_demand_the_fixed_rate_and_keeps_the_other_knobs(tmp_path):
+    from cosim.study.sumo_compare import plant_config
+    from cosim.study.sumo_frontier import demand_overrides
+
+    p = tmp_path / "g.toml"
+    p.write_text("[grid]\nramp_demand_veh_h = [540]\ncc2_m = [12]\n")
+    (pt,) = grid_points(load_grid(p))
+    plant, dt = point_overrides(pt)
+    cfg = plant_config(**plant)
+    base = plant_config()
+    assert cfg.demand.ramp.kind == "constant" and cfg.demand.ramp.base == pytest.approx(0.15)
+    assert cfg.q_warmup == pytest.approx(base.meter.capacity - 0.15)  # the fixed rate releases the demand
+    assert dict(cfg.demand.mix.car.cf_params)["cc2"] == 12.0
+    assert cfg.demand.mainline == base.demand.mainline and cfg.meter == base.meter and dt == 30.0
+    assert demand_overrides({"cc2_m": 8.0}) == {}
+    assert point_overrides({"cc2_m": 8.0})[0] == {"cc2": 8.0}  # no demand knob: the scenario's own demand and rate
+    with pytest.raises(ValueError, match="outside the meter's range \\[180, 540\\]"):
+        demand_overrides({"r_max_veh_h": 540.0, "ramp_demand_veh_h": 720.0})
+
+
+def test_design_calibration_is_reused_only_for_its_operating_point(tmp_path, monkeypatch):
+    import cosim.sumo.calibrate_segment as cs
+    from cosim.study.sumo_frontier import design_calibration
+
+    made = []
+
+    def fake_calibrate(config, seed, T, out):  # records the call; writes what the reuse check reads
+        made.append((config.demand.ramp.base, config.q_warmup, seed, T))
+        out.write_text(json.dumps({"sumo": {"open_loop_command": config.q_warmup,
+                                            "config": {"demand": {"ramp": {"kind": "constant",
+                                                                           "base": config.demand.ramp.base}}}}}))
+
+    monkeypatch.setattr(cs, "calibrate_segment", fake_calibrate)
+    assert design_calibration({"cc2_m": 8.0}, tmp_path, progress=False) is None
+    pt = {"ramp_demand_veh_h": 540.0, "cc2_m": 8.0}
+    path = design_calibration(pt, tmp_path, progress=False)
+    assert path.name == "ramp_demand_veh_h540_calibration.json" and len(made) == 1
+    assert made[0][0] == pytest.approx(0.15) and made[0][2:] == (0, 1800.0)
+    assert design_calibration({**pt, "cc2_m": 12.0}, tmp_path, progress=False) == path and len(made) == 1
+    data = json.loads(path.read_text())
+    data["sumo"]["open_loop_command"] += 0.01  # another fixed rate: calibrated again
+    path.write_text(json.dumps(data))
+    design_calibration(pt, tmp_path, progress=False)
+    assert len(made) == 2
+
+
 @pytest.mark.parametrize("text, msg", [
     ("[grid]\nfoo = [1]\n", "unknown knob grid.foo"),
     ("[grid]\nr_max_veh_h = [5000]\n", "outside [180, 1800]"),
@@ -34,11 +80,14 @@ def test_grid_file_points_and_overrides(tmp_path):
     ("[grid]\ncc2_m = ['a']\n", "list of numbers"),
     ("x = 1\n", "'grid' table"),
     ("[grid\n", "not valid TOML"),
+    ("[grid]\nramp_demand_veh_h = [2000]\n", "grid.ramp_demand_veh_h = 2000 is outside [36, 1800]"),
+    ("[grid]\nramp_demand_veh_h = [100]\n", "ramp_demand_veh_h = 100 is outside the meter's range [180, 900] veh/h"),
+    ("[grid]\nramp_demand_veh_h = [720]\nr_max_veh_h = [540, 900]\n", "outside the meter's range [180, 540]"),
 ])
 def test_bad_grid_files_exit_2_with_one_line(tmp_path, capsys, text, msg):
     p = tmp_path / "g.toml"
     p.write_text(text)
-    rc = main(["sumo-frontier", "--grid", str(p)])
+    rc = main(["sumo-frontier", "--grid", str(p), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1, err
 
@@ -65,4 +114,35 @@ def test_tiny_frontier_runs_paired_points(tmp_path, capsys):
     # the meter setting reached the plant: the two points' cases carry their own r_max
     cfg = json.loads((out / "r_max_veh_h720" / "runs" / "pi_seed1" / "case.json").read_text())["plant_config"]
     assert cfg["meter"]["r_max"] == pytest.approx(0.2)
-    assert "| 720 | 60 | 2 |" in (out / "frontier.md").read_text()
+    md = (out / "frontier.md").read_text()
+    assert "| 720 | 60 | 2 |" in md and "| 720 | pi |" in md and set(rep["points"][0]["means"]) == {"open-loop", "pi"}
+
+
+def test_calibration_option_is_refused_when_the_demand_varies(tmp_path, capsys):
+    p = tmp_path / "g.toml"
+    p.write_text("[grid]\nramp_demand_veh_h = [288, 540]\n")
+    rc = main(["sumo-frontier", "--grid", str(p), "--calibration", "fd", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "calibrated per demand level" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_loop_means_and_their_table(tmp_path):
+    import math
+
+    from cosim.study.sumo_frontier import format_frontier, loop_means
+
+    for n, q in (("open-loop", 10.0), ("backstepping", 20.0)):
+        for sd in (1, 2):
+            d = tmp_path / "runs" / f"{n}_seed{sd}"
+            d.mkdir(parents=True)
+            d.joinpath("case.json").write_text(json.dumps({
+                "speed_std": 2.0, "waves_per_cell": sd, "ramp_flow_veh_h": 500.0 + sd, "ramp_queue_mean": q * sd,
+                "ramp_queue_max": 3 * q, "tracking": {"rms_veh_h": 100.0 * sd}, "saturated_share": None}))
+    m = loop_means(tmp_path, ["open-loop", "backstepping"], [1, 2])
+    assert m["open-loop"]["speed_std"] == pytest.approx(7.2) and m["open-loop"]["waves_per_cell"] == 1.5
+    assert m["backstepping"]["ramp_queue_mean"] == 30.0 and m["backstepping"]["tracking_rms_veh_h"] == 150.0
+    assert math.isnan(m["open-loop"]["saturated_share"])  # a missing value is not a zero
+    rep = {"controller": "backstepping", "baseline": "open-loop", "grid": {"cc2_m": [8.0]},
+           "points": [{"point": {"cc2_m": 8.0}, "T_s": 60.0, "paired_seeds": [1, 2], "paired": {}, "means": m}]}
+    md = format_frontier(rep)
+    assert "| 8 | backstepping | 7.2 | 1.5 | 502 | 30 | 60 | 150 | nan |" in md

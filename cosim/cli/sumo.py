@@ -155,7 +155,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("sumo-frontier", help="the paired protocol (fixed-rate meter vs one controller) over a grid "
                        "of plant/controller knobs (r_max, dt, W99 cc2) given in a TOML/JSON file")
-    p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, cc2_m")
+    p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, window_s, cc2_m, ramp_demand_veh_h")
     p.add_argument("--controller", default="backstepping", help="controller name (`cosim list` shows them; default backstepping)")
     p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-10), the same at every point")
     p.add_argument("--duration", type=float, default=None,

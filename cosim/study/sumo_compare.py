@@ -62,19 +62,25 @@ def design_scenario(calibration: str | Path | None = None, scenario: str | None 
 def plant_config(scenario: str | None = None, **overrides):
     """The SUMO scenario's plant config (default ``cosim.sumo.scenarios.DEFAULT_SCENARIO``) with
     SumoPlantConfig fields replaced. Relative overrides change the scenario's own parts:
-    ``meter_fields`` / ``network_fields`` (dicts of MeterParams / NetworkParams fields) and ``cc2``
-    (W99 following variation of every vehicle type, m)."""
+    ``meter_fields`` / ``network_fields`` (dicts of MeterParams / NetworkParams fields), ``cc2``
+    (W99 following variation of every vehicle type, m) and ``ramp_demand`` (a constant ramp demand,
+    veh/s, in place of the scenario's ramp profile)."""
     from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario  # noqa: PLC0415
 
     config = load_sumo_scenario(scenario or DEFAULT_SCENARIO)
     meter_fields = overrides.pop("meter_fields", None)
     network_fields = overrides.pop("network_fields", None)
     cc2 = overrides.pop("cc2", None)
+    ramp_demand = overrides.pop("ramp_demand", None)
     if meter_fields:  # meter and network together: heads must match ramp_lanes at every replace
         overrides["meter"] = replace(overrides.get("meter", config.meter), **meter_fields)
     if network_fields:
         overrides["network"] = replace(overrides.get("network", config.network), **network_fields)
     config = replace(config, **overrides)
+    if ramp_demand is not None:
+        from sumo_net.demand import DemandProfile  # noqa: PLC0415
+
+        config = replace(config, demand=replace(config.demand, ramp=DemandProfile.constant(float(ramp_demand))))
     if cc2 is not None:
         def with_cc2(vt):
             params = dict(vt.cf_params)

@@ -7,6 +7,13 @@ The grid is a TOML or JSON file with a ``grid`` table of lists, e.g.
     r_max_veh_h = [720, 900]   # the meter's maximum rate (veh/h)
     dt_s = [30]                # control period = Edie window (s)
     cc2_m = [6, 8]             # W99 following variation of cars and trucks (m)
+    ramp_demand_veh_h = [288, 540]  # constant ramp demand (veh/h), the fixed rate the same
+
+A ramp demand changes the operating point: the fixed-rate meter then releases the demand (r = d, so
+q_out = C - d and a queue stands behind it), and the controllers' design model is the calibration of
+the segment on that open loop (``cosim sumo-calibrate`` on the scenario with this demand and rate, made
+once per demand level in OUT/design/ and reused), so q* = C - d. The other knobs change the plant (or
+the loop) only; the design model stays the one of the point's demand (or the scenario's own).
 
 Every point of the product runs ``cosim.study.sumo_compare.compare`` with ["open-loop", controller] on the
 same seeds, in OUT/<point tag>/ (finished cases are reused by a rerun). The table has, per point, the
@@ -28,8 +35,15 @@ KNOBS = {
     "dt_s": (5.0, 120.0, "control period (s; the Edie window too unless window_s is given)"),
     "window_s": (5.0, 300.0, "Edie sensing window (s), sliding when longer than the control period"),
     "cc2_m": (0.5, 30.0, "W99 following variation cc2 of cars and trucks (m)"),
+    "ramp_demand_veh_h": (36.0, 1800.0, "constant ramp demand (veh/h); the fixed-rate meter releases the same "
+                                        "rate and the design model is calibrated there"),
 }
 FRONTIER_METRICS = ("speed_std", "waves_per_cell", "inlet_speed_std", "ttt_net_veh_h", "throughput_veh_h")
+# what each controller did at a point, means over the paired seeds: (case-summary key, label, scale)
+LOOP_MEANS = (("speed_std", "speed std (km/h)", 3.6), ("waves_per_cell", "waves/cell", 1.0),
+              ("ramp_flow_veh_h", "ramp flow (veh/h)", 1.0), ("ramp_queue_mean", "ramp queue mean (veh)", 1.0),
+              ("ramp_queue_max", "ramp queue max (veh)", 1.0), ("tracking_rms_veh_h", "outflow - command RMS (veh/h)", 1.0),
+              ("saturated_share", "meter saturated share", 1.0))
 
 
 def load_grid(path: str | Path) -> dict[str, list[float]]:
@@ -75,11 +89,27 @@ def point_tag(point: dict[str, float]) -> str:
     return "_".join(f"{k}{v:g}" for k, v in point.items())
 
 
+def demand_overrides(point: dict[str, float]) -> dict:
+    """The plant overrides of the point's ramp demand ({} without one): the constant ramp demand d and
+    the fixed-rate meter at r = d, i.e. the warm-up (and open-loop) command q_out = C - d. Refuses (one
+    line) a demand outside the meter's range [r_min, r_max] at this point, where no fixed rate equals it."""
+    if "ramp_demand_veh_h" not in point:
+        return {}
+    from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
+
+    meter = plant_config().meter
+    r_max = point.get("r_max_veh_h", meter.r_max * 3600.0) / 3600.0
+    d = point["ramp_demand_veh_h"] / 3600.0
+    if not (meter.r_min - 1e-12 <= d <= r_max + 1e-12):
+        raise ValueError(f"grid point {point_tag(point)}: ramp_demand_veh_h = {point['ramp_demand_veh_h']:g} is outside "
+                         f"the meter's range [{meter.r_min * 3600:g}, {r_max * 3600:g}] veh/h (the fixed-rate meter "
+                         "releases the demand)")
+    return {"ramp_demand": d, "warmup_q_out": meter.capacity - d}
+
+
 def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
     """(SumoPlantConfig overrides, control period dt in s) of a grid point."""
-
-
-    plant = {}
+    plant = dict(demand_overrides(point))
     if "window_s" in point:
         from cosim.sumo.plant import SensingParams  # noqa: PLC0415
 
@@ -91,6 +121,54 @@ def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
     from cosim.study.sumo_compare import DEFAULT_DT  # noqa: PLC0415
 
     return plant, float(point.get("dt_s", DEFAULT_DT))
+
+
+def design_calibration(point: dict[str, float], out: Path, progress: bool = True) -> Path | None:
+    """The design calibration of the point's ramp demand (None without one): OUT/design/<demand tag>
+    _calibration.json, made by ``calibrate_segment`` (what ``cosim sumo-calibrate`` runs: seed 0, 1800 s
+    after the warm-up) on the scenario with only the demand and the fixed rate changed, and reused when
+    a file of the same open-loop command and ramp demand is there."""
+    dem = demand_overrides(point)
+    if not dem:
+        return None
+    from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
+
+    path = (out / "design" / f"ramp_demand_veh_h{point['ramp_demand_veh_h']:g}_calibration.json").resolve()
+    if path.is_file():
+        try:
+            sumo = json.loads(path.read_text())["sumo"]
+            ramp = sumo["config"]["demand"]["ramp"]
+            if (abs(sumo["open_loop_command"] - dem["warmup_q_out"]) < 1e-9 and ramp["kind"] == "constant"
+                    and abs(ramp["base"] - dem["ramp_demand"]) < 1e-12):
+                return path
+        except (ValueError, KeyError, TypeError):
+            pass  # unreadable or another operating point: calibrate again
+    from cosim.sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
+
+    if progress:
+        print(f"design calibration for ramp demand {point['ramp_demand_veh_h']:g} veh/h -> {path}", flush=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    calibrate_segment(plant_config(**dem), seed=0, T=1800.0, out=path)
+    return path
+
+
+def loop_means(point_dir: Path, names: list[str], seeds: list[int]) -> dict:
+    """{controller: {key: mean over the seeds}} of LOOP_MEANS from the finished cases in point_dir/runs."""
+    out = {}
+    for n in names:
+        vals: dict[str, list[float]] = {k: [] for k, _, _ in LOOP_MEANS}
+        for sd in seeds:
+            p = point_dir / "runs" / f"{n}_seed{sd}" / "case.json"
+            if not p.is_file():
+                continue
+            c = json.loads(p.read_text())
+            c["tracking_rms_veh_h"] = c.get("tracking", {}).get("rms_veh_h", math.nan)
+            for k, _, scale in LOOP_MEANS:
+                v = c.get(k)
+                if isinstance(v, (int, float)) and math.isfinite(v):
+                    vals[k].append(float(v) * scale)
+        out[n] = {k: (sum(v) / len(v) if v else math.nan) for k, v in vals.items()}
+    return out
 
 
 def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], out: str | Path,
@@ -105,6 +183,11 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = grid_points(grid)
+    for pt in points:
+        demand_overrides(pt)  # refuse a demand outside the meter's range before any run
+    if calibration is not None and "ramp_demand_veh_h" in grid:
+        raise ValueError("--calibration: the grid varies ramp_demand_veh_h, whose design model is calibrated per "
+                         "demand level; leave --calibration out")
     if T is not None:
         for pt in points:
             dt = point_overrides(pt)[1]
@@ -115,11 +198,15 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
            "interrupted": False}
     for pt in points:
         plant, dt = point_overrides(pt)
+        cal = design_calibration(pt, out, progress)
         r = compare([BASELINE, controller], seeds, out / point_tag(pt), T=T, dt=dt, workers=workers,
-                    calibration=calibration, progress=progress, scheduler=scheduler, plant=plant)
+                    calibration=str(cal) if cal else calibration, progress=progress, scheduler=scheduler,
+                    plant=plant)
         paired = r["paired"].get(controller, {})
         rows.append({"point": pt, "T_s": r["T_s"], "dt_s": dt, "paired_seeds": r["paired_seeds"],
-                     "errors": r["errors"], "paired": {k: paired[k] for k in FRONTIER_METRICS if k in paired}})
+                     "errors": r["errors"], "paired": {k: paired[k] for k in FRONTIER_METRICS if k in paired},
+                     "design_calibration": str(cal) if cal else None,
+                     "means": loop_means(out / point_tag(pt), [BASELINE, controller], r["paired_seeds"])})
         if r["interrupted"]:
             rep["interrupted"] = True
             break
@@ -141,4 +228,12 @@ def format_frontier(rep: dict) -> str:
         cells = [f"{r['point'][k]:g}" for k in knobs] + [f"{r['T_s']:g}", str(len(r["paired_seeds"]))]
         cells += [fmt_cell(r["paired"][k]) if k in r["paired"] else "-" for k in FRONTIER_METRICS]
         lines.append("| " + " | ".join(cells) + " |")
+    if any(r.get("means") for r in rep["points"]):
+        cols = knobs + ["controller"] + [lab for _, lab, _ in LOOP_MEANS]
+        lines += ["", "What the loop did, means over the paired seeds:", "",
+                  "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        for r in rep["points"]:
+            for n, m in r.get("means", {}).items():
+                cells = [f"{r['point'][k]:g}" for k in knobs] + [n] + [f"{m[k]:.3g}" for k, _, _ in LOOP_MEANS]
+                lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
