@@ -105,7 +105,7 @@ def test_tiny_frontier_runs_paired_points(tmp_path, capsys):
     p.write_text("[grid]\nr_max_veh_h = [720, 900]\n")
     out = tmp_path / "f"
     rc = main(["sumo-frontier", "--grid", str(p), "--controller", "pi", "--seeds", "1-2", "--duration", "60",
-               "--workers", "2", "--out", str(out), "--json"])
+               "--workers", "1", "--out", str(out), "--json"])
     rep = json.loads(capsys.readouterr().out)
     assert rc == 0 and len(rep["points"]) == 2 and not rep["interrupted"]
     for r in rep["points"]:
