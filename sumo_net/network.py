@@ -200,7 +200,7 @@ def find_binary(name: str) -> str:
     """Path of a SUMO binary (``netconvert``, ``sumo``): the eclipse-sumo wheel first, then PATH."""
     candidates = []
     try:
-        import sumo  # the eclipse-sumo wheel; only a data package, no side effects
+        import sumo  # lazy: the eclipse-sumo wheel, consulted only when a binary is looked up (optional: PATH otherwise)
 
         candidates.append(Path(sumo.SUMO_HOME) / "bin" / name)
     except ImportError:

@@ -177,11 +177,7 @@ def test_the_graph_sees_function_level_imports():
 # Files that other branches were changing when this rule came in, and whose function-level imports are
 # not yet moved or commented (64 of them). The lead empties this set after merging those branches;
 # test_pending_files_are_still_pending fails as soon as one of them is clean, so no entry outlives its reason.
-PENDING = {
-    "cosim/study/sumo_frontier.py",
-    "cosim/sumo/realism.py",
-    "sumo_net/network.py",
-}
+PENDING: set[str] = set()
 
 LAZY = re.compile(r"#\s*lazy:\s*(?P<reason>[^#]*?)\s*(?:#|$)")
 

@@ -11,6 +11,8 @@ import argparse
 import sys
 import time
 
+from cosim.study.sumo_compare import run_case
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -29,14 +31,13 @@ def main(argv: list[str] | None = None) -> int:
     if not (30.0 <= a.duration <= 7200.0 and a.duration % 30.0 == 0):
         print(f"--duration {a.duration:g}: must be a multiple of 30 s in [30, 7200]", file=sys.stderr)
         return 2
-    from cosim.study.sumo_compare import run_case  # noqa: PLC0415
 
     print("| cc2 (m) | speed std (km/h) | waves/cell | wave amplitude (km/h) | wall (s) |")
     print("|---|---|---|---|---|")
     for cc2 in values:
         t0 = time.perf_counter()
-        s = run_case("open-loop", a.seed, T=a.duration, dt=30.0, keep_fields=False,
-                     plant={"cc2": cc2, "vehicles": "all"})["summary"]
+        s = run_case("open-loop", a.seed, T=a.duration, dt=30.0,
+                     plant={"cc2": cc2, "vehicles": "all"}).summary
         print(f"| {cc2:g} | {3.6 * s['speed_std']:.2f} | {s['waves_per_cell']:.3g} | {s['wave_amplitude_kmh']:.1f} "
               f"| {time.perf_counter() - t0:.0f} |", flush=True)
     return 0

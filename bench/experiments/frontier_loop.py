@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.loop import Result
+
 
 def point_stats(point_dir: Path) -> dict:
     out = {}
@@ -25,11 +27,11 @@ def point_stats(point_dir: Path) -> dict:
     for name, cases in by_ctrl.items():
         ramp, cmd, err, queue = [], [], [], []
         for c in cases:
-            z = np.load(c)
-            ramp.append(z["ramp_flow"] * 3600.0)
-            cmd.append(z["q_cmd"] * 3600.0)
-            err.append((z["q_out"] - z["q_cmd"]) * 3600.0)
-            queue.append(z["ramp_queue"])
+            r = Result.load(c.with_suffix(""))  # either file format
+            ramp.append(r.extras["ramp_flow"] * 3600.0)
+            cmd.append(r.q_cmd * 3600.0)
+            err.append((r.q_out - r.q_cmd) * 3600.0)
+            queue.append(r.extras["ramp_queue"])
         ramp, cmd, err, queue = (np.concatenate(a) for a in (ramp, cmd, err, queue))
         out[name] = {"seeds": len(cases), "ramp_flow_q05_q50_q95": np.percentile(ramp, [5, 50, 95]).tolist(),
                      "q_cmd_q05_q95": np.percentile(cmd, [5, 95]).tolist(),

@@ -29,6 +29,11 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
+from cosim.study.paired import PAIRED_METRICS, fmt_cell
+from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config
+from cosim.sumo.calibrate_segment import calibrate_segment
+from cosim.sumo.plant import SensingParams
+
 # knob -> (lowest, highest, meaning); SI conversions in point_overrides
 KNOBS = {
     "r_max_veh_h": (180.0, 1800.0, "the meter's maximum rate (veh/h; 1800 = one car per 2 s min_red)"),
@@ -95,8 +100,6 @@ def demand_overrides(point: dict[str, float]) -> dict:
     line) a demand outside the meter's range [r_min, r_max] at this point, where no fixed rate equals it."""
     if "ramp_demand_veh_h" not in point:
         return {}
-    from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
-
     meter = plant_config().meter
     r_max = point.get("r_max_veh_h", meter.r_max * 3600.0) / 3600.0
     d = point["ramp_demand_veh_h"] / 3600.0
@@ -111,15 +114,11 @@ def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
     """(SumoPlantConfig overrides, control period dt in s) of a grid point."""
     plant = dict(demand_overrides(point))
     if "window_s" in point:
-        from cosim.sumo.plant import SensingParams  # noqa: PLC0415
-
         plant["sensing"] = replace(SensingParams(), window=point["window_s"])
     if "r_max_veh_h" in point:  # relative to the scenario's own meter and vehicle types (sumo_compare.plant_config)
         plant["meter_fields"] = {"r_max": point["r_max_veh_h"] / 3600.0}
     if "cc2_m" in point:
         plant["cc2"] = point["cc2_m"]
-    from cosim.study.sumo_compare import DEFAULT_DT  # noqa: PLC0415
-
     return plant, float(point.get("dt_s", DEFAULT_DT))
 
 
@@ -131,8 +130,6 @@ def design_calibration(point: dict[str, float], out: Path, progress: bool = True
     dem = demand_overrides(point)
     if not dem:
         return None
-    from cosim.study.sumo_compare import plant_config  # noqa: PLC0415
-
     path = (out / "design" / f"ramp_demand_veh_h{point['ramp_demand_veh_h']:g}_calibration.json").resolve()
     if path.is_file():
         try:
@@ -143,8 +140,6 @@ def design_calibration(point: dict[str, float], out: Path, progress: bool = True
                 return path
         except (ValueError, KeyError, TypeError):
             pass  # unreadable or another operating point: calibrate again
-    from cosim.sumo.calibrate_segment import calibrate_segment  # noqa: PLC0415
-
     if progress:
         print(f"design calibration for ramp demand {point['ramp_demand_veh_h']:g} veh/h -> {path}", flush=True)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -176,8 +171,6 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
              calibration: str | None = None, progress: bool = True) -> dict:
     """Run the paired protocol at every grid point; returns {points: [...], ...} and writes
     OUT/frontier.json and OUT/frontier.md (also after a Ctrl-C, with the points finished so far)."""
-    from cosim.study.sumo_compare import BASELINE, compare  # noqa: PLC0415
-
     if controller == BASELINE:
         raise ValueError(f"--controller must differ from the baseline {BASELINE}")
     out = Path(out)
@@ -216,8 +209,6 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
 
 
 def format_frontier(rep: dict) -> str:
-    from cosim.study.paired import PAIRED_METRICS, fmt_cell  # noqa: PLC0415
-
     knobs = list(rep["grid"])
     head = (f"Paired differences of {rep['controller']} against the fixed-rate meter ({rep['baseline']}) at each "
             f"grid point, % of the fixed-rate value, mean over the common seeds with the 95 % t interval "

@@ -43,6 +43,8 @@ import numpy as np
 
 from calibration.edie import edie_fields
 
+from .runner import ConstantOutflow, run_sumo, run_sumo_isolated
+
 KMH = 3.6
 STAT_KEYS = ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "slow_share", "period_s",
              "wave_speed_kmh", "fd_flow_cv")
@@ -259,7 +261,7 @@ def i80_stats(path: str | None = None) -> dict:
     """The statistics of the shipped NGSIM I-80 extract (lanes 1-6) on ``I80_WINDOW``."""
     from pathlib import Path  # noqa: PLC0415
 
-    from calibration.readers import read_trajectories  # noqa: PLC0415
+    from calibration.readers import read_trajectories  # lazy: pandas + pyarrow (about 1 s) only to read the I-80 file  # noqa: PLC0415
 
     p = Path(path) if path else Path(__file__).resolve().parents[2] / I80_FILE
     tr = read_trajectories(p, lanes="1-6")
@@ -288,8 +290,6 @@ def sumo_stats(config, seed: int = 0, T: float = SUMO_DURATION, dt: float = 20.0
     warm-up, statistics at the ``SUMO_SPOTS`` (``trajectory_stats``) plus run figures: the mean
     speed of the last 100 m of the segment (``end_speed_kmh``: is the segment end congested?) and the
     achieved outflow (veh/h). isolated: run SUMO in a child process (libsumo: one run per process)."""
-    from .runner import ConstantOutflow, run_sumo, run_sumo_isolated  # noqa: PLC0415
-
     run = run_sumo_isolated if isolated else run_sumo
     out = run(config, ConstantOutflow(config.q_warmup), T=T, dt=dt, seed=seed, keep_trajectories=True)
     L = config.network.segment_length
