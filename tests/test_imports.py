@@ -25,8 +25,7 @@ Everything else is imported at module level. Reasons that count: a heavy depende
 scipy.stats/optimize, matplotlib, dask, pyarrow, libsumo, tqdm) in a module that a light entry point
 (``cosim --help``, ``import cosim.simulate``) loads, or a module that must not load at import time
 (the CLI's sub-command modules). Standard-library imports are exempt from the comment (they should
-simply be at module level). Files in ``PENDING`` are being changed on other branches and are checked
-once merged (the list is then emptied).
+simply be at module level). Every file of the five layers is checked.
 """
 
 from __future__ import annotations
@@ -38,8 +37,6 @@ import sys
 import tokenize
 from collections import defaultdict
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("models", "calibration", "sumo_net", "cosim", "bench")
@@ -174,11 +171,6 @@ def test_the_graph_sees_function_level_imports():
 
 # ---- function-level imports: only with a '# lazy: <reason>' comment ---------------------------------
 
-# Files that other branches were changing when this rule came in, and whose function-level imports are
-# not yet moved or commented (64 of them). The lead empties this set after merging those branches;
-# test_pending_files_are_still_pending fails as soon as one of them is clean, so no entry outlives its reason.
-PENDING: set[str] = set()
-
 LAZY = re.compile(r"#\s*lazy:\s*(?P<reason>[^#]*?)\s*(?:#|$)")
 
 
@@ -241,17 +233,6 @@ def _python_files() -> dict[str, Path]:
 def test_function_level_imports_have_a_reason():
     bad = []
     for rel, p in _python_files().items():
-        if rel in PENDING:
-            continue
         bad += [f"{rel}:{ln}: {text}" for ln, text in unjustified_imports(p.read_text(), rel)]
     assert bad == [], ("function-level imports without a '# lazy: <reason>' comment (move them to module "
                        "level, or say why they must stay local):\n" + "\n".join(bad))
-
-
-@pytest.mark.parametrize("rel", sorted(PENDING))
-def test_pending_files_are_still_pending(rel):
-    """A PENDING file that exists and is clean must leave the set (a missing one too)."""
-    p = ROOT / rel
-    assert p.is_file(), f"{rel}: in PENDING but gone; remove it from PENDING"
-    if not unjustified_imports(p.read_text(), rel):
-        pytest.fail(f"{rel}: no unjustified function-level import left; remove it from PENDING")

@@ -48,7 +48,7 @@ def test_ramp_demand_sets_the_demand_the_fixed_rate_and_keeps_the_other_knobs(tm
 
 
 def test_design_calibration_is_reused_only_for_its_operating_point(tmp_path, monkeypatch):
-    import cosim.sumo.calibrate_segment as cs
+    import cosim.study.sumo_frontier as sf
     from cosim.study.sumo_frontier import design_calibration
 
     made = []
@@ -59,7 +59,7 @@ def test_design_calibration_is_reused_only_for_its_operating_point(tmp_path, mon
                                             "config": {"demand": {"ramp": {"kind": "constant",
                                                                            "base": config.demand.ramp.base}}}}}))
 
-    monkeypatch.setattr(cs, "calibrate_segment", fake_calibrate)
+    monkeypatch.setattr(sf, "calibrate_segment", fake_calibrate)  # the name the frontier module calls
     assert design_calibration({"cc2_m": 8.0}, tmp_path, progress=False) is None
     pt = {"ramp_demand_veh_h": 540.0, "cc2_m": 8.0}
     path = design_calibration(pt, tmp_path, progress=False)
