@@ -54,7 +54,7 @@ def measure(T: float = 600.0, scenario: str | None = None) -> dict:
     tc = libsumo.constants
     variables = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED)
 
-    def lib(level: int) -> float:
+    def lib(level: int, variables=variables) -> float:
         libsumo.start([find_binary("sumo"), *base, "--no-step-log", "true"])
         t0 = time.process_time()
         subscribed = False
@@ -76,12 +76,17 @@ def measure(T: float = 600.0, scenario: str | None = None) -> dict:
         return cpu
 
     levels = [lib(k) for k in range(4)]
+    # the floor of any per-step reading design: a context subscription of one double (the speed) alone
+    one = [lib(k, (tc.VAR_SPEED,)) for k in (1, 2)]
     return {"T_s": T, "horizon_s": horizon, "steps": n, "closed_loop_cpu_s": loop_cpu, "sumo_binary_cpu_s": binary,
             "libsumo_steps_cpu_s": levels[0], "plus_context_subscription_cpu_s": levels[1],
             "plus_reading_results_cpu_s": levels[2], "plus_meter_reads_cpu_s": levels[3],
+            "one_variable_subscription_cpu_s": one[0], "one_variable_plus_reading_cpu_s": one[1],
             "over_binary": {"closed_loop": loop_cpu / binary, "libsumo_steps": levels[0] / binary,
                             "plus_context_subscription": levels[1] / binary,
-                            "plus_reading_results": levels[2] / binary, "plus_meter_reads": levels[3] / binary}}
+                            "plus_reading_results": levels[2] / binary, "plus_meter_reads": levels[3] / binary,
+                            "one_variable_subscription": one[0] / binary,
+                            "one_variable_plus_reading": one[1] / binary}}
 
 
 def main(argv=None) -> int:
