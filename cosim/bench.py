@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from cosim.controllers import controller_names, make_controller
-from cosim.loop import Result
 from cosim.scenarios import get_scenario
 from cosim.simulate import control_period, initial_state, make_plant, simulate
 from cosim.study.robustness import load_study, run_study
@@ -206,8 +205,7 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
             wall = time.perf_counter() - t0
             cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
             horizon = r.meta["config"]["warmup"] + T
-            a = Result.load(Path(d) / "sumo_result")
-            replay = write_signal_replay(Path(d) / "replay.add.xml", a.extras["signal_t"], a.extras["signal_state"],
+            replay = write_signal_replay(Path(d) / "replay.add.xml", r.extras["signal_t"], r.extras["signal_state"],
                                          horizon + 1.0)
             cfg_text = (Path(d) / "run.sumocfg").read_text()
             added = re.search(r'<additional-files value="([^"]*)"', cfg_text).group(1)

@@ -148,7 +148,8 @@ class _Unknown(TwoActuators):
 def _sumo_runs(folder: str) -> dict:
     """In a fresh process (libsumo: one simulation per process): the same loop on SUMO."""
     from cosim.sumo.plant import SumoPlantConfig
-    from cosim.sumo.runner import ConstantOutflow, SumoLoopPlant, SumoRunError, run_sumo
+    from cosim.sumo.runner import SumoLoopPlant, SumoRunError, run_sumo
+    from models.control import ConstantOutflow
     from sumo_net.demand import DemandParams, DemandProfile
     from sumo_net.network import NetworkParams
 

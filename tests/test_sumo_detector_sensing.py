@@ -17,7 +17,8 @@ from sumo_marks import needs_sumo  # noqa: E402
 
 from cosim.sumo.metering import MeterParams  # noqa: E402
 from cosim.sumo.plant import SensingParams, SumoPlantConfig  # noqa: E402
-from cosim.sumo.runner import ConstantOutflow, run_sumo_isolated  # noqa: E402
+from cosim.sumo.runner import run_sumo_isolated  # noqa: E402
+from models.control import ConstantOutflow  # noqa: E402
 from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
 
 pytestmark = needs_sumo

@@ -16,7 +16,8 @@ import pytest
 
 from cosim.loop import Result
 from cosim.sumo.plant import SumoPlant, SumoPlantConfig, SumoStartError
-from cosim.sumo.runner import ConstantOutflow, SumoRunError, run_sumo
+from cosim.sumo.runner import SumoRunError, run_sumo
+from models.control import ConstantOutflow
 from sumo_net.demand import DemandParams, DemandProfile
 from sumo_net.network import NetworkParams, build_network, find_binary
 

@@ -28,7 +28,8 @@ pytest.importorskip("libsumo")
 from cosim.loop import Result  # noqa: E402
 from cosim.sumo.metering import MeterParams  # noqa: E402
 from cosim.sumo.plant import SumoPlantConfig  # noqa: E402
-from cosim.sumo.runner import ConstantOutflow, run_sumo  # noqa: E402
+from cosim.sumo.runner import run_sumo  # noqa: E402
+from models.control import ConstantOutflow  # noqa: E402
 from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
 
 WARMUP, T, DT = 300.0, 600.0, 30.0

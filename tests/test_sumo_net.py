@@ -235,7 +235,8 @@ def test_sumo_net_imports_nothing_of_the_other_layers():
 # ------------------------------------------------------------------------------------------ metering (no SUMO)
 from cosim.sumo.metering import MeterParams, RampMeter, tracking_error  # noqa: E402
 from cosim.sumo.plant import SensingParams, SumoPlant, SumoPlantConfig, fill_speed  # noqa: E402
-from cosim.sumo.runner import ConstantOutflow, stop_and_go_waves  # noqa: E402
+from cosim.metrics import stop_and_go_waves  # noqa: E402
+from models.control import ConstantOutflow  # noqa: E402
 
 
 def test_metering_rate_is_clipped_capacity_minus_command():
@@ -459,7 +460,7 @@ def test_emission_edge_data_file_and_totals(tmp_path):
 
 
 def test_wave_metrics_known_field_and_inlet():
-    from cosim.sumo.runner import wave_metrics
+    from cosim.metrics import wave_metrics
 
     # 40 cells of 25 m; 60 time steps. Cells of the first 200 m (8 cells) carry 3 square waves between
     # 15 m/s and 2 m/s (amplitude 13 m/s), the rest stays at 12 m/s (no wave, never slow).

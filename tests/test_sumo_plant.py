@@ -14,7 +14,8 @@ pytest.importorskip("calibration.edie", reason="calibration.edie (Edie's definit
 from cosim.loop import Result  # noqa: E402
 from cosim.sumo.metering import MeterParams  # noqa: E402
 from cosim.sumo.plant import SumoPlantConfig  # noqa: E402
-from cosim.sumo.runner import ConstantOutflow, ScheduledOutflow, run_sumo_isolated  # noqa: E402
+from cosim.sumo.runner import ScheduledOutflow, run_sumo_isolated  # noqa: E402
+from models.control import ConstantOutflow  # noqa: E402
 from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
 
 WARMUP = 300.0

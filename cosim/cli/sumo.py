@@ -103,6 +103,9 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
+SENSING_HELP = ("where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
+                "(default) or SUMO's lane-area detectors per cell (no vehicle read per step; needs --vehicles "
+                "sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
 SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim, the default; sumo-strong-waves; sumo-ngsim-vsl and "
                  "sumo-strong-waves-vsl with a speed-limit zone; cosim list) or a scenario .json file")
 
@@ -120,9 +123,7 @@ def register(sub) -> None:
                    help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
                         "(exact per-vehicle mode: network-wide braking events)")
     p.add_argument("--sensing", default="trajectories", choices=("trajectories", "detectors"),
-                   help="where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
-                        "(default) or SUMO's lane-area detectors per cell (no vehicle read per step; needs --vehicles "
-                        "sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
+                   help=SENSING_HELP)
     p.add_argument("--seed", type=int, default=1, help="seed of the demand draw and of SUMO (default 1)")
     p.add_argument("--calibration", default=None,
                    help="design model: a calibration .json, 'fd' (default: the shipped FD calibration) or 'identified'")
@@ -161,9 +162,7 @@ def register(sub) -> None:
                    help="vehicles read every SUMO step: all (default here: the table's braking events; sensed with "
                         "--sensing detectors) or only those near the segment (faster; no hard braking, no ramp share)")
     p.add_argument("--sensing", default="trajectories", choices=("trajectories", "detectors"),
-                   help="where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
-                        "(default) or SUMO's lane-area detectors per cell (no vehicle read per step; needs --vehicles "
-                        "sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
+                   help=SENSING_HELP)
     p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default) or 'identified'")
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -39,9 +39,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from models.control import ConstantOutflow
+
 from .export import export_ngsim
 from .plant import SumoPlantConfig
-from .runner import ConstantOutflow, run_sumo
+from .runner import run_sumo
 
 DEFAULT_CALIBRATION = Path(__file__).with_name("presets") / "sumo-strong-waves_calibration.json"  # SumoPlantConfig()
 W99_CC0_DEFAULT = 1.5  # m, SUMO's default W99 standstill distance

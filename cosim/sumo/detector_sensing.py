@@ -51,7 +51,7 @@ class CellOutput:
         p = int(round(self.period / self.h))
         return sum(self.crossings.get((side, k), 0) for k in range(self._step(t_lo), self._step(t_hi), p))
 
-    def _step(self, t: str) -> int:
+    def _step(self, t: float | str) -> int:
         return int(round(float(t) / self.h))
 
     def poll(self) -> None:
@@ -115,12 +115,6 @@ class CellOutput:
         for i in range(n_t):
             tts[i], ttd[i] = self.totals(t0 + i * dt, t0 + (i + 1) * dt)
         return tts, ttd
-
-    def forget(self, before: float) -> None:
-        """Drop the intervals starting before SUMO time ``before`` (s)."""
-        k = self._step(before)
-        for key in [key for key in self.intervals if key < k]:
-            del self.intervals[key]
 
 
 def interval(warmup: float, h: float, *periods: float | None) -> float:

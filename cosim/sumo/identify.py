@@ -49,11 +49,12 @@ from pathlib import Path
 
 import numpy as np
 
+from models.control import ConstantOutflow
 from models.fd import DesignModel, Equilibrium, Greenshields
 from models.linear import LinearPlant
 
 from .plant import SumoPlantConfig
-from .runner import ConstantOutflow, ScheduledOutflow, run_sumo_isolated
+from .runner import ScheduledOutflow, run_sumo_isolated
 
 IDENTIFIED_CALIBRATION = Path(__file__).with_name("identified_calibration.json")
 

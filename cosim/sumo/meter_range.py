@@ -25,10 +25,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from models.control import ConstantOutflow
 from sumo_net.demand import DemandProfile
 
 from .plant import SumoPlantConfig
-from .runner import ConstantOutflow, run_sumo_isolated
+from .runner import run_sumo_isolated
 
 
 def meter_config(cars_per_green: int = 1, ramp_lanes: int = 1, amber: float = 0.0, r_max: float | None = None,

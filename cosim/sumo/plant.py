@@ -388,6 +388,20 @@ def _config_from_dict(d: dict) -> SumoPlantConfig:
     return SumoPlantConfig(**d)
 
 
+def fine_time_edges(T: float, dt: float, partial: bool = False) -> np.ndarray | None:
+    """Time edges (s, from control start) of the fine space-time cells of dt seconds over T seconds: the
+    whole cells of T for a run cut short (partial), else round(T / dt) cells (at least one); None when
+    no cell is complete."""
+    n_t = int(math.floor(T / dt + 1e-9)) if partial else max(int(round(T / dt)), 1)
+    return np.linspace(0.0, n_t * dt, n_t + 1) if n_t >= 1 else None
+
+
+def no_fields(x_edges: np.ndarray) -> EdieFields:
+    """Edie fields with no time cell (a run interrupted before its first fine cell)."""
+    z = np.zeros((0, x_edges.size - 1))
+    return EdieFields(x_edges=x_edges, t_edges=np.zeros(1), tts=z, ttd=z)
+
+
 def fill_speed(v: np.ndarray, fallback: float) -> np.ndarray:
     """Fill NaN cells of a speed profile by linear interpolation between the nearest non-empty cells
     (constant beyond the first/last one); all NaN -> ``fallback`` (m/s) everywhere."""
@@ -1044,12 +1058,10 @@ class SumoPlant:
         ``close`` too. partial: only the whole cells of T (a run cut short)."""
         if self._cells is None:
             raise RuntimeError("no cell detectors: SensingParams.source is 'trajectories'")
-        n_t = int(math.floor(T / dt + 1e-9)) if partial else max(int(round(T / dt)), 1)
-        t_edges = np.linspace(0.0, n_t * dt, n_t + 1)
-        if n_t < 1:
-            z = np.zeros((0, self.x.size))
-            return EdieFields(x_edges=self.x_edges, t_edges=np.zeros(1), tts=z, ttd=z)
-        tts, ttd = self._cells.grid(self._t0, n_t, dt)
+        t_edges = fine_time_edges(T, dt, partial)
+        if t_edges is None:
+            return no_fields(self.x_edges)
+        tts, ttd = self._cells.grid(self._t0, t_edges.size - 1, dt)
         return EdieFields(x_edges=self.x_edges, t_edges=t_edges, tts=tts, ttd=ttd)
 
     def measure(self) -> Measurement:

@@ -42,8 +42,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from calibration.edie import edie_fields
+from models.control import ConstantOutflow
 
-from .runner import ConstantOutflow, run_sumo, run_sumo_isolated
+from .runner import run_sumo, run_sumo_isolated
 
 KMH = 3.6
 STAT_KEYS = ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "slow_share", "period_s",

@@ -33,20 +33,19 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.edie import EdieFields, edie_fields
+from calibration.edie import edie_fields
 from cosim.loop import InflowPulse, Result, closed_loop
-from models.control import Backstepping
-from models.control import ConstantOutflow  # noqa: F401  (the open loop; re-exported for the SUMO callers)
+from models.control import Backstepping, ConstantOutflow
 from models.fd import DesignModel, Equilibrium
-from cosim.metrics import INLET_LENGTH, V_SLOW, stop_and_go_waves, sumo_summary, wave_metrics  # noqa: F401
+from cosim.metrics import sumo_summary
 from sumo_net.demand import DemandProfile
 
-from .plant import SumoPlant, SumoPlantConfig, SumoStartError
+from .detector_sensing import interval
+from .plant import SumoPlant, SumoPlantConfig, SumoStartError, fine_time_edges, no_fields
 from .scenarios import scenario_calibration
 
-__all__ = ["ConstantOutflow", "ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo",
-           "run_sumo_isolated", "measure_capacity", "stop_and_go_waves", "wave_metrics", "sumo_summary", "save_result",
-           "SumoLoopPlant"]
+__all__ = ["ScheduledOutflow", "SumoRunError", "SumoStartError", "run_sumo", "run_sumo_isolated",
+           "measure_capacity", "save_result", "SumoLoopPlant"]
 
 class SumoRunError(RuntimeError):
     """A SUMO closed loop failed after control had started.
@@ -88,11 +87,9 @@ class ScheduledOutflow:
 
 
 def _fine_fields(traj: dict, x_edges: np.ndarray, T: float, dt_fine: float, partial: bool = False):
-    n_t = int(math.floor(T / dt_fine + 1e-9)) if partial else max(int(round(T / dt_fine)), 1)
-    if n_t < 1 or traj is None:  # a run interrupted before one fine cell was complete
-        z = np.zeros((0, x_edges.size - 1))
-        return EdieFields(x_edges=x_edges, t_edges=np.zeros(1), tts=z, ttd=z)
-    t_edges = np.linspace(0.0, n_t * dt_fine, n_t + 1)
+    t_edges = fine_time_edges(T, dt_fine, partial)
+    if t_edges is None or traj is None:  # a run interrupted before one fine cell was complete
+        return no_fields(x_edges)
     return edie_fields(traj["vehicle_id"], traj["t"], traj["x"], x_edges, t_edges)
 
 
@@ -282,10 +279,7 @@ def run_sumo(
     wall = time.perf_counter() - t_wall
     n_done = res.summary["periods_done"]
     T_done = n_done * dt
-    status = dict(res.summary)
-    res.summary.clear()
-    res.summary.update(sumo_summary(res))
-    res.summary.update(status)
+    summary = {**sumo_summary(res), **res.summary}  # the run's figures, then the loop's status keys
     pt = sumo.plant.timings
     t_setup = pt.get("setup_s", math.nan)
     t_warm = pt.get("warmup_s", math.nan)
@@ -299,17 +293,17 @@ def run_sumo(
         "rtf_with_warmup": (config.warmup + T_done) / (t_warm + loop_s) if t_warm + loop_s > 0 else math.nan,
         "rtf_wall": (config.warmup + T_done) / wall if wall > 0 else math.nan,
     }
-    res.timings.clear()
-    res.timings.update(timings, dt=dt, steps=n)
-    tb = res.meta.pop("error_traceback", None)
-    res.meta.update({"seed": int(seed), "controller": res.controller, "T": T, "dt": dt, "T_done": T_done,
-                     "timings": timings})
-    if tb is not None:
-        res.meta["error_traceback"] = tb
+    meta = {k: v for k, v in res.meta.items() if k != "error_traceback"}
+    meta.update({"seed": int(seed), "controller": res.controller, "T": T, "dt": dt, "T_done": T_done,
+                 "timings": timings})
+    if "error_traceback" in res.meta:
+        meta["error_traceback"] = res.meta["error_traceback"]
+    res = replace(res, summary=summary, timings={**timings, "dt": dt, "steps": n}, meta=meta)
     if out_dir is not None:
         save_result(res, Path(out_dir))
     if failure is not None:
         if isinstance(failure, KeyboardInterrupt):
+            failure.partial = res  # the summarized partial result (the loop attached the raw one)
             raise failure
         if on_error == "raise":
             where = f"; partial result saved in {out_dir}" if out_dir is not None else ""
@@ -321,8 +315,7 @@ def run_sumo(
 
 def _loop_period(warmup: float, dt: float, h: float) -> float:
     """Largest whole number of SUMO steps h dividing both the warm-up and the control period."""
-    a, b = int(round(warmup / h)), int(round(dt / h))
-    return math.gcd(a, b) * h if b > 0 else dt
+    return interval(warmup, h, dt) if int(round(dt / h)) > 0 else dt
 
 
 def save_result(res: Result, folder: Path) -> tuple[Path, Path]:
