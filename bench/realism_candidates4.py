@@ -1,0 +1,124 @@
+"""Candidates for bench/realism_search.py, fourth search (docs/sumo.md, "The search", fourth search): a
+4 -> 3 lane drop instead of 3 -> 2, so that the queue can carry I-80's flow per lane at I-80's jam
+spacing and headway (the triangular fundamental diagram through I-80's state, density 43.7 veh/km/lane,
+flow 1240 veh/h/lane, wave speed -21.3 km/h, has a headway of 1.66 s and a jam spacing of 9.8 m; two
+lanes at that headway discharge about 3600 veh/h, less than the 3 x 1240 = 3720 veh/h the 3-lane queue
+carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
+
+    python bench/realism_candidates4.py BATCH > batch.json     # BATCH: lanes4, length, hetero, errors, confirm, period
+    cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
+
+(confirm: with --seeds 1,2.) Every candidate overrides sumo-ngsim: 4 lanes dropping to 3, mainline
+2.0 -> 1.55 veh/s, ramp demand 0.1 veh/s, meter capacity 1.45 veh/s, open loop at 1.34 veh/s (the values
+of the second search's 4-lane runs, log lines 215-220).
+"""
+
+import json
+import sys
+
+
+def cand(name: str, mg: float = 5.0, cc1: float = 1.5, c45: float = 0.7, cc2: float = 8.0, extra: dict | None = None,
+         length: float | None = None, **kw) -> dict:
+    """One W99 car type (minGap = cc0 = mg, cc1, cc4/cc5 = -/+c45, cc2) on the 4 -> 3 lane network;
+    length: the segment length (m, default the preset's 2000)."""
+    cf = {"cc0": mg, "cc1": cc1, "cc2": cc2, "cc4": -c45, "cc5": c45, "cc7": 0.25, "cc8": 4.5, "cc9": 2.0, **(extra or {})}
+    d = {"base": "sumo-ngsim", "main_before": 2.0, "main_after": 1.55, "ramp": 0.1, "meter": {"capacity": 1.45},
+         "q_out": 1.34, "name": name, "car": {"accel": 4.5, "minGap": mg, "carFollowModel": "W99"}, "cf_params": cf,
+         "cf_replace": True, "network": {"lanes": 4, "bottleneck_lanes": 3}}
+    if length is not None:
+        d["network"]["segment_length"] = length
+    d.update(kw)
+    return d
+
+
+def batch_lanes4() -> list[dict]:
+    """Around the second search's best 4-lane run (minGap 5 m, cc1 1.5 s, cc4/cc5 -+0.7), on 2000 m."""
+    out = [cand("4L 217 repeat")]
+    out += [cand(f"4L c45 {c}", c45=c) for c in (0.6, 0.8, 0.9)]
+    out += [cand(f"4L cc1 {t}", cc1=t) for t in (1.4, 1.6, 1.7)]
+    out += [cand(f"4L mg {m}", mg=m) for m in (4.0, 4.5, 5.5)]
+    out += [cand(f"4L cc2 {c}", cc2=c) for c in (6.0, 10.0)]
+    out += [cand("4L cc1 1.6 c45 0.8", cc1=1.6, c45=0.8), cand("4L cc1 1.6 mg4.5 c45 .8", cc1=1.6, mg=4.5, c45=0.8)]
+    return out
+
+
+def batch_length() -> list[dict]:
+    """The same drivers on 1000, 1250 and 1500 m segments (on 2000 m the speed std was 1.8-2.4 x I-80's)."""
+    kws = (("217", {}), ("cc1 1.7", {"cc1": 1.7}), ("mg5.5", {"mg": 5.5}), ("cc1 1.6 c45 .8", {"cc1": 1.6, "c45": 0.8}))
+    return [cand(f"4L L{L:.0f} {nm}", length=L, **kw) for L in (1000.0, 1250.0, 1500.0) for nm, kw in kws]
+
+
+def _variants(d: dict, vs: list[dict]) -> dict:
+    d["variants"] = vs
+    return d
+
+
+def batch_hetero() -> list[dict]:
+    """The flow spread (0.5-0.7 of I-80's): trucks, two-type W99 mixes, an IDM minority, on 1000 m."""
+    out = [cand(f"4L1k cc1.7 trucks {ts}", cc1=1.7, length=1000.0, truck_share=ts) for ts in (0.05, 0.1)]
+    out.append(_variants(cand("4L1k mix 1.4/4 + 2.0/6", cc1=1.4, mg=4.0, length=1000.0),
+                         [{"id": "car1", "share": 0.5, "car": {"minGap": 6.0}, "cf_params": {"cc0": 6.0, "cc1": 2.0}}]))
+    out.append(_variants(cand("4L1k mix 1.5/4.5 + 1.9/5.5", cc1=1.5, mg=4.5, length=1000.0),
+                         [{"id": "car1", "share": 0.5, "car": {"minGap": 5.5}, "cf_params": {"cc0": 5.5, "cc1": 1.9}}]))
+    idm = {"id": "car1", "car": {"carFollowModel": "IDM", "accel": 3.0, "decel": 2.0, "tau": 0.6, "minGap": 2.0},
+           "cf_params": {"delta": 4.0}, "cf_replace": True}
+    out += [_variants(cand(f"4L1k cc1.7 + {sh} IDM a3 T.6", cc1=1.7, length=1000.0), [{**idm, "share": sh}])
+            for sh in (0.2, 0.3)]
+    out.append(cand("4L1.5k cc1.6 c45.8 trucks 0.05", cc1=1.6, c45=0.8, length=1500.0, truck_share=0.05))
+    out.append(cand("4L1k cc1.8", cc1=1.8, length=1000.0))
+    out.append(cand("4L1k cc1.7 mg4.5", cc1=1.7, mg=4.5, length=1000.0))
+    d = cand("4L1k cc1.7 speedFactor sd .2", cc1=1.7, length=1000.0)
+    d["car"]["speedFactor"] = "normc(1,0.2,0.6,1.4)"
+    out.append(d)
+    return out
+
+
+def batch_errors() -> list[dict]:
+    """Five-type W99 spreads, EIDM drivers with estimation and driving errors, lane-change eagerness."""
+    def spread(name, types):
+        (t0, m0), rest = types[0], types[1:]
+        return _variants(cand(name, cc1=t0, mg=m0, length=1000.0),
+                         [{"id": f"car{i}", "share": 0.2, "car": {"minGap": m}, "cf_params": {"cc0": m, "cc1": t}}
+                          for i, (t, m) in enumerate(rest, 1)])
+    out = [spread("4L1k spread5", [(1.1, 3.0), (1.4, 4.0), (1.7, 5.0), (2.0, 6.0), (2.3, 7.0)]),
+           spread("4L1k spread5 cc1 only", [(1.2, 5.0), (1.45, 5.0), (1.7, 5.0), (1.95, 5.0), (2.2, 5.0)])]
+    eidm = {"carFollowModel": "EIDM", "accel": 2.0, "decel": 2.5, "tau": 1.2, "minGap": 2.5}
+    err = {"sigmaerror": 0.1, "sigmagap": 0.1, "sigmaleader": 0.02, "treaction": 0.5, "tPersEstimate": 10.0,
+           "tPersDrive": 3.0}
+    out += [_variants(cand(f"4L1k cc1.7 + {nm}% EIDM err", cc1=1.7, length=1000.0),
+                      [{"id": "car1", "share": sh, "car": eidm, "cf_params": err, "cf_replace": True}])
+            for sh, nm in ((0.3, "30"), (0.5, "50"))]
+    d = cand("4L1k cc1.7 lcSpeedGain 3.0", cc1=1.7, length=1000.0)
+    d["car"]["lcSpeedGain"] = 3.0
+    out.append(d)
+    d = cand("4L1k cc1.7 lcAssertive 3 lcSG 2", cc1=1.7, length=1000.0)
+    d["car"].update(lcSpeedGain=2.0, lcAssertive=3.0)
+    out.append(d)
+    return out
+
+
+def batch_confirm() -> list[dict]:
+    """The best three of seed 0, for seeds 1 and 2."""
+    names = ("4L1.5k cc1.6 c45.8 trucks 0.05", "4L1k cc1.8")
+    picked = [d for d in batch_hetero() if d["name"] in names]
+    return picked + [d for d in batch_length() if d["name"] == "4L L1000 cc1 1.7"]
+
+
+def batch_period() -> list[dict]:
+    """Longer periods (0.5-0.7 of I-80's on 1000 m; the waves coarsen as they travel) without the 2000 m
+    segment's amplitude: 1250-1500 m with longer headways, softer oscillation (cc4/cc5 -+0.8) or trucks."""
+    out = [cand(f"4L1.5k cc1 {t} c45.8", cc1=t, c45=0.8, length=1500.0) for t in (1.7, 1.8)]
+    out += [cand(f"4L1.5k cc1 {t} c45.8 trucks .05", cc1=t, c45=0.8, length=1500.0, truck_share=0.05) for t in (1.7, 1.8)]
+    out += [cand(f"4L1.25k cc1 {t}", cc1=t, length=1250.0) for t in (1.8, 1.9)]
+    out += [cand("4L1.5k cc1 1.8", cc1=1.8, length=1500.0), cand("4L1.5k cc1 1.9 c45.8", cc1=1.9, c45=0.8, length=1500.0)]
+    return out
+
+
+BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
+           "confirm": batch_confirm, "period": batch_period}
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
+        print(f"usage: python bench/realism_candidates4.py {{{','.join(BATCHES)}}}", file=sys.stderr)
+        sys.exit(2)
+    json.dump(BATCHES[sys.argv[1]](), sys.stdout, indent=1)
