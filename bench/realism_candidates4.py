@@ -5,7 +5,7 @@ flow 1240 veh/h/lane, wave speed -21.3 km/h, has a headway of 1.66 s and a jam s
 lanes at that headway discharge about 3600 veh/h, less than the 3 x 1240 = 3720 veh/h the 3-lane queue
 carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
 
-    python bench/realism_candidates4.py BATCH > batch.json     # BATCH: lanes4, length, hetero, errors, confirm, period
+    python bench/realism_candidates4.py BATCH > batch.json     # BATCH: lanes4, length, hetero, errors, confirm, period, spread
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
 (confirm: with --seeds 1,2.) Every candidate overrides sumo-ngsim: 4 lanes dropping to 3, mainline
@@ -114,8 +114,36 @@ def batch_period() -> list[dict]:
     return out
 
 
+def spread_types(name: str, types: list[tuple[float, float, dict]], length: float = 1000.0, **kw) -> dict:
+    """Equal shares of W99 drivers, types = [(cc1, minGap, extra cf_params)]: the first is the car, the
+    others variants."""
+    (t0, m0, x0), rest = types[0], types[1:]
+    share = 1.0 / len(types)
+    return _variants(cand(name, cc1=t0, mg=m0, length=length, extra=dict(x0), **kw),
+                     [{"id": f"car{i}", "share": share, "car": {"minGap": m}, "cf_params": {"cc0": m, "cc1": t, **x}}
+                      for i, (t, m, x) in enumerate(rest, 1)])
+
+
+def batch_spread() -> list[dict]:
+    """Irregular headways (SUMO's per-lane headway cv 0.24 against I-80's 0.53, bench/realism_headways.py):
+    ten driver types spanning a wide range of cc1 (and of minGap or cc2) around cc1 1.7 s / minGap 5 m."""
+    lin = [round(1.0 + 1.4 * k / 9, 3) for k in range(10)]  # 1.0 .. 2.4 s, mean 1.7
+    wide = [round(0.8 + 1.8 * k / 9, 3) for k in range(10)]  # 0.8 .. 2.6 s
+    mgs = [round(3.0 + 4.0 * k / 9, 3) for k in range(10)]  # 3 .. 7 m
+    cc2s = [round(4.0 + 8.0 * k / 9, 3) for k in range(10)]  # 4 .. 12 m
+    return [spread_types("4L1k cc1 1.0-2.4", [(t, 5.0, {}) for t in lin]),
+            spread_types("4L1k cc1 0.8-2.6", [(t, 5.0, {}) for t in wide]),
+            spread_types("4L1k cc1 1.0-2.4 mg 3-7", [(t, m, {}) for t, m in zip(lin, mgs)]),
+            spread_types("4L1k cc1 1.0-2.4 mg 7-3", [(t, m, {}) for t, m in zip(lin, mgs[::-1])]),
+            spread_types("4L1k cc2 4-12", [(1.7, 5.0, {"cc2": c}) for c in cc2s]),
+            spread_types("4L1.5k cc1 1.0-2.4 c45.8", [(t, 5.0, {}) for t in lin], length=1500.0, c45=0.8),
+            spread_types("4L1k cc1 skewed", [(t, 5.0, {}) for t in (1.2, 1.4, 1.6, 2.0, 2.8)]),
+            spread_types("4L1k cc1 1.0-2.4 trucks .05", [(t, 5.0, {}) for t in lin], truck_share=0.05)]
+
+
 BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
-           "confirm": batch_confirm, "period": batch_period}
+           "confirm": batch_confirm, "period": batch_period,
+           "spread": batch_spread}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:

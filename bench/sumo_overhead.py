@@ -5,7 +5,7 @@
 One closed loop of exact backstepping on the default scenario (``run_case``, sensed mode) writes its
 configuration and the meter's signal; then, on that same configuration with the signal replayed as a
 fixed-time program (the same simulation), the CPU time of: the SUMO binary alone; libsumo stepping with no
-client work; + the context subscription of the segment (what the sensed mode registers); + reading its
+client work (one call per step, and the whole horizon in one call); + the context subscription of the segment (what the sensed mode registers); + reading its
 results every step; + the meter's per-step reads. The differences are the cost of each layer.
 """
 
@@ -75,14 +75,26 @@ def measure(T: float = 600.0, scenario: str | None = None) -> dict:
         libsumo.close()
         return cpu
 
+    def lib_one_call() -> float:
+        """libsumo advancing the whole horizon in one simulationStep call: no Python between the steps."""
+        libsumo.start([find_binary("sumo"), *base, "--no-step-log", "true"])
+        t0 = time.process_time()
+        libsumo.simulationStep(horizon)
+        cpu = time.process_time() - t0
+        libsumo.close()
+        return cpu
+
     levels = [lib(k) for k in range(4)]
+    one_call = lib_one_call()
     # the floor of any per-step reading design: a context subscription of one double (the speed) alone
     one = [lib(k, (tc.VAR_SPEED,)) for k in (1, 2)]
     return {"T_s": T, "horizon_s": horizon, "steps": n, "closed_loop_cpu_s": loop_cpu, "sumo_binary_cpu_s": binary,
-            "libsumo_steps_cpu_s": levels[0], "plus_context_subscription_cpu_s": levels[1],
+            "libsumo_steps_cpu_s": levels[0], "libsumo_one_call_cpu_s": one_call,
+            "plus_context_subscription_cpu_s": levels[1],
             "plus_reading_results_cpu_s": levels[2], "plus_meter_reads_cpu_s": levels[3],
             "one_variable_subscription_cpu_s": one[0], "one_variable_plus_reading_cpu_s": one[1],
             "over_binary": {"closed_loop": loop_cpu / binary, "libsumo_steps": levels[0] / binary,
+                            "libsumo_one_call": one_call / binary,
                             "plus_context_subscription": levels[1] / binary,
                             "plus_reading_results": levels[2] / binary, "plus_meter_reads": levels[3] / binary,
                             "one_variable_subscription": one[0] / binary,
