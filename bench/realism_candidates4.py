@@ -5,7 +5,7 @@ flow 1240 veh/h/lane, wave speed -21.3 km/h, has a headway of 1.66 s and a jam s
 lanes at that headway discharge about 3600 veh/h, less than the 3 x 1240 = 3720 veh/h the 3-lane queue
 carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
 
-    python bench/realism_candidates4.py BATCH > batch.json     # BATCH: lanes4, length, hetero, errors, confirm, period, spread
+    python bench/realism_candidates4.py BATCH > batch.json     # BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
 (confirm: with --seeds 1,2.) Every candidate overrides sumo-ngsim: 4 lanes dropping to 3, mainline
@@ -141,9 +141,50 @@ def batch_spread() -> list[dict]:
             spread_types("4L1k cc1 1.0-2.4 trucks .05", [(t, 5.0, {}) for t in lin], truck_share=0.05)]
 
 
+def idm_cand(name: str, a: float = 1.5, b: float = 2.0, T: float = 1.5, mg: float = 3.0, awareness: float | None = None,
+             length: float = 1000.0, model: str = "IDM", **kw) -> dict:
+    """IDM (or Krauss) drivers on the 4 -> 3 lane network, with SUMO's driver-state device (perception errors
+    of gap and speed difference, an Ornstein-Uhlenbeck error whose noise grows as the awareness falls;
+    IDM and Krauss apply it, W99 does not) on every vehicle when awareness is given."""
+    d = cand(name, length=length, **kw)
+    d["car"] = {"carFollowModel": model, "accel": a, "decel": b, "tau": T, "minGap": mg}
+    d["cf_params"] = {"delta": 4.0} if model == "IDM" else {}
+    if awareness is not None:
+        d["sumo_args"] = ["--device.driverstate.probability", "1", "--device.driverstate.initialAwareness", f"{awareness:g}",
+                          "--device.driverstate.minAwareness", f"{min(awareness, 0.1):g}"]
+    return d
+
+
+def batch_driverstate() -> list[dict]:
+    """Irregular headways from perception errors instead of W99's deterministic gap band."""
+    out = [idm_cand("4L1k IDM", awareness=None)]
+    out += [idm_cand(f"4L1k IDM aw {w}", awareness=w) for w in (0.5, 0.7, 0.9)]
+    out += [idm_cand(f"4L1k IDM T1.3 aw {w}", T=1.3, awareness=w) for w in (0.5, 0.7)]
+    out += [idm_cand(f"4L2k IDM aw {w}", awareness=w, length=2000.0) for w in (0.5, 0.7)]
+    out += [idm_cand(f"4L1k Krauss aw {w}", a=2.6, b=4.5, T=1.5, mg=3.0, awareness=w, model="Krauss") for w in (0.5,)]
+    return out
+
+
+def batch_driverstate2() -> list[dict]:
+    """IDM drivers alone do not queue (insertion passes no more than the bottleneck does): a minority of
+    IDM drivers with perception errors among the W99 drivers of 4L1k cc1 1.7 s (W99 ignores the device)."""
+    out = []
+    for share in (0.3, 0.5):
+        for w in (0.5, 0.7):
+            d = cand(f"4L1k cc1.7 + {share} IDM aw {w}", cc1=1.7, length=1000.0)
+            d["variants"] = [{"id": "car1", "share": share, "car": {"carFollowModel": "IDM", "accel": 1.5, "decel": 2.0,
+                                                                      "tau": 1.5, "minGap": 3.0},
+                              "cf_params": {"delta": 4.0}, "cf_replace": True}]
+            d["sumo_args"] = ["--device.driverstate.probability", "1", "--device.driverstate.initialAwareness", f"{w:g}",
+                              "--device.driverstate.minAwareness", "0.1"]
+            out.append(d)
+    return out
+
+
 BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
            "confirm": batch_confirm, "period": batch_period,
-           "spread": batch_spread}
+           "spread": batch_spread, "driverstate": batch_driverstate,
+           "driverstate2": batch_driverstate2}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:

@@ -6,7 +6,8 @@ CANDIDATES.json: a list of {"name": ..., "car": {VehicleType fields}, "cf_params
 "main_before", "main_after", "ramp", "q_out", "warmup", "meter": {MeterParams fields}, "network": {...},
 "truck": {...}, "truck_cf_params": {...}, "truck_share", "variants": [{"id", "share", "car": {...},
 "cf_params": {...}, "cf_replace"}] (further car types: copies of the candidate's car with these overrides; its
-cf_params replaced instead of updated with cf_replace), "base": preset} overrides of a preset (default
+cf_params replaced instead of updated with cf_replace), "sumo_args": [...] (extra SUMO options, e.g. a
+device), "base": preset} overrides of a preset (default
 sumo-strong-waves); prints one line of ratios per candidate and seed with the objective J = max |log ratio|
 over the eight statistics, and appends JSON lines to --log (default realism_search.jsonl).
 """
@@ -53,7 +54,8 @@ def build(c: dict, base: str = "sumo-strong-waves"):
     net = replace(cfg.network, **c.get("network", {}))
     meter = replace(cfg.meter, **c.get("meter", {}))
     return replace(cfg, demand=dem, network=net, meter=meter, warmup=warm, warmup_q_out=c.get("q_out", cfg.q_warmup),
-                   step_length=c.get("step_length", cfg.step_length))
+                   step_length=c.get("step_length", cfg.step_length),
+                   sumo_args=tuple(c.get("sumo_args", cfg.sumo_args)))
 
 
 def objective(r: dict) -> float:
