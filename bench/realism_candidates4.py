@@ -5,8 +5,10 @@ flow 1240 veh/h/lane, wave speed -21.3 km/h, has a headway of 1.66 s and a jam s
 lanes at that headway discharge about 3600 veh/h, less than the 3 x 1240 = 3720 veh/h the 3-lane queue
 carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
 
-    python bench/realism_candidates4.py BATCH > batch.json     # BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2
+    python bench/realism_candidates4.py BATCH > batch.json
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
+
+BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2, ballistic.
 
 (confirm: with --seeds 1,2.) Every candidate overrides sumo-ngsim: 4 lanes dropping to 3, mainline
 2.0 -> 1.55 veh/s, ramp demand 0.1 veh/s, meter capacity 1.45 veh/s, open loop at 1.34 veh/s (the values
@@ -181,10 +183,24 @@ def batch_driverstate2() -> list[dict]:
     return out
 
 
+def batch_ballistic() -> list[dict]:
+    """SUMO's ballistic position update (--step-method.ballistic) instead of Euler, on the preset's plant
+    and on 4L1k cc1.7 s, with and without a 1 s action step."""
+    bal = ["--step-method.ballistic", "true"]
+    out = [{"base": "sumo-ngsim", "name": "preset ballistic", "sumo_args": bal},
+           {"base": "sumo-ngsim", "name": "preset ballistic asl 1", "sumo_args": bal, "car": {"actionStepLength": 1.0}}]
+    d = cand("4L1k cc1.7 ballistic", cc1=1.7, length=1000.0, sumo_args=bal)
+    out.append(d)
+    d = cand("4L1k cc1.7 ballistic asl 1", cc1=1.7, length=1000.0, sumo_args=bal)
+    d["car"]["actionStepLength"] = 1.0
+    out.append(d)
+    return out
+
+
 BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
            "confirm": batch_confirm, "period": batch_period,
            "spread": batch_spread, "driverstate": batch_driverstate,
-           "driverstate2": batch_driverstate2}
+           "driverstate2": batch_driverstate2, "ballistic": batch_ballistic}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
