@@ -10,7 +10,7 @@ carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
 
 BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2, ballistic.
 
-(confirm: with --seeds 1,2.) Every candidate overrides sumo-ngsim: 4 lanes dropping to 3, mainline
+(confirm: with --seeds 1,2.) Every candidate of `cand` overrides sumo-ngsim: 4 lanes dropping to 3, mainline
 2.0 -> 1.55 veh/s, ramp demand 0.1 veh/s, meter capacity 1.45 veh/s, open loop at 1.34 veh/s (the values
 of the second search's 4-lane runs, log lines 215-220).
 """
