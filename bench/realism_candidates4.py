@@ -8,7 +8,8 @@ carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
     python bench/realism_candidates4.py BATCH > batch.json
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
-BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2, ballistic.
+BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2, ballistic,
+insertion.
 
 (confirm: with --seeds 1,2.) Every candidate of `cand` overrides sumo-ngsim: 4 lanes dropping to 3, mainline
 2.0 -> 1.55 veh/s, ramp demand 0.1 veh/s, meter capacity 1.45 veh/s, open loop at 1.34 veh/s (the values
@@ -197,10 +198,21 @@ def batch_ballistic() -> list[dict]:
     return out
 
 
+def batch_insertion() -> list[dict]:
+    """IDM drivers with perception errors queued nowhere because the insertion passed only about 1000
+    veh/h/lane: insertion at the largest safe speed (depart_speed "max") instead of the desired speed."""
+    out = [idm_cand(f"4L1k IDM aw {w} depart max", awareness=w, depart_speed="max") for w in (None, 0.7, 0.9)]
+    out += [idm_cand(f"4L1k IDM T1.2 aw {w} depart max", T=1.2, awareness=w, depart_speed="max") for w in (0.7,)]
+    out += [idm_cand(f"3L2k IDM T1.2 aw {w} depart max", T=1.2, awareness=w, depart_speed="max") for w in (0.7,)]
+    out[-1]["network"] = {}  # the preset's 3 -> 2 lanes and 2000 m (with the 4-lane demand and meter)
+    return out
+
+
 BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
            "confirm": batch_confirm, "period": batch_period,
            "spread": batch_spread, "driverstate": batch_driverstate,
-           "driverstate2": batch_driverstate2, "ballistic": batch_ballistic}
+           "driverstate2": batch_driverstate2, "ballistic": batch_ballistic,
+           "insertion": batch_insertion}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:

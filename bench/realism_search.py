@@ -7,7 +7,7 @@ CANDIDATES.json: a list of {"name": ..., "car": {VehicleType fields}, "cf_params
 "truck": {...}, "truck_cf_params": {...}, "truck_share", "variants": [{"id", "share", "car": {...},
 "cf_params": {...}, "cf_replace"}] (further car types: copies of the candidate's car with these overrides; its
 cf_params replaced instead of updated with cf_replace), "sumo_args": [...] (extra SUMO options, e.g. a
-device), "base": preset} overrides of a preset (default
+device), "depart_speed" (the demand's), "base": preset} overrides of a preset (default
 sumo-strong-waves); prints one line of ratios per candidate and seed with the objective J = max |log ratio|
 over the eight statistics, and appends JSON lines to --log (default realism_search.jsonl).
 """
@@ -50,7 +50,7 @@ def build(c: dict, base: str = "sumo-strong-waves"):
     dem = cfg.demand
     main = DemandProfile.step(c.get("main_before", dem.mainline.base), c.get("main_after", dem.mainline.high), warm)
     ramp = DemandProfile.constant(c.get("ramp", dem.ramp.base))
-    dem = replace(dem, mainline=main, ramp=ramp, mix=mix)
+    dem = replace(dem, mainline=main, ramp=ramp, mix=mix, depart_speed=c.get("depart_speed", dem.depart_speed))
     net = replace(cfg.network, **c.get("network", {}))
     meter = replace(cfg.meter, **c.get("meter", {}))
     return replace(cfg, demand=dem, network=net, meter=meter, warmup=warm, warmup_q_out=c.get("q_out", cfg.q_warmup),
