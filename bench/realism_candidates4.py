@@ -9,7 +9,7 @@ carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
 BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2, ballistic,
-insertion.
+insertion, lanechange.
 
 (confirm: with --seeds 1,2.) Every candidate of `cand` overrides sumo-ngsim: 4 lanes dropping to 3, mainline
 2.0 -> 1.55 veh/s, ramp demand 0.1 veh/s, meter capacity 1.45 veh/s, open loop at 1.34 veh/s (the values
@@ -208,11 +208,30 @@ def batch_insertion() -> list[dict]:
     return out
 
 
+def batch_lanechange() -> list[dict]:
+    """Lane changes: I-80 has 0.60 per vehicle-km in the window, the preset 0.21 (bench/realism_headways.py).
+    Eager LC2013 drivers on the preset's plant (3 lanes, not `cand`): speed gain, no keep-right urge, and
+    overtaking on the right (US freeways allow it; LC2013 forbids it by default, lcOvertakeRight = 0)."""
+    def pre(name, car=None, attrs=None):
+        d = {"base": "sumo-ngsim", "name": name, "car": dict(car or {})}
+        if attrs:
+            d["cf_params"] = dict(attrs)  # written as vType attributes beside the W99 parameters
+        return d
+    return [pre("preset lcSG 5 kr 0", {"lcSpeedGain": 5.0, "lcKeepRight": 0.0}),
+            pre("preset lcSG 10 kr 0", {"lcSpeedGain": 10.0, "lcKeepRight": 0.0}),
+            pre("preset lcSG 5 kr 0 coop .3 ass 2", {"lcSpeedGain": 5.0, "lcKeepRight": 0.0, "lcCooperative": 0.3,
+                                                      "lcAssertive": 2.0}),
+            pre("preset lcSG 20 kr 0 lookahead 0", {"lcSpeedGain": 20.0, "lcKeepRight": 0.0}, {"lcSpeedGainLookahead": 0.0}),
+            pre("preset overtake right", None, {"lcOvertakeRight": 1.0}),
+            pre("preset overtake right lcSG 3 kr 0", {"lcSpeedGain": 3.0, "lcKeepRight": 0.0}, {"lcOvertakeRight": 1.0}),
+            pre("preset overtake right lcSG 10 kr 0", {"lcSpeedGain": 10.0, "lcKeepRight": 0.0}, {"lcOvertakeRight": 1.0})]
+
+
 BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
            "confirm": batch_confirm, "period": batch_period,
            "spread": batch_spread, "driverstate": batch_driverstate,
            "driverstate2": batch_driverstate2, "ballistic": batch_ballistic,
-           "insertion": batch_insertion}
+           "insertion": batch_insertion, "lanechange": batch_lanechange}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
