@@ -5,8 +5,9 @@
 One closed loop of exact backstepping on the default scenario (``run_case``, sensed mode) writes its
 configuration and the meter's signal; then, on that same configuration with the signal replayed as a
 fixed-time program (the same simulation), the CPU time of: the SUMO binary alone; libsumo stepping with no
-client work (one call per step, and the whole horizon in one call); + the context subscription of the segment (what the sensed mode registers); + reading its
-results every step; + the meter's per-step reads. The differences are the cost of each layer.
+client work (one call per step, and the whole horizon in one call); + the context subscription of the
+segment (what the sensed mode registers); + reading its results every step; + the meter's per-step reads.
+The differences are the cost of each layer.
 """
 
 from __future__ import annotations
