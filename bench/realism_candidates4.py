@@ -9,7 +9,7 @@ carries, whereas three lanes carry 4 x 1240 / 3 = 1650 veh/h/lane).
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
 BATCH: lanes4, length, hetero, errors, confirm, period, spread, driverstate, driverstate2, ballistic,
-insertion, lanechange.
+insertion, lanechange, wiedemann.
 
 (confirm: with --seeds 1,2.) Every candidate of `cand` overrides sumo-ngsim: 4 lanes dropping to 3, mainline
 2.0 -> 1.55 veh/s, ramp demand 0.1 veh/s, meter capacity 1.45 veh/s, open loop at 1.34 veh/s (the values
@@ -227,11 +227,29 @@ def batch_lanechange() -> list[dict]:
             pre("preset overtake right lcSG 10 kr 0", {"lcSpeedGain": 10.0, "lcKeepRight": 0.0}, {"lcOvertakeRight": 1.0})]
 
 
+def batch_wiedemann() -> list[dict]:
+    """SUMO's Wiedemann 74 model (carFollowModel "Wiedemann": psycho-physical thresholds with random
+    perception, parameters security and estimation) instead of W99, on the preset's 3-lane plant and on
+    the 4-lane 1000 m network (minGap 2.5 m; SUMO's defaults security 0.5, estimation 0.5)."""
+    def w74(name, security, estimation, lanes4=False, mg=2.5):
+        car = {"carFollowModel": "Wiedemann", "minGap": mg, "accel": 2.6, "decel": 4.5}
+        cf = {"security": security, "estimation": estimation}
+        if lanes4:
+            d = cand(name, length=1000.0)
+            d["car"], d["cf_params"] = car, cf
+            return d
+        return {"base": "sumo-ngsim", "name": name, "car": car, "cf_params": cf, "cf_replace": True}
+    out = [w74(f"preset W74 sec {a} est {b}", a, b) for a, b in ((0.5, 0.5), (1.0, 0.5), (0.5, 1.0), (1.0, 1.0))]
+    out += [w74(f"4L1k W74 sec {a} est {b}", a, b, lanes4=True) for a, b in ((0.5, 0.5), (1.0, 1.0))]
+    return out
+
+
 BATCHES = {"lanes4": batch_lanes4, "length": batch_length, "hetero": batch_hetero, "errors": batch_errors,
            "confirm": batch_confirm, "period": batch_period,
            "spread": batch_spread, "driverstate": batch_driverstate,
            "driverstate2": batch_driverstate2, "ballistic": batch_ballistic,
-           "insertion": batch_insertion, "lanechange": batch_lanechange}
+           "insertion": batch_insertion, "lanechange": batch_lanechange,
+           "wiedemann": batch_wiedemann}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
