@@ -76,15 +76,21 @@ def batch_hetero() -> list[dict]:
     return out
 
 
+def spread_types(name: str, types: list[tuple[float, float, dict]], length: float = 1000.0, **kw) -> dict:
+    """Equal shares of W99 drivers, types = [(cc1, minGap, extra cf_params)]: the first is the car, the
+    others variants."""
+    (t0, m0, x0), rest = types[0], types[1:]
+    share = 1.0 / len(types)
+    return _variants(cand(name, cc1=t0, mg=m0, length=length, extra=dict(x0), **kw),
+                     [{"id": f"car{i}", "share": share, "car": {"minGap": m}, "cf_params": {"cc0": m, "cc1": t, **x}}
+                      for i, (t, m, x) in enumerate(rest, 1)])
+
+
 def batch_errors() -> list[dict]:
     """Five-type W99 spreads, EIDM drivers with estimation and driving errors, lane-change eagerness."""
-    def spread(name, types):
-        (t0, m0), rest = types[0], types[1:]
-        return _variants(cand(name, cc1=t0, mg=m0, length=1000.0),
-                         [{"id": f"car{i}", "share": 0.2, "car": {"minGap": m}, "cf_params": {"cc0": m, "cc1": t}}
-                          for i, (t, m) in enumerate(rest, 1)])
-    out = [spread("4L1k spread5", [(1.1, 3.0), (1.4, 4.0), (1.7, 5.0), (2.0, 6.0), (2.3, 7.0)]),
-           spread("4L1k spread5 cc1 only", [(1.2, 5.0), (1.45, 5.0), (1.7, 5.0), (1.95, 5.0), (2.2, 5.0)])]
+    out = [spread_types("4L1k spread5", [(1.1, 3.0, {}), (1.4, 4.0, {}), (1.7, 5.0, {}), (2.0, 6.0, {}), (2.3, 7.0, {})]),
+           spread_types("4L1k spread5 cc1 only",
+                        [(1.2, 5.0, {}), (1.45, 5.0, {}), (1.7, 5.0, {}), (1.95, 5.0, {}), (2.2, 5.0, {})])]
     eidm = {"carFollowModel": "EIDM", "accel": 2.0, "decel": 2.5, "tau": 1.2, "minGap": 2.5}
     err = {"sigmaerror": 0.1, "sigmagap": 0.1, "sigmaleader": 0.02, "treaction": 0.5, "tPersEstimate": 10.0,
            "tPersDrive": 3.0}
@@ -117,16 +123,6 @@ def batch_period() -> list[dict]:
     return out
 
 
-def spread_types(name: str, types: list[tuple[float, float, dict]], length: float = 1000.0, **kw) -> dict:
-    """Equal shares of W99 drivers, types = [(cc1, minGap, extra cf_params)]: the first is the car, the
-    others variants."""
-    (t0, m0, x0), rest = types[0], types[1:]
-    share = 1.0 / len(types)
-    return _variants(cand(name, cc1=t0, mg=m0, length=length, extra=dict(x0), **kw),
-                     [{"id": f"car{i}", "share": share, "car": {"minGap": m}, "cf_params": {"cc0": m, "cc1": t, **x}}
-                      for i, (t, m, x) in enumerate(rest, 1)])
-
-
 def batch_spread() -> list[dict]:
     """Irregular headways (SUMO's per-lane headway cv 0.24 against I-80's 0.53, bench/realism_headways.py):
     ten driver types spanning a wide range of cc1 (and of minGap or cc2) around cc1 1.7 s / minGap 5 m."""
@@ -144,6 +140,12 @@ def batch_spread() -> list[dict]:
             spread_types("4L1k cc1 1.0-2.4 trucks .05", [(t, 5.0, {}) for t in lin], truck_share=0.05)]
 
 
+def driverstate_args(awareness: float) -> list[str]:
+    """SUMO options giving every vehicle the driver-state device at this (constant) awareness."""
+    return ["--device.driverstate.probability", "1", "--device.driverstate.initialAwareness", f"{awareness:g}",
+            "--device.driverstate.minAwareness", f"{min(awareness, 0.1):g}"]
+
+
 def idm_cand(name: str, a: float = 1.5, b: float = 2.0, T: float = 1.5, mg: float = 3.0, awareness: float | None = None,
              length: float = 1000.0, model: str = "IDM", **kw) -> dict:
     """IDM (or Krauss) drivers on the 4 -> 3 lane network, with SUMO's driver-state device (perception errors
@@ -153,8 +155,7 @@ def idm_cand(name: str, a: float = 1.5, b: float = 2.0, T: float = 1.5, mg: floa
     d["car"] = {"carFollowModel": model, "accel": a, "decel": b, "tau": T, "minGap": mg}
     d["cf_params"] = {"delta": 4.0} if model == "IDM" else {}
     if awareness is not None:
-        d["sumo_args"] = ["--device.driverstate.probability", "1", "--device.driverstate.initialAwareness", f"{awareness:g}",
-                          "--device.driverstate.minAwareness", f"{min(awareness, 0.1):g}"]
+        d["sumo_args"] = driverstate_args(awareness)
     return d
 
 
@@ -178,8 +179,7 @@ def batch_driverstate2() -> list[dict]:
             d["variants"] = [{"id": "car1", "share": share, "car": {"carFollowModel": "IDM", "accel": 1.5, "decel": 2.0,
                                                                       "tau": 1.5, "minGap": 3.0},
                               "cf_params": {"delta": 4.0}, "cf_replace": True}]
-            d["sumo_args"] = ["--device.driverstate.probability", "1", "--device.driverstate.initialAwareness", f"{w:g}",
-                              "--device.driverstate.minAwareness", "0.1"]
+            d["sumo_args"] = driverstate_args(w)
             out.append(d)
     return out
 

@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from calibration.edie import edie_fields
 from calibration.readers import read_trajectories
-from cosim.sumo.realism import I80_FILE, I80_WINDOW, SUMO_DURATION, SUMO_WINDOW_LENGTH, RealismWindow, realism_stats
+from cosim.sumo.realism import I80_FILE, I80_WINDOW, SUMO_DURATION, RealismWindow, realism_stats, spot_windows
 from cosim.sumo.runner import run_sumo
 from cosim.sumo.scenarios import load_sumo_scenario
 from models.control import ConstantOutflow
@@ -95,8 +94,7 @@ def main(argv=None) -> int:
     real = summary(np.asarray(tr.vehicle_id), np.asarray(tr.t, float), np.asarray(tr.x, float), np.asarray(tr.lane),
                    I80_WINDOW)
     if a.candidate:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from realism_search import build  # lazy: the search script, only for a candidate  # noqa: PLC0415
+        from bench.realism_search import build  # lazy: the search script, only for a candidate  # noqa: PLC0415
 
         match = [c for c in json.loads(Path(a.candidate).read_text()) if c["name"] == a.name]
         if not match:
@@ -108,7 +106,7 @@ def main(argv=None) -> int:
     tj = out.extras["trajectories"]
     keep = tj["lane"] >= 0
     L = cfg.network.segment_length
-    w = RealismWindow(0.5 * L - SUMO_WINDOW_LENGTH / 2, 0.5 * L + SUMO_WINDOW_LENGTH / 2, 0.0, SUMO_DURATION)
+    w = spot_windows(L, SUMO_DURATION, spots=(0.5,))[0]  # the middle one of the realism windows
     sim = summary(*(np.asarray(tj[k][keep]) for k in ("vehicle_id", "t", "x", "lane")), w)
     rep = {"i80": real, label: sim, "seed": a.seed}
     print(json.dumps(rep, indent=None if a.json else 1))

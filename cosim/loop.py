@@ -131,12 +131,16 @@ class InflowPulse(PlantWrapper):
         self._dt: float | None = None
         self._n_max = math.inf
 
-    def reset(self, seed: int = 0) -> None:
-        self.inner.reset(seed)
+    def _base(self):
+        """The innermost plant (it holds the sizes of the pulses on now)."""
         base = self.inner
         while isinstance(base, PlantWrapper):
             base = base.inner
-        base.__dict__.get("_inflow_pulses", {}).pop(id(self), None)
+        return base
+
+    def reset(self, seed: int = 0) -> None:
+        self.inner.reset(seed)
+        self._base().__dict__.get("_inflow_pulses", {}).pop(id(self), None)
         self._k = 0
         self._on = False
         self._dt = None
@@ -152,9 +156,7 @@ class InflowPulse(PlantWrapper):
         on = self.start <= t < self.start + self.duration
         if on != self._on:
             # pulses compose: the plant's inflow factor is 1 + the sizes of the pulses on now
-            base = self.inner
-            while isinstance(base, PlantWrapper):
-                base = base.inner
+            base = self._base()
             active = base.__dict__.setdefault("_inflow_pulses", {})
             if on:
                 active[id(self)] = self.size

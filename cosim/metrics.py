@@ -214,8 +214,8 @@ def sumo_summary(r: Result) -> dict:
     the extras of ``cosim.sumo.runner.SumoLoopPlant`` (per-period logs, fine fields, loops, SUMO totals)
     and meta["config"] (the plant configuration, ``SumoPlantConfig.to_dict``).
 
-    speed_var: variance (m^2/s^2) of the fine Edie speed field over the segment and the run;
-    v_min, v_mean: its minimum and mean (m/s); waves_per_cell, wave_amplitude(_kmh), slow_share (share
+    speed_var, speed_std: variance (m^2/s^2) and standard deviation (m/s) of the fine Edie speed field over
+    the segment and the run; v_min, v_mean: its minimum and mean (m/s); waves_per_cell, wave_amplitude(_kmh), slow_share (share
     of time below 20 km/h) and their inlet_* copies on the first 200 m: ``wave_metrics`` of the fine field;
     ttt_seg_veh_h: total time spent on the segment (veh h); ttt_net_veh_h: in the whole network,
     including vehicles waiting for insertion; ttt_upstream_veh_h: upstream of x = 0 (the buffer and the
@@ -267,7 +267,7 @@ def sumo_summary(r: Result) -> dict:
         "v_min": float(finite.min()) if finite.size else math.nan,
         "v_mean": float(finite.mean()) if finite.size else math.nan,
         "v_mean_kmh": float(finite.mean() * 3.6) if finite.size else math.nan,
-        **{k: waves[k] for k in ("waves_per_cell", "wave_amplitude", "wave_amplitude_kmh", "slow_share",
+        **{k: waves[k] for k in ("speed_std", "waves_per_cell", "wave_amplitude", "wave_amplitude_kmh", "slow_share",
                                  "inlet_speed_std", "inlet_waves_per_cell", "inlet_wave_amplitude",
                                  "inlet_wave_amplitude_kmh", "inlet_slow_share", "inlet_length_m")},
         "ttt_seg_veh_h": totals["tts_seg"] / 3600.0,

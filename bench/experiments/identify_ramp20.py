@@ -25,6 +25,7 @@ from cosim.sumo.scenarios import load_sumo_scenario
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE / "sumo-ngsim-ramp20.json"
+FD_CALIBRATION = HERE / "sumo-ngsim-ramp20_calibration.json"
 PARAMS = IdentifyParams(dq=0.10, t_up=300.0, t_down=900.0, T=1800.0, lambda2_grid=(1.0, 16.0, 16))
 
 
@@ -53,23 +54,17 @@ def main(argv=None) -> int:
             print(f"{len(pairs)} step pairs -> {a.pairs}")
             return 0
     res = identify(cfg, PARAMS, pairs=pairs)
-    if a.lambda2 == "front":  # identified_values takes the front when the fit's lambda2 is undefined
-        res = {**res, "lambda2": float("nan")}
+    vals = identified_values(res)
+    if a.lambda2 == "front":
+        vals.update(lambda2=res["lambda2_front"], lambda2_source="front of the step (chosen with --lambda2 front)")
     if a.lambda1 == "fd":
-        fd_eq = json.loads((HERE / "sumo-ngsim-ramp20_calibration.json").read_text())["equilibrium"]
-        res = {**res, "lambda1": fd_eq["lambda1"]}
-    path = write_identified_calibration(res, a.out, fd_calibration=str(HERE / "sumo-ngsim-ramp20_calibration.json"))
-    if a.lambda2 == "front" or a.lambda1 == "fd":  # say where the values come from
-        d = json.loads(path.read_text())
-        if a.lambda2 == "front":
-            d["design_values"]["lambda2_source"] = "front of the step (chosen with --lambda2 front)"
-        if a.lambda1 == "fd":
-            d["design_values"]["lambda1_source"] = "the FD calibration's (chosen with --lambda1 fd)"
-        path.write_text(json.dumps(d, indent=1, allow_nan=False) + "\n")
+        fd_eq = json.loads(FD_CALIBRATION.read_text())["equilibrium"]
+        vals.update(lambda1=fd_eq["lambda1"], lambda1_source="the FD calibration's (chosen with --lambda1 fd)")
+    path = write_identified_calibration(res, a.out, fd_calibration=str(FD_CALIBRATION), values=vals)
     keep = ("lambda1", "lambda1_interval", "lambda2_front", "lambda2_front_interval", "lambda2", "lambda2_interval",
             "tau", "tau_interval", "tau_within_10pct_cost", "fit_at_bound", "fit_rms_residual", "fit_rms_data",
             "outflow_response", "per_seed")
-    print(json.dumps(json_safe({**{k: res[k] for k in keep}, "design_values": identified_values(res),
+    print(json.dumps(json_safe({**{k: res[k] for k in keep}, "design_values": vals,
                                 "written": str(path)}), indent=1))
     return 0
 

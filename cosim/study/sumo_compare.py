@@ -193,7 +193,6 @@ def run_case(name: str, seed: int, T: float = DEFAULT_T, dt: float = DEFAULT_DT,
              queue_max=config.meter.queue_max, weights=_weights_digest(name), vehicles=config.vehicles,
              per_step_controller_s=out.meta["timings"]["per_step_controller_s"],
              dt_s=dt, plant_config=plant_digest(config),
-             speed_std=math.sqrt(s["speed_var"]) if np.isfinite(s.get("speed_var", np.nan)) else math.nan,
              design={"rho_star": design.rho_star, "lambda1": design.model.lambda1, "lambda2": design.model.lambda2,
                      "tau": design.tau, "L": design.L, "t_F": design.model.t_F})
     if out_dir:  # run_sumo wrote sumo_result.npz/json there; case.json marks the case finished (written atomically)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 from cosim.study.cluster import save_artifact
 from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
 from cosim.sumo.runner import run_sumo
@@ -35,7 +33,7 @@ def run_sumo_point(spec: dict, artifacts_dir: str | None) -> dict:
                        ramp_queue=out.extras["ramp_queue"], v_fine=out.extras["v_fine"])
     return {"status": "ok", "T_s": T, "t_F_s": design.model.t_F, "lambda1": design.model.lambda1,
             "lambda2": design.model.lambda2,
-            "speed_std_kmh": math.sqrt(s["speed_var"]) * 3.6 if math.isfinite(s["speed_var"]) else math.nan,
+            "speed_std_kmh": s["speed_std"] * 3.6,
             "waves_per_cell": s["waves_per_cell"], "ttt_net_veh_h": s["ttt_net_veh_h"],
             "ttt_seg_veh_h": s["ttt_seg_veh_h"], "throughput_veh_h": s["throughput_veh_h"],
             "ramp_queue_max": s["ramp_queue_max"], "teleports": s["teleports"],

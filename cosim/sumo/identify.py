@@ -360,11 +360,13 @@ def identified_values(res: dict, fallback_tau: float = 60.0) -> dict:
             "tau_source": tau_src}
 
 
-def write_identified_calibration(res: dict, path, fd_calibration=None, fallback_tau: float = 60.0) -> Path:
+def write_identified_calibration(res: dict, path, fd_calibration=None, fallback_tau: float = 60.0,
+                                 values: dict | None = None) -> Path:
     """The identified model as a calibration result file (format_version 1, like
     ``default_calibration.json``): Greenshields through (rho*, lambda1, lambda2) with the values of
-    ``identified_values``; the full identification result under "identified"."""
-    vals = identified_values(res, fallback_tau)
+    ``identified_values`` (or ``values``: such a dict chosen otherwise, each value with its source);
+    the full identification result under "identified"."""
+    vals = identified_values(res, fallback_tau) if values is None else values
     rho = res["q_star"] / vals["lambda1"]
     fd = greenshields_through(rho, vals["lambda1"], vals["lambda2"])
     model = DesignModel(Equilibrium(fd, rho), vals["tau"], res["L"])
