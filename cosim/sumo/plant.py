@@ -458,6 +458,11 @@ class SumoPlant:
         if config.network.has_vsl:
             self._internal[":n_vsl"] = self._offsets[netmod.EDGE_VSL]
         self._running = False
+        self._started = False  # a run's state laid out (reset got past SUMO's start); stays after close
+        self._t0 = 0.0
+        self.sumo_time = 0.0
+        self._loop_file = self._cells = self._emission_file = None
+        self._det_only = False
         self._ls = None
         self.loop_data: LoopData | None = None
         self.emission_data: EmissionData | None = None
@@ -501,6 +506,7 @@ class SumoPlant:
     def _reset(self, libsumo, seed: int) -> None:
         t_start = time.perf_counter()
         self._ls = libsumo
+        self._started = False
         self._t0 = 0.0
         cfg = self.config
         if self._own_dir:
@@ -593,6 +599,7 @@ class SumoPlant:
                             emergency_stops=0)
         self._signal_log: list[tuple[float, str]] = []
         self._n_running = 0  # vehicles in the network: departed minus arrived
+        self._started = True
         self._set_signal("G" * cfg.meter.heads)
         t_setup = time.perf_counter()
         if cfg.warmup > 0:
@@ -639,7 +646,23 @@ class SumoPlant:
     @property
     def t(self) -> float:
         """Plant time (s): SUMO time minus the warm-up."""
-        return self.sumo_time - getattr(self, "_t0", 0.0)
+        return self.sumo_time - self._t0
+
+    @property
+    def started(self) -> bool:
+        """True once ``reset`` has laid out a run (its logs, trajectories and totals are readable, also
+        after ``close``); False before the first reset."""
+        return self._started
+
+    @property
+    def running(self) -> bool:
+        """True while SUMO runs (from its start in ``reset`` until ``close``)."""
+        return self._running
+
+    @property
+    def t0(self) -> float:
+        """SUMO time (s) of control start: the end of the warm-up (0 before the first reset)."""
+        return self._t0
 
     def close(self) -> None:
         """Stop SUMO (idempotent, also after SUMO failed or was closed elsewhere); SUMO's loop output
@@ -652,14 +675,14 @@ class SumoPlant:
                 self._ls.close()
             except Exception:  # SUMO already gone (crashed or closed elsewhere): nothing to stop
                 pass
-        if was_running and getattr(self, "_loop_file", None) is not None:
+        if was_running and self._loop_file is not None:
             try:
                 self.loop_data = read_loops(self._loop_file)
             except ValueError:
                 self.loop_data = None
-        if was_running and getattr(self, "_cells", None) is not None:
+        if was_running and self._cells is not None:
             self._cells.poll()  # the intervals SUMO wrote before it closed
-        if was_running and getattr(self, "_emission_file", None) is not None:
+        if was_running and self._emission_file is not None:
             try:  # SUMO writes the last (partial) interval when it closes
                 self.emission_data = read_emissions(self._emission_file)
             except ValueError:
@@ -1115,13 +1138,13 @@ class SumoPlant:
         closes: they are NaN before ``close`` (or if the output is unreadable). The segment is the
         edge ``seg`` with the junction lanes at its start; the network is every edge, ramp included."""
         out = dict(self._totals)
-        if getattr(self, "_det_only", False) and self.sumo_time > self._t0:  # the segment's totals from the detectors
+        if self._det_only and self.sumo_time > self._t0:  # the segment's totals from the detectors
             per = self._cell_period
             t_hi = self._t0 + math.floor((self.sumo_time - self._t0) / per + 1e-9) * per  # whole intervals
             tts, ttd = self._cells.totals(self._t0, t_hi)
             out["tts_seg"], out["ttd_seg"] = float(tts.sum()), float(ttd.sum())
         em: EmissionData | None = self.emission_data
-        t0 = getattr(self, "_t0", 0.0)
+        t0 = self._t0
         if em is None:
             out.update(fuel_seg=math.nan, co2_seg=math.nan, fuel_net=math.nan, co2_net=math.nan)
         else:

@@ -127,7 +127,7 @@ class SumoLoopPlant:
 
     @property
     def t(self) -> float:
-        return self.plant.t if hasattr(self.plant, "sumo_time") else 0.0
+        return self.plant.t
 
     def reset(self, seed: int = 0) -> None:
         self._q, self._kept, self._dt = [], None, None
@@ -150,10 +150,9 @@ class SumoLoopPlant:
 
     def close(self) -> None:
         p = self.plant
-        if self._kept is None and getattr(p, "_running", False):
+        if self._kept is None and p.started and p.running:
             # integer vehicle indices for the fine fields (sorting strings costs more); names at the end
-            self._kept = {"traj": p.trajectories(names=False) if hasattr(p, "_traj") else None,
-                          "signal": p.signal_log() if hasattr(p, "_signal_log") else None,
+            self._kept = {"traj": p.trajectories(names=False), "signal": p.signal_log(),
                           "log": {k: np.asarray(v, dtype=float) for k, v in p.log.items()}}
         p.close()
 
@@ -163,7 +162,7 @@ class SumoLoopPlant:
     def extras(self, periods_done: int, complete: bool) -> dict:
         p, n_done = self.plant, periods_done
         kept = self._kept or {"traj": None, "signal": None, "log": {}}
-        totals = p.totals() if hasattr(p, "_totals") else {}  # emissions are complete after close
+        totals = p.totals() if p.started else {}  # emissions are complete after close
         dt = self._dt or 0.0
         T_done = n_done * dt
         traj, log = kept["traj"], kept["log"]
@@ -187,10 +186,10 @@ class SumoLoopPlant:
             out["signal_t"], out["signal_state"] = kept["signal"]
         loops = p.loop_data
         if loops is not None and dt > 0:
-            out["loop_q_in"] = loops.per_period("in", p._t0, dt, n_done) / dt
-            out["loop_q_out"] = loops.per_period("out", p._t0, dt, n_done) / dt
+            out["loop_q_in"] = loops.per_period("in", p.t0, dt, n_done) / dt
+            out["loop_q_out"] = loops.per_period("out", p.t0, dt, n_done) / dt
             if self.config.vehicles == "sensed":  # the sensed vehicles do not reach the count point: SUMO's loops there
-                out["q_bottleneck"] = loops.per_period("bn", p._t0, dt, n_done) / dt
+                out["q_bottleneck"] = loops.per_period("bn", p.t0, dt, n_done) / dt
         out["totals"] = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in totals.items()}
         if getattr(p, "pulse_vehicles", 0):
             out["pulse_vehicles"] = int(p.pulse_vehicles)
