@@ -1,0 +1,91 @@
+"""Candidates for bench/realism_search.py, fifth search (docs/sumo.md, "The search", fifth search): the
+sublane model. The fourth search measured SUMO's per-lane time headways as half as irregular as I-80's
+(cv 0.24 against 0.53) and ruled out the number of lane changes as the cause; what LC2013 cannot give is
+a lane change into a gap that is not yet safe, or a vehicle that straddles two lanes while it moves over.
+SL2015 (active when `--lateral-resolution` is set) moves vehicles sideways at a finite speed, lets them
+occupy two lanes while they change, and has a lateral imperfection (lcSigma) and pushiness (lcPushy).
+
+    python bench/realism_candidates5.py BATCH > batch.json
+    cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
+
+BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2).
+"""
+
+import json
+import sys
+
+from bench.realism_candidates4 import cand
+
+
+def sublane(resolution: float = 0.8) -> list[str]:
+    """SUMO options that switch lane changing to SL2015 at the given lateral resolution (m)."""
+    return ["--lateral-resolution", str(resolution)]
+
+
+def batch_sublane() -> list[dict]:
+    """SL2015 on the preset's 3 -> 2 lane plant and on the fourth search's best 4 -> 3 lane plant (1000 m,
+    cc1 1.7 s), with lateral imperfection, pushy and eager lane changers."""
+    def pre(name, res=0.8, car=None, attrs=None):
+        return {"base": "sumo-ngsim", "name": name, "car": {"laneChangeModel": "SL2015", **(car or {})},
+                "cf_params": dict(attrs or {}), "sumo_args": sublane(res)}
+
+    def four(name, res=0.8, car=None, attrs=None):
+        d = cand(name, cc1=1.7, length=1000.0, sumo_args=sublane(res))
+        d["car"].update({"laneChangeModel": "SL2015", **(car or {})})
+        d["cf_params"].update(attrs or {})  # SL2015's own parameters, written as vType attributes
+        return d
+    sigma = {"lcSigma": 0.5}
+    pushy = {"lcPushy": 0.5}  # SL2015's; with lcAssertive 2 (a VehicleType field)
+    eager = {"lcSpeedGain": 10.0, "lcKeepRight": 0.0}
+    return [pre("preset SL 0.8"), pre("preset SL 0.8 sigma .5", attrs=sigma),
+            pre("preset SL 0.8 pushy", car={"lcAssertive": 2.0}, attrs=pushy),
+            pre("preset SL 0.8 pushy eager", car={"lcAssertive": 2.0, **eager}, attrs=pushy), pre("preset SL 1.6", 1.6),
+            four("4L1k cc1.7 SL 0.8"), four("4L1k cc1.7 SL 0.8 sigma .5", attrs=sigma),
+            four("4L1k cc1.7 SL 0.8 pushy", car={"lcAssertive": 2.0}, attrs=pushy),
+            four("4L1k cc1.7 SL 0.8 pushy eager", car={"lcAssertive": 2.0, **eager}, attrs=pushy),
+            four("4L1k cc1.7 SL 1.6", 1.6)]
+
+
+def batch_pushy() -> list[dict]:
+    """Between SL2015's cooperative default and the pushy drivers of `sublane` (lcPushy 0.5 with lcAssertive 2
+    gave I-80's flow spread, 1.0-1.7, but 3-8 x its slow share): lcPushy 0.1-0.3 at SUMO's lcAssertive."""
+    out = []
+    for pushy in (0.1, 0.2, 0.3):
+        out.append({"base": "sumo-ngsim", "name": f"preset SL 0.8 lcPushy {pushy}", "car": {"laneChangeModel": "SL2015"},
+                    "cf_params": {"lcPushy": pushy}, "sumo_args": sublane(0.8)})
+    for pushy in (0.1, 0.2):
+        d = cand(f"4L1k cc1.7 SL 0.8 lcPushy {pushy}", cc1=1.7, length=1000.0, sumo_args=sublane(0.8))
+        d["car"]["laneChangeModel"] = "SL2015"
+        d["cf_params"]["lcPushy"] = pushy
+        out.append(d)
+    d = {"base": "sumo-ngsim", "name": "preset SL 0.8 lcPushy 0.2 sigma .5", "car": {"laneChangeModel": "SL2015"},
+         "cf_params": {"lcPushy": 0.2, "lcSigma": 0.5}, "sumo_args": sublane(0.8)}
+    out.append(d)
+    return out
+
+
+def four_sigma(sigma: float, cc1: float = 1.7) -> dict:
+    """The 4 -> 3 lane 1000 m plant with SL2015 drivers of lateral imperfection lcSigma."""
+    d = cand(f"4L1k cc1.{round(10 * (cc1 - 1))} SL 0.8 sigma {sigma}", cc1=cc1, length=1000.0, sumo_args=sublane(0.8))
+    d["car"]["laneChangeModel"] = "SL2015"
+    d["cf_params"]["lcSigma"] = sigma
+    return d
+
+
+def batch_sigma() -> list[dict]:
+    """Around the best of `sublane` (4L1k cc1.7 SL 0.8 sigma .5: 7 of 8 in range on seed 0, flow cv 0.56)."""
+    return [four_sigma(s) for s in (0.3, 0.8, 1.0)] + [four_sigma(0.5, cc1=1.6)]
+
+
+def batch_confirm() -> list[dict]:
+    """The best of `sublane` on other seeds (run with --seeds 1,2)."""
+    return [{**four_sigma(0.5), "name": "4L1k cc1.7 SL 0.8 sigma .5"}]  # the name of its seed-0 run
+
+
+BATCHES = {"sublane": batch_sublane, "pushy": batch_pushy, "sigma": batch_sigma, "confirm": batch_confirm}
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
+        print(f"usage: python bench/realism_candidates5.py {{{','.join(BATCHES)}}}", file=sys.stderr)
+        sys.exit(2)
+    json.dump(BATCHES[sys.argv[1]](), sys.stdout, indent=1)
