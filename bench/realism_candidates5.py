@@ -8,7 +8,7 @@ occupy two lanes while they change, and has a lateral imperfection (lcSigma) and
     python bench/realism_candidates5.py BATCH > batch.json
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
-BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2).
+BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2), models (SUMO's other car-following models), kerner.
 """
 
 import json
@@ -82,7 +82,39 @@ def batch_confirm() -> list[dict]:
     return [{**four_sigma(0.5), "name": "4L1k cc1.7 SL 0.8 sigma .5"}]  # the name of its seed-0 run
 
 
-BATCHES = {"sublane": batch_sublane, "pushy": batch_pushy, "sigma": batch_sigma, "confirm": batch_confirm}
+def batch_models() -> list[dict]:
+    """SUMO's car-following models not tried before, on the preset's plant (minGap 2.5 m, accel 2.6, decel
+    4.5 m/s^2, tau 1 s; sigma 0.5 for the Krauss family, whose dawdling it sets): PWagner2009 (drivers act at
+    random action points, meant to reproduce measured headway distributions), BKerner (Kerner's
+    three-phase model: synchronized flow, a two-dimensional region of states in the flow-density plane),
+    SmartSK, Daniel1, KraussPS, IDMM and ACC, each with SUMO's own defaults of its parameters."""
+    def m(name, model, sigma=0.0, cf=None):
+        car = {"carFollowModel": model, "minGap": 2.5, "accel": 2.6, "decel": 4.5, "tau": 1.0, "sigma": sigma}
+        return {"base": "sumo-ngsim", "name": f"preset {name}", "car": car, "cf_params": dict(cf or {}), "cf_replace": True}
+    return [m("PWagner2009 s.5", "PWagner2009", 0.5), m("BKerner", "BKerner"), m("BKerner s.5", "BKerner", 0.5),
+            m("SmartSK s.5", "SmartSK", 0.5), m("Daniel1 s.5", "Daniel1", 0.5), m("KraussPS s.5", "KraussPS", 0.5),
+            m("IDMM", "IDMM"), m("ACC", "ACC")]
+
+
+def batch_kerner() -> list[dict]:
+    """BKerner and KraussPS free-flow through the preset's bottleneck (`models`: 4496 and 4165 veh/h pass the
+    two lanes): a tighter bottleneck (a speed limit on the lane-drop edge, `speed_bottleneck`) or more demand
+    (mainline 2.0 -> 1.3 veh/s), so that a queue stands on the segment; BKerner's k 0.5 (SUMO's default) or 1."""
+    def m(name, model, sigma=0.0, cf=None, neck=None, demand=False):
+        car = {"carFollowModel": model, "minGap": 2.5, "accel": 2.6, "decel": 4.5, "tau": 1.0, "sigma": sigma}
+        d = {"base": "sumo-ngsim", "name": f"preset {name}", "car": car, "cf_params": dict(cf or {}), "cf_replace": True}
+        if neck is not None:
+            d["network"] = {"speed_bottleneck": neck}
+        if demand:
+            d["main_before"], d["main_after"] = 2.0, 1.3
+        return d
+    return [m("BKerner main 1.3", "BKerner", demand=True), m("BKerner main 1.3 neck 15", "BKerner", neck=15.0, demand=True),
+            m("BKerner neck 10", "BKerner", neck=10.0), m("BKerner k1 neck 10", "BKerner", cf={"k": 1.0}, neck=10.0),
+            m("BKerner neck 6", "BKerner", neck=6.0), m("KraussPS s.5 neck 10", "KraussPS", 0.5, neck=10.0)]
+
+
+BATCHES = {"sublane": batch_sublane, "pushy": batch_pushy, "sigma": batch_sigma, "confirm": batch_confirm,
+           "models": batch_models, "kerner": batch_kerner}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
