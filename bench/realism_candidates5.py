@@ -8,7 +8,7 @@ occupy two lanes while they change, and has a lateral imperfection (lcSigma) and
     python bench/realism_candidates5.py BATCH > batch.json
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
-BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2), models (SUMO's other car-following models), kerner.
+BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2), models (SUMO's other car-following models), kerner, idmneck.
 """
 
 import json
@@ -113,8 +113,28 @@ def batch_kerner() -> list[dict]:
             m("BKerner neck 6", "BKerner", neck=6.0), m("KraussPS s.5 neck 10", "KraussPS", 0.5, neck=10.0)]
 
 
+def batch_idmneck() -> list[dict]:
+    """IDM drivers with SUMO's perception errors (the driver-state device) gave irregular flows but no queue:
+    SUMO inserts them at about 1000 veh/h per lane, which the bottleneck passes (fourth search, `driverstate`,
+    `insertion`). Here the bottleneck is made tighter than the insertion: the preset's 3 -> 2 lanes with a
+    speed limit on the lane-drop edge (8 or 10 m/s), or the 4-lane 1000 m plant dropping to 2 lanes."""
+    from bench.realism_candidates4 import idm_cand  # noqa: PLC0415
+
+    out = []
+    for neck in (8.0, 10.0):
+        for w in (None, 0.8, 0.9):
+            d = idm_cand(f"3L2k IDM aw {w} neck {neck:g}", awareness=w)
+            d["network"] = {"speed_bottleneck": neck}  # the preset's 3 -> 2 lanes and 2000 m
+            out.append(d)
+    for w in (None, 0.8):
+        d = idm_cand(f"4L1k->2 IDM aw {w}", awareness=w)
+        d["network"]["bottleneck_lanes"] = 2
+        out.append(d)
+    return out
+
+
 BATCHES = {"sublane": batch_sublane, "pushy": batch_pushy, "sigma": batch_sigma, "confirm": batch_confirm,
-           "models": batch_models, "kerner": batch_kerner}
+           "models": batch_models, "kerner": batch_kerner, "idmneck": batch_idmneck}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:
