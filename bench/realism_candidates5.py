@@ -14,7 +14,7 @@ BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2), models (SUMO's other c
 import json
 import sys
 
-from bench.realism_candidates4 import cand
+from bench.realism_candidates4 import cand, idm_cand
 
 
 def sublane(resolution: float = 0.8) -> list[str]:
@@ -118,8 +118,6 @@ def batch_idmneck() -> list[dict]:
     SUMO inserts them at about 1000 veh/h per lane, which the bottleneck passes (fourth search, `driverstate`,
     `insertion`). Here the bottleneck is made tighter than the insertion: the preset's 3 -> 2 lanes with a
     speed limit on the lane-drop edge (8 or 10 m/s), or the 4-lane 1000 m plant dropping to 2 lanes."""
-    from bench.realism_candidates4 import idm_cand  # noqa: PLC0415
-
     out = []
     for neck in (8.0, 10.0):
         for w in (None, 0.8, 0.9):
