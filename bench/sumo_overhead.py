@@ -7,7 +7,9 @@ configuration and the meter's signal; then, on that same configuration with the 
 fixed-time program (the same simulation), the CPU time of: the SUMO binary alone; libsumo stepping with no
 client work (one call per step, and the whole horizon in one call); + the context subscription of the
 segment (what the sensed mode registers); + reading its results every step; + the meter's per-step reads.
-The differences are the cost of each layer.
+The differences are the cost of each layer. For comparison, the floor of any per-step design (a context
+subscription of one double), and per-vehicle variable subscriptions instead of the context one (each
+vehicle subscribed when it departs, no spatial search in SUMO; the mainline's x follows from the odometer).
 """
 
 from __future__ import annotations
@@ -85,21 +87,42 @@ def measure(T: float = 600.0, scenario: str | None = None) -> dict:
         libsumo.close()
         return cpu
 
+    def lib_vehicles(variables, read: bool) -> float:
+        """Each vehicle subscribed to ``variables`` when it departs (the departed list is read every step:
+        the meter reads it anyway); read: getAllSubscriptionResults every step once sampling starts."""
+        libsumo.start([find_binary("sumo"), *base, "--no-step-log", "true"])
+        t0 = time.process_time()
+        for k in range(n):
+            libsumo.simulationStep()
+            for vid in libsumo.simulation.getDepartedIDList():
+                libsumo.vehicle.subscribe(vid, variables)
+            if read and k * h >= sample_from:
+                libsumo.vehicle.getAllSubscriptionResults()
+        cpu = time.process_time() - t0
+        libsumo.close()
+        return cpu
+
     levels = [lib(k) for k in range(4)]
     one_call = lib_one_call()
     # the floor of any per-step reading design: a context subscription of one double (the speed) alone
     one = [lib(k, (tc.VAR_SPEED,)) for k in (1, 2)]
+    per_vehicle = {"vehicle_subscriptions_three_variables": lib_vehicles(variables, False),
+                   "vehicle_subscriptions_three_variables_plus_reading": lib_vehicles(variables, True),
+                   "vehicle_subscriptions_odometer": lib_vehicles((tc.VAR_DISTANCE,), False),
+                   "vehicle_subscriptions_odometer_plus_reading": lib_vehicles((tc.VAR_DISTANCE,), True)}
     return {"T_s": T, "horizon_s": horizon, "steps": n, "closed_loop_cpu_s": loop_cpu, "sumo_binary_cpu_s": binary,
             "libsumo_steps_cpu_s": levels[0], "libsumo_one_call_cpu_s": one_call,
             "plus_context_subscription_cpu_s": levels[1],
             "plus_reading_results_cpu_s": levels[2], "plus_meter_reads_cpu_s": levels[3],
             "one_variable_subscription_cpu_s": one[0], "one_variable_plus_reading_cpu_s": one[1],
+            **{f"{k}_cpu_s": v for k, v in per_vehicle.items()},
             "over_binary": {"closed_loop": loop_cpu / binary, "libsumo_steps": levels[0] / binary,
                             "libsumo_one_call": one_call / binary,
                             "plus_context_subscription": levels[1] / binary,
                             "plus_reading_results": levels[2] / binary, "plus_meter_reads": levels[3] / binary,
                             "one_variable_subscription": one[0] / binary,
-                            "one_variable_plus_reading": one[1] / binary}}
+                            "one_variable_plus_reading": one[1] / binary,
+                            **{k: v / binary for k, v in per_vehicle.items()}}}
 
 
 def main(argv=None) -> int:
