@@ -1,11 +1,12 @@
 """Write a new scenario preset from a bench/realism_search.py candidate (docs/sumo.md, "The search", third search).
 
-    PYTHONPATH=. python bench/make_realism_preset.py CANDIDATE.json NAME "DESCRIPTION" [--mainline 1.9]
+    PYTHONPATH=. python bench/make_realism_preset.py CANDIDATE.json NAME "DESCRIPTION" [--mainline 1.9] [--rate 0.09]
 
 CANDIDATE.json: one candidate object (as in the search's candidate lists). The meter capacity C is
 measured on the candidate's plant with ``measure_capacity`` (ramp closed, mainline at --mainline veh/s,
 600 s warm-up + 1800 s, seed 0) and the open-loop command set to q_out = C - RATE, so the open loop
-meters at r = RATE = 0.09 veh/s as in the search (the ramp rate r = C - q_out is what the plant sees).
+meters at r = RATE (--rate, default 0.09 veh/s as in the search; the ramp rate r = C - q_out is what the
+plant sees; keep it above the candidate's ramp demand so that the ramp queue stays bounded).
 Writes cosim/sumo/presets/NAME.json; the calibration is then ``cosim sumo-calibrate --scenario NAME``.
 """
 
@@ -29,6 +30,7 @@ def main() -> None:
     ap.add_argument("name")
     ap.add_argument("description")
     ap.add_argument("--mainline", type=float, default=1.9, help="oversaturating mainline demand (veh/s) for C")
+    ap.add_argument("--rate", type=float, default=RATE, help="the open loop's ramp rate r = C - q_out (veh/s)")
     a = ap.parse_args()
     cand = json.load(open(a.candidate))
     cfg = build(cand, cand.get("base", "sumo-ngsim"))
@@ -39,7 +41,7 @@ def main() -> None:
     if not cap["queued"]:
         raise SystemExit("no queue stood at the bottleneck: C was not measured (raise --mainline)")
     C = round(cap["capacity"], 3)
-    cfg = replace(cfg, meter=replace(cfg.meter, capacity=C), warmup_q_out=round(C - RATE, 3))
+    cfg = replace(cfg, meter=replace(cfg.meter, capacity=C), warmup_q_out=round(C - a.rate, 3))
     print(write_scenario(PRESETS / f"{a.name}.json", a.name, cfg, a.description))
 
 

@@ -8,7 +8,8 @@ occupy two lanes while they change, and has a lateral imperfection (lcSigma) and
     python bench/realism_candidates5.py BATCH > batch.json
     cd bench && PYTHONPATH=.. python realism_search.py ../batch.json --seeds 0 --workers 2 --log realism_search_log.jsonl
 
-BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2), models (SUMO's other car-following models), kerner, idmneck.
+BATCH: sublane, pushy, sigma, confirm (with --seeds 1,2), models (SUMO's other car-following models), kerner, idmneck,
+spread_preset (with --seeds 0,...,9), spread_best (with --seeds 3,...,9).
 """
 
 import json
@@ -131,8 +132,20 @@ def batch_idmneck() -> list[dict]:
     return out
 
 
+def batch_spread_preset() -> list[dict]:
+    """The preset itself as a candidate, for the seed-to-seed spread of each statistic (run with --seeds 0,...,9)."""
+    return [{"base": "sumo-ngsim", "name": "preset sumo-ngsim"}]
+
+
+def batch_spread_best() -> list[dict]:
+    """The two best other plants, for their seed-to-seed spread (run with --seeds 3,...,9; seeds 0-2 are in
+    the log under the same names): the fourth search's 4L1k cc1 1.7 s and this search's sublane variant."""
+    return [cand("4L L1000 cc1 1.7", cc1=1.7, length=1000.0), batch_confirm()[0]]
+
+
 BATCHES = {"sublane": batch_sublane, "pushy": batch_pushy, "sigma": batch_sigma, "confirm": batch_confirm,
-           "models": batch_models, "kerner": batch_kerner, "idmneck": batch_idmneck}
+           "models": batch_models, "kerner": batch_kerner, "idmneck": batch_idmneck,
+           "spread_preset": batch_spread_preset, "spread_best": batch_spread_best}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in BATCHES:

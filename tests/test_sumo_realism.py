@@ -180,13 +180,32 @@ def test_default_scenario_matches_i80_where_docs_say_it_does():
     assert s["end_speed_kmh"] < 40.0
 
 
-def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand():
-    """sumo-ngsim's open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of
-    [r_min, r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller
-    can move the outflow both ways (docs/sumo.md, Realism)."""
+@pytest.mark.slow
+def test_four_lane_scenario_matches_i80_where_docs_say_it_does():
+    """The documented seed 0 of sumo-ngsim-4l (docs/sumo.md, "Seed to seed"): density, flow, speed, speed std
+    and the wave speed within +-20 % of I-80; the period and the flow spread not (its documented misses on
+    nearly every seed); the segment end congested."""
+    pytest.importorskip("libsumo")
+    from cosim.sumo.realism import i80_stats, sumo_stats
     from cosim.sumo.scenarios import load_sumo_scenario
 
-    cfg = load_sumo_scenario("sumo-ngsim")
+    s = sumo_stats(load_sumo_scenario("sumo-ngsim-4l"), seed=0, T=1000.0)
+    r = ratios(s, i80_stats())
+    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "wave_speed_kmh"):
+        assert 0.8 <= r[k] <= 1.25, (k, r[k])
+    for k in ("period_s", "fd_flow_cv"):
+        assert not 0.8 <= r[k] <= 1.25, (k, r[k])
+    assert s["end_speed_kmh"] < 40.0
+
+
+@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l"])
+def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
+    """The open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of [r_min,
+    r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller can move
+    the outflow both ways (docs/sumo.md, Realism)."""
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    cfg = load_sumo_scenario(name)
     m, ramp = cfg.meter, cfg.demand.ramp
     r = m.rate(cfg.q_warmup)
     assert m.r_min < r < m.r_max
