@@ -39,7 +39,7 @@ def test_every_entry_runs_on_every_pde_plant_it_claims(name, plant):
 def test_sumo_entries_build_on_the_segment_and_command_the_meter():
     """Every entry claiming the SUMO plant is built on the segment's design model and limited to the
     meter's outflow range (a full SUMO run of each: tests/test_sumo_integration.py and the main job)."""
-    from cosim.study.sumo_compare import build_controller, design_scenario, plant_config
+    from cosim.study.sumo_compare import VSL_SCENARIO, build_controller, design_scenario, plant_config
 
     design, config = design_scenario(), plant_config()
     lo, hi = config.meter.outflow_range()
@@ -49,7 +49,7 @@ def test_sumo_entries_build_on_the_segment_and_command_the_meter():
                     np.full(x.size, eq.rho_star * 1.1 * eq.v_star * 0.9), eq.q_star)
     from models.operators.box import OutOfBoxError
 
-    vsl_config = plant_config("sumo-ngsim-vsl")
+    vsl_config = plant_config(VSL_SCENARIO)  # the default scenario with its VSL zone
     for n in AVAILABLE:
         e = REGISTRY[n]
         if "sumo" not in e.plants:

@@ -35,7 +35,7 @@ from cosim.study.paired import PAIRED_METRICS as PAIRED_LABELS
 from cosim.study.paired import format_paired, paired_table
 from cosim.sumo.identify import IDENTIFIED_CALIBRATION
 from cosim.sumo.runner import run_sumo
-from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name
+from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name, scenario_names
 from models.control import ActuatorLimits, Limited
 from sumo_net.demand import DemandProfile
 
@@ -136,7 +136,7 @@ def build_controller(name: str, design, config, scenario: str | None = None):
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
 
 
-VSL_SCENARIO = "sumo-ngsim-vsl"  # the default scenario with a 250 m VSL zone before x = 0
+VSL_SCENARIO = "sumo-ngsim-4l-vsl"  # the default scenario with a 250 m VSL zone before x = 0
 IDENTIFIED_FOR = ("sumo-strong-waves", "sumo-strong-waves-vsl")  # where --calibration identified belongs
 
 
@@ -170,8 +170,9 @@ def check_inlet(names: list[str], config, scenario: str | None = None, option: s
     inlet = [n for n in names if "inlet" in controller_entry(n).actuators]
     if inlet and not config.network.has_vsl:
         where = f"scenario {scenario!r}" if scenario else "this SUMO scenario"
+        with_zone = f"{scenario}-vsl" if scenario and f"{scenario}-vsl" in scenario_names() else VSL_SCENARIO
         raise ValueError(f"{option} {','.join(inlet)} commands the inlet (a variable speed limit), but {where} has no "
-                         f"VSL zone (network vsl_length = 0): use --scenario {VSL_SCENARIO} or a scenario file with "
+                         f"VSL zone (network vsl_length = 0): use --scenario {with_zone} or a scenario file with "
                          "network.vsl_length > 0")
 
 

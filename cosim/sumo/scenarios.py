@@ -2,7 +2,7 @@
 
 A preset file holds ``{"name", "description", "config": SumoPlantConfig.to_dict(), "calibration":
 file name of the scenario's design-model calibration (beside the preset)}``. ``load_sumo_scenario``
-accepts a preset name (``sumo-ngsim``, the default; ``sumo-strong-waves``; their ``-vsl`` variants) or the path of such a
+accepts a preset name (``sumo-ngsim-4l``, the default; ``sumo-ngsim``; ``sumo-strong-waves``; their ``-vsl`` variants) or the path of such a
 file and returns the plant config; ``scenario_calibration`` names its calibration file.
 """
 
@@ -14,7 +14,9 @@ from pathlib import Path
 from .plant import SumoPlantConfig
 
 PRESETS = Path(__file__).with_name("presets")
-DEFAULT_SCENARIO = "sumo-ngsim"  # the closest to I-80 (5 of 8 statistics within 20 %: docs/sumo.md, "Realism"), controllable
+# the closest to I-80 (6 of 8 statistics within 20 % at the median over 10 seeds, sumo-ngsim 4 of 8: docs/sumo.md,
+# "Seed to seed"), controllable
+DEFAULT_SCENARIO = "sumo-ngsim-4l"
 
 
 def scenario_names() -> list[str]:
