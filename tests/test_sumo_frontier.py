@@ -45,6 +45,11 @@ def test_ramp_demand_sets_the_demand_the_fixed_rate_and_keeps_the_other_knobs(tm
     assert point_overrides({"cc2_m": 8.0})[0] == {"cc2": 8.0}  # no demand knob: the scenario's own demand and rate
     with pytest.raises(ValueError, match="outside the meter's range \\[180, 540\\]"):
         demand_overrides({"r_max_veh_h": 540.0, "ramp_demand_veh_h": 720.0})
+    # on a named scenario the fixed rate is relative to that scenario's meter capacity
+    ngsim = plant_config("sumo-ngsim")
+    assert ngsim.meter.capacity != base.meter.capacity
+    assert demand_overrides(pt, "sumo-ngsim")["warmup_q_out"] == pytest.approx(ngsim.meter.capacity - 0.15)
+    assert plant_config("sumo-ngsim", **point_overrides(pt, "sumo-ngsim")[0]).network == ngsim.network
 
 
 def test_design_calibration_is_reused_only_for_its_operating_point(tmp_path, monkeypatch):
@@ -104,17 +109,19 @@ def test_tiny_frontier_runs_paired_points(tmp_path, capsys):
     p = tmp_path / "g.toml"
     p.write_text("[grid]\nr_max_veh_h = [720, 900]\n")
     out = tmp_path / "f"
-    rc = main(["sumo-frontier", "--grid", str(p), "--controller", "pi", "--seeds", "1-2", "--duration", "60",
-               "--workers", "1", "--out", str(out), "--json"])
+    rc = main(["sumo-frontier", "--grid", str(p), "--scenario", "sumo-ngsim", "--controller", "pi", "--seeds", "1-2",
+               "--duration", "60", "--workers", "1", "--out", str(out), "--json"])
     rep = json.loads(capsys.readouterr().out)
-    assert rc == 0 and len(rep["points"]) == 2 and not rep["interrupted"]
+    assert rc == 0 and len(rep["points"]) == 2 and not rep["interrupted"] and rep["scenario"] == "sumo-ngsim"
     for r in rep["points"]:
         assert r["paired_seeds"] == [1, 2] and not r["errors"]
         assert set(r["paired"]) >= {"speed_std", "ttt_net_veh_h", "throughput_veh_h"}
     # the meter setting reached the plant: the two points' cases carry their own r_max
     cfg = json.loads((out / "r_max_veh_h720" / "runs" / "pi_seed1" / "case.json").read_text())["plant_config"]
     assert cfg["meter"]["r_max"] == pytest.approx(0.2)
+    assert cfg["network"]["segment_length"] == 2000.0  # the named scenario's plant, not the default's
     md = (out / "frontier.md").read_text()
+    assert md.startswith("Scenario sumo-ngsim.")
     assert "| 720 | 60 | 2 |" in md and "| 720 | pi |" in md and set(rep["points"][0]["means"]) == {"open-loop", "pi"}
 
 

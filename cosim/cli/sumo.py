@@ -172,6 +172,7 @@ def register(sub) -> None:
     p = sub.add_parser("sumo-frontier", help="the paired protocol (fixed-rate meter vs one controller) over a grid "
                        "of plant/controller knobs (r_max, dt, W99 cc2) given in a TOML/JSON file")
     p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, window_s, cc2_m, ramp_demand_veh_h")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--controller", default="backstepping", help="controller name (`cosim list` shows them; default backstepping)")
     p.add_argument("--seeds", default="1-5", help="seeds, ranges and lists (e.g. 1-10), the same at every point")
     p.add_argument("--duration", type=float, default=None,
@@ -334,13 +335,15 @@ def cmd_frontier(args) -> int:
     if args.scheduler is None:
         check_count(args.workers, "--workers", "the number of local SUMO processes")
     check_calibration(args.calibration)
+    check_scenario(args.scenario)
     grid = load_grid(args.grid)
     seeds = _seeds(args.seeds)
     if len(seeds) < 2:
         raise ValueError(f"--seeds {args.seeds!r}: need at least 2 seeds for the paired intervals")
     out = Path(args.out or "out/sumo-frontier")
     rep = frontier(args.controller, grid, seeds, out, T=args.duration, workers=args.workers,
-                   scheduler=args.scheduler, calibration=args.calibration, progress=not args.json)
+                   scheduler=args.scheduler, calibration=args.calibration, progress=not args.json,
+                   scenario=args.scenario)
     if args.json:
         print(json.dumps(rep, default=float))
     else:

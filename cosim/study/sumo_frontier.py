@@ -33,6 +33,7 @@ from cosim.study.paired import PAIRED_METRICS, fmt_cell
 from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config
 from cosim.sumo.calibrate_segment import calibrate_segment
 from cosim.sumo.plant import SensingParams
+from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name
 
 # knob -> (lowest, highest, meaning); SI conversions in point_overrides
 KNOBS = {
@@ -94,13 +95,14 @@ def point_tag(point: dict[str, float]) -> str:
     return "_".join(f"{k}{v:g}" for k, v in point.items())
 
 
-def demand_overrides(point: dict[str, float]) -> dict:
+def demand_overrides(point: dict[str, float], scenario: str | None = None) -> dict:
     """The plant overrides of the point's ramp demand ({} without one): the constant ramp demand d and
-    the fixed-rate meter at r = d, i.e. the warm-up (and open-loop) command q_out = C - d. Refuses (one
-    line) a demand outside the meter's range [r_min, r_max] at this point, where no fixed rate equals it."""
+    the fixed-rate meter at r = d, i.e. the warm-up (and open-loop) command q_out = C - d (C: the
+    scenario's meter capacity; default scenario when None). Refuses (one line) a demand outside the
+    meter's range [r_min, r_max] at this point, where no fixed rate equals it."""
     if "ramp_demand_veh_h" not in point:
         return {}
-    meter = plant_config().meter
+    meter = plant_config(scenario).meter
     r_max = point.get("r_max_veh_h", meter.r_max * 3600.0) / 3600.0
     d = point["ramp_demand_veh_h"] / 3600.0
     if not (meter.r_min - 1e-12 <= d <= r_max + 1e-12):
@@ -110,9 +112,9 @@ def demand_overrides(point: dict[str, float]) -> dict:
     return {"ramp_demand": d, "warmup_q_out": meter.capacity - d}
 
 
-def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
-    """(SumoPlantConfig overrides, control period dt in s) of a grid point."""
-    plant = dict(demand_overrides(point))
+def point_overrides(point: dict[str, float], scenario: str | None = None) -> tuple[dict, float]:
+    """(SumoPlantConfig overrides, control period dt in s) of a grid point on the scenario."""
+    plant = dict(demand_overrides(point, scenario))
     if "window_s" in point:
         plant["sensing"] = replace(SensingParams(), window=point["window_s"])
     if "r_max_veh_h" in point:  # relative to the scenario's own meter and vehicle types (sumo_compare.plant_config)
@@ -122,12 +124,13 @@ def point_overrides(point: dict[str, float]) -> tuple[dict, float]:
     return plant, float(point.get("dt_s", DEFAULT_DT))
 
 
-def design_calibration(point: dict[str, float], out: Path, progress: bool = True) -> Path | None:
+def design_calibration(point: dict[str, float], out: Path, progress: bool = True,
+                       scenario: str | None = None) -> Path | None:
     """The design calibration of the point's ramp demand (None without one): OUT/design/<demand tag>
     _calibration.json, made by ``calibrate_segment`` (what ``cosim sumo-calibrate`` runs: seed 0, 1800 s
     after the warm-up) on the scenario with only the demand and the fixed rate changed, and reused when
     a file of the same open-loop command and ramp demand is there."""
-    dem = demand_overrides(point)
+    dem = demand_overrides(point, scenario)
     if not dem:
         return None
     path = (out / "design" / f"ramp_demand_veh_h{point['ramp_demand_veh_h']:g}_calibration.json").resolve()
@@ -143,7 +146,7 @@ def design_calibration(point: dict[str, float], out: Path, progress: bool = True
     if progress:
         print(f"design calibration for ramp demand {point['ramp_demand_veh_h']:g} veh/h -> {path}", flush=True)
     path.parent.mkdir(parents=True, exist_ok=True)
-    calibrate_segment(plant_config(**dem), seed=0, T=1800.0, out=path)
+    calibrate_segment(plant_config(scenario, **dem), seed=0, T=1800.0, out=path)
     return path
 
 
@@ -168,7 +171,7 @@ def loop_means(point_dir: Path, names: list[str], seeds: list[int]) -> dict:
 
 def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], out: str | Path,
              T: float | None = None, workers: int = 2, scheduler: str | None = None,
-             calibration: str | None = None, progress: bool = True) -> dict:
+             calibration: str | None = None, progress: bool = True, scenario: str | None = None) -> dict:
     """Run the paired protocol at every grid point; returns {points: [...], ...} and writes
     OUT/frontier.json and OUT/frontier.md (also after a Ctrl-C, with the points finished so far)."""
     if controller == BASELINE:
@@ -177,24 +180,24 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
     out.mkdir(parents=True, exist_ok=True)
     points = grid_points(grid)
     for pt in points:
-        demand_overrides(pt)  # refuse a demand outside the meter's range before any run
+        demand_overrides(pt, scenario)  # refuse a demand outside the meter's range before any run
     if calibration is not None and "ramp_demand_veh_h" in grid:
         raise ValueError("--calibration: the grid varies ramp_demand_veh_h, whose design model is calibrated per "
                          "demand level; leave --calibration out")
     if T is not None:
         for pt in points:
-            dt = point_overrides(pt)[1]
+            dt = point_overrides(pt, scenario)[1]
             if abs(round(T / dt) * dt - T) > 1e-6:
                 raise ValueError(f"--duration {T:g} s is not a whole number of control periods dt_s = {dt:g} s")
     rows = []
-    rep = {"controller": controller, "baseline": BASELINE, "seeds": seeds, "grid": grid, "points": rows,
-           "interrupted": False}
+    rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "controller": controller, "baseline": BASELINE,
+           "seeds": seeds, "grid": grid, "points": rows, "interrupted": False}
     for pt in points:
-        plant, dt = point_overrides(pt)
-        cal = design_calibration(pt, out, progress)
+        plant, dt = point_overrides(pt, scenario)
+        cal = design_calibration(pt, out, progress, scenario)
         r = compare([BASELINE, controller], seeds, out / point_tag(pt), T=T, dt=dt, workers=workers,
                     calibration=str(cal) if cal else calibration, progress=progress, scheduler=scheduler,
-                    plant=plant)
+                    plant=plant, scenario=scenario)
         paired = r["paired"].get(controller, {})
         rows.append({"point": pt, "T_s": r["T_s"], "dt_s": dt, "paired_seeds": r["paired_seeds"],
                      "errors": r["errors"], "paired": {k: paired[k] for k in FRONTIER_METRICS if k in paired},
@@ -210,7 +213,7 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
 
 def format_frontier(rep: dict) -> str:
     knobs = list(rep["grid"])
-    head = (f"Paired differences of {rep['controller']} against the fixed-rate meter ({rep['baseline']}) at each "
+    head = (f"Scenario {rep.get('scenario', '?')}. Paired differences of {rep['controller']} against the fixed-rate meter ({rep['baseline']}) at each "
             f"grid point, % of the fixed-rate value, mean over the common seeds with the 95 % t interval "
             f"(n.s.: the interval holds 0).")
     cols = knobs + ["T (s)", "seeds"] + [PAIRED_METRICS[k] for k in FRONTIER_METRICS]
