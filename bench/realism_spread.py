@@ -12,20 +12,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from cosim.sumo.realism import STAT_KEYS
-
-LO, HI = 0.8, 1.25
+from cosim.sumo.realism import STAT_KEYS, seed_spread
 
 
 def spread(entries: list[dict], names: list[str] | None = None) -> dict:
     """{name: {"seeds": [...], "all_in_range_seeds": n, stat: {"median", "min", "max", "in_range"}}} from log
-    entries ({"cand": {"name"}, "seed", "ratios"}); names: only these (in this order), default every name."""
+    entries ({"cand": {"name"}, "seed", "ratios"}); names: only these (in this order), default every name.
+    The statistics are ``cosim.sumo.realism.seed_spread``'s (what ``cosim sumo-realism --seeds`` prints)."""
     per: dict[str, dict[int, dict]] = {}
     for e in entries:
         per.setdefault(e["cand"]["name"], {})[int(e["seed"])] = e["ratios"]
@@ -34,18 +30,7 @@ def spread(entries: list[dict], names: list[str] | None = None) -> dict:
         if name not in per:
             raise KeyError(name)
         seeds = sorted(per[name])
-        rows = [per[name][s] for s in seeds]
-        res = {"seeds": seeds}
-        for k in STAT_KEYS:
-            v = np.array([r[k] if r[k] is not None else math.nan for r in rows], dtype=float)
-            ok = np.isfinite(v) & (v >= LO) & (v <= HI)
-            fin = v[np.isfinite(v)]
-            res[k] = {"median": float(np.median(fin)) if fin.size else math.nan,
-                      "min": float(fin.min()) if fin.size else math.nan,
-                      "max": float(fin.max()) if fin.size else math.nan, "in_range": int(ok.sum())}
-        res["all_in_range_seeds"] = int(sum(all(math.isfinite(r[k]) and LO <= r[k] <= HI for k in STAT_KEYS)
-                                            for r in rows))
-        out[name] = res
+        out[name] = {"seeds": seeds, **seed_spread([per[name][s] for s in seeds])}
     return out
 
 

@@ -138,6 +138,9 @@ def test_scenario_errors_are_one_line(tmp_path):
     (["--duration", "1010"], "--duration"),
     (["--seed", "-1"], "--seed"),
     (["--scenario", "nope"], "--scenario"),
+    (["--seed", "1", "--seeds", "0-2"], "give one of them"),
+    (["--seeds", "3-1"], "--seeds"),
+    (["--seeds", "0,-1"], "--seeds"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(argv, needle, capsys):
     from cosim.cli import main
@@ -157,6 +160,23 @@ def test_cli_json_keys(tmp_path, capsys):
     assert {"i80", "sumo", "scenario", "seed", "duration_s", "all_within_20pct"} <= set(rep)
     assert rep["scenario"] == "sumo-ngsim" and len(rep["sumo"]["spots"]) == 3
     assert rep["i80"]["density_veh_km_lane"] == pytest.approx(43.7, abs=0.1)
+    assert json.loads((tmp_path / "realism.json").read_text())["ratios"] == rep["ratios"]
+
+
+def test_cli_several_seeds_give_medians_and_their_spread(tmp_path, capsys):
+    pytest.importorskip("libsumo")
+    from cosim.cli import main
+
+    assert main(["sumo-realism", "--seeds", "0,1", "--duration", "200", "--json", "--out", str(tmp_path)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["seeds"] == [0, 1] and rep["complete"] and [p["seed"] for p in rep["per_seed"]] == [0, 1]
+    for k in STAT_KEYS:
+        vals = [p["ratios"][k] for p in rep["per_seed"]]
+        sp = rep["spread"][k]
+        assert sp["min"] == min(vals) and sp["max"] == max(vals)
+        assert rep["ratios"][k] == pytest.approx(sum(vals) / 2)  # the median of two
+        assert sp["in_range"] == sum(0.8 <= v <= 1.25 for v in vals)
+    assert rep["seeds_all_within_20pct"] <= 2
     assert json.loads((tmp_path / "realism.json").read_text())["ratios"] == rep["ratios"]
 
 

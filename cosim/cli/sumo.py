@@ -16,7 +16,7 @@ from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identif
                                  write_identified_calibration)
 from cosim.sumo.metering import MeterParams
 from cosim.sumo.plant import SensingParams, SumoPlantConfig
-from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats
+from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, seed_spread, sumo_stats
 from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name
 from sumo_net.network import find_binary
 
@@ -209,7 +209,10 @@ def register(sub) -> None:
 
     p = sub.add_parser("sumo-realism", help="stop-and-go statistics of a SUMO scenario's open loop against NGSIM I-80")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--seed", type=int, default=0, help="seed of the demand draw and of SUMO (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the demand draw and of SUMO (default 0)")
+    p.add_argument("--seeds", default=None,
+                   help="several seeds (e.g. 0-9): every ratio's median, range and seeds in [0.8, 1.25]; "
+                        "`ratios` are then the medians (one seed says little: docs/sumo.md 'Seed to seed')")
     p.add_argument("--duration", type=float, default=1000.0, help="open loop after the warm-up (s, 200-7200; I-80: 1000)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for realism.json")
@@ -392,12 +395,20 @@ def cmd_identify(args) -> int:
 
 def cmd_realism(args) -> int:
     """Realism statistics (cosim.sumo.realism) of I-80 and of the scenario's open loop, and their ratios."""
-    check_seed(args.seed)
+    if args.seed is not None and args.seeds is not None:
+        raise ValueError(f"--seed {args.seed} and --seeds {args.seeds}: give one of them")
+    seeds = _seeds(args.seeds) if args.seeds is not None else None
+    seed = 0 if args.seed is None else args.seed
+    for sd in seeds or [seed]:
+        check_seed(sd)
     if not (math.isfinite(args.duration) and 200.0 <= args.duration <= 7200.0 and args.duration % 20.0 == 0):
         raise ValueError(f"--duration {args.duration:g}: must be a multiple of 20 s in [200, 7200] s")
     config = load_sumo_scenario(args.scenario)
     name = scenario_name(args.scenario)
     real = i80_stats()
+    if seeds is not None:
+        return _realism_seeds(args, config, name, real, seeds)
+    args.seed = seed
     model = sumo_stats(config, seed=args.seed, T=args.duration)
     rep = {"scenario": name, "seed": args.seed, "duration_s": args.duration, "ratios": ratios(model, real),
            "i80": real, "sumo": model}
@@ -418,4 +429,36 @@ def cmd_realism(args) -> int:
         flag = "" if 0.8 <= r <= 1.25 else "  outside [0.8, 1.25]"
         print(f"{k:24s} {real[k]:10.3f} {model[k]:10.3f} {r:7.2f}{flag}")
     print(f"segment end (last 100 m) mean speed {model['end_speed_kmh']:.1f} km/h, outflow {model['outflow_veh_h']:.0f} veh/h")
+    return 0
+
+
+def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int:
+    """``cosim sumo-realism --seeds``: each seed's ratios, and per statistic their median (``ratios``), range
+    and the seeds in [0.8, 1.25] (``spread``); realism.json is rewritten after every seed."""
+    per = []
+    rep: dict = {}
+    out = Path(args.out) if args.out else None
+    for sd in seeds:
+        model = sumo_stats(config, seed=sd, T=args.duration)
+        per.append({"seed": sd, "ratios": ratios(model, real), "sumo": {k: model[k] for k in STAT_KEYS}})
+        spread = seed_spread([p["ratios"] for p in per])
+        med = {k: spread[k]["median"] for k in STAT_KEYS}
+        rep = {"scenario": name, "seeds": [p["seed"] for p in per], "duration_s": args.duration, "ratios": med,
+               "all_within_20pct": all(0.8 <= v <= 1.25 for v in med.values()),
+               "seeds_all_within_20pct": spread["all_in_range_seeds"],
+               "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": per, "i80": real,
+               "complete": len(per) == len(seeds)}
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "realism.json").write_text(json.dumps(rep, indent=1, default=float))
+    if args.json:
+        print(json.dumps(rep, default=float))
+        return 0
+    print(f"realism: {name}, seeds {args.seeds} ({len(seeds)}), {args.duration:g} s open loop each, vs NGSIM I-80 "
+          "(380-460 m, 1000 s): ratio SUMO / I-80")
+    print(f"{'statistic':24s} {'I-80':>10s} {'median':>7s} {'min':>7s} {'max':>7s}  seeds in [0.8, 1.25]")
+    for k in STAT_KEYS:
+        sp = rep["spread"][k]
+        print(f"{k:24s} {real[k]:10.3f} {sp['median']:7.2f} {sp['min']:7.2f} {sp['max']:7.2f}  {sp['in_range']} of {len(seeds)}")
+    print(f"seeds with all eight in range: {rep['seeds_all_within_20pct']} of {len(seeds)}")
     return 0
