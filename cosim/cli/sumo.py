@@ -413,10 +413,7 @@ def cmd_realism(args) -> int:
     rep = {"scenario": name, "seed": args.seed, "duration_s": args.duration, "ratios": ratios(model, real),
            "i80": real, "sumo": model}
     rep["all_within_20pct"] = all(0.8 <= v <= 1.25 for v in rep["ratios"].values())
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "realism.json").write_text(json.dumps(rep, indent=1, default=float))
+    _write_realism(args.out, rep)
     if args.json:
         print(json.dumps(rep, default=float))
         return 0
@@ -432,12 +429,18 @@ def cmd_realism(args) -> int:
     return 0
 
 
+def _write_realism(out: str | None, rep: dict) -> None:
+    """OUT/realism.json (nothing without --out)."""
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "realism.json").write_text(json.dumps(rep, indent=1, default=float))
+
+
 def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int:
     """``cosim sumo-realism --seeds``: each seed's ratios, and per statistic their median (``ratios``), range
     and the seeds in [0.8, 1.25] (``spread``); realism.json is rewritten after every seed."""
     per = []
     rep: dict = {}
-    out = Path(args.out) if args.out else None
     for sd in seeds:
         model = sumo_stats(config, seed=sd, T=args.duration)
         per.append({"seed": sd, "ratios": ratios(model, real), "sumo": {k: model[k] for k in STAT_KEYS}})
@@ -448,9 +451,7 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int
                "seeds_all_within_20pct": spread["all_in_range_seeds"],
                "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": per, "i80": real,
                "complete": len(per) == len(seeds)}
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "realism.json").write_text(json.dumps(rep, indent=1, default=float))
+        _write_realism(args.out, rep)
     if args.json:
         print(json.dumps(rep, default=float))
         return 0
