@@ -23,18 +23,39 @@ def sublane(resolution: float = 0.8) -> list[str]:
     return ["--lateral-resolution", str(resolution)]
 
 
+def preset_sl(name: str, res: float = 0.8, car: dict | None = None, attrs: dict | None = None) -> dict:
+    """The preset's 3 -> 2 lane plant with SL2015 drivers: ``car`` VehicleType fields, ``attrs`` SL2015's own
+    parameters (written as vType attributes)."""
+    return {"base": "sumo-ngsim", "name": name, "car": {"laneChangeModel": "SL2015", **(car or {})},
+            "cf_params": dict(attrs or {}), "sumo_args": sublane(res)}
+
+
+def four_sl(name: str, res: float = 0.8, car: dict | None = None, attrs: dict | None = None, cc1: float = 1.7) -> dict:
+    """The fourth search's 4 -> 3 lane 1000 m plant (W99 cc1) with SL2015 drivers, as ``preset_sl``."""
+    d = cand(name, cc1=cc1, length=1000.0, sumo_args=sublane(res))
+    d["car"].update({"laneChangeModel": "SL2015", **(car or {})})
+    d["cf_params"].update(attrs or {})
+    return d
+
+
+def other_model(name: str, model: str, sigma: float = 0.0, cf: dict | None = None, neck: float | None = None,
+                demand: bool = False) -> dict:
+    """The preset's plant driven by another SUMO car-following model (minGap 2.5 m, accel 2.6, decel 4.5
+    m/s^2, tau 1 s, ``sigma``; ``cf`` its own parameters); neck: a speed limit (m/s) on the lane-drop edge;
+    demand: mainline 2.0 -> 1.3 veh/s."""
+    car = {"carFollowModel": model, "minGap": 2.5, "accel": 2.6, "decel": 4.5, "tau": 1.0, "sigma": sigma}
+    d = {"base": "sumo-ngsim", "name": f"preset {name}", "car": car, "cf_params": dict(cf or {}), "cf_replace": True}
+    if neck is not None:
+        d["network"] = {"speed_bottleneck": neck}
+    if demand:
+        d["main_before"], d["main_after"] = 2.0, 1.3
+    return d
+
+
 def batch_sublane() -> list[dict]:
     """SL2015 on the preset's 3 -> 2 lane plant and on the fourth search's best 4 -> 3 lane plant (1000 m,
     cc1 1.7 s), with lateral imperfection, pushy and eager lane changers."""
-    def pre(name, res=0.8, car=None, attrs=None):
-        return {"base": "sumo-ngsim", "name": name, "car": {"laneChangeModel": "SL2015", **(car or {})},
-                "cf_params": dict(attrs or {}), "sumo_args": sublane(res)}
-
-    def four(name, res=0.8, car=None, attrs=None):
-        d = cand(name, cc1=1.7, length=1000.0, sumo_args=sublane(res))
-        d["car"].update({"laneChangeModel": "SL2015", **(car or {})})
-        d["cf_params"].update(attrs or {})  # SL2015's own parameters, written as vType attributes
-        return d
+    pre, four = preset_sl, four_sl
     sigma = {"lcSigma": 0.5}
     pushy = {"lcPushy": 0.5}  # SL2015's; with lcAssertive 2 (a VehicleType field)
     eager = {"lcSpeedGain": 10.0, "lcKeepRight": 0.0}
@@ -50,27 +71,15 @@ def batch_sublane() -> list[dict]:
 def batch_pushy() -> list[dict]:
     """Between SL2015's cooperative default and the pushy drivers of `sublane` (lcPushy 0.5 with lcAssertive 2
     gave I-80's flow spread, 1.0-1.7, but 3-8 x its slow share): lcPushy 0.1-0.3 at SUMO's lcAssertive."""
-    out = []
-    for pushy in (0.1, 0.2, 0.3):
-        out.append({"base": "sumo-ngsim", "name": f"preset SL 0.8 lcPushy {pushy}", "car": {"laneChangeModel": "SL2015"},
-                    "cf_params": {"lcPushy": pushy}, "sumo_args": sublane(0.8)})
-    for pushy in (0.1, 0.2):
-        d = cand(f"4L1k cc1.7 SL 0.8 lcPushy {pushy}", cc1=1.7, length=1000.0, sumo_args=sublane(0.8))
-        d["car"]["laneChangeModel"] = "SL2015"
-        d["cf_params"]["lcPushy"] = pushy
-        out.append(d)
-    d = {"base": "sumo-ngsim", "name": "preset SL 0.8 lcPushy 0.2 sigma .5", "car": {"laneChangeModel": "SL2015"},
-         "cf_params": {"lcPushy": 0.2, "lcSigma": 0.5}, "sumo_args": sublane(0.8)}
-    out.append(d)
+    out = [preset_sl(f"preset SL 0.8 lcPushy {p}", attrs={"lcPushy": p}) for p in (0.1, 0.2, 0.3)]
+    out += [four_sl(f"4L1k cc1.7 SL 0.8 lcPushy {p}", attrs={"lcPushy": p}) for p in (0.1, 0.2)]
+    out.append(preset_sl("preset SL 0.8 lcPushy 0.2 sigma .5", attrs={"lcPushy": 0.2, "lcSigma": 0.5}))
     return out
 
 
 def four_sigma(sigma: float, cc1: float = 1.7) -> dict:
     """The 4 -> 3 lane 1000 m plant with SL2015 drivers of lateral imperfection lcSigma."""
-    d = cand(f"4L1k cc1.{round(10 * (cc1 - 1))} SL 0.8 sigma {sigma}", cc1=cc1, length=1000.0, sumo_args=sublane(0.8))
-    d["car"]["laneChangeModel"] = "SL2015"
-    d["cf_params"]["lcSigma"] = sigma
-    return d
+    return four_sl(f"4L1k cc1.{round(10 * (cc1 - 1))} SL 0.8 sigma {sigma}", attrs={"lcSigma": sigma}, cc1=cc1)
 
 
 def batch_sigma() -> list[dict]:
@@ -89,9 +98,7 @@ def batch_models() -> list[dict]:
     random action points, meant to reproduce measured headway distributions), BKerner (Kerner's
     three-phase model: synchronized flow, a two-dimensional region of states in the flow-density plane),
     SmartSK, Daniel1, KraussPS, IDMM and ACC, each with SUMO's own defaults of its parameters."""
-    def m(name, model, sigma=0.0, cf=None):
-        car = {"carFollowModel": model, "minGap": 2.5, "accel": 2.6, "decel": 4.5, "tau": 1.0, "sigma": sigma}
-        return {"base": "sumo-ngsim", "name": f"preset {name}", "car": car, "cf_params": dict(cf or {}), "cf_replace": True}
+    m = other_model
     return [m("PWagner2009 s.5", "PWagner2009", 0.5), m("BKerner", "BKerner"), m("BKerner s.5", "BKerner", 0.5),
             m("SmartSK s.5", "SmartSK", 0.5), m("Daniel1 s.5", "Daniel1", 0.5), m("KraussPS s.5", "KraussPS", 0.5),
             m("IDMM", "IDMM"), m("ACC", "ACC")]
@@ -101,14 +108,7 @@ def batch_kerner() -> list[dict]:
     """BKerner and KraussPS free-flow through the preset's bottleneck (`models`: 4496 and 4165 veh/h pass the
     two lanes): a tighter bottleneck (a speed limit on the lane-drop edge, `speed_bottleneck`) or more demand
     (mainline 2.0 -> 1.3 veh/s), so that a queue stands on the segment; BKerner's k 0.5 (SUMO's default) or 1."""
-    def m(name, model, sigma=0.0, cf=None, neck=None, demand=False):
-        car = {"carFollowModel": model, "minGap": 2.5, "accel": 2.6, "decel": 4.5, "tau": 1.0, "sigma": sigma}
-        d = {"base": "sumo-ngsim", "name": f"preset {name}", "car": car, "cf_params": dict(cf or {}), "cf_replace": True}
-        if neck is not None:
-            d["network"] = {"speed_bottleneck": neck}
-        if demand:
-            d["main_before"], d["main_after"] = 2.0, 1.3
-        return d
+    m = other_model
     return [m("BKerner main 1.3", "BKerner", demand=True), m("BKerner main 1.3 neck 15", "BKerner", neck=15.0, demand=True),
             m("BKerner neck 10", "BKerner", neck=10.0), m("BKerner k1 neck 10", "BKerner", cf={"k": 1.0}, neck=10.0),
             m("BKerner neck 6", "BKerner", neck=6.0), m("KraussPS s.5 neck 10", "KraussPS", 0.5, neck=10.0)]

@@ -16,7 +16,7 @@ from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identif
                                  write_identified_calibration)
 from cosim.sumo.metering import MeterParams
 from cosim.sumo.plant import SensingParams, SumoPlantConfig
-from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, seed_spread, sumo_stats
+from cosim.sumo.realism import STAT_KEYS, i80_stats, in_range, ratios, seed_spread, sumo_stats
 from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name
 from sumo_net.network import find_binary
 
@@ -408,22 +408,21 @@ def cmd_realism(args) -> int:
     real = i80_stats()
     if seeds is not None:
         return _realism_seeds(args, config, name, real, seeds)
-    args.seed = seed
-    model = sumo_stats(config, seed=args.seed, T=args.duration)
-    rep = {"scenario": name, "seed": args.seed, "duration_s": args.duration, "ratios": ratios(model, real),
+    model = sumo_stats(config, seed=seed, T=args.duration)
+    rep = {"scenario": name, "seed": seed, "duration_s": args.duration, "ratios": ratios(model, real),
            "i80": real, "sumo": model}
-    rep["all_within_20pct"] = all(0.8 <= v <= 1.25 for v in rep["ratios"].values())
+    rep["all_within_20pct"] = all(in_range(v) for v in rep["ratios"].values())
     _write_realism(args.out, rep)
     if args.json:
         print(json.dumps(rep, default=float))
         return 0
-    print(f"realism: {name} (seed {args.seed}, {args.duration:g} s open loop, 80 m windows at x = "
+    print(f"realism: {name} (seed {seed}, {args.duration:g} s open loop, 80 m windows at x = "
           + ", ".join(f"{w['window']['x0']:g}-{w['window']['x1']:g}" for w in model["spots"])
           + " m, medians) vs NGSIM I-80 (380-460 m, 1000 s)")
     print(f"{'statistic':24s} {'I-80':>10s} {'SUMO':>10s} {'ratio':>7s}")
     for k in STAT_KEYS:
         r = rep["ratios"][k]
-        flag = "" if 0.8 <= r <= 1.25 else "  outside [0.8, 1.25]"
+        flag = "" if in_range(r) else "  outside [0.8, 1.25]"
         print(f"{k:24s} {real[k]:10.3f} {model[k]:10.3f} {r:7.2f}{flag}")
     print(f"segment end (last 100 m) mean speed {model['end_speed_kmh']:.1f} km/h, outflow {model['outflow_veh_h']:.0f} veh/h")
     return 0
@@ -447,7 +446,7 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int
         spread = seed_spread([p["ratios"] for p in per])
         med = {k: spread[k]["median"] for k in STAT_KEYS}
         rep = {"scenario": name, "seeds": [p["seed"] for p in per], "duration_s": args.duration, "ratios": med,
-               "all_within_20pct": all(0.8 <= v <= 1.25 for v in med.values()),
+               "all_within_20pct": all(in_range(v) for v in med.values()),
                "seeds_all_within_20pct": spread["all_in_range_seeds"],
                "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": per, "i80": real,
                "complete": len(per) == len(seeds)}

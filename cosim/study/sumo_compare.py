@@ -136,7 +136,7 @@ def build_controller(name: str, design, config, scenario: str | None = None):
     return Limited(inner, ActuatorLimits(max(lo, 0.0), hi))
 
 
-VSL_SCENARIO = "sumo-ngsim-4l-vsl"  # the default scenario with a 250 m VSL zone before x = 0
+VSL_SCENARIO = f"{DEFAULT_SCENARIO}-vsl"  # the default scenario with a 250 m VSL zone before x = 0 (a preset)
 IDENTIFIED_FOR = ("sumo-strong-waves", "sumo-strong-waves-vsl")  # where --calibration identified belongs
 
 

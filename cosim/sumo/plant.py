@@ -463,6 +463,7 @@ class SumoPlant:
         self.sumo_time = 0.0
         self._loop_file = self._cells = self._emission_file = None
         self._det_only = False
+        self.pulse_vehicles = 0  # vehicles the inflow pulse added in the current run
         self._ls = None
         self.loop_data: LoopData | None = None
         self.emission_data: EmissionData | None = None

@@ -251,15 +251,16 @@ def ratios(model: dict, real: dict) -> dict:
 RATIO_RANGE = (0.8, 1.25)  # the target band of every ratio SUMO / I-80
 
 
+def in_range(v) -> bool:
+    """A ratio inside ``RATIO_RANGE`` (an undefined one is not)."""
+    return v is not None and math.isfinite(v) and RATIO_RANGE[0] <= v <= RATIO_RANGE[1]
+
+
 def seed_spread(rows: list[dict]) -> dict:
     """The seed-to-seed spread of ratio dicts (one per seed, ``ratios``): per statistic the median,
     minimum and maximum over the seeds where it is defined and on how many seeds it lies in
     ``RATIO_RANGE`` (an undefined ratio counts as outside); ``all_in_range_seeds``: seeds with every
     statistic in range."""
-    lo, hi = RATIO_RANGE
-
-    def inside(v) -> bool:
-        return v is not None and math.isfinite(v) and lo <= v <= hi
     out = {}
     for k in STAT_KEYS:
         v = np.array([r[k] if r[k] is not None else math.nan for r in rows], dtype=float)
@@ -267,8 +268,8 @@ def seed_spread(rows: list[dict]) -> dict:
         out[k] = {"median": float(np.median(fin)) if fin.size else math.nan,
                   "min": float(fin.min()) if fin.size else math.nan,
                   "max": float(fin.max()) if fin.size else math.nan,
-                  "in_range": int(sum(inside(x) for x in v))}
-    out["all_in_range_seeds"] = int(sum(all(inside(r[k]) for k in STAT_KEYS) for r in rows))
+                  "in_range": int(sum(in_range(x) for x in v))}
+    out["all_in_range_seeds"] = int(sum(all(in_range(r[k]) for k in STAT_KEYS) for r in rows))
     return out
 
 

@@ -191,7 +191,7 @@ class SumoLoopPlant:
             if self.config.vehicles == "sensed":  # the sensed vehicles do not reach the count point: SUMO's loops there
                 out["q_bottleneck"] = loops.per_period("bn", p.t0, dt, n_done) / dt
         out["totals"] = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in totals.items()}
-        if getattr(p, "pulse_vehicles", 0):
+        if p.pulse_vehicles:
             out["pulse_vehicles"] = int(p.pulse_vehicles)
         if self.keep_trajectories and traj is not None:
             out["trajectories"] = {**traj, "vehicle_id": p.vehicle_names(traj["vehicle_id"])}
