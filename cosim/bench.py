@@ -85,9 +85,7 @@ def run_bench(quick: bool = False) -> dict:
     out["loop_overhead"] = loop_overhead(sc, 1 if quick else 5)
     out["gain_acquisition_s"] = bench_gain_acquisition(sc)
     out["study_throughput"] = bench_study_throughput(12 if quick else 120)
-    out["sumo_detector_sensing"] = bench_sumo(300.0 if quick else 900.0, sensing="detectors")
-    out["sumo"] = bench_sumo(300.0 if quick else 900.0)  # the default sensing: what the comparisons run
-    out["sumo_detectors_over_trajectory_sensing"] = _modes_ratio(out["sumo_detector_sensing"], out["sumo"])
+    out.update(_sumo_entries(quick))
     out["ratios"] = {
         "kernel_solve_N100_over_closed_form_outlet": ks["100"] / out["closed_form_outlet_eval_s"],
         "kernel_solve_N100_over_backstepping_step": ks["100"] / per["backstepping"],
@@ -95,13 +93,19 @@ def run_bench(quick: bool = False) -> dict:
     return out
 
 
+def _sumo_entries(quick: bool) -> dict:
+    """``sumo``: the closed loop without trajectories (SUMO's cell detectors, what ``cosim sumo`` runs in
+    the sensed mode); ``sumo_trajectory_sensing``: every vehicle read each step; their own costs."""
+    T, repeat = (300.0, 1) if quick else (900.0, 3)
+    det = bench_sumo(T, sensing="detectors", repeat=repeat)
+    tra = bench_sumo(T, sensing="trajectories", repeat=repeat)
+    return {"sumo": det, "sumo_trajectory_sensing": tra, "sumo_detectors_over_trajectory_sensing": _modes_ratio(det, tra)}
+
+
 def bench_sumo_only(quick: bool = False) -> dict:
     """The SUMO entries of ``run_bench`` alone (``python -m bench --only sumo``)."""
-    T = 300.0 if quick else 900.0
-    det, tra = bench_sumo(T, sensing="detectors"), bench_sumo(T)
     return {"machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()},
-            "quick": quick, "sumo": tra, "sumo_detector_sensing": det,
-            "sumo_detectors_over_trajectory_sensing": _modes_ratio(det, tra)}
+            "quick": quick, **_sumo_entries(quick)}
 
 
 def _modes_ratio(det: dict, tra: dict) -> dict:
@@ -168,7 +172,7 @@ def bench_gain_acquisition(sc) -> dict:
     return res
 
 
-def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "trajectories") -> dict:
+def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "trajectories", repeat: int = 3) -> dict:
     """Real-time factor of the default SUMO scenario with exact backstepping in the loop (libsumo),
     and, as this machine's reference in the same run, the SUMO binary alone on the configuration that
     run wrote (same network, demand, detectors and emission output; no TraCI) with the meter's signal
@@ -177,60 +181,88 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
     over SUMO itself. Also timed: SUMO alone on the meter's shipped fixed program (the reference
     before the replay; the ramp then flows freely, which is cheaper for SUMO than a held queue).
 
-    closed_loop_over_sumo_alone is the ratio of the wall times; on a machine shared with other jobs
-    the two runs see different loads, so the CPU times (this process plus its children, e.g.
-    netconvert; the SUMO binary as a child) and their ratio are reported as well, with the load
-    average before and after. vehicles: the plant's ``SumoPlantConfig.vehicles`` mode; sensing: its
-    ``SensingParams.source`` ("trajectories": the default, every vehicle near the segment read each
-    step; "detectors": SUMO's cell detectors, which the SUMO-alone run then evaluates too, since they
-    are part of the configuration).
+    As for the other entries, the one-time costs of a process are paid before timing: a 60 s closed
+    loop of the same configuration first (imports, JIT compilation, the controller's gains, the
+    network: ``sumo_net.network.build_network`` converts a network once per process); its wall time is
+    reported as ``warm_up_run_s`` beside the timed runs. Then ``repeat`` rounds of (closed loop, SUMO
+    alone on its replayed signal, SUMO alone on the fixed program), interleaved so that a slow spell
+    of the machine hits both sides; the times are the medians over the rounds (``rounds`` holds each
+    round's), and ``closed_loop_over_sumo_alone`` is median wall / median SUMO alone.
 
-    ``cosim bench`` reports ``sumo`` with the default sensing (what the comparisons run) and
-    ``sumo_detector_sensing`` with SUMO's cell detectors, each against SUMO alone on its own
-    configuration; ``sumo_detectors_over_trajectory_sensing`` compares the two loops' own costs (the
-    detectors make SUMO itself slower, so their lower ratio is not a faster loop)."""
+    On a machine shared with other jobs the two sides see different loads, so the CPU times (this
+    process plus its children, e.g. netconvert; the SUMO binary as a child) and their ratio are
+    reported as well, with the load average before and after. vehicles: the plant's
+    ``SumoPlantConfig.vehicles`` mode; sensing: its ``SensingParams.source`` ("detectors": SUMO's cell
+    detectors aggregate the Edie cells, no vehicle is read per step, which the SUMO-alone run then
+    evaluates too, since they are part of the configuration; "trajectories": every vehicle near the
+    segment read each step).
+
+    ``cosim bench`` reports ``sumo`` for the loop as ``cosim sumo`` runs it when no trajectories are
+    requested (SUMO's cell detectors), ``sumo_trajectory_sensing`` for the loop that reads every
+    vehicle each step (``--sensing trajectories``, what ``--vehicles all`` needs), each against SUMO
+    alone on its own configuration, and ``sumo_detectors_over_trajectory_sensing`` the two closed
+    loops' own costs (below 1: the detector loop is the cheaper one in absolute terms too)."""
     import resource  # lazy: resource is POSIX-only and `cosim --help` loads this module  # noqa: PLC0415
 
     def cpu(who):
         u = resource.getrusage(who)
         return u.ru_utime + u.ru_stime
 
+    if not (isinstance(repeat, int) and repeat >= 1):
+        raise ValueError(f"repeat must be a whole number >= 1, got {repeat!r}")
     load_before = os.getloadavg()
+    rounds = []
     try:
+        sens = replace(plant_config().sensing, source=sensing)
+        plant = {"vehicles": vehicles, "sensing": sens}
         with tempfile.TemporaryDirectory() as d:
-            t0, c0, k0 = time.perf_counter(), cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
-            sens = replace(plant_config().sensing, source=sensing)
-            r = run_case("backstepping", 1, T=T, out_dir=d,
-                         plant={"vehicles": vehicles, "sensing": sens})
-            wall = time.perf_counter() - t0
-            cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
-            horizon = r.meta["config"]["warmup"] + T
-            replay = write_signal_replay(Path(d) / "replay.add.xml", r.extras["signal_t"], r.extras["signal_state"],
-                                         horizon + 1.0)
-            cfg_text = (Path(d) / "run.sumocfg").read_text()
-            added = re.search(r'<additional-files value="([^"]*)"', cfg_text).group(1)
-            cmd = [find_binary("sumo"), "-c", str(Path(d) / "run.sumocfg"), "--end", f"{horizon:g}"]
+            t0 = time.perf_counter()
+            run_case("backstepping", 1, T=60.0, out_dir=str(Path(d) / "warm"), plant=plant)
+            warm = time.perf_counter() - t0
+            for k in range(repeat):
+                run_dir = Path(d) / f"run{k}"
+                t0, c0, k0 = time.perf_counter(), cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
+                r = run_case("backstepping", 1, T=T, out_dir=str(run_dir), plant=plant)
+                wall = time.perf_counter() - t0
+                cpu_loop = cpu(resource.RUSAGE_SELF) - c0 + cpu(resource.RUSAGE_CHILDREN) - k0
+                horizon = r.meta["config"]["warmup"] + T
+                replay = write_signal_replay(run_dir / "replay.add.xml", r.extras["signal_t"],
+                                             r.extras["signal_state"], horizon + 1.0)
+                cfg_text = (run_dir / "run.sumocfg").read_text()
+                added = re.search(r'<additional-files value="([^"]*)"', cfg_text).group(1)
+                cmd = [find_binary("sumo"), "-c", str(run_dir / "run.sumocfg"), "--end", f"{horizon:g}"]
 
-            def alone_run(extra):
-                t1, k1 = time.perf_counter(), cpu(resource.RUSAGE_CHILDREN)
-                subprocess.run(cmd + extra, check=True, capture_output=True)
-                return time.perf_counter() - t1, cpu(resource.RUSAGE_CHILDREN) - k1
+                def alone_run(extra, cmd=cmd):
+                    t1, k1 = time.perf_counter(), cpu(resource.RUSAGE_CHILDREN)
+                    subprocess.run(cmd + extra, check=True, capture_output=True)
+                    return time.perf_counter() - t1, cpu(resource.RUSAGE_CHILDREN) - k1
 
-            # the closed loop's own signal replayed as a fixed-time program: the same simulation
-            alone, cpu_alone = alone_run(["--additional-files", f"{added},{replay}"])
-            fixed, _ = alone_run([])  # the meter's shipped fixed program (other traffic on the ramp)
+                # the closed loop's own signal replayed as a fixed-time program: the same simulation
+                alone, cpu_alone = alone_run(["--additional-files", f"{added},{replay}"])
+                fixed, _ = alone_run([])  # the meter's shipped fixed program (other traffic on the ramp)
+                rounds.append({"wall_s": wall, "sumo_alone_s": alone, "sumo_alone_fixed_signal_s": fixed,
+                               "closed_loop_cpu_s": cpu_loop, "sumo_alone_cpu_s": cpu_alone,
+                               "closed_loop_over_sumo_alone": wall / alone})
     except Exception as e:  # noqa: BLE001
         return {"error": f"{type(e).__name__}: {e}"}
+
+    def med(key):
+        return statistics.median(x[key] for x in rounds)
+
     s = r.summary
+    wall, alone, fixed = med("wall_s"), med("sumo_alone_s"), med("sumo_alone_fixed_signal_s")
+    cpu_loop, cpu_alone = med("closed_loop_cpu_s"), med("sumo_alone_cpu_s")
+    horizon = r.meta["config"]["warmup"] + T
     return {"controlled_s": T, "warmup_s": r.meta["config"].get("warmup", None), "vehicles": vehicles,
-            "sensing": sensing,
+            "sensing": sensing, "repeat": repeat, "warm_up_run_s": warm,
             "wall_s": wall,
-            "real_time_factor_incl_warmup": s["rtf"], "per_step_controller_s": s["per_step_controller_s"],
+            "real_time_factor_incl_warmup": horizon / wall, "per_step_controller_s": s["per_step_controller_s"],
             "sumo_alone_s": alone, "sumo_alone_real_time_factor": horizon / alone,
             "closed_loop_over_sumo_alone": wall / alone,
             "sumo_alone_fixed_signal_s": fixed, "closed_loop_over_sumo_alone_fixed_signal": wall / fixed,
             "closed_loop_cpu_s": cpu_loop, "sumo_alone_cpu_s": cpu_alone,
             "closed_loop_over_sumo_alone_cpu": cpu_loop / cpu_alone if cpu_alone > 0 else float("nan"),
+            "rounds": rounds,
             "load_average_1min_before_after": [load_before[0], os.getloadavg()[0]]}
 
 
@@ -277,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", choices=("all", "sumo"), default="all",
-                    help="sumo: only the SUMO closed loop's entries (sumo, sumo_detector_sensing)")
+                    help="sumo: only the SUMO closed loop's entries (sumo, sumo_trajectory_sensing)")
     args = ap.parse_args(argv)
     rep = run_bench(args.quick) if args.only == "all" else bench_sumo_only(args.quick)
     print(json.dumps(rep, indent=None if args.json else 2))

@@ -28,6 +28,7 @@ binary is called.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import shutil
@@ -344,6 +345,15 @@ def build_network(params: NetworkParams, folder: Path | str, netconvert: str | N
     """
     files = write_plain_xml(params, folder)
     exe = netconvert or find_binary("netconvert")
+    key = _plain_digest(files, exe)
+    done = _BUILT.get(key)
+    if done is not None:  # the same plain XML converted before in this process: the same bytes, up to
+        # the input and output paths that netconvert writes into the file's header comment
+        before, data = done
+        for f in (files.nodes, files.edges, files.connections, files.types, files.tllogic, files.net):
+            data = data.replace(f'value="{before / f.name}"'.encode(), f'value="{f}"'.encode(), 1)
+        files.net.write_bytes(data)
+        return files
     cmd = [
         exe,
         "--node-files", str(files.nodes),
@@ -365,4 +375,20 @@ def build_network(params: NetworkParams, folder: Path | str, netconvert: str | N
     if proc.returncode != 0 or not files.net.is_file():
         msg = "\n".join(m for m in (proc.stdout.strip(), proc.stderr.strip()) if m) or "(no message)"
         raise RuntimeError(f"netconvert failed (exit {proc.returncode}) building {files.net}:\n{msg}")
+    if len(_BUILT) >= 16:
+        _BUILT.pop(next(iter(_BUILT)))
+    _BUILT[key] = (files.net.parent, files.net.read_bytes())
     return files
+
+
+# netconvert's output per digest of its input files and binary, for this process (the 16 latest): a
+# study runs many cases on one network, and netconvert (0.1-0.2 s a call) writes the same bytes for
+# the same input
+_BUILT: dict[str, tuple[Path, bytes]] = {}  # digest -> (folder, net.xml)
+
+
+def _plain_digest(files: "NetworkFiles", exe: str) -> str:
+    h = hashlib.sha256(str(exe).encode())
+    for f in (files.nodes, files.edges, files.connections, files.types, files.tllogic):
+        h.update(b"\0" + Path(f).read_bytes())
+    return h.hexdigest()

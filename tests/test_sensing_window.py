@@ -88,3 +88,27 @@ def test_bad_window_options_exit_2_with_one_line(argv, option, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and option in err[0]
+
+
+@pytest.mark.parametrize("argv, source", [([], "detectors"), (["--vehicles", "all"], "trajectories"),
+                                          (["--sensing", "trajectories"], "trajectories")])
+def test_cosim_sumo_senses_by_detectors_unless_trajectories_are_needed(argv, source, monkeypatch, tmp_path):
+    """`cosim sumo` keeps no trajectories: in the sensed mode SUMO's cell detectors aggregate the cells
+    (the same Edie fields, tests/test_sumo_detector_sensing.py); --vehicles all reads every vehicle."""
+    import cosim.cli.sumo as cli_sumo
+    from cosim.cli import main
+    from cosim.sumo.plant import SensingParams
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_run_case(name, seed, T, dt, out_dir, calibration, plant, scenario):
+        seen.update(plant)
+        raise Stop
+
+    monkeypatch.setattr(cli_sumo, "run_case", fake_run_case)
+    with pytest.raises(Stop):
+        main(["sumo", "--duration", "60", "--out", str(tmp_path), *argv])
+    assert seen.get("sensing", SensingParams()).source == source

@@ -527,3 +527,29 @@ def test_meter_range_config_and_refusals(capsys):
     assert main(["--rates", "abc"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "--rates" in err[0] and "--rates" in err[1]
+
+
+@needs_sumo
+def test_a_network_is_converted_once_per_process(tmp_path, monkeypatch):
+    """build_network runs netconvert once per distinct input: a second folder with the same network gets
+    the same file (its own paths in the header), a changed network is converted anew."""
+    import sumo_net.network as netmod
+
+    calls = []
+    real = subprocess.run
+    monkeypatch.setattr(netmod, "_BUILT", {})
+    monkeypatch.setattr(netmod.subprocess, "run", lambda cmd, **kw: calls.append(cmd) or real(cmd, **kw))
+
+    def text(folder):
+        t = (folder / "onramp.net.xml").read_text().replace(str(folder), "DIR")
+        return "".join(line for line in t.splitlines(keepends=True) if "generated on" not in line)
+
+    build_network(NetworkParams(), tmp_path / "a")
+    build_network(NetworkParams(), tmp_path / "b")
+    assert len(calls) == 1 and text(tmp_path / "a") == text(tmp_path / "b")
+    assert str(tmp_path / "a") not in (tmp_path / "b" / "onramp.net.xml").read_text()
+    build_network(NetworkParams(segment_length=600.0), tmp_path / "c")
+    assert len(calls) == 2 and text(tmp_path / "c") != text(tmp_path / "a")
+    monkeypatch.setattr(netmod, "_BUILT", {})
+    build_network(NetworkParams(), tmp_path / "d")  # netconvert itself writes what the memo gave
+    assert len(calls) == 3 and text(tmp_path / "d") == text(tmp_path / "b")

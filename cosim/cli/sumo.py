@@ -104,8 +104,8 @@ def _seeds(text: str) -> list[int]:
 
 
 SENSING_HELP = ("where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
-                "(default) or SUMO's lane-area detectors per cell (no vehicle read per step; needs --vehicles "
-                "sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
+                "(trajectories) or SUMO's lane-area detectors per cell (detectors: no vehicle read per step; needs "
+                "--vehicles sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
 SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim-4l, the default; sumo-ngsim; sumo-strong-waves; their -vsl "
                  "variants with a speed-limit zone; cosim list) or a scenario .json file")
 
@@ -122,8 +122,9 @@ def register(sub) -> None:
     p.add_argument("--vehicles", default="sensed", choices=("sensed", "all"),
                    help="vehicles read every SUMO step: those near the segment (fast, default) or all of them "
                         "(exact per-vehicle mode: network-wide braking events)")
-    p.add_argument("--sensing", default="trajectories", choices=("trajectories", "detectors"),
-                   help=SENSING_HELP)
+    p.add_argument("--sensing", default=None, choices=("trajectories", "detectors"),
+                   help=SENSING_HELP + "; default: detectors with --vehicles sensed (no trajectories are kept), "
+                   "trajectories with --vehicles all")
     p.add_argument("--seed", type=int, default=1, help="seed of the demand draw and of SUMO (default 1)")
     p.add_argument("--calibration", default=None,
                    help="design model: a calibration .json, 'fd' (default: the shipped FD calibration) or 'identified'")
@@ -162,7 +163,7 @@ def register(sub) -> None:
                    help="vehicles read every SUMO step: all (default here: the table's braking events; sensed with "
                         "--sensing detectors) or only those near the segment (faster; no hard braking, no ramp share)")
     p.add_argument("--sensing", default="trajectories", choices=("trajectories", "detectors"),
-                   help=SENSING_HELP)
+                   help=SENSING_HELP + " (default here: trajectories, which --vehicles all needs)")
     p.add_argument("--calibration", default=None, help="design model: a calibration .json, 'fd' (default) or 'identified'")
     p.add_argument("--no-resume", action="store_true", help="recompute runs already in --out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -246,6 +247,8 @@ def cmd_sumo(args) -> int:
                          f"and --ramp-lanes {args.ramp_lanes} the meter's shortest cycle allows at most {bound:.0f} veh/h")
     plant.update(meter_overrides(args.queue_max, args.cars_per_green, args.ramp_lanes, args.amber,
                                  None if args.r_max is None else r_max / 3600.0))
+    if args.sensing is None:  # no trajectories are kept: SUMO's detectors aggregate the cells
+        args.sensing = "detectors" if args.vehicles == "sensed" else "trajectories"
     plant.update(sensing_overrides(args.window, args.vehicles, args.dt, args.sensing))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration,
                    plant=plant, scenario=args.scenario)

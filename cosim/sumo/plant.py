@@ -47,6 +47,7 @@ libsumo is imported only inside methods, so importing this module needs no SUMO 
 
 from __future__ import annotations
 
+import bisect
 import collections
 import contextlib
 import functools
@@ -519,7 +520,8 @@ class SumoPlant:
         routes = write_routes(demand, self.work_dir / "demand.rou.xml", cfg.network.mainline_route())
         # scheduled departure times per stream, to count vehicles waiting for insertion (SUMO's
         # pending list also holds vehicles loaded ahead of their departure time)
-        self._scheduled = {k: np.sort(np.round(v[0], 2)) for k, v in generate_departures(demand).items()}
+        # (sorted lists: bisect on a list is ten times cheaper per step than numpy's searchsorted)
+        self._scheduled = {k: np.sort(np.round(v[0], 2)).tolist() for k, v in generate_departures(demand).items()}
         self._departed = {"main": 0, "ramp": 0, "pulse": 0}
         self._demand = demand
         # the inflow pulse's own stream: an independent child of the demand's seed (generate_departures
@@ -570,7 +572,7 @@ class SumoPlant:
         # the meter's stop line: the junction lanes behind it (one per head) and the edge to the merge
         self._meter_lanes = tuple(f":{netmod.METER_TLS}_0_{i}" for i in range(cfg.meter.heads))
         self._names: dict[str, int] = {}
-        n_veh = max(1024, sum(v.size for v in self._scheduled.values()) + 64)
+        n_veh = max(1024, sum(len(v) for v in self._scheduled.values()) + 64)
         for name, fill, dtype, width in _PER_VEHICLE:
             setattr(self, name, np.full((n_veh, *width), fill, dtype))
         self._prev_idx = np.zeros(0, np.intp)
@@ -732,7 +734,7 @@ class SumoPlant:
 
     def _waiting(self, stream: str) -> int:
         """Vehicles of a stream whose departure time has come but that SUMO has not inserted yet."""
-        due = int(np.searchsorted(self._scheduled[stream], self.sumo_time, side="right"))
+        due = bisect.bisect_right(self._scheduled[stream], self.sumo_time)
         return max(due - self._departed[stream], 0)
 
     def step(self, q_out: float, dt: float, q_in: float | None = None) -> None:
@@ -941,14 +943,15 @@ class SumoPlant:
                     tot["tts_seg"] += np.count_nonzero(g) * h
                     tot["ttd_seg"] += float(v[g].sum()) * h
                 running = ls.vehicle.getIDCount() if exact else self._n_running
-                tot["tts_net"] += (running + pend_ramp + self._waiting("main")) * h
+                pend_main = self._waiting("main")
+                tot["tts_net"] += (running + pend_ramp + pend_main) * h
                 tot["arrived"] += arrived
                 tot["teleports"] += ls.simulation.getStartingTeleportNumber()
                 tot["collisions"] += ls.simulation.getCollidingVehiclesNumber()
             if zone is not None:
                 zone_sum += count_edge(zone)
             if record:  # upstream of x = 0: the buffer (and the zone) plus the mainline vehicles not yet inserted
-                tot["tts_up"] += (sum(map(count_edge, up_edges)) + self._waiting("main")) * h
+                tot["tts_up"] += (sum(map(count_edge, up_edges)) + pend_main) * h
             state = self.meter.advance(h, rate, per_head, queue)
             override_steps += self.meter.override
             if state != self._signal:
