@@ -22,7 +22,7 @@ import multiprocessing
 import sys
 from dataclasses import replace
 
-from cosim.sumo.realism import STAT_KEYS, i80_stats, ratios, sumo_stats
+from cosim.sumo.realism import STAT_KEYS, i80_stats, in_range, ratios, sumo_stats
 from cosim.sumo.scenarios import load_sumo_scenario
 from sumo_net.demand import DemandProfile
 from sumo_net.vtypes import CarVariant
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
                 print(c["name"], s, "FAILED", e, flush=True)
                 continue
             r = ratios(st, real)
-            ok = all(0.8 <= v <= 1.25 for v in r.values())
+            ok = all(map(in_range, r.values()))
             obj = objective(r)
             print(f"{c['name']:28s} s{s} J={obj:.3f} " + " ".join(f"{k[:8]}={r[k]:.2f}" for k in STAT_KEYS)
                   + f" end={st['end_speed_kmh']:.0f}kmh out={st['outflow_veh_h']:.0f} {'OK' if ok else ''}", flush=True)
