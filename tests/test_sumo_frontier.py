@@ -60,9 +60,7 @@ def test_design_calibration_is_reused_only_for_its_operating_point(tmp_path, mon
 
     def fake_calibrate(config, seed, T, out):  # records the call; writes what the reuse check reads
         made.append((config.demand.ramp.base, config.q_warmup, seed, T))
-        out.write_text(json.dumps({"sumo": {"open_loop_command": config.q_warmup,
-                                            "config": {"demand": {"ramp": {"kind": "constant",
-                                                                           "base": config.demand.ramp.base}}}}}))
+        out.write_text(json.dumps({"sumo": {"open_loop_command": config.q_warmup, "config": config.to_dict()}}))
 
     monkeypatch.setattr(sf, "calibrate_segment", fake_calibrate)  # the name the frontier module calls
     assert design_calibration({"cc2_m": 8.0}, tmp_path, progress=False) is None
@@ -72,10 +70,13 @@ def test_design_calibration_is_reused_only_for_its_operating_point(tmp_path, mon
     assert made[0][0] == pytest.approx(0.15) and made[0][2:] == (0, 1800.0)
     assert design_calibration({**pt, "cc2_m": 12.0}, tmp_path, progress=False) == path and len(made) == 1
     data = json.loads(path.read_text())
-    data["sumo"]["open_loop_command"] += 0.01  # another fixed rate: calibrated again
+    data["sumo"]["config"]["warmup_q_out"] += 0.01  # made on another fixed rate: calibrated again
     path.write_text(json.dumps(data))
     design_calibration(pt, tmp_path, progress=False)
     assert len(made) == 2
+    design_calibration(pt, tmp_path, progress=False, scenario="sumo-ngsim")  # another scenario's plant
+    assert len(made) == 3
+    assert design_calibration(pt, tmp_path, progress=False, scenario="sumo-ngsim") == path and len(made) == 3
 
 
 @pytest.mark.parametrize("text, msg", [

@@ -129,24 +129,24 @@ def design_calibration(point: dict[str, float], out: Path, progress: bool = True
     """The design calibration of the point's ramp demand (None without one): OUT/design/<demand tag>
     _calibration.json, made by ``calibrate_segment`` (what ``cosim sumo-calibrate`` runs: seed 0, 1800 s
     after the warm-up) on the scenario with only the demand and the fixed rate changed, and reused when
-    a file of the same open-loop command and ramp demand is there."""
+    a file made on the same plant configuration (scenario, demand, meter, vehicle types: the whole
+    ``SumoPlantConfig``) is there."""
     dem = demand_overrides(point, scenario)
     if not dem:
         return None
+    config = plant_config(scenario, **dem)
     path = (out / "design" / f"ramp_demand_veh_h{point['ramp_demand_veh_h']:g}_calibration.json").resolve()
     if path.is_file():
         try:
-            sumo = json.loads(path.read_text())["sumo"]
-            ramp = sumo["config"]["demand"]["ramp"]
-            if (abs(sumo["open_loop_command"] - dem["warmup_q_out"]) < 1e-9 and ramp["kind"] == "constant"
-                    and abs(ramp["base"] - dem["ramp_demand"]) < 1e-12):
+            made_on = json.loads(path.read_text())["sumo"]["config"]
+            if made_on == json.loads(json.dumps(config.to_dict())):
                 return path
         except (ValueError, KeyError, TypeError):
-            pass  # unreadable or another operating point: calibrate again
+            pass  # unreadable: calibrate again
     if progress:
         print(f"design calibration for ramp demand {point['ramp_demand_veh_h']:g} veh/h -> {path}", flush=True)
     path.parent.mkdir(parents=True, exist_ok=True)
-    calibrate_segment(plant_config(scenario, **dem), seed=0, T=1800.0, out=path)
+    calibrate_segment(config, seed=0, T=1800.0, out=path)
     return path
 
 
