@@ -251,7 +251,12 @@ class ARZPlant:
 
     def advance(self, state: ARZState, q_out: float, dt: float, cfl: float = 0.9,
                 q_in: float | None = None) -> ARZState:
-        """Advance by dt with as many equal CFL-safe substeps as needed (same q_out, and q_in when given)."""
+        """Advance by dt with as many equal CFL-safe substeps as needed (same q_out, and q_in when given).
+
+        The substeps are planned from the state's largest characteristic speed at the start, at Courant
+        number cfl. Should the speeds grow within dt so far that the next substep would exceed
+        ``cfl_max`` (a long control period on a strongly perturbed state), the rest of dt is planned
+        anew from the current state, in equal substeps again; otherwise the substeps are those planned."""
         if not (dt > 0 and math.isfinite(dt) and math.isfinite(q_out)) or (
                 q_in is not None and not (math.isfinite(q_in) and q_in >= 0)):
             return self.step(state, q_out, dt, q_in)  # raises the clear error
@@ -261,11 +266,19 @@ class ARZPlant:
         mass_out = 0.0
         mass_in = 0.0
         sat = False
-        for k in range(n):
-            state = self._step(state, q_out, h, smax if k == 0 else self.max_speed(state), q_in)
+        steps, done, first = n, 0, True  # substeps of the current plan, of them taken
+        while done < steps:
+            s = smax if first else self.max_speed(state)
+            if not first and math.isfinite(s) and h * s > self.cfl_max * self.dx:  # re-plan the rest of dt
+                left = (steps - done) * h
+                steps, done = max(1, math.ceil(left * s / (cfl * self.dx))), 0
+                h = left / steps
+            first = False
+            state = self._step(state, q_out, h, s, q_in)
             mass_out += state.q_out * h
             mass_in += state.q_in * h
             sat = sat or state.saturated
+            done += 1
         if n > 1:
             state = ARZState(state.t, state.rho, state.y, mass_out / dt, sat, mass_in / dt, state.queue)
         return state

@@ -227,3 +227,36 @@ def test_linear_plant_round_trips_fields():
     rt, vt, qt = p.deviations(s)
     assert np.allclose(qt, qd, atol=1e-15) and np.allclose(vt, vd, atol=1e-15)
     assert np.allclose(qt, eq.rho_star * vt + eq.v_star * rt, atol=1e-15)
+
+
+def test_advance_replans_when_the_speeds_grow_within_the_period():
+    """A long period on a strongly perturbed state: speeds grow so far within dt that the substeps planned
+    at its start would break the CFL limit (plain equal substeps raise); advance plans the rest anew, keeps
+    every substep's Courant number <= cfl_max, ends at t + dt and conserves the vehicles."""
+    fd = ThreeParameter.from_units(1079.27, 21.64, 0.15, 400.0)  # the SUMO default's design calibration
+    eq = Equilibrium(fd, 0.15566)
+    p = ARZPlant(fd, 60.0, 1000.0, 40, eq.q_star)
+    s = _sinusoid(p, eq, amp=0.3)
+    q, dt = 1.3, 120.0
+    smax = p.max_speed(s)
+    n = int(np.ceil(dt * smax / (0.9 * p.dx)))
+    with pytest.raises(CFLError):  # the equal substeps planned at the start
+        st = s
+        for k in range(n):
+            st = p._step(st, q, dt / n, smax if k == 0 else p.max_speed(st))
+    courants = []
+    real = p._step
+
+    def spy(state, q_out, h, smax, q_in=None):
+        courants.append(h * smax / p.dx)
+        return real(state, q_out, h, smax, q_in)
+
+    object.__setattr__(p, "_step", spy)
+    s2 = p.advance(s, q, dt)
+    assert s2.t == pytest.approx(s.t + dt, abs=1e-9) and len(courants) > n and max(courants) <= p.cfl_max
+    expected = p.mass(s) + (s2.q_in - s2.q_out) * dt  # the period's mean boundary flows
+    assert p.mass(s2) == pytest.approx(expected, rel=1e-12)
+    # a period whose speeds stay within the plan: the planned equal substeps, as before
+    courants.clear()
+    p.advance(s, q, 30.0)
+    assert len(courants) == int(np.ceil(30.0 * smax / (0.9 * p.dx)))
