@@ -159,7 +159,7 @@ def test_cli_json_keys(tmp_path, capsys):
     assert set(rep["ratios"]) == set(STAT_KEYS)
     assert {"i80", "sumo", "scenario", "seed", "duration_s", "all_within_20pct"} <= set(rep)
     assert rep["scenario"] == "sumo-ngsim" and len(rep["sumo"]["spots"]) == 3
-    assert rep["i80"]["density_veh_km_lane"] == pytest.approx(43.7, abs=0.1)
+    assert rep["i80"]["density_veh_km_lane"] == pytest.approx(46.9, abs=0.1)
     assert json.loads((tmp_path / "realism.json").read_text())["ratios"] == rep["ratios"]
 
 
@@ -182,38 +182,38 @@ def test_cli_several_seeds_give_medians_and_their_spread(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_default_scenario_matches_i80_where_docs_say_it_does():
-    """The documented run of sumo-ngsim (seed 0, 1000 s after the warm-up): density, flow, speed,
-    temporal speed std and the oscillation period within +-20 % of I-80, and the segment end congested
-    (the meter controls the outflow). The other three statistics are NOT within +-20 % (docs/sumo.md,
-    Realism): wave speed (about 2 x too fast), flow spread (0.6 x) and the slow share (1.33 on seed 0,
-    seed-dependent)."""
+    """The documented run of sumo-ngsim (seed 0, 1000 s after the warm-up) against the covered I-80 window
+    (docs/sumo.md, "The I-80 window"): density, speed, the oscillation period and the flow spread within
+    +-20 % of I-80, and the segment end congested (the meter controls the outflow). NOT within +-20 %: the
+    flow (0.79), the slow share (1.51) and the wave speed (2.17, about 2 x too fast); the speed std sits
+    at the band's edge (1.2498) and is not asserted."""
     pytest.importorskip("libsumo")
     from cosim.sumo.realism import i80_stats, sumo_stats
     from cosim.sumo.scenarios import load_sumo_scenario
 
     s = sumo_stats(load_sumo_scenario("sumo-ngsim"), seed=0, T=1000.0)
     r = ratios(s, i80_stats())
-    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "period_s"):
+    for k in ("density_veh_km_lane", "speed_kmh", "period_s", "fd_flow_cv"):
         assert 0.8 <= r[k] <= 1.25, (k, r[k])
-    for k in ("wave_speed_kmh", "fd_flow_cv"):  # the documented misses: a change that fixes them must update the docs
+    for k in ("flow_veh_h_lane", "slow_share", "wave_speed_kmh"):  # the documented misses: a change that fixes them must update the docs
         assert not 0.8 <= r[k] <= 1.25, (k, r[k])
     assert s["end_speed_kmh"] < 40.0
 
 
 @pytest.mark.slow
 def test_four_lane_scenario_matches_i80_where_docs_say_it_does():
-    """The documented seed 0 of sumo-ngsim-4l (docs/sumo.md, "Seed to seed"): density, flow, speed, speed std
-    and the wave speed within +-20 % of I-80; the period and the flow spread not (its documented misses on
-    nearly every seed); the segment end congested."""
+    """The documented seed 0 of sumo-ngsim-4l against the covered I-80 window (docs/sumo.md, "The I-80
+    window"): density, speed, speed std, wave speed and flow spread within +-20 % of I-80; the flow (0.79),
+    the slow share and the period not; the segment end congested."""
     pytest.importorskip("libsumo")
     from cosim.sumo.realism import i80_stats, sumo_stats
     from cosim.sumo.scenarios import load_sumo_scenario
 
     s = sumo_stats(load_sumo_scenario("sumo-ngsim-4l"), seed=0, T=1000.0)
     r = ratios(s, i80_stats())
-    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "wave_speed_kmh"):
+    for k in ("density_veh_km_lane", "speed_kmh", "speed_std_kmh", "wave_speed_kmh", "fd_flow_cv"):
         assert 0.8 <= r[k] <= 1.25, (k, r[k])
-    for k in ("period_s", "fd_flow_cv"):
+    for k in ("flow_veh_h_lane", "slow_share", "period_s"):
         assert not 0.8 <= r[k] <= 1.25, (k, r[k])
     assert s["end_speed_kmh"] < 40.0
 
@@ -233,3 +233,15 @@ def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
     assert ramp.base == ramp.high and ramp.base < r
     lo, hi = m.outflow_range()
     assert lo < cfg.q_warmup < hi
+
+
+def test_the_i80_window_is_covered_by_the_trajectories():
+    """Edie's totals need the whole window observed: every trajectory of the I-80 extract seen inside
+    I80_WINDOW begins by its upstream end and (99 %) runs past its downstream end; the former window
+    380-460 m was not (its last 15 m are past the end of nearly every trajectory)."""
+    from cosim.sumo.realism import I80_WINDOW, i80_coverage
+
+    c = i80_coverage()
+    assert c["vehicles"] > 2000 and c["share_from_x0"] == 1.0 and c["share_to_x1"] >= 0.99
+    old = i80_coverage(window=RealismWindow(380.0, 460.0, I80_WINDOW.t0, I80_WINDOW.t1))
+    assert old["share_to_x1"] < 0.01 and old["share_from_x0"] < 0.95

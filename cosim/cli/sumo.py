@@ -16,7 +16,8 @@ from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identif
                                  write_identified_calibration)
 from cosim.sumo.metering import MeterParams
 from cosim.sumo.plant import SensingParams, SumoPlantConfig
-from cosim.sumo.realism import STAT_KEYS, i80_stats, in_range, ratios, seed_spread, sumo_stats
+from cosim.sumo.realism import (I80_WINDOW, SUMO_WINDOW_LENGTH, STAT_KEYS, i80_stats, in_range, ratios, seed_spread,
+                                sumo_stats)
 from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, scenario_calibration, scenario_name
 from sumo_net.network import find_binary
 
@@ -269,6 +270,11 @@ def cmd_sumo(args) -> int:
     return 0
 
 
+def _i80_where() -> str:
+    w = I80_WINDOW
+    return f"{w.x0:g}-{w.x1:g} m, {w.t1 - w.t0:g} s"
+
+
 def sensing_overrides(window: float | None, vehicles: str = "sensed", dt: float | None = None,
                       source: str = "trajectories") -> dict:
     """Plant overrides for the sensing window (s; None: the control period), the vehicle mode and the
@@ -419,9 +425,9 @@ def cmd_realism(args) -> int:
     if args.json:
         print(json.dumps(rep, default=float))
         return 0
-    print(f"realism: {name} (seed {seed}, {args.duration:g} s open loop, 80 m windows at x = "
+    print(f"realism: {name} (seed {seed}, {args.duration:g} s open loop, {SUMO_WINDOW_LENGTH:g} m windows at x = "
           + ", ".join(f"{w['window']['x0']:g}-{w['window']['x1']:g}" for w in model["spots"])
-          + " m, medians) vs NGSIM I-80 (380-460 m, 1000 s)")
+          + f" m, medians) vs NGSIM I-80 ({_i80_where()})")
     print(f"{'statistic':24s} {'I-80':>10s} {'SUMO':>10s} {'ratio':>7s}")
     for k in STAT_KEYS:
         r = rep["ratios"][k]
@@ -458,7 +464,7 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int
         print(json.dumps(rep, default=float))
         return 0
     print(f"realism: {name}, seeds {args.seeds} ({len(seeds)}), {args.duration:g} s open loop each, vs NGSIM I-80 "
-          "(380-460 m, 1000 s): ratio SUMO / I-80")
+          f"({_i80_where()}): ratio SUMO / I-80")
     print(f"{'statistic':24s} {'I-80':>10s} {'median':>7s} {'min':>7s} {'max':>7s}  seeds in [0.8, 1.25]")
     for k in STAT_KEYS:
         sp = rep["spread"][k]

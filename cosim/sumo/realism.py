@@ -26,7 +26,7 @@ Statistics (keys of the result; SI inside, the units are in the names):
   the wave speed c solves tau = -d / c in least squares over the pairs (d = x_j - x_i):
   c = -sum(d^2) / sum(d tau).
 - ``fd_flow_cv``: spread of the flow-density cloud, the coefficient of variation of the cell flows
-  (std / mean). Why this one: on an 80 m window in congestion the cloud is a blob, not a branch,
+  (std / mean). Why this one: on a 60-80 m window in congestion the cloud is a blob, not a branch,
   so its slope is dominated by noise; the flow spread says how strongly the waves modulate the
   throughput, which the mean flow (centre) does not.
 
@@ -277,9 +277,14 @@ def seed_spread(rows: list[dict]) -> dict:
 # the two data sources
 
 I80_FILE = "data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
-I80_WINDOW = RealismWindow(380.0, 460.0, 1.0, 1001.0)  # the whole camera-6 stretch, lanes 1-6, 1000 s
+# The stretch of camera 6 that every trajectory covers, lanes 1-6, 1000 s. The file spans 378.7-462.8 m, but
+# the trajectories do not: every one starts by 382.6 m, and 99 % run past 445 m (half end before 454 m, 5 %
+# before 447 m), so Edie cells beyond about 445 m miss the ends of most trajectories (``i80_coverage``).
+# Until session 8 the window was 380-460 m, whose last cell held only part of the vehicles' time there:
+# density, flow and flow spread came out 7 %, 8 % and 41 % off (docs/sumo.md, "The I-80 window").
+I80_WINDOW = RealismWindow(383.0, 443.0, 1.0, 1001.0)
 SUMO_SPOTS = (0.3, 0.5, 0.7)  # window centres as fractions of the segment length
-SUMO_WINDOW_LENGTH = 80.0  # m, as I80_WINDOW
+SUMO_WINDOW_LENGTH = 60.0  # m, as I80_WINDOW
 SUMO_DURATION = 1000.0  # s after the warm-up, as I80_WINDOW
 
 
@@ -292,6 +297,33 @@ def i80_stats(path: str | None = None) -> dict:
     p = Path(path) if path else Path(__file__).resolve().parents[2] / I80_FILE
     tr = read_trajectories(p, lanes="1-6")
     return {**realism_stats(tr.vehicle_id, tr.t, tr.x, tr.lane, I80_WINDOW), "source": str(p)}
+
+
+def i80_coverage(path: str | None = None, window: RealismWindow = I80_WINDOW) -> dict:
+    """How much of ``window``'s road the shipped I-80 trajectories cover: of the vehicles seen inside it
+    (lanes 1-6, within its times, not cut by the file's first or last second), the share whose samples
+    begin at or before x0 and the share whose samples run to x1 or beyond, and the quantiles of where
+    the trajectories begin and end (m)."""
+    from pathlib import Path  # noqa: PLC0415
+
+    from calibration.readers import read_trajectories  # lazy: pandas + pyarrow (about 1 s) only to read the I-80 file  # noqa: PLC0415
+
+    p = Path(path) if path else Path(__file__).resolve().parents[2] / I80_FILE
+    tr = read_trajectories(p, lanes="1-6")
+    ids, inv = np.unique(tr.vehicle_id, return_inverse=True)
+    lo, hi = np.full(ids.size, np.inf), np.full(ids.size, -np.inf)
+    t_lo, t_hi = np.full(ids.size, np.inf), np.full(ids.size, -np.inf)
+    np.minimum.at(lo, inv, tr.x)
+    np.maximum.at(hi, inv, tr.x)
+    np.minimum.at(t_lo, inv, tr.t)
+    np.maximum.at(t_hi, inv, tr.t)
+    t0, t1 = float(tr.t.min()), float(tr.t.max())
+    seen = (hi > window.x0) & (lo < window.x1) & (t_lo > max(window.t0, t0) + 1.0) & (t_hi < min(window.t1, t1) - 1.0)
+    q = [0.0, 0.01, 0.05, 0.5, 0.95, 0.99, 1.0]
+    return {"vehicles": int(seen.sum()), "share_from_x0": float(np.mean(lo[seen] <= window.x0)),
+            "share_to_x1": float(np.mean(hi[seen] >= window.x1)),
+            "start_x_quantiles": dict(zip(map(str, q), np.quantile(lo[seen], q).tolist())),
+            "end_x_quantiles": dict(zip(map(str, q), np.quantile(hi[seen], q).tolist()))}
 
 
 def spot_windows(L: float, T: float, length: float = SUMO_WINDOW_LENGTH, spots=SUMO_SPOTS) -> list[RealismWindow]:
