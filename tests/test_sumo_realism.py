@@ -218,7 +218,30 @@ def test_four_lane_scenario_matches_i80_where_docs_say_it_does():
     assert s["end_speed_kmh"] < 40.0
 
 
-@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l"])
+@pytest.mark.slow
+def test_dense_scenario_reproduces_its_search_run():
+    """sumo-ngsim-4l-dense, the plant closest to I-80 against the covered window (docs/sumo.md, "The I-80
+    window": 7 of 8 ten-seed medians in range): its seed 0 is the search's run of its candidate
+    (bench/realism_candidate_covered_best.json, the same metering rate), with density, flow, speed, speed
+    std, slow share and wave speed within +-20 % of I-80 and the period and the flow spread not."""
+    pytest.importorskip("libsumo")
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    s = sumo_stats(load_sumo_scenario("sumo-ngsim-4l-dense"), seed=0, T=1000.0)
+    r = ratios(s, i80_stats())
+    searched = {"density_veh_km_lane": 0.8501, "flow_veh_h_lane": 0.8288, "speed_kmh": 0.975, "speed_std_kmh": 1.0658,
+                "slow_share": 1.0213, "period_s": 0.4513, "wave_speed_kmh": 1.0614, "fd_flow_cv": 0.7597}
+    for k, v in searched.items():
+        assert r[k] == pytest.approx(v, abs=1e-4), k
+    for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "slow_share", "wave_speed_kmh"):
+        assert 0.8 <= r[k] <= 1.25, (k, r[k])
+    for k in ("period_s", "fd_flow_cv"):
+        assert not 0.8 <= r[k] <= 1.25, (k, r[k])
+    assert s["end_speed_kmh"] < 40.0
+
+
+@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense"])
 def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
     """The open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of [r_min,
     r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller can move
