@@ -3,7 +3,8 @@
 A preset file holds ``{"name", "description", "config": SumoPlantConfig.to_dict(), "calibration":
 file name of the scenario's design-model calibration (beside the preset)}``. ``load_sumo_scenario``
 accepts a preset name (``sumo-ngsim-4l``, the default; ``sumo-ngsim-4l-dense``; ``sumo-ngsim``;
-``sumo-strong-waves``; ``-vsl`` variants) or the path of such a file and returns the plant config; ``scenario_calibration`` names its calibration file.
+``sumo-strong-waves``; ``-vsl`` variants) or the path of such a file and returns the plant config;
+``scenario_calibration`` names its calibration file.
 """
 
 from __future__ import annotations
