@@ -252,7 +252,6 @@ def bench_sumo(T: float = 900.0, vehicles: str = "sensed", sensing: str = "traje
     s = r.summary
     wall, alone, fixed = med("wall_s"), med("sumo_alone_s"), med("sumo_alone_fixed_signal_s")
     cpu_loop, cpu_alone = med("closed_loop_cpu_s"), med("sumo_alone_cpu_s")
-    horizon = r.meta["config"]["warmup"] + T
     return {"controlled_s": T, "warmup_s": r.meta["config"].get("warmup", None), "vehicles": vehicles,
             "sensing": sensing, "repeat": repeat, "warm_up_run_s": warm,
             "wall_s": wall,

@@ -39,6 +39,7 @@ from cosim.controllers import make_controller
 from cosim.loop import PlantWrapper
 from cosim.scenarios import InitialCondition, get_scenario
 from cosim.simulate import PDEPlant, pde_limits, simulate
+from cosim.study.paired import t_interval
 from models.arz import PlantBlowUp
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -72,10 +73,8 @@ def speed_std(r, t_from: float = 0.0) -> float:
 
 def run(sc, name: str, row: int, sigma: float, seed: int, T: float):
     ctrl = make_controller(name, sc)
-    if row == 1:
+    if row in (1, 2):  # row 2's scenario carries the meter's limits
         return simulate(sc, ctrl)
-    if row == 2:
-        return simulate(sc, ctrl)  # the scenario carries the limits
     if row == 3:
         return simulate(sc, ctrl, control_period_s=30.0, sensing_window=30.0)
     plant = OutflowScatter(PDEPlant(sc), sigma)
@@ -124,12 +123,9 @@ def main(argv=None) -> int:
             d = 100.0 * (bs[:, 0] / ol[:, 0] - 1.0)
             d_late = 100.0 * (bs[:, 1] / ol[:, 1] - 1.0)
 
-            def ci(x):
-                if x.size < 2:
-                    return [float(x.mean()), float(x.mean())]
-                from scipy import stats  # noqa: PLC0415  # lazy: scipy only for the interval
-                h = stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size)
-                return [float(x.mean() - h), float(x.mean() + h)]
+            def ci(x):  # the paired protocol's 95 % t interval (one value: the value itself)
+                m, lo, hi = t_interval(x)
+                return [m, m] if x.size < 2 else [lo, hi]
 
             rows.append({**base_row, "seeds": len(ol),
                          "open_loop_speed_std_kmh": float(ol[:, 0].mean()), "backstepping_speed_std_kmh": float(bs[:, 0].mean()),

@@ -248,9 +248,10 @@ def cmd_sumo(args) -> int:
                          f"and --ramp-lanes {args.ramp_lanes} the meter's shortest cycle allows at most {bound:.0f} veh/h")
     plant.update(meter_overrides(args.queue_max, args.cars_per_green, args.ramp_lanes, args.amber,
                                  None if args.r_max is None else r_max / 3600.0))
-    if args.sensing is None:  # no trajectories are kept: SUMO's detectors aggregate the cells
-        args.sensing = "detectors" if args.vehicles == "sensed" else "trajectories"
-    plant.update(sensing_overrides(args.window, args.vehicles, args.dt, args.sensing))
+    sensing = args.sensing  # default: no trajectories are kept, so SUMO's detectors aggregate the cells
+    if sensing is None:
+        sensing = "detectors" if args.vehicles == "sensed" else "trajectories"
+    plant.update(sensing_overrides(args.window, args.vehicles, args.dt, sensing))
     res = run_case(args.controller, args.seed, args.duration, args.dt, str(case), args.calibration,
                    plant=plant, scenario=args.scenario)
     rep = {"scenario": args.scenario, "T_s": args.duration, "dt_s": args.dt, "seeds": [args.seed], "controllers": [args.controller],

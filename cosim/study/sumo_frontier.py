@@ -213,7 +213,8 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
 
 def format_frontier(rep: dict) -> str:
     knobs = list(rep["grid"])
-    head = (f"Scenario {rep.get('scenario', '?')}. Paired differences of {rep['controller']} against the fixed-rate meter ({rep['baseline']}) at each "
+    head = (f"Scenario {rep.get('scenario', '?')}. Paired differences of {rep['controller']} against the fixed-rate "
+            f"meter ({rep['baseline']}) at each "
             f"grid point, % of the fixed-rate value, mean over the common seeds with the 95 % t interval "
             f"(n.s.: the interval holds 0).")
     cols = knobs + ["T (s)", "seeds"] + [PAIRED_METRICS[k] for k in FRONTIER_METRICS]

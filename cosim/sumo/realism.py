@@ -288,14 +288,19 @@ SUMO_WINDOW_LENGTH = 60.0  # m, as I80_WINDOW
 SUMO_DURATION = 1000.0  # s after the warm-up, as I80_WINDOW
 
 
-def i80_stats(path: str | None = None) -> dict:
-    """The statistics of the shipped NGSIM I-80 extract (lanes 1-6) on ``I80_WINDOW``."""
+def _read_i80(path: str | None):
+    """(path, trajectories) of the I-80 extract, lanes 1-6 (the shipped file when path is None)."""
     from pathlib import Path  # noqa: PLC0415
 
     from calibration.readers import read_trajectories  # lazy: pandas + pyarrow (about 1 s) only to read the I-80 file  # noqa: PLC0415
 
     p = Path(path) if path else Path(__file__).resolve().parents[2] / I80_FILE
-    tr = read_trajectories(p, lanes="1-6")
+    return p, read_trajectories(p, lanes="1-6")
+
+
+def i80_stats(path: str | None = None) -> dict:
+    """The statistics of the shipped NGSIM I-80 extract (lanes 1-6) on ``I80_WINDOW``."""
+    p, tr = _read_i80(path)
     return {**realism_stats(tr.vehicle_id, tr.t, tr.x, tr.lane, I80_WINDOW), "source": str(p)}
 
 
@@ -303,20 +308,12 @@ def i80_coverage(path: str | None = None, window: RealismWindow = I80_WINDOW) ->
     """How much of ``window``'s road the shipped I-80 trajectories cover: of the vehicles seen inside it
     (lanes 1-6, within its times, not cut by the file's first or last second), the share whose samples
     begin at or before x0 and the share whose samples run to x1 or beyond, and the quantiles of where
-    the trajectories begin and end (m)."""
-    from pathlib import Path  # noqa: PLC0415
-
-    from calibration.readers import read_trajectories  # lazy: pandas + pyarrow (about 1 s) only to read the I-80 file  # noqa: PLC0415
-
-    p = Path(path) if path else Path(__file__).resolve().parents[2] / I80_FILE
-    tr = read_trajectories(p, lanes="1-6")
-    ids, inv = np.unique(tr.vehicle_id, return_inverse=True)
-    lo, hi = np.full(ids.size, np.inf), np.full(ids.size, -np.inf)
-    t_lo, t_hi = np.full(ids.size, np.inf), np.full(ids.size, -np.inf)
-    np.minimum.at(lo, inv, tr.x)
-    np.maximum.at(hi, inv, tr.x)
-    np.minimum.at(t_lo, inv, tr.t)
-    np.maximum.at(t_hi, inv, tr.t)
+    the trajectories begin and end (m). (``calibration.calibrate.observed_window`` picks the FD
+    calibration's window from the same per-vehicle extents.)"""
+    _, tr = _read_i80(path)
+    first = np.flatnonzero(np.r_[True, tr.vehicle_id[1:] != tr.vehicle_id[:-1]])  # samples grouped by vehicle
+    lo, hi = np.minimum.reduceat(tr.x, first), np.maximum.reduceat(tr.x, first)
+    t_lo, t_hi = np.minimum.reduceat(tr.t, first), np.maximum.reduceat(tr.t, first)
     t0, t1 = float(tr.t.min()), float(tr.t.max())
     seen = (hi > window.x0) & (lo < window.x1) & (t_lo > max(window.t0, t0) + 1.0) & (t_hi < min(window.t1, t1) - 1.0)
     q = [0.0, 0.01, 0.05, 0.5, 0.95, 0.99, 1.0]
