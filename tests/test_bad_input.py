@@ -400,6 +400,7 @@ case("sumo-identify", "--scenario atlantis --out {out}", "atlantis")
 case("sumo-identify", "--out {afile}", "--out", cid="sumo-identify-out-is-a-file")
 
 values("sumo-realism", "--seed", ("-1", "abc", "4294967296"), extra="--out {out}")
+values("sumo-realism", "--workers", ("0", "65", "abc"), extra="--out {out}")
 values("sumo-realism", "--duration", ("100", "7300", "210", "nan", "inf", "abc"), extra="--out {out}")
 case("sumo-realism", "--scenario atlantis --out {out}", "atlantis")
 case("sumo-realism", "--scenario {sumo_badcfg} --out {out}", "sumo_badcfg.json", cid="sumo-realism-scenario-badcfg")

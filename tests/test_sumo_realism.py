@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cosim.sumo.realism import (STAT_KEYS, RealismWindow, acf_period, lag_of, ratios, realism_stats,
-                                trajectory_stats)
+                                spectral_period, trajectory_stats)
 
 KMH = 3.6
 
@@ -74,6 +74,41 @@ def test_series_helpers():
     assert lag_of(np.sin(2 * np.pi * (t - 11.0) / 180.0), np.sin(2 * np.pi * t / 180.0), dt, 60.0) == \
         pytest.approx(11.0, abs=0.5)
     assert math.isnan(acf_period([np.ones_like(t)], dt))  # no oscillation: no period
+    assert spectral_period([y], dt) == pytest.approx(180.0, rel=0.03)
+    # two locations, two periods of equal power: the mean frequency's period, 1 / ((1/120 + 1/240) / 2) = 160 s
+    y2 = [np.sin(2 * np.pi * t / 120.0), np.sin(2 * np.pi * t / 240.0)]
+    assert spectral_period(y2, dt) == pytest.approx(160.0, rel=0.04)
+    # white noise adds power at every period of the band, so it shortens the mean period, not lengthens it
+    rng = np.random.default_rng(0)
+    assert spectral_period([y + 0.3 * rng.standard_normal(t.size)], dt) < 180.0
+    assert math.isnan(spectral_period([np.ones_like(t)], dt))
+    assert math.isnan(spectral_period([], dt))
+    with pytest.raises(ValueError, match="same length"):
+        spectral_period([y, y[:-1]], dt)
+
+
+def test_i80_period_is_stable_where_the_autocorrelation_peak_is_not():
+    """Why ``period_s`` is the spectral mean period (docs/sumo.md, "The period statistic"): on the I-80
+    window, either half of the record and any four of the six lanes give a mean period within 20 % of the
+    whole window's (101 s), whereas the first autocorrelation peak (the former definition, 186 s) moves by
+    more than a factor 1.5 between the halves."""
+    from cosim.sumo.realism import I80_WINDOW, _read_i80
+
+    _, tr = _read_i80(None)
+    w = I80_WINDOW
+    full = realism_stats(tr.vehicle_id, tr.t, tr.x, tr.lane, w)
+    assert full["period_s"] == pytest.approx(101.0, abs=1.0)
+    assert full["period_acf_s"] == pytest.approx(186.0, abs=1.0)
+    halves = [realism_stats(tr.vehicle_id, tr.t, tr.x, tr.lane, RealismWindow(w.x0, w.x1, a, b, lanes=6))
+              for a, b in ((1.0, 501.0), (501.0, 1001.0))]
+    for h in halves:
+        assert h["period_s"] == pytest.approx(full["period_s"], rel=0.2)
+    acf = sorted(h["period_acf_s"] for h in halves)
+    assert acf[1] / acf[0] > 1.5
+    for lanes in ((1, 2, 3, 4), (2, 3, 4, 5), (3, 4, 5, 6)):
+        m = np.isin(tr.lane, lanes)
+        s = realism_stats(tr.vehicle_id[m], tr.t[m], tr.x[m], tr.lane[m], w)
+        assert s["period_s"] == pytest.approx(full["period_s"], rel=0.2), lanes
 
 
 def test_ratios_and_bad_window():
@@ -154,7 +189,7 @@ def test_cli_json_keys(tmp_path, capsys):
     pytest.importorskip("libsumo")
     from cosim.cli import main
 
-    assert main(["sumo-realism", "--scenario", "sumo-ngsim", "--duration", "200", "--json", "--out", str(tmp_path)]) == 0
+    assert main(["sumo-realism", "--scenario", "sumo-ngsim", "--seed", "0", "--duration", "200", "--json", "--out", str(tmp_path)]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert set(rep["ratios"]) == set(STAT_KEYS)
     assert {"i80", "sumo", "scenario", "seed", "duration_s", "all_within_20pct"} <= set(rep)
@@ -183,19 +218,21 @@ def test_cli_several_seeds_give_medians_and_their_spread(tmp_path, capsys):
 @pytest.mark.slow
 def test_default_scenario_matches_i80_where_docs_say_it_does():
     """The documented run of sumo-ngsim (seed 0, 1000 s after the warm-up) against the covered I-80 window
-    (docs/sumo.md, "The I-80 window"): density, speed, the oscillation period and the flow spread within
-    +-20 % of I-80, and the segment end congested (the meter controls the outflow). NOT within +-20 %: the
-    flow (0.79), the slow share (1.51) and the wave speed (2.17, about 2 x too fast); the speed std sits
-    at the band's edge (1.2498) and is not asserted."""
+    (docs/sumo.md, "The I-80 window"): density, speed and the flow spread within +-20 % of I-80, and the
+    segment end congested (the meter controls the outflow). NOT within +-20 %: the flow (0.79), the slow
+    share (1.51), the period (0.65 since the period is the spectral mean period, "The period statistic")
+    and the wave speed (2.17, about 2 x too fast); the speed std sits at the band's edge (1.2498) and is
+    not asserted."""
     pytest.importorskip("libsumo")
     from cosim.sumo.realism import i80_stats, sumo_stats
     from cosim.sumo.scenarios import load_sumo_scenario
 
     s = sumo_stats(load_sumo_scenario("sumo-ngsim"), seed=0, T=1000.0)
     r = ratios(s, i80_stats())
-    for k in ("density_veh_km_lane", "speed_kmh", "period_s", "fd_flow_cv"):
+    assert r["period_s"] == pytest.approx(0.6469, abs=1e-4)
+    for k in ("density_veh_km_lane", "speed_kmh", "fd_flow_cv"):
         assert 0.8 <= r[k] <= 1.25, (k, r[k])
-    for k in ("flow_veh_h_lane", "slow_share", "wave_speed_kmh"):  # the documented misses: a change that fixes them must update the docs
+    for k in ("flow_veh_h_lane", "slow_share", "period_s", "wave_speed_kmh"):  # the documented misses: a change that fixes them must update the docs
         assert not 0.8 <= r[k] <= 1.25, (k, r[k])
     assert s["end_speed_kmh"] < 40.0
 
@@ -231,7 +268,7 @@ def test_dense_scenario_reproduces_its_search_run():
     s = sumo_stats(load_sumo_scenario("sumo-ngsim-4l-dense"), seed=0, T=1000.0)
     r = ratios(s, i80_stats())
     searched = {"density_veh_km_lane": 0.8501, "flow_veh_h_lane": 0.8288, "speed_kmh": 0.975, "speed_std_kmh": 1.0658,
-                "slow_share": 1.0213, "period_s": 0.4513, "wave_speed_kmh": 1.0614, "fd_flow_cv": 0.7597}
+                "slow_share": 1.0213, "period_s": 0.6260, "wave_speed_kmh": 1.0614, "fd_flow_cv": 0.7597}
     for k, v in searched.items():
         assert r[k] == pytest.approx(v, abs=1e-4), k
     for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "slow_share", "wave_speed_kmh"):
@@ -241,7 +278,27 @@ def test_dense_scenario_reproduces_its_search_run():
     assert s["end_speed_kmh"] < 40.0
 
 
-@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense"])
+@pytest.mark.slow
+def test_i80_default_scenario_reproduces_its_search_run():
+    """sumo-ngsim-i80, the default since session 9 (docs/sumo.md, "The session-9 search": all eight 20-seed
+    medians in [0.8, 1.25]): its seed 0 is the search's run of its candidate (bench/realism_candidate_s9_best.json,
+    the same metering rate). One seed is not the medians: on seed 0 the slow share (1.68) is out, the other
+    seven in; the segment end congested."""
+    pytest.importorskip("libsumo")
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario
+
+    assert DEFAULT_SCENARIO == "sumo-ngsim-i80"
+    s = sumo_stats(load_sumo_scenario("sumo-ngsim-i80"), seed=0, T=1000.0)
+    r = ratios(s, i80_stats())
+    searched = {"density_veh_km_lane": 0.8652, "flow_veh_h_lane": 0.8263, "speed_kmh": 0.955, "speed_std_kmh": 1.1136,
+                "slow_share": 1.6809, "period_s": 0.8232, "wave_speed_kmh": 1.0632, "fd_flow_cv": 0.8914}
+    for k, v in searched.items():
+        assert r[k] == pytest.approx(v, abs=1e-4), k
+    assert s["end_speed_kmh"] < 40.0
+
+
+@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80"])
 def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
     """The open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of [r_min,
     r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller can move
@@ -268,3 +325,44 @@ def test_the_i80_window_is_covered_by_the_trajectories():
     assert c["vehicles"] > 2000 and c["share_from_x0"] == 1.0 and c["share_to_x1"] >= 0.99
     old = i80_coverage(window=RealismWindow(380.0, 460.0, I80_WINDOW.t0, I80_WINDOW.t1))
     assert old["share_to_x1"] < 0.01 and old["share_from_x0"] < 0.95
+
+
+def _fake_stats(calls):
+    """A stand-in for sumo_stats: seed-dependent statistics, no SUMO; records the seeds it ran."""
+    def fake(config, seed=0, T=1000.0, **kw):
+        if seed == 13 and calls.get("interrupt"):
+            raise KeyboardInterrupt
+        calls.setdefault("seeds", []).append(seed)
+        return {k: 1.0 + 0.01 * seed for k in (*STAT_KEYS, "period_acf_s")}
+    return fake
+
+
+def test_cli_defaults_to_twenty_seeds_resumes_and_says_what_ctrl_c_kept(tmp_path, monkeypatch, capsys):
+    """`cosim sumo-realism` without --seed / --seeds reports the medians over seeds 0-19 (one seed says little);
+    a rerun with the same --out reuses the seeds realism.json holds; Ctrl-C exits 130 naming what was kept."""
+    import cosim.cli.sumo as cli_sumo
+    from cosim.cli import main
+
+    calls: dict = {}
+    monkeypatch.setattr(cli_sumo, "sumo_stats", _fake_stats(calls))
+    out = tmp_path / "r"
+    calls["interrupt"] = True
+    assert main(["sumo-realism", "--workers", "1", "--json", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted; 13 of 20 seeds kept in" in err and str(out / "realism.json") in err
+    kept = json.loads((out / "realism.json").read_text())
+    assert kept["seeds"] == list(range(13)) and not kept["complete"]
+    calls.clear()
+    assert main(["sumo-realism", "--workers", "2", "--json", "--out", str(out)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert sorted(calls["seeds"]) == list(range(13, 20))  # only the missing seeds ran
+    assert rep["seeds"] == list(range(20)) and rep["complete"]
+    for k in STAT_KEYS:
+        assert rep["ratios"][k] == pytest.approx(float(np.median([p["ratios"][k] for p in rep["per_seed"]])))
+    assert rep["per_seed"][5]["sumo"]["period_s"] == pytest.approx(1.05)
+    # one seed on request; a changed duration does not reuse the file's seeds
+    calls.clear()
+    assert main(["sumo-realism", "--seeds", "0-1", "--duration", "200", "--json", "--out", str(out)]) == 0
+    assert sorted(calls["seeds"]) == [0, 1]
+    assert main(["sumo-realism", "--workers", "0"]) == 2
+    assert "--workers 0" in capsys.readouterr().err

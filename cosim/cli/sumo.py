@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import math
 import os
@@ -211,10 +212,11 @@ def register(sub) -> None:
 
     p = sub.add_parser("sumo-realism", help="stop-and-go statistics of a SUMO scenario's open loop against NGSIM I-80")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
-    p.add_argument("--seed", type=int, default=None, help="seed of the demand draw and of SUMO (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="one seed of the demand draw and of SUMO (one seed says little)")
     p.add_argument("--seeds", default=None,
-                   help="several seeds (e.g. 0-9): every ratio's median, range and seeds in [0.8, 1.25]; "
-                        "`ratios` are then the medians (one seed says little: docs/sumo.md 'Seed to seed')")
+                   help=f"several seeds (default {REALISM_SEEDS}): every ratio's median, range and seeds in [0.8, 1.25]; "
+                        "`ratios` are the medians (docs/sumo.md 'Seed to seed')")
+    p.add_argument("--workers", type=int, default=2, help="seeds run at a time, each in its own process (default 2)")
     p.add_argument("--duration", type=float, default=1000.0, help="open loop after the warm-up (s, 200-7200; I-80: 1000)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for realism.json")
@@ -403,10 +405,18 @@ def cmd_identify(args) -> int:
     return 0
 
 
+REALISM_SEEDS = "0-19"  # sumo-realism's default: medians over 20 seeds (one seed says little: docs/sumo.md)
+
+
 def cmd_realism(args) -> int:
-    """Realism statistics (cosim.sumo.realism) of I-80 and of the scenario's open loop, and their ratios."""
+    """Realism statistics (cosim.sumo.realism) of I-80 and of the scenario's open loop, and their ratios:
+    the medians over ``REALISM_SEEDS`` unless --seed or --seeds says otherwise."""
     if args.seed is not None and args.seeds is not None:
         raise ValueError(f"--seed {args.seed} and --seeds {args.seeds}: give one of them")
+    if not 1 <= args.workers <= 64:
+        raise ValueError(f"--workers {args.workers}: must be in [1, 64]")
+    if args.seed is None and args.seeds is None:
+        args.seeds = REALISM_SEEDS
     seeds = _seeds(args.seeds) if args.seeds is not None else None
     seed = 0 if args.seed is None else args.seed
     for sd in seeds or [seed]:
@@ -434,6 +444,8 @@ def cmd_realism(args) -> int:
         r = rep["ratios"][k]
         flag = "" if in_range(r) else "  outside [0.8, 1.25]"
         print(f"{k:24s} {real[k]:10.3f} {model[k]:10.3f} {r:7.2f}{flag}")
+    print(f"period by the first autocorrelation peak (the definition until session 9, not compared): I-80 "
+          f"{real['period_acf_s']:.0f} s, SUMO {model['period_acf_s']:.0f} s")
     print(f"segment end (last 100 m) mean speed {model['end_speed_kmh']:.1f} km/h, outflow {model['outflow_veh_h']:.0f} veh/h")
     return 0
 
@@ -447,20 +459,51 @@ def _write_realism(out: str | None, rep: dict) -> None:
 
 def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int:
     """``cosim sumo-realism --seeds``: each seed's ratios, and per statistic their median (``ratios``), range
-    and the seeds in [0.8, 1.25] (``spread``); realism.json is rewritten after every seed."""
-    per = []
+    and the seeds in [0.8, 1.25] (``spread``); ``--workers`` seeds at a time (each open loop in its own
+    process). realism.json is rewritten after every seed; a rerun with the same --out, scenario and duration
+    reuses the seeds it holds; Ctrl-C says what was kept."""
+    per: dict[int, dict] = {}
     rep: dict = {}
-    for sd in seeds:
-        model = sumo_stats(config, seed=sd, T=args.duration)
-        per.append({"seed": sd, "ratios": ratios(model, real), "sumo": {k: model[k] for k in STAT_KEYS}})
-        spread = seed_spread([p["ratios"] for p in per])
+    path = Path(args.out) / "realism.json" if args.out else None
+    if path is not None and path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = {}
+        if old.get("scenario") == name and old.get("duration_s") == args.duration and old.get("i80") is not None \
+                and old["i80"].get("period_s") == real["period_s"]:
+            per = {p["seed"]: p for p in old.get("per_seed", []) if p.get("seed") in seeds}
+
+    def publish() -> None:
+        nonlocal rep
+        rows = [per[k] for k in sorted(per)]
+        spread = seed_spread([p["ratios"] for p in rows])
         med = {k: spread[k]["median"] for k in STAT_KEYS}
-        rep = {"scenario": name, "seeds": [p["seed"] for p in per], "duration_s": args.duration, "ratios": med,
+        rep = {"scenario": name, "seeds": [p["seed"] for p in rows], "duration_s": args.duration, "ratios": med,
                "all_within_20pct": all(in_range(v) for v in med.values()),
                "seeds_all_within_20pct": spread["all_in_range_seeds"],
-               "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": per, "i80": real,
-               "complete": len(per) == len(seeds)}
+               "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": rows, "i80": real,
+               "complete": len(rows) == len(seeds)}
         _write_realism(args.out, rep)
+
+    def record(sd: int, model: dict) -> None:
+        per[sd] = {"seed": sd, "ratios": ratios(model, real), "sumo": {k: model[k] for k in (*STAT_KEYS, "period_acf_s")}}
+        publish()
+
+    todo = [sd for sd in seeds if sd not in per]
+    if per:  # the kept seeds (the report rewritten for this seed list)
+        publish()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=args.workers) as ex:  # each sumo_stats runs SUMO in a child
+        futs = {ex.submit(sumo_stats, config, seed=sd, T=args.duration): sd for sd in todo}
+        try:
+            for fut in concurrent.futures.as_completed(futs):
+                record(futs[fut], fut.result())
+        except KeyboardInterrupt:
+            for f in futs:
+                f.cancel()
+            kept = f"{len(per)} of {len(seeds)} seeds kept in {path}" if path else \
+                f"{len(per)} of {len(seeds)} seeds were done (nothing kept: no --out)"
+            raise KeyboardInterrupt(f"interrupted; {kept}") from None
     if args.json:
         print(json.dumps(rep, default=float))
         return 0

@@ -15,11 +15,19 @@ Statistics (keys of the result; SI inside, the units are in the names):
   median over the locations.
 - ``slow_share``: share of the (non-empty) cells with an Edie speed below ``window.v_slow``
   (20 km/h).
-- ``period_s``: dominant oscillation period. Per location the speed series is detrended (least-
-  squares line removed); the autocorrelations are averaged over the locations, smoothed by a 30 s
-  running mean, and the period is the lag of the first positive peak after the first zero
-  crossing (a maximum within +-30 s, parabola-refined), searched up to half the series length
-  (``acf_period``). ``period_median_s``: the same per location, median over locations.
+- ``period_s``: the mean oscillation period of the speed series, their spectral mean period Tm01 =
+  m0 / m1 (as in wave statistics: m_k = sum f^k S(f)). Per location the speed series is detrended
+  (least-squares line removed) and Hann-windowed, the periodograms are averaged over the locations,
+  and the moments are taken over the periods from 30 s (the cell-noise scale) to half the series
+  length (``spectral_period``). ``period_median_s``: the same per location, median over locations.
+  Until session 9 ``period_s`` was the lag of the first autocorrelation peak (``acf_period``, kept
+  as ``period_acf_s``): on I-80 that peak is r = 0.06, inside the autocorrelation's sampling noise,
+  and it moved between 92 and 284 s with the half of the record or the lanes used, where Tm01 stays
+  within 101-116 s (docs/sumo.md, "The period statistic").
+- ``period_acf_s``: the former definition: the autocorrelations of the detrended series averaged
+  over the locations, smoothed by a 30 s running mean, and the lag of the first positive peak after
+  the first zero crossing (a maximum within +-30 s, parabola-refined), searched up to half the
+  series length.
 - ``wave_speed_kmh``: signed propagation speed of the speed oscillations (negative: upstream).
   For every pair of locations (upstream i, downstream j) the cross-correlation of the detrended
   series gives the lag tau_ij by which i follows j (parabola-refined peak within +-``max_lag``);
@@ -163,9 +171,29 @@ def acf_period(series: list[np.ndarray], dt: float, smooth: float = 30.0) -> flo
     return _first_peak(r, k) * dt
 
 
-def oscillation_period(y: np.ndarray, dt: float, smooth: float = 30.0) -> float:
-    """``acf_period`` of a single series."""
-    return acf_period([y], dt, smooth)
+def spectral_period(series: list[np.ndarray], dt: float, shortest: float = 30.0) -> float:
+    """Spectral mean period Tm01 = m0 / m1 (s) of one or several series sampled every dt (s): each series
+    detrended and Hann-windowed, their periodograms S(f) averaged, m_k = sum f^k S(f) over the
+    frequencies of the periods from ``shortest`` s to half the series length; NaN if the series are
+    too short for that band or carry no variation in it."""
+    ps = []
+    n = None
+    for y0 in series:
+        y0 = np.asarray(y0, float)
+        y = _detrend(y0)
+        if n is not None and y.size != n:
+            raise ValueError("spectral_period: the series must have the same length")
+        n = y.size
+        if np.abs(y).max() <= 1e-9 * max(1.0, float(np.abs(y0).max())):
+            continue  # a straight line carries no oscillation (only rounding is left)
+        ps.append(np.abs(np.fft.rfft(y * np.hanning(n))) ** 2)
+    if not ps:
+        return math.nan
+    f = np.fft.rfftfreq(n, dt)
+    band = (f >= 2.0 / (n * dt) - 1e-12) & (f <= 1.0 / shortest + 1e-12)
+    s = np.mean(ps, axis=0)[band]
+    m0, m1 = float(s.sum()), float((f[band] * s).sum())
+    return m0 / m1 if m1 > 0 else math.nan
 
 
 def lag_of(up: np.ndarray, down: np.ndarray, dt: float, max_lag: float) -> float:
@@ -208,8 +236,8 @@ def realism_stats(vehicle_id, t, x, lane, window: RealismWindow) -> dict:
     vf = np.column_stack([_fill_time(v[:, j]) for j in range(v.shape[1])])
     cols = [j for j in range(v.shape[1]) if np.isfinite(vf[:, j]).all()]
     std = [float(np.std(vf[:, j])) for j in cols]
-    period = acf_period([vf[:, j] for j in cols], w.dt)
-    per = np.array([oscillation_period(vf[:, j], w.dt) for j in cols] or [math.nan])
+    period = spectral_period([vf[:, j] for j in cols], w.dt)
+    per = np.array([spectral_period([vf[:, j]], w.dt) for j in cols] or [math.nan])
     xc = f.x_centres
     num = den = 0.0
     for a in cols:
@@ -230,6 +258,7 @@ def realism_stats(vehicle_id, t, x, lane, window: RealismWindow) -> dict:
         "slow_share": float(np.mean(v[ok] < w.v_slow)) if ok.any() else math.nan,
         "period_s": period,
         "period_median_s": float(np.nanmedian(per)) if np.isfinite(per).any() else math.nan,
+        "period_acf_s": acf_period([vf[:, j] for j in cols], w.dt),
         "wave_speed_kmh": c * KMH,
         "fd_flow_cv": float(np.std(q) / np.mean(q)) if np.mean(q) > 0 else math.nan,
         "lanes": n_lanes,
@@ -335,7 +364,7 @@ def trajectory_stats(traj: dict, L: float, T: float, spots=SUMO_SPOTS) -> dict:
     vid, t, x, lane = (traj[k][keep] for k in ("vehicle_id", "t", "x", "lane"))
     per = [realism_stats(vid, t, x, lane, w) for w in spot_windows(L, T, spots=spots)]
     out = {k: float(np.nanmedian([p[k] for p in per])) if any(math.isfinite(p[k]) for p in per) else math.nan
-           for k in STAT_KEYS}
+           for k in (*STAT_KEYS, "period_acf_s")}
     out["spots"] = per
     return out
 
