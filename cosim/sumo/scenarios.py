@@ -2,7 +2,7 @@
 
 A preset file holds ``{"name", "description", "config": SumoPlantConfig.to_dict(), "calibration":
 file name of the scenario's design-model calibration (beside the preset)}``. ``load_sumo_scenario``
-accepts a preset name (``sumo-ngsim-4l``, the default; ``sumo-ngsim-4l-dense``; ``sumo-ngsim``;
+accepts a preset name (``sumo-ngsim-i80``, the default; ``sumo-ngsim-4l``; ``sumo-ngsim-4l-dense``; ``sumo-ngsim``;
 ``sumo-strong-waves``; ``-vsl`` variants) or the path of such a file and returns the plant config;
 ``scenario_calibration`` names its calibration file.
 """
@@ -15,9 +15,9 @@ from pathlib import Path
 from .plant import SumoPlantConfig
 
 PRESETS = Path(__file__).with_name("presets")
-# the closest to I-80 (6 of 8 statistics within 20 % at the median over 10 seeds, sumo-ngsim 4 of 8: docs/sumo.md,
-# "Seed to seed"), controllable
-DEFAULT_SCENARIO = "sumo-ngsim-4l"
+# the closest to I-80: all eight realism statistics within [0.8, 1.25] at the median over 20 seeds (docs/sumo.md,
+# "The session-9 search"; sumo-ngsim-4l, the default of sessions 7-8, 5 of 8 over 10), controllable
+DEFAULT_SCENARIO = "sumo-ngsim-i80"
 
 
 def scenario_names() -> list[str]:
