@@ -108,8 +108,9 @@ def _seeds(text: str) -> list[int]:
 SENSING_HELP = ("where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
                 "(trajectories) or SUMO's lane-area detectors per cell (detectors: no vehicle read per step; needs "
                 "--vehicles sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
-SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim-4l, the default; sumo-ngsim-4l-dense, the closest to I-80; "
-                 "sumo-ngsim; sumo-strong-waves; -vsl variants with a speed-limit zone; cosim list) or a scenario .json file")
+SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim-i80, the default, the closest to I-80; sumo-ngsim-4l; "
+                 "sumo-ngsim-4l-dense; sumo-ngsim; sumo-strong-waves; -vsl variants with a speed-limit zone; cosim list) "
+                 "or a scenario .json file")
 
 
 def register(sub) -> None:
