@@ -258,7 +258,7 @@ def test_four_lane_scenario_matches_i80_where_docs_say_it_does():
 @pytest.mark.slow
 def test_dense_scenario_reproduces_its_search_run():
     """sumo-ngsim-4l-dense, the plant closest to I-80 against the covered window (docs/sumo.md, "The I-80
-    window": 7 of 8 ten-seed medians in range): its seed 0 is the search's run of its candidate
+    window": 6 of 8 ten-seed medians in range, session 8's 7 corrected): its seed 0 is the search's run of its candidate
     (bench/realism_candidate_covered_best.json, the same metering rate), with density, flow, speed, speed
     std, slow share and wave speed within +-20 % of I-80 and the period and the flow spread not."""
     pytest.importorskip("libsumo")
@@ -296,6 +296,35 @@ def test_i80_default_scenario_reproduces_its_search_run():
     for k, v in searched.items():
         assert r[k] == pytest.approx(v, abs=1e-4), k
     assert s["end_speed_kmh"] < 40.0
+
+
+@pytest.mark.slow
+def test_default_realism_command_has_all_eight_medians_in_range(tmp_path, capsys):
+    """The issue's check, as a user runs it: `cosim sumo-realism --json` on the default scenario (medians over
+    seeds 0-19, about 100 s on 2 cores) has every ratio within [0.8, 1.25] (docs/sumo.md, "The session-9
+    search": the slow share 1.19 and the flow spread 0.82 the closest to the edges); the per-seed ratios are
+    the search log's for the same candidate."""
+    pytest.importorskip("libsumo")
+    from pathlib import Path
+
+    from cosim.cli import main
+
+    assert main(["sumo-realism", "--json", "--out", str(tmp_path)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["scenario"] == "sumo-ngsim-i80" and rep["seeds"] == list(range(20)) and rep["complete"]
+    assert rep["all_within_20pct"], rep["ratios"]
+    assert rep["ratios"]["slow_share"] == pytest.approx(1.191, abs=2e-3)
+    assert rep["ratios"]["fd_flow_cv"] == pytest.approx(0.821, abs=2e-3)
+    log = Path(__file__).resolve().parents[1] / "bench" / "realism_search_log_s9.jsonl"
+    searched = {}
+    for line in log.read_text().splitlines():
+        d = json.loads(line)
+        if d["cand"]["name"] == "s9 c7.10 c2 7 cc9 1.2 cc1 1.7":
+            searched[d["seed"]] = d["ratios"]
+    assert sorted(searched) == list(range(20))
+    for p in rep["per_seed"]:
+        for k in STAT_KEYS:
+            assert p["ratios"][k] == pytest.approx(searched[p["seed"]][k], abs=1e-9), (p["seed"], k)
 
 
 @pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80"])
