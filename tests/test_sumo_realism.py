@@ -261,21 +261,28 @@ def test_dense_scenario_reproduces_its_search_run():
     window": 6 of 8 ten-seed medians in range, session 8's 7 corrected): its seed 0 is the search's run of its candidate
     (bench/realism_candidate_covered_best.json, the same metering rate), with density, flow, speed, speed
     std, slow share and wave speed within +-20 % of I-80 and the period and the flow spread not."""
-    pytest.importorskip("libsumo")
-    from cosim.sumo.realism import i80_stats, sumo_stats
-    from cosim.sumo.scenarios import load_sumo_scenario
-
-    s = sumo_stats(load_sumo_scenario("sumo-ngsim-4l-dense"), seed=0, T=1000.0)
-    r = ratios(s, i80_stats())
-    searched = {"density_veh_km_lane": 0.8501, "flow_veh_h_lane": 0.8288, "speed_kmh": 0.975, "speed_std_kmh": 1.0658,
-                "slow_share": 1.0213, "period_s": 0.6260, "wave_speed_kmh": 1.0614, "fd_flow_cv": 0.7597}
-    for k, v in searched.items():
-        assert r[k] == pytest.approx(v, abs=1e-4), k
+    r = _seed0_is_the_search_run("sumo-ngsim-4l-dense", {
+        "density_veh_km_lane": 0.8501, "flow_veh_h_lane": 0.8288, "speed_kmh": 0.975, "speed_std_kmh": 1.0658,
+        "slow_share": 1.0213, "period_s": 0.6260, "wave_speed_kmh": 1.0614, "fd_flow_cv": 0.7597})
     for k in ("density_veh_km_lane", "flow_veh_h_lane", "speed_kmh", "speed_std_kmh", "slow_share", "wave_speed_kmh"):
         assert 0.8 <= r[k] <= 1.25, (k, r[k])
     for k in ("period_s", "fd_flow_cv"):
         assert not 0.8 <= r[k] <= 1.25, (k, r[k])
+
+
+def _seed0_is_the_search_run(name: str, searched: dict) -> dict:
+    """Seed 0 of preset ``name`` against I-80: every ratio equal to the search log's (4 decimals) and the
+    segment end congested; returns the ratios."""
+    pytest.importorskip("libsumo")
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    s = sumo_stats(load_sumo_scenario(name), seed=0, T=1000.0)
+    r = ratios(s, i80_stats())
+    for k, v in searched.items():
+        assert r[k] == pytest.approx(v, abs=1e-4), k
     assert s["end_speed_kmh"] < 40.0
+    return r
 
 
 @pytest.mark.slow
@@ -284,18 +291,12 @@ def test_i80_default_scenario_reproduces_its_search_run():
     medians in [0.8, 1.25]): its seed 0 is the search's run of its candidate (bench/realism_candidate_s9_best.json,
     the same metering rate). One seed is not the medians: on seed 0 the slow share (1.68) is out, the other
     seven in; the segment end congested."""
-    pytest.importorskip("libsumo")
-    from cosim.sumo.realism import i80_stats, sumo_stats
-    from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO
 
     assert DEFAULT_SCENARIO == "sumo-ngsim-i80"
-    s = sumo_stats(load_sumo_scenario("sumo-ngsim-i80"), seed=0, T=1000.0)
-    r = ratios(s, i80_stats())
-    searched = {"density_veh_km_lane": 0.8652, "flow_veh_h_lane": 0.8263, "speed_kmh": 0.955, "speed_std_kmh": 1.1136,
-                "slow_share": 1.6809, "period_s": 0.8232, "wave_speed_kmh": 1.0632, "fd_flow_cv": 0.8914}
-    for k, v in searched.items():
-        assert r[k] == pytest.approx(v, abs=1e-4), k
-    assert s["end_speed_kmh"] < 40.0
+    _seed0_is_the_search_run("sumo-ngsim-i80", {
+        "density_veh_km_lane": 0.8652, "flow_veh_h_lane": 0.8263, "speed_kmh": 0.955, "speed_std_kmh": 1.1136,
+        "slow_share": 1.6809, "period_s": 0.8232, "wave_speed_kmh": 1.0632, "fd_flow_cv": 0.8914})
 
 
 @pytest.mark.slow

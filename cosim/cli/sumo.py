@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures
+import hashlib
 import json
 import math
 import os
@@ -416,9 +417,8 @@ def cmd_realism(args) -> int:
         raise ValueError(f"--seed {args.seed} and --seeds {args.seeds}: give one of them")
     if not 1 <= args.workers <= 64:
         raise ValueError(f"--workers {args.workers}: must be in [1, 64]")
-    if args.seed is None and args.seeds is None:
-        args.seeds = REALISM_SEEDS
-    seeds = _seeds(args.seeds) if args.seeds is not None else None
+    seeds_text = REALISM_SEEDS if args.seed is None and args.seeds is None else args.seeds
+    seeds = _seeds(seeds_text) if seeds_text is not None else None
     seed = 0 if args.seed is None else args.seed
     for sd in seeds or [seed]:
         check_seed(sd)
@@ -428,7 +428,7 @@ def cmd_realism(args) -> int:
     name = scenario_name(args.scenario)
     real = i80_stats()
     if seeds is not None:
-        return _realism_seeds(args, config, name, real, seeds)
+        return _realism_seeds(args, config, name, real, seeds, seeds_text)
     model = sumo_stats(config, seed=seed, T=args.duration)
     rep = {"scenario": name, "seed": seed, "duration_s": args.duration, "ratios": ratios(model, real),
            "i80": real, "sumo": model}
@@ -458,21 +458,21 @@ def _write_realism(out: str | None, rep: dict) -> None:
         (Path(out) / "realism.json").write_text(json.dumps(rep, indent=1, default=float))
 
 
-def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int:
+def _realism_seeds(args, config, name: str, real: dict, seeds: list[int], seeds_text: str) -> int:
     """``cosim sumo-realism --seeds``: each seed's ratios, and per statistic their median (``ratios``), range
     and the seeds in [0.8, 1.25] (``spread``); ``--workers`` seeds at a time (each open loop in its own
-    process). realism.json is rewritten after every seed; a rerun with the same --out, scenario and duration
-    reuses the seeds it holds; Ctrl-C says what was kept."""
+    process). realism.json is rewritten after every seed; a rerun with the same --out, plant configuration
+    (its digest), duration and I-80 statistics reuses the seeds it holds; Ctrl-C says what was kept."""
     per: dict[int, dict] = {}
     rep: dict = {}
+    digest = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
     path = Path(args.out) / "realism.json" if args.out else None
     if path is not None and path.exists():
         try:
             old = json.loads(path.read_text())
         except (OSError, ValueError):
             old = {}
-        if old.get("scenario") == name and old.get("duration_s") == args.duration and old.get("i80") is not None \
-                and old["i80"].get("period_s") == real["period_s"]:
+        if old.get("config_digest") == digest and old.get("duration_s") == args.duration and old.get("i80") == real:
             per = {p["seed"]: p for p in old.get("per_seed", []) if p.get("seed") in seeds}
 
     def publish() -> None:
@@ -480,7 +480,8 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int
         rows = [per[k] for k in sorted(per)]
         spread = seed_spread([p["ratios"] for p in rows])
         med = {k: spread[k]["median"] for k in STAT_KEYS}
-        rep = {"scenario": name, "seeds": [p["seed"] for p in rows], "duration_s": args.duration, "ratios": med,
+        rep = {"scenario": name, "config_digest": digest, "seeds": [p["seed"] for p in rows],
+               "duration_s": args.duration, "ratios": med,
                "all_within_20pct": all(in_range(v) for v in med.values()),
                "seeds_all_within_20pct": spread["all_in_range_seeds"],
                "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": rows, "i80": real,
@@ -508,7 +509,7 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int]) -> int
     if args.json:
         print(json.dumps(rep, default=float))
         return 0
-    print(f"realism: {name}, seeds {args.seeds} ({len(seeds)}), {args.duration:g} s open loop each, vs NGSIM I-80 "
+    print(f"realism: {name}, seeds {seeds_text} ({len(seeds)}), {args.duration:g} s open loop each, vs NGSIM I-80 "
           f"({_i80_where()}): ratio SUMO / I-80")
     print(f"{'statistic':24s} {'I-80':>10s} {'median':>7s} {'min':>7s} {'max':>7s}  seeds in [0.8, 1.25]")
     for k in STAT_KEYS:
