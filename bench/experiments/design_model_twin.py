@@ -44,7 +44,12 @@ from models.arz import PlantBlowUp
 
 ROOT = Path(__file__).resolve().parents[2]
 CALIBRATION = ROOT / "cosim" / "sumo" / "presets" / "sumo-ngsim-4l_calibration.json"
-METER = (1.301, 0.05, 0.25)  # the preset's capacity C, r_min, r_max (veh/s)
+
+
+def meter_of(calibration: str | Path) -> tuple[float, float, float]:
+    """(C, r_min, r_max) in veh/s of the SUMO plant a calibration file was made on (its ``sumo.config.meter``)."""
+    m = json.loads(Path(calibration).read_text())["sumo"]["config"]["meter"]
+    return float(m["capacity"]), float(m["r_min"]), float(m["r_max"])
 KMH = 3.6
 
 
@@ -89,7 +94,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     lo, _, hi = a.seeds.partition("-")
     seeds = list(range(int(lo), int(hi or lo) + 1))
-    C, r_min, r_max = METER
+    C, r_min, r_max = meter_of(a.calibration)
     rows = []
     for amp in (0.1, 0.2, 0.3):
         base = get_scenario(a.calibration).with_(nx=40, ic=InitialCondition("stop-and-go", amp))
