@@ -44,13 +44,13 @@ from models.arz import PlantBlowUp
 
 ROOT = Path(__file__).resolve().parents[2]
 CALIBRATION = ROOT / "cosim" / "sumo" / "presets" / "sumo-ngsim-4l_calibration.json"
+KMH = 3.6
 
 
 def meter_of(calibration: str | Path) -> tuple[float, float, float]:
     """(C, r_min, r_max) in veh/s of the SUMO plant a calibration file was made on (its ``sumo.config.meter``)."""
     m = json.loads(Path(calibration).read_text())["sumo"]["config"]["meter"]
     return float(m["capacity"]), float(m["r_min"]), float(m["r_max"])
-KMH = 3.6
 
 
 class OutflowScatter(PlantWrapper):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import concurrent.futures
-import hashlib
 import json
 import math
 import os
@@ -11,7 +10,8 @@ from pathlib import Path
 
 from cosim.controllers import controller_names, unknown_controller
 from cosim.study.sumo_compare import (DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T, HORIZON_T_F, aggregate, compare,
-                                      format_paired_table, format_table, meter_overrides, run_case, write_report)
+                                      format_paired_table, format_table, meter_overrides, plant_digest, run_case,
+                                      write_report)
 from cosim.study.sumo_frontier import format_frontier, frontier, load_grid
 from cosim.sumo.calibrate_segment import calibrate_segment
 from cosim.sumo.identify import (IDENTIFIED_CALIBRATION, IdentifyParams, identified_values, identify, json_safe,
@@ -462,17 +462,18 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int], seeds_
     """``cosim sumo-realism --seeds``: each seed's ratios, and per statistic their median (``ratios``), range
     and the seeds in [0.8, 1.25] (``spread``); ``--workers`` seeds at a time (each open loop in its own
     process). realism.json is rewritten after every seed; a rerun with the same --out, plant configuration
-    (its digest), duration and I-80 statistics reuses the seeds it holds; Ctrl-C says what was kept."""
+    (``plant_digest``, as sumo-compare reuses its cases), duration and I-80 statistics reuses the seeds it
+    holds; Ctrl-C says what was kept."""
     per: dict[int, dict] = {}
     rep: dict = {}
-    digest = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+    plant = plant_digest(config)
     path = Path(args.out) / "realism.json" if args.out else None
     if path is not None and path.exists():
         try:
             old = json.loads(path.read_text())
         except (OSError, ValueError):
             old = {}
-        if old.get("config_digest") == digest and old.get("duration_s") == args.duration and old.get("i80") == real:
+        if old.get("plant") == plant and old.get("duration_s") == args.duration and old.get("i80") == real:
             per = {p["seed"]: p for p in old.get("per_seed", []) if p.get("seed") in seeds}
 
     def publish() -> None:
@@ -480,11 +481,10 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int], seeds_
         rows = [per[k] for k in sorted(per)]
         spread = seed_spread([p["ratios"] for p in rows])
         med = {k: spread[k]["median"] for k in STAT_KEYS}
-        rep = {"scenario": name, "config_digest": digest, "seeds": [p["seed"] for p in rows],
-               "duration_s": args.duration, "ratios": med,
+        rep = {"scenario": name, "seeds": [p["seed"] for p in rows], "duration_s": args.duration, "ratios": med,
                "all_within_20pct": all(in_range(v) for v in med.values()),
                "seeds_all_within_20pct": spread["all_in_range_seeds"],
-               "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": rows, "i80": real,
+               "spread": {k: spread[k] for k in STAT_KEYS}, "per_seed": rows, "i80": real, "plant": plant,
                "complete": len(rows) == len(seeds)}
         _write_realism(args.out, rep)
 

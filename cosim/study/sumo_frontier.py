@@ -30,7 +30,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from cosim.study.paired import PAIRED_METRICS, fmt_cell
-from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config
+from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config, plant_digest
 from cosim.sumo.calibrate_segment import calibrate_segment
 from cosim.sumo.plant import SensingParams
 from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name
@@ -139,7 +139,7 @@ def design_calibration(point: dict[str, float], out: Path, progress: bool = True
     if path.is_file():
         try:
             made_on = json.loads(path.read_text())["sumo"]["config"]
-            if made_on == json.loads(json.dumps(config.to_dict())):
+            if made_on == plant_digest(config):
                 return path
         except (ValueError, KeyError, TypeError):
             pass  # unreadable: calibrate again

@@ -236,8 +236,9 @@ def realism_stats(vehicle_id, t, x, lane, window: RealismWindow) -> dict:
     vf = np.column_stack([_fill_time(v[:, j]) for j in range(v.shape[1])])
     cols = [j for j in range(v.shape[1]) if np.isfinite(vf[:, j]).all()]
     std = [float(np.std(vf[:, j])) for j in cols]
-    period = spectral_period([vf[:, j] for j in cols], w.dt)
-    per = np.array([spectral_period([vf[:, j]], w.dt) for j in cols] or [math.nan])
+    series = [vf[:, j] for j in cols]
+    period = spectral_period(series, w.dt)
+    per = np.array([spectral_period([y], w.dt) for y in series] or [math.nan])
     xc = f.x_centres
     num = den = 0.0
     for a in cols:
@@ -258,7 +259,7 @@ def realism_stats(vehicle_id, t, x, lane, window: RealismWindow) -> dict:
         "slow_share": float(np.mean(v[ok] < w.v_slow)) if ok.any() else math.nan,
         "period_s": period,
         "period_median_s": float(np.nanmedian(per)) if np.isfinite(per).any() else math.nan,
-        "period_acf_s": acf_period([vf[:, j] for j in cols], w.dt),
+        "period_acf_s": acf_period(series, w.dt),
         "wave_speed_kmh": c * KMH,
         "fd_flow_cv": float(np.std(q) / np.mean(q)) if np.mean(q) > 0 else math.nan,
         "lanes": n_lanes,
