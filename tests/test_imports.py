@@ -40,7 +40,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("models", "calibration", "sumo_net", "cosim", "bench")
-CORE = ("cosim.loop", "cosim.metrics", "cosim.faults")  # what every plant shares, cosim.sumo included
+CORE = ("cosim.loop", "cosim.metrics", "cosim.faults", "cosim.costs")  # what every plant shares, cosim.sumo included
 
 
 def project_modules() -> dict[str, Path]:

@@ -12,6 +12,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from cosim import costs
+
 # How to continue an interrupted command (the commands that keep finished work say what they kept).
 RESUME = {
     "study": "rerun it with --resume",
@@ -157,9 +159,6 @@ def stdin_is_a_terminal() -> bool:
 WORKER_MEMORY_GIB = 1.0  # one worker process running SUMO (libsumo, the network, the logs): measured 0.4-0.8 GiB
 PLAN_MAX_RUNS = 200  # a plan above this many runs, or above PLAN_MAX_S, asks for --yes
 PLAN_MAX_S = 7200.0
-SUMO_RTF = 200.0  # simulated s per wall s of one SUMO run reading every vehicle (docs/sumo.md: 240-470 measured)
-SUMO_RUN_OVERHEAD_S = 5.0  # network build, SUMO's start and the run's files and plots (measured 3-6 s)
-PDE_RUN_S = 2.0  # wall s of one PDE closed loop of a study (nx 100, a few t_F; measured 0.3-2 s)
 
 
 def _available_memory_gib() -> float | None:
@@ -231,6 +230,7 @@ def plan(command: str, runs: int, per_run_s: float, workers: int, yes: bool, qui
 
 
 def sumo_run_s(warmup: float, T: float) -> tuple[float, str]:
-    """(wall s of one SUMO run of T s of control after `warmup` s, how that was estimated)."""
-    return (SUMO_RUN_OVERHEAD_S + (warmup + T) / SUMO_RTF,
-            f"{SUMO_RUN_OVERHEAD_S:g} s to start, {warmup:g} s warm-up + {T:g} s at a real-time factor of about {SUMO_RTF:g}")
+    """(wall s of one SUMO run of T s of control after `warmup` s, how that was estimated): from the
+    costs measured on this machine (cosim.costs)."""
+    est, basis = costs.estimate_sumo(warmup + T)
+    return est, f"{warmup:g} s warm-up + {T:g} s of control; {basis}"

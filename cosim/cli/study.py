@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cosim.cli.guard as guard
+from cosim import costs
 from cosim.study.cluster import probe_scheduler
 from cosim.study.report import write_report
 from cosim.study.robustness import load_study, run_study
@@ -26,7 +27,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-SUMO_RUN_S = guard.sumo_run_s(600.0, 1400.0)[0]  # a study's SUMO run: the warm-up and about 1400 s of control
+STUDY_SUMO_WARMUP, STUDY_SUMO_T = 600.0, 1400.0  # a study's SUMO run: the warm-up, then about 1400 s of control
 
 
 def _plan(args, study) -> None:
@@ -37,9 +38,12 @@ def _plan(args, study) -> None:
         probe_scheduler(args.scheduler)  # before the plan: a wrong address is then the one line
     runs = list(study.runs)[: args.max_runs] if args.max_runs else list(study.runs)
     n_sumo = sum(1 for r in runs if r.get("plant") == "sumo")
-    per_run = (n_sumo * SUMO_RUN_S + (len(runs) - n_sumo) * guard.PDE_RUN_S) / max(len(runs), 1)
-    basis = (f"{guard.PDE_RUN_S:g} s per PDE run, {SUMO_RUN_S:g} s per SUMO run; runs already in --out "
-             "are skipped with --resume")
+    sumo_s, sumo_basis = guard.sumo_run_s(STUDY_SUMO_WARMUP, STUDY_SUMO_T)
+    pde_s, pde_basis = costs.estimate_pde()
+    per_run = (n_sumo * sumo_s + (len(runs) - n_sumo) * pde_s) / max(len(runs), 1)
+    parts = ([f"{pde_s:.2g} s per PDE run ({pde_basis})"] if n_sumo < len(runs) else []) + \
+            ([f"{sumo_s:.0f} s per SUMO run ({sumo_basis})"] if n_sumo else [])
+    basis = "; ".join(parts) + "; runs already in --out are skipped with --resume"
     guard.plan("study", len(runs), per_run, 1 if args.scheduler else max(args.workers, 1), args.yes, args.json, basis)
 
 

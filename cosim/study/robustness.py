@@ -42,7 +42,7 @@ import numpy as np
 from cosim import metrics
 from cosim.controllers import controller_names, make_controller, unknown_controller
 from cosim.simulate import simulate
-from cosim import faults
+from cosim import costs, faults
 from cosim.study.cluster import atomic_write, connect_scheduler, ignore_ctrl_c_in_workers, out_lock, save_artifact
 from cosim.study.sumo_points import run_sumo_point
 from cosim.scenarios import IC_NAMES, PLANTS, PRESETS, InitialCondition, Scenario, get_scenario
@@ -404,6 +404,7 @@ class ResultStore:
         self.out = Path(out)
         self.results = self.out / "results"
         self.runs = self.out / "runs"
+        self.pde_wall_s: list[float] = []  # the wall times of the PDE runs written by this process
 
     def done_ids(self) -> set[str]:
         if not self.results.is_dir():
@@ -424,6 +425,8 @@ class ResultStore:
             raise StoreWriteError(f"{final}: the result of run {row['run_id']} could not be written "
                                   f"({e.strerror or e}); the runs stored before it are kept: free the disk "
                                   "and rerun with --resume") from None
+        if row.get("plant") != "sumo" and row.get("status") != "failed":
+            self.pde_wall_s.append(float(row["wall_s"]))
 
     def remove_partial(self) -> None:
         """Remove the temporary files of writes cut short (a killed process leaves its own)."""
@@ -486,6 +489,7 @@ def _run_locked(study, store, workers, scheduler, resume, progress, max_runs, cl
     finally:
         bar.close()
     wall = time.perf_counter() - t0
+    costs.record("pde", store.pde_wall_s[-costs.KEEP:])  # for the plans of later studies (SUMO runs record themselves)
     return {"study": study.name, "n_runs": len(study.runs), "skipped_done": len(done & {r["run_id"] for r in study.runs}),
             "ran": len(pending), "failed": n_failed, "wall_s": wall,
             "runs_per_minute": 60.0 * len(pending) / wall if wall > 0 and pending else 0.0, "out": str(store.out)}

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.edie import edie_fields
+from cosim import costs
 from cosim.loop import InflowPulse, Result, closed_loop
 from models.control import Backstepping, ConstantOutflow
 from models.fd import DesignModel, Equilibrium
@@ -313,6 +314,7 @@ def run_sumo(
     saving.
     """
     config, n = _run_config(config, T, dt, on_error, keep_trajectories)
+    t_all = time.perf_counter()
     sumo = SumoLoopPlant(config, out_dir, T=T, dt_fine=dt_fine, keep_trajectories=keep_trajectories)
     plant = sumo if inflow_pulse is None else InflowPulse(sumo, *inflow_pulse)
     t_wall = time.perf_counter()
@@ -338,6 +340,8 @@ def run_sumo(
     res = replace(res, summary=summary, timings={**timings, "dt": dt, "steps": n}, meta=meta)
     if out_dir is not None:
         save_result(res, Path(out_dir))
+    if failure is None:  # what the plans of later commands estimate their time from
+        costs.record_sumo(config.warmup + T_done, time.perf_counter() - t_all)
     if failure is not None:
         if isinstance(failure, KeyboardInterrupt):
             failure.partial = res  # the summarized partial result (the loop attached the raw one)
