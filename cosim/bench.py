@@ -194,10 +194,11 @@ def loop_overhead(sc, repeat: int = 5) -> dict:
 def env_overhead(repeat: int = 5) -> dict:
     """One step of the gymnasium env (cosim/ARZ-v0, paper nominal, nx = 100, l2 reward, action 0 = q*)
     against the plant's own step (``PDEPlant.step`` at the same dt, the same outlet command), per step, over
-    a whole 300 s episode (medians of `repeat` episodes). ratio = env / plant step; ratio_with_measure: over
-    the plant's step plus its ``measure()``, what any closed loop needs per period. At the default period
-    (0.9 of the CFL limit: one plant substep per env step) and at a 1 s period (``period_1s``: several
-    substeps per env step, the env's own cost spread over them)."""
+    whole 300 s episodes (medians of `repeat` episodes, the env and the plant interleaved). ratio = env /
+    plant step; ratio_with_measure: over the plant's step plus its ``measure()``, what any closed loop needs
+    per period; ratio_within_episode: the env's steps before the last one (the last also writes the
+    episode's summary, ``episode_end_s``). At the default period (0.9 of the CFL limit: one plant substep
+    per env step) and at a 1 s period (``period_1s``: several substeps per env step)."""
     from cosim.envs.core import ARZEnv  # lazy: gymnasium (the envs' import, 50 ms) only here; `cosim --help` loads cosim.bench  # noqa: PLC0415
 
     out = _env_overhead(ARZEnv("paper-nominal"), repeat)
@@ -208,12 +209,15 @@ def env_overhead(repeat: int = 5) -> dict:
 def _env_overhead(env, repeat: int) -> dict:
     action = np.zeros(1, np.float32)
 
-    def episode() -> float:
+    def episode() -> tuple[float, float, float]:
         env.reset(seed=0)
         t0 = time.perf_counter()
-        for _ in range(env.n):
+        for _ in range(env.n - 1):
             env.step(action)
-        return (time.perf_counter() - t0) / env.n
+        t1 = time.perf_counter()
+        env.step(action)
+        t2 = time.perf_counter()
+        return (t2 - t0) / env.n, (t1 - t0) / (env.n - 1), t2 - t1
 
     def plant(measure: bool) -> float:
         p = env.plant
@@ -227,11 +231,15 @@ def _env_overhead(env, repeat: int) -> dict:
         return (time.perf_counter() - t0) / env.n
 
     episode(), plant(False), plant(True)  # warm caches and JIT
-    e = statistics.median(episode() for _ in range(repeat))
-    b = statistics.median(plant(False) for _ in range(repeat))
-    m = statistics.median(plant(True) for _ in range(repeat))
-    return {"env_step_s": e, "plant_step_s": b, "plant_step_measure_s": m, "ratio": e / b,
-            "ratio_with_measure": e / m, "steps": env.n, "control_period_s": env.dt}
+    rounds = [(episode(), plant(False), plant(True)) for _ in range(repeat)]
+    e = statistics.median(r[0][0] for r in rounds)
+    w = statistics.median(r[0][1] for r in rounds)
+    end = statistics.median(r[0][2] for r in rounds)
+    b = statistics.median(r[1] for r in rounds)
+    m = statistics.median(r[2] for r in rounds)
+    return {"env_step_s": e, "env_step_within_episode_s": w, "episode_end_s": end, "plant_step_s": b,
+            "plant_step_measure_s": m, "ratio": e / b, "ratio_with_measure": e / m, "ratio_within_episode": w / b,
+            "steps": env.n, "control_period_s": env.dt}
 
 
 def bench_gain_acquisition(sc) -> dict:

@@ -134,7 +134,7 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
     ControllerEntry("pi-alinea", "baseline",
            lambda sc, outflow_range=None, **_: PIAlinea(sc.model, q_range=outflow_range or (0.0, float("inf"))),
            "PI-ALINEA (Wang et al. 2014) on the outlet density, for a bottleneck downstream of the merge",
-           groups=frozenset({"sumo-vsl"})),
+           groups=frozenset({"sumo-compare"})),
     *(ControllerEntry(n, "operator", _operator(n), d, weights=f"{SHIPPED[n]}.pt", **kw) for n, d, kw in (
         ("no-kernels", "backstepping with DeepONet kernels", dict(groups=_ALL_GROUPS)),
         ("pino-kernels", "backstepping with physics-informed DeepONet kernels (half the data)", dict(groups=_ALL_GROUPS)),

@@ -269,6 +269,86 @@ def full_step(rho, y, dt, dx, tau, q_in, queue_rate, q_out, kind, prm, work):
 
 
 @njit(cache=True)
+def advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm, work, q):
+    """ARZPlant.advance of one period dt at outflow command q, compiled: the substeps planned from the
+    largest characteristic speed at Courant number cfl, in the same arithmetic and order. Returns (status,
+    rho, y, t, queue, q_out, q_in, saturated) after the period (q_out, q_in: the period's means, as
+    ARZState); status 0, else the inputs as they were and 1-3 as full_step, 5 a substep whose Courant
+    number would exceed cfl_max (Python's advance re-plans it, or raises the CFL error), 6 non-finite
+    speeds: the caller redoes the period in Python, which re-plans or raises the plant's own error."""
+    smax = max_speed(rho, y, kind, prm)
+    n_sub = max(1, math.ceil(dt * smax / (cfl * dx))) if math.isfinite(smax) else 1
+    h = dt / n_sub
+    r0, y0, t0, queue0 = rho, y, t, queue
+    mass_out = 0.0
+    mass_in = 0.0
+    q_last = 0.0
+    adm_last = 0.0
+    sat = False
+    for j in range(n_sub):
+        s = smax if j == 0 else max_speed(rho, y, kind, prm)
+        courant = h * s / dx
+        if not math.isfinite(courant):
+            return 6, r0, y0, t0, queue0, 0.0, 0.0, False
+        if courant > cfl_max:
+            return 5, r0, y0, t0, queue0, 0.0, 0.0, False
+        status, rho2, y2, q_att, q_adm = full_step(rho, y, h, dx, tau, q_in, queue / h, q, kind, prm, work)
+        if status != 0:
+            return status, r0, y0, t0, queue0, 0.0, 0.0, False
+        sat = sat or abs(q_att - q) > 1e-12 * max(1.0, abs(q))
+        rho, y = rho2, y2
+        t = t + h
+        queue = max(queue + (q_in - q_adm) * h, 0.0)
+        mass_out += q_att * h
+        mass_in += q_adm * h
+        q_last = q_att
+        adm_last = q_adm
+    if n_sub > 1:
+        return 0, rho, y, t, queue, mass_out / dt, mass_in / dt, sat
+    return 0, rho, y, t, queue, q_last, adm_last, sat
+
+
+@njit(cache=True)
+def env_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm, work, q, rho_s, v_s, boundary,
+               low, high, obs, rec_t, rec_rho, rec_v, rec_cmd, rec_got, k):
+    """Period k of the ARZ environment (cosim.envs.core.ARZEnv): ``advance_period``, then the measured speed
+    (ARZPlant.measure's arithmetic), the period recorded (rec_cmd[k], rec_got[k]: the command and the
+    achieved outflow; rec_t, rec_rho, rec_v[k + 1]: the time and fields after it), the observation written
+    into obs (models.rl.observe's float32 arithmetic, clipped to [low, high]) and the l2 reward's norms
+    ||rho/rho* - 1||, ||v/v* - 1||. Returns advance_period's tuple and (norm rho, norm v); nothing is
+    written when its status is not 0."""
+    status, rho, y, t, queue, q_o, q_a, sat = advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max,
+                                                             kind, prm, work, q)
+    if status != 0:
+        return status, rho, y, t, queue, q_o, q_a, sat, 0.0, 0.0
+    nx = rho.shape[0]
+    row = k + 1
+    rec_cmd[k] = q
+    rec_got[k] = q_o
+    rec_t[row] = t
+    v = rec_v[row]
+    rec_rho[row] = rho
+    dr = 0.0
+    dv = 0.0
+    for i in range(nx):
+        v[i] = y[i] / rho[i] + _V(rho[i], kind, prm)
+        a = rho[i] / rho_s - 1.0
+        b = v[i] / v_s - 1.0
+        dr += a * a
+        if b == b:  # an empty cell's NaN speed counts as the equilibrium
+            dv += b * b
+    n = 2 if boundary else nx
+    one = np.float32(1.0)
+    for j in range(n):
+        i = (0 if j == 0 else nx - 1) if boundary else j
+        o_r = np.float32(rho[i] / rho_s) - one
+        o_v = np.float32(v[i] / v_s) - one
+        obs[j] = 0.0 if o_r != o_r else min(max(o_r, low[j]), high[j])
+        obs[n + j] = 0.0 if o_v != o_v else min(max(o_v, low[n + j]), high[n + j])
+    return 0, rho, y, t, queue, q_o, q_a, sat, math.sqrt(dr), math.sqrt(dv)
+
+
+@njit(cache=True)
 def affine_loop(rho, y, t, queue, q_in, dt, n_steps, dx, tau, cfl, cfl_max, kind, prm, work,
                 q0, g_rho, g_v, rho_ref, v_ref, q_min, q_max, t_rec, rho_rec, v_rec, q_cmd, q_out):
     """The closed loop of an affine state feedback q = q0 + g_rho . (rho - rho_ref) + g_v . (v - v_ref)
@@ -300,30 +380,11 @@ def affine_loop(rho, y, t, queue, q_in, dt, n_steps, dx, tau, cfl, cfl_max, kind
             return k, 4, rho, y, t, queue, limited
         if q != q_raw:
             limited += 1
-        smax = max_speed(rho, y, kind, prm)
-        if math.isfinite(smax):
-            n_sub = max(1, math.ceil(dt * smax / (cfl * dx)))
-        else:
-            n_sub = 1
-        h = dt / n_sub
-        mass_out = 0.0
-        r_k, y_k, t_k, queue_k = rho, y, t, queue
-        q_last = 0.0
-        for j in range(n_sub):
-            s = smax if j == 0 else max_speed(rho, y, kind, prm)
-            courant = h * s / dx
-            if not math.isfinite(courant):
-                return k, 6, r_k, y_k, t_k, queue_k, limited
-            if courant > cfl_max:
-                return k, 5, r_k, y_k, t_k, queue_k, limited
-            status, rho2, y2, q_att, q_adm = full_step(rho, y, h, dx, tau, q_in, queue / h, q, kind, prm, work)
-            if status != 0:
-                return k, status, r_k, y_k, t_k, queue_k, limited
-            rho, y = rho2, y2
-            t = t + h
-            queue = max(queue + (q_in - q_adm) * h, 0.0)
-            mass_out += q_att * h
-            q_last = q_att
+        status, rho2, y2, t2, queue2, q_o, _, _ = advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max,
+                                                                 kind, prm, work, q)
+        if status != 0:
+            return k, status, rho, y, t, queue, limited
+        rho, y, t, queue = rho2, y2, t2, queue2
         q_cmd[k] = q
-        q_out[k] = mass_out / dt if n_sub > 1 else q_last
+        q_out[k] = q_o
     return n_steps, 0, rho, y, t, queue, limited

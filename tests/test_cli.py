@@ -158,6 +158,10 @@ def test_bench_runner_quick():
     assert set(rep["kernel_solve_s"]) == {"50", "100", "200"}
     assert rep["closed_loop_300s"]["nonlinear_nx100"]["steps"] > 1000
     assert all(v > 0 for v in rep["controller_step_s"].values())
+    env = rep["env_overhead"]
+    for e in (env, env["period_1s"]):
+        assert e["ratio"] == pytest.approx(e["env_step_s"] / e["plant_step_s"]) and e["episode_end_s"] > 0
+        assert e["ratio_within_episode"] == pytest.approx(e["env_step_within_episode_s"] / e["plant_step_s"])
     sumo = rep["sumo"]
     if "error" not in sumo:  # SUMO installed: both times of the ratio come from this run
         for k in ("wall_s", "sumo_alone_s", "closed_loop_cpu_s", "sumo_alone_cpu_s", "sumo_alone_fixed_signal_s"):

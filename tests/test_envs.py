@@ -91,6 +91,47 @@ def test_the_env_loop_is_the_closed_loop_of_the_open_loop_controller():
         env.step(np.zeros(1, np.float32))
 
 
+@pytest.mark.parametrize("kw", [{"horizon": 50.0}, {"control_period": 1.0, "sensing": "boundary"},
+                                {"scenario": "demand-high", "ic": "low-frequency", "control_period": 2.0}])
+def test_the_compiled_env_step_gives_the_numbers_of_the_plant_step(kw):
+    """ARZEnv's compiled step (the plant's period, the observation and the l2 reward in one call) against
+    PlantEnv.step through PDEPlant.step: the same observations and fields to the bit, the same rewards."""
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-0.4, 0.4, (400, 1)).astype(np.float32)
+    actions[::37] = 1.3  # beyond [-1, 1] now and then: clipped alike
+    fast, slow = ARZEnv(**kw), ARZEnv(**kw)
+    fast.reset(seed=0)
+    slow.reset(seed=0)
+    assert fast._fast is not None
+    slow._fast = None
+    for a in actions:
+        of, rf, tf, trf, inf = fast.step(a)
+        os_, rs, ts, trs, ins = slow.step(a)
+        assert np.array_equal(of, os_) and (tf, trf) == (ts, trs)
+        assert rf == pytest.approx(rs, rel=1e-13) and inf["commands"] == ins["commands"]
+        assert inf["achieved"] == ins["achieved"] and inf["l2_rho"] == pytest.approx(ins["l2_rho"], rel=1e-13)
+        if trf:
+            break
+    assert trf  # the whole episode
+    a, b = fast.result(), slow.result()
+    assert np.array_equal(a.rho, b.rho) and np.array_equal(a.v, b.v) and np.array_equal(a.t, b.t)
+    assert np.array_equal(a.q_out, b.q_out) and fast.plant.state.queue == slow.plant.state.queue
+
+
+def test_a_plant_failure_ends_the_compiled_env_episode_as_the_plant_step_does():
+    fast, slow = ARZEnv(), ARZEnv()
+    fast.reset(seed=0)
+    slow.reset(seed=0)
+    slow._fast = None
+    for _ in range(400):  # no outflow: the jam at the outlet leaves the admissible set
+        of, rf, tf, _, inf = fast.step(-np.ones(1, np.float32))
+        os_, rs, ts, _, ins = slow.step(-np.ones(1, np.float32))
+        assert np.array_equal(of, os_) and tf == ts
+        if tf:
+            break
+    assert tf and inf["failure"] == ins["failure"] and rf == rs and inf["periods_left"] == ins["periods_left"]
+
+
 def test_action_scaling_round_trips_to_the_actuator_limits():
     s = ActionScaling(("outlet", "inlet"), (0.5, 0.0), (1.5, 2.0))
     assert s.to_commands([-1, -1]) == {"outlet": 0.5, "inlet": 0.0}

@@ -93,7 +93,8 @@ def test_defaults_come_from_the_groups():
     assert default_controllers(plant_config()) == list(DEFAULT_CONTROLLERS)  # no zone: the main job's set
     with_zone = default_controllers(plant_config("sumo-ngsim-i80-vsl"))
     assert with_zone[: len(DEFAULT_CONTROLLERS)] == list(DEFAULT_CONTROLLERS)
-    assert {"pi-alinea", "specialist"} <= set(with_zone) and "pi-alinea" not in DEFAULT_CONTROLLERS
+    assert "specialist" in with_zone and "specialist" not in DEFAULT_CONTROLLERS
+    assert "pi-alinea" in DEFAULT_CONTROLLERS  # the meter's baseline from practice: on every plant
 
 
 def test_unknown_and_uninstalled_controllers_are_refused(monkeypatch):

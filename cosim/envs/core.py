@@ -30,12 +30,18 @@ from cosim import metrics
 from cosim.loop import Result, relative_norm
 from cosim.scenarios import IC_NAMES, InitialCondition, get_scenario
 from cosim.simulate import PDEPlant, control_period, pde_limits
-from models.arz import CFLError, PlantBlowUp
+from models.arz import ARZPlant, ARZState, CFLError, PlantBlowUp
 from models.rl import ActionScaling, check_sensing, default_limits, observation_size, observe
 
 from .rewards import Transition, reward_function
 
+try:
+    from models import _arz_numba as _nb
+except ImportError:  # numba absent: every step through the plant's own step
+    _nb = None
+
 PLANT_FAILURES = (PlantBlowUp, CFLError, FloatingPointError)
+CFL = 0.9  # the Courant number ARZPlant.advance plans its substeps at (its default)
 
 
 def observation_space(nx: int, sensing: str, rho_max_rel: float, v_max_rel: float) -> gym.spaces.Box:
@@ -84,7 +90,12 @@ class PlantEnv(gym.Env):
         self._k, self._done, self._wall = 0, False, 0.0
         self._held: dict[str, float] = {}
         self._changed: dict[str, float] = {}
-        self._rec = {"t": [m.t], "rho": [m.rho.copy()], "v": [m.v.copy()], "cmd": [], "got": []}
+        self._t = np.empty(self.n + 1)
+        self._rho = np.empty((self.n + 1, m.rho.size))
+        self._v = np.empty((self.n + 1, m.v.size))
+        self._cmd = {a: np.full(self.n, np.nan) for a in self.plant.actuators}
+        self._got = {a: np.full(self.n, np.nan) for a in self.plant.actuators}
+        self._t[0], self._rho[0], self._v[0] = m.t, m.rho, m.v
         self._r0 = self._reward(self._transition(m))[0]
         return self._observe(m), {"t": m.t, "control_period_s": self.dt, "periods": self.n}
 
@@ -102,13 +113,8 @@ class PlantEnv(gym.Env):
             return self._obs.copy(), float(self._r0 * left), True, False, {
                 "failure": f"{type(e).__name__}: {e}", "commands": commands, "periods_left": left,
                 "summary": self._summary(self.result())}
-        self._k += 1
-        rec = self._rec
-        rec["t"].append(m.t)
-        rec["rho"].append(m.rho.copy())
-        rec["v"].append(m.v.copy())
-        rec["cmd"].append(commands)
-        rec["got"].append(achieved)
+        self._record(commands, achieved, m.t)
+        self._rho[self._k], self._v[self._k] = m.rho, m.v
         reward, info = self._reward(self._transition(m))
         info.update(t=m.t, commands=commands, achieved=dict(achieved))
         truncated = self._k >= self.n
@@ -123,6 +129,16 @@ class PlantEnv(gym.Env):
             self.plant.close()
 
     # -- helpers
+    def _record(self, commands: dict[str, float], achieved: dict[str, float], t: float) -> None:
+        """The period's commands and achieved values and its end time t (the fields are the caller's)."""
+        k = self._k
+        for a, q in commands.items():
+            self._cmd[a][k] = q
+        for a, q in achieved.items():
+            self._got[a][k] = q
+        self._k = k + 1
+        self._t[k + 1] = t
+
     def _observe(self, m) -> np.ndarray:
         o = observe(m, self.equilibrium[0], self.equilibrium[1], self.sensing, out=self._obs)
         o.clip(self._low, self._high, out=o)
@@ -147,11 +163,12 @@ class PlantEnv(gym.Env):
     def result(self, scenario: dict | None = None) -> Result:
         """The episode so far as a ``cosim.loop.Result`` (as ``closed_loop`` records it), the plant closed
         at the end of an episode for its extras."""
-        rec, k = self._rec, self._k
+        k = self._k
         names = self.scaling.actuators
-        cmd = {a: np.array([c.get(a, np.nan) for c in rec["cmd"]], dtype=float) for a in self.plant.actuators}
-        got = {a: np.array([g.get(a, np.nan) for g in rec["got"]], dtype=float) for a in self.plant.actuators}
-        rho, v = np.array(rec["rho"]), np.array(rec["v"])
+        # views: the rows up to k are final, and every reset allocates new records
+        cmd = {a: c[:k] for a, c in self._cmd.items()}
+        got = {a: g[:k] for a, g in self._got.items()}
+        rho, v = self._rho[:k + 1], self._v[:k + 1]
         eq = getattr(self.plant, "equilibrium", None)
         rel = relative_norm(rho, v, eq[0], eq[1], self.plant.dx) if eq is not None else None
         complete = k >= self.n
@@ -160,7 +177,7 @@ class PlantEnv(gym.Env):
         meta = self.plant.meta({"commands": cmd, "achieved": got, "dt": self.dt, "limited": 0})
         q_in = cmd.get("inlet")
         return Result(dict(scenario if scenario is not None else self._scenario_dict()), f"env:{'+'.join(names)}",
-                      np.array(rec["t"]), self.plant.x.copy(), rho, v, cmd["outlet"], got["outlet"], rel,
+                      self._t[:k + 1], self.plant.x.copy(), rho, v, cmd["outlet"], got["outlet"], rel,
                       timings={"dt": self.dt, "steps": k, "wall_s": self._wall,
                                                 "controller_s": 0.0, "per_step_controller_s": 0.0}, meta=meta,
                       q_in_cmd=None if q_in is None or np.isnan(q_in).all() else q_in, commands=cmd,
@@ -244,6 +261,45 @@ class ARZEnv(PlantEnv):
         self.scaling = ActionScaling(self.actuators_used, lows, highs)
         self.holds = {"inlet": sc.inlet_hold} if "inlet" in self.actuators_used and sc.inlet_hold > 0 else {}
         self.plant_seed = 0
+        self._fast = self._compiled_step()
+
+    def _compiled_step(self) -> tuple | None:
+        """The arguments of the compiled step (``_arz_numba.env_period``: the plant's period, the observation
+        and the l2 reward in one call) where it applies: the compiled nonlinear plant, the outlet alone, the
+        l2 reward; None otherwise (every step through ``PlantEnv.step``)."""
+        base = self.plant._base
+        if not (isinstance(base, ARZPlant) and base._compiled is not None and _nb is not None
+                and self.actuators_used == ("outlet",) and self.reward_name == "l2"):
+            return None
+        self._mid0, self._half0 = float(self.scaling._mid[0]), float(self.scaling._half[0])
+        return (base.q_in, self.dt, base.dx, base.tau, CFL, base.cfl_max, *base._compiled, base._work)
+
+    def step(self, action):
+        """``PlantEnv.step``; on the compiled plant with the l2 reward, one compiled call per period (the same
+        numbers: tests/test_envs.py), a period the compiled step cannot take redone through the plant's step."""
+        if self._fast is None or self._done or type(action) is not np.ndarray or action.shape != (1,):
+            return super().step(action)
+        w0 = time.perf_counter()
+        a = float(action[0])
+        q = self._mid0 + self._half0 * (-1.0 if a < -1.0 else (1.0 if a > 1.0 else a))  # ActionScaling.to_commands
+        if q != q:  # a NaN action: refused by the plant's step
+            return super().step(action)
+        st = self.plant.state
+        status, rho, y, t, queue, q_out, q_adm, sat, dr, dv = _nb.env_period(
+            st.rho, st.y, st.t, st.queue, *self._fast, q, self.equilibrium[0], self.equilibrium[1],
+            self.sensing == "boundary", self._low, self._high, self._obs, self._t, self._rho, self._v,
+            self._cmd["outlet"], self._got["outlet"], self._k)
+        if status != 0:  # a period to re-plan or a plant error: redone by the plant's step (nothing was written)
+            return super().step(action)
+        self.plant.state = ARZState(t, rho, y, q_out, sat, q_adm, queue)
+        self._k += 1
+        truncated = self._k >= self.n
+        info = {"l2_rho": dr, "l2_v": dv, "t": t, "commands": {"outlet": q}, "achieved": {"outlet": q_out}}
+        self._wall += time.perf_counter() - w0
+        if truncated:
+            self._done = True
+            info["summary"] = self._summary(self.result())
+        return self._obs.copy(), -(dr + dv), False, truncated, info
 
     def _queue(self) -> float:
         return float(getattr(self.plant.state, "queue", 0.0))
