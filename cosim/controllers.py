@@ -162,7 +162,7 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
            "PPO policy trained on cosim/ARZ-v0 (paper and demand presets; learned baseline)", plants=_PDE,
            groups=frozenset(), weights="ppo_arz.pt"),
     ControllerEntry("ppo-sumo", "learned", lambda sc, outflow_range=None, **_: _learned("ppo-sumo", sc, outflow_range),
-           "PPO policy trained on cosim/SUMO-ramp-v0 (sumo-ngsim-i80, seeds 1-20; small budget); its action spans "
+           "PPO policy trained on cosim/SUMO-ramp-v0 (the default scenario, development seeds 1-20, 45 min); its action spans "
            "the meter's range of the plant it runs on", plants=("sumo",),
            groups=frozenset(), weights="ppo_sumo.pt"),
 )}

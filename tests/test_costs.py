@@ -82,3 +82,15 @@ def test_a_sumo_run_records_its_cost_per_simulated_second():
     run_sumo(config, ConstantOutflow(config.q_warmup), T=20.0, dt=20.0, seed=1)
     (rate,) = json.loads(costs.cost_file().read_text())["sumo"]
     assert 0 < rate < 1.0  # wall s per simulated s: the warm-up and 20 s of control, start included
+
+
+def test_a_sumo_plan_counts_only_the_runs_not_yet_in_out(capsys):
+    from argparse import Namespace  # noqa: PLC0415
+
+    from cosim.cli.sumo import _plan_sumo  # noqa: PLC0415
+
+    args = Namespace(scheduler=None, workers=1, command="sumo-compare", calibration=None, scenario=None,
+                     yes=False, json=False, dt=30.0)
+    _plan_sumo(args, 8, 300.0)(3)
+    out = capsys.readouterr().out
+    assert "plan: 5 run(s)" in out and "3 of the 8 runs are already in --out and reused" in out

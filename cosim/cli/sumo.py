@@ -429,12 +429,13 @@ def cmd_compare(args) -> int:
 def _plan_sumo(args, runs: int, T: float | None):
     """Cap --workers by the machine (args.workers changed) and return what prints the cap and the plan
     of `runs` SUMO runs of T s of control each (None: the default horizon of the design model) after
-    the warm-up (guard.plan): called by compare once every input is accepted, before any run."""
+    the warm-up, less those already in --out (guard.plan): called by compare once every input is
+    accepted and the reused runs are known, before any run."""
     tell = None
     if args.scheduler is None:
         args.workers, tell = guard.cap_workers(args.workers, args.command, say=False)
 
-    def start() -> None:
+    def start(reused: int = 0) -> None:
         if args.scheduler is not None:
             probe_scheduler(args.scheduler)  # before the plan: a wrong address is then the one line
         if tell:
@@ -442,7 +443,10 @@ def _plan_sumo(args, runs: int, T: float | None):
         horizon = T if T is not None else default_horizon(design_scenario(args.calibration, args.scenario),
                                                           getattr(args, "dt", DEFAULT_DT))
         per_run, basis = guard.sumo_run_s(SumoPlantConfig().warmup, horizon)
-        guard.plan(args.command, runs, per_run, 1 if args.scheduler else args.workers, args.yes, args.json, basis)
+        if reused:
+            basis += f"; {reused} of the {runs} runs are already in --out and reused"
+        guard.plan(args.command, runs - reused, per_run, 1 if args.scheduler else args.workers, args.yes, args.json,
+                   basis)
 
     return start
 

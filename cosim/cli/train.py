@@ -10,7 +10,7 @@
     cosim train ppo-arz              PPO (Stable-Baselines3) on cosim/ARZ-v0: paper and demand presets, the four
                                      initial conditions (learned baseline; default budget 25 min)
     cosim train ppo-sumo             PPO on cosim/SUMO-ramp-v0, default scenario, development seeds 1-20
-                                     (default budget 15 min)
+                                     (default budget 45 min)
     cosim train evaluate             paper-style tables of every shipped operator (paper nominal,
                                      nonlinear and linearized plants; kernel errors; gain cost) and a
                                      markdown report with plots (--report-dir, default out/evaluation)
@@ -186,9 +186,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="evaluate, ppo-*: print the report as JSON (it is written anyway)")
     p.add_argument("--timesteps", type=int, default=None,
-                   help="ppo-*: environment steps to train (default: ppo-arz 1500000, ppo-sumo 3000)")
+                   help="ppo-*: environment steps to train (default: ppo-arz 1500000, ppo-sumo 15000)")
     p.add_argument("--budget-min", type=float, default=None,
-                   help="ppo-*: wall-clock budget in minutes, over resumed runs too (default: ppo-arz 25, ppo-sumo 15); "
+                   help="ppo-*: wall-clock budget in minutes, over resumed runs too (default: ppo-arz 25, ppo-sumo 45); "
                         "training stops at --timesteps or here, whichever comes first")
     p.add_argument("--data-margin", type=float, default=DATA_MARGIN,
                    help=f"dataset: box-train samples the kernel box widened by this factor on a log scale "

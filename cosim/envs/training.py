@@ -38,6 +38,8 @@ from models.rl import POLICY_FORMAT, POLICY_KIND
 from models.operators.shipped import WEIGHTS_DIR
 
 from .core import ARZEnv
+from cosim.sumo.scenarios import DEFAULT_SCENARIO
+
 from .sumo import DEV_SEEDS, SumoEnv
 
 TRAIN_OUT = Path("out/train")
@@ -65,8 +67,8 @@ RECIPES = {
                       n_envs=1, timesteps=1_500_000, budget_min=25.0,
                       ppo=dict(n_steps=2048, batch_size=256, n_epochs=5, gamma=0.995, learning_rate=3e-4,
                                policy_kwargs={"log_std_init": -1.0})),
-    "ppo-sumo": Recipe("ppo-sumo", "sumo", {"reward": "stop_and_go", "seeds": DEV_SEEDS},
-                       n_envs=1, timesteps=3_000, budget_min=15.0,
+    "ppo-sumo": Recipe("ppo-sumo", "sumo", {"scenario": DEFAULT_SCENARIO, "reward": "stop_and_go", "seeds": DEV_SEEDS},
+                       n_envs=1, timesteps=15_000, budget_min=45.0,
                        ppo=dict(n_steps=68, batch_size=34, n_epochs=10, gamma=0.95, learning_rate=3e-4,
                                 policy_kwargs={"log_std_init": -1.0})),
 }

@@ -315,8 +315,8 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     plant's vehicle mode (``SumoPlantConfig.vehicles``); "all" (default here) because the table reports
     braking events of every vehicle, which the faster "sensed" mode does not observe. scenario: the SUMO
     scenario (preset name or file; default ``cosim.sumo.scenarios.DEFAULT_SCENARIO``): its plant and its
-    shipped design model. on_start: called once every input is accepted, before anything is written
-    (the command line prints its plan there)."""
+    shipped design model. on_start(reused): called once every input is accepted and the finished runs
+    in `out` are known, before any run (the command line prints its plan there)."""
     _check_cases(names, seeds, scheduler, workers)
     design = design_scenario(calibration, scenario)  # fail early if the design model is missing
     T, horizon_rule = _horizon(design, T, dt)
@@ -325,13 +325,13 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     check_inlet(names, config, scenario or DEFAULT_SCENARIO, option="--controllers")
     names, skipped = _applicable(names, design, config, scenario or DEFAULT_SCENARIO,
                                  skip_inapplicable)
-    if on_start is not None:
-        on_start()
     out = Path(out)
     with out_lock(out):  # one command at a time writes into `out`
         cases = [(n, s) for n in names for s in seeds]
         done = _reusable_cases(out, cases, resume, T, dt, design, queue_max, plant_digest(config))
         reused = len(done)
+        if on_start is not None:
+            on_start(reused)
         todo = [c for c in cases if c not in done]
         errors = {}
         interrupted = False

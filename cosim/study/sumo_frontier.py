@@ -204,7 +204,8 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
         cal = design_calibration(pt, out, progress, scenario)
         r = compare([BASELINE, controller], seeds, out / point_tag(pt), T=T, dt=dt, workers=workers,
                     calibration=str(cal) if cal else calibration, progress=progress, scheduler=scheduler,
-                    plant=plant, scenario=scenario, on_start=on_start)
+                    plant=plant, scenario=scenario,
+                    on_start=None if on_start is None else (lambda reused, start=on_start: start()))
         on_start = None
         paired = r["paired"].get(controller, {})
         rows.append({"point": pt, "T_s": r["T_s"], "dt_s": dt, "paired_seeds": r["paired_seeds"],
