@@ -16,7 +16,7 @@ from models.control import PI, Alinea, Backstepping, OpenLoop, PIAlinea
 from models.fd import DesignModel
 from models.rl import ActionScaling, PolicyController, default_limits, load_policy
 from models.operators.shipped import SHIPPED, WEIGHTS_DIR
-from models.specialist import Specialist
+from models.specialist import Specialist, SpecialistParams
 from models.two_sided import TwoSidedBackstepping, VSLBackstepping
 
 from .operators import make_operator_controller
@@ -108,7 +108,7 @@ def _cascade(sc: Scenario, gantries: tuple[float, ...] = (), N: int = 100, **_):
 def _specialist(sc: Scenario, gantries: tuple[float, ...] = (), zone_length: float = 0.0, **_):
     if not zone_length > 0:
         raise ValueError("specialist needs speed-limit zones (network vsl_length > 0)")
-    return Specialist(sc.model, tuple(gantries), zone_length)
+    return Specialist(sc.model, tuple(gantries), zone_length, SpecialistParams.for_model(sc.model))
 
 
 def _operator(name: str):

@@ -72,6 +72,33 @@ class SpecialistParams:
         if self.rho_jam is not None and not (math.isfinite(self.rho_jam) and self.rho_jam > 0):
             raise ValueError(f"SPECIALIST rho_jam must be positive (veh/m) or None, got {self.rho_jam!r}")
 
+    @classmethod
+    def for_model(cls, model: DesignModel) -> "SpecialistParams":
+        """The published tuning (jam below 35 km/h, limit 60 km/h) brought to the design model's road: a jam
+        is slower than min(35 km/h, 0.7 v*), and the limit is the largest speed up to 60 km/h whose
+        equilibrium flow on the design FD's congested branch is at most (1 - margin) q*: the limited area
+        must pass less than a jam's outflow (about q* on a road congested at equilibrium) for the jam to
+        dissolve, SPECIALIST's resolvability condition."""
+        base = cls()
+        v_star, q_star, fd = model.eq.v_star, model.eq.q_star, model.eq.fd
+        v_jam = min(base.v_jam, 0.7 * v_star)
+        target = (1.0 - base.margin) * q_star
+
+        def flow(v: float) -> float:
+            return equilibrium_density(fd, v) * v
+
+        hi = min(base.v_limit, float(fd.V(critical_density(fd))))  # the congested branch: flow rises with v
+        if flow(hi) <= target:
+            return cls(v_limit=hi, v_jam=v_jam)
+        lo = v_jam
+        if flow(lo) >= target:
+            raise ValueError(f"SPECIALIST: no limit above the jam speed {v_jam / KMH:.1f} km/h passes less than "
+                             f"(1 - margin) q* = {target * 3600:.0f} veh/h on this design model")
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if flow(mid) < target else (lo, mid)
+        return cls(v_limit=lo, v_jam=v_jam)
+
 
 @dataclass(frozen=True)
 class Jam:

@@ -96,3 +96,25 @@ def test_tuning_is_checked():
                {"v_jam": math.nan}):
         with pytest.raises(ValueError, match="SPECIALIST"):
             SpecialistParams(**kw)
+
+
+def test_the_tuning_for_a_congested_design_model_makes_the_limited_area_pass_less_than_q_star(model):
+    """for_model: jam below min(35 km/h, 0.7 v*), the largest limit up to 60 km/h whose congested-branch
+    flow is at most (1 - margin) q* (so that a jam discharging about q* can dissolve)."""
+    from models.cascade import equilibrium_density
+
+    p = SpecialistParams.for_model(model)
+    eq = model.eq
+    assert p.v_jam == pytest.approx(min(35 * KMH, 0.7 * eq.v_star))
+    target = (1 - p.margin) * eq.q_star
+    flow = lambda v: equilibrium_density(eq.fd, v) * v  # noqa: E731
+    assert p.v_jam < p.v_limit < 60 * KMH
+    assert flow(p.v_limit) <= target < flow(p.v_limit + 0.5 * KMH)
+    # on that road a jam discharging q* is resolvable with the scaled limit, not with the published 60 km/h
+    rho2 = 1.3 * eq.rho_star
+    s = {"s1": (eq.rho_star, eq.q_star), "s2": (rho2, 0.6 * eq.q_star), "s3": (0.95 * eq.rho_star, eq.q_star)}
+    from models.specialist import Jam  # noqa: PLC0415
+
+    jam = Jam(800.0, 900.0, 32, 36, **s)
+    sp = Specialist(model, GANTRIES)
+    assert plan_for(jam, model, p, sp.zones) is not None and plan_for(jam, model, SpecialistParams(), sp.zones) is None
