@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["CFModel", "MODELS", "simulate_follower", "spacing_rmse", "vtype_attributes",
+__all__ = ["CFModel", "MODELS", "simulate_follower", "vtype_attributes",
            "IDM_STEPPING", "euler_leader"]
 
 IDM_STEPPING = 0.25  # SUMO's idmStepping default (s)
@@ -260,14 +260,6 @@ def simulate_follower(model: str, theta: np.ndarray, leader_x: np.ndarray, leade
     _simulate(_MODEL_ID[model], th, lx, lv, float(x0), float(v0), float(step), float(leader_length),
               n_act, float(emergency_decel), out[0], out[1])
     return out
-
-
-def spacing_rmse(model: str, theta, leader_x, leader_v, follower_x, follower_v, step: float,
-                 **kw) -> float:
-    """RMSE (m) of the simulated spacing (leader_x - x) against the recorded one, the follower started
-    from its recorded (x, v) at k = 0; kw as ``simulate_follower``."""
-    x, _ = simulate_follower(model, theta, leader_x, leader_v, follower_x[0], follower_v[0], step, **kw)
-    return float(np.sqrt(np.mean((x - np.asarray(follower_x, dtype=float)) ** 2)))
 
 
 def euler_leader(x0: float, v: np.ndarray, step: float) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration.cf_models import MODELS, euler_leader, simulate_follower, spacing_rmse, vtype_attributes
+from calibration.cf_models import MODELS, euler_leader, simulate_follower, vtype_attributes
 from cosim.sumo.replay import replay_follower, replay_followers
 from sumo_marks import needs_sumo
 
@@ -177,7 +177,8 @@ def test_interface():
     assert x[0] == x0 and v[0] == v0 and x.shape == lx.shape
     out = (np.empty_like(lx), np.empty_like(lx))
     assert simulate_follower("idm", MODELS["idm"].theta(), lx, lv, x0, v0, 0.1, out=out)[0] is out[0]
-    assert spacing_rmse("idm", MODELS["idm"].theta(), lx, lv, x, v, 0.1) == 0.0
+    again, _ = simulate_follower("idm", MODELS["idm"].theta(), lx, lv, x[0], v[0], 0.1)
+    assert np.array_equal(again, x)  # deterministic: the same start gives the same follower
     with pytest.raises(ValueError):
         simulate_follower("idm", np.ones(3), lx, lv, x0, v0, 0.1)
     with pytest.raises(ValueError):
