@@ -293,7 +293,7 @@ def test_a_scheduler_that_is_not_dask_is_one_line_within_the_timeout(tmp_path, s
     assert rc == 2 and len(err) == 1, err
     assert err[0].startswith(f"cosim {command}: error: --scheduler {address}") and needle in err[0]
     assert took < SCHEDULER_TIMEOUT_S + 10
-    assert not out.exists() or not [p for p in out.rglob("*") if p.is_file()]
+    assert not out.exists()  # refused before anything is written: no folder either
 
 
 # ---- resource guards ------------------------------------------------------------------------------

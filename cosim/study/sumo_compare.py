@@ -326,12 +326,14 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     names, skipped = _applicable(names, design, config, scenario or DEFAULT_SCENARIO,
                                  skip_inapplicable)
     out = Path(out)
+    cases = [(n, s) for n in names for s in seeds]
+    digest = plant_digest(config)
+    if on_start is not None:  # what a plan needs, read before anything is written (the lock makes OUT)
+        on_start(len(_reusable_cases(out, cases, resume, T, dt, design, queue_max, digest, upgrade=False))
+                 if out.is_dir() else 0)
     with out_lock(out):  # one command at a time writes into `out`
-        cases = [(n, s) for n in names for s in seeds]
-        done = _reusable_cases(out, cases, resume, T, dt, design, queue_max, plant_digest(config))
+        done = _reusable_cases(out, cases, resume, T, dt, design, queue_max, digest)
         reused = len(done)
-        if on_start is not None:
-            on_start(reused)
         todo = [c for c in cases if c not in done]
         errors = {}
         interrupted = False
@@ -383,9 +385,11 @@ def _horizon(design, T: float | None, dt: float) -> tuple[float, str]:
     return T, horizon_rule
 
 
-def _reusable_cases(out: Path, cases: list, resume: bool, T: float, dt: float, design, queue_max, digest: dict) -> dict:
+def _reusable_cases(out: Path, cases: list, resume: bool, T: float, dt: float, design, queue_max, digest: dict,
+                    upgrade: bool = True) -> dict:
     """The finished cases in OUT/runs that a rerun reuses (same horizon, period, design, meter, weights and
-    plant); an unreadable case.json (an older run killed while writing it) is run again."""
+    plant); an unreadable case.json (an older run killed while writing it) is run again. upgrade: add the
+    figures an older case lacks (``with_wave_keys``, which rewrites its case.json: only under the lock)."""
     done = {}
     for n, s in cases:
         f = _case_dir(out, n, s) / "case.json"
@@ -394,7 +398,7 @@ def _reusable_cases(out: Path, cases: list, resume: bool, T: float, dt: float, d
                 prev = json.loads(f.read_text())
             except ValueError:  # unreadable (an older run killed while writing it): run the case again
                 continue
-            prev = with_wave_keys(prev, f.parent)
+            prev = with_wave_keys(prev, f.parent) if upgrade else prev
             if _reusable(prev, T, dt, design, queue_max, _weights_digest(n), digest):
                 done[(n, s)] = prev
     return done
