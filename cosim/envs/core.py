@@ -78,6 +78,9 @@ class PlantEnv(gym.Env):
     def _queue(self) -> float:
         return 0.0
 
+    def _episode_started(self) -> None:
+        """Called by reset once the episode's records are allocated."""
+
     def _summary(self, res: Result) -> dict:
         return {}
 
@@ -96,6 +99,7 @@ class PlantEnv(gym.Env):
         self._cmd = {a: np.full(self.n, np.nan) for a in self.plant.actuators}
         self._got = {a: np.full(self.n, np.nan) for a in self.plant.actuators}
         self._t[0], self._rho[0], self._v[0] = m.t, m.rho, m.v
+        self._episode_started()
         self._r0 = self._reward(self._transition(m))[0]
         return self._observe(m), {"t": m.t, "control_period_s": self.dt, "periods": self.n}
 
@@ -274,6 +278,12 @@ class ARZEnv(PlantEnv):
         self._mid0, self._half0 = float(self.scaling._mid[0]), float(self.scaling._half[0])
         return (base.q_in, self.dt, base.dx, base.tau, CFL, base.cfl_max, *base._compiled, base._work)
 
+    def _episode_started(self) -> None:
+        if self._fast is not None:  # the compiled step writes into this episode's buffers
+            self._fast_out = (self.equilibrium[0], self.equilibrium[1], self.sensing == "boundary", self._low,
+                              self._high, self._obs, self._t, self._rho, self._v, self._cmd["outlet"],
+                              self._got["outlet"])
+
     def step(self, action):
         """``PlantEnv.step``; on the compiled plant with the l2 reward, one compiled call per period (the same
         numbers: tests/test_envs.py), a period the compiled step cannot take redone through the plant's step."""
@@ -286,9 +296,7 @@ class ARZEnv(PlantEnv):
             return super().step(action)
         st = self.plant.state
         status, rho, y, t, queue, q_out, q_adm, sat, dr, dv = _nb.env_period(
-            st.rho, st.y, st.t, st.queue, *self._fast, q, self.equilibrium[0], self.equilibrium[1],
-            self.sensing == "boundary", self._low, self._high, self._obs, self._t, self._rho, self._v,
-            self._cmd["outlet"], self._got["outlet"], self._k)
+            st.rho, st.y, st.t, st.queue, *self._fast, q, *self._fast_out, self._k)
         if status != 0:  # a period to re-plan or a plant error: redone by the plant's step (nothing was written)
             return super().step(action)
         self.plant.state = ARZState(t, rho, y, q_out, sat, q_adm, queue)
