@@ -6,7 +6,7 @@ makes things worse").
 OUT: folders of ``cosim sumo-compare`` runs (OUT/runs/<controller>_seed<seed>/sumo_result.npz); every seed
 with the controller's and the fixed-rate meter's (``open-loop``) runs is used. Per seed: the command's mean
 offset from the fixed rate and its standard deviation (veh/s), and the change of the time below 20 km/h
-(share of cell-periods, from the recorded speed field) and of the speed std (km/h, over the cells and
+(share of the finite cells of the recorded fine speed field, as in the run's summary) and of the speed std (km/h, over the cells and
 periods) against the fixed rate. Per controller: their means, the correlations of the changes with the
 command's activity and with the fixed rate's own slow share, and the worst seed.
 """
@@ -32,13 +32,22 @@ def seed_rows(outs: list[Path], name: str) -> list[dict]:
             if not (d / "sumo_result.npz").is_file() or not base.with_suffix(".npz").is_file():
                 continue
             r, o = Result.load(d / "sumo_result"), Result.load(base)
-            vr, vo = r.v * 3.6, o.v * 3.6
+            vr, vo = _speeds_kmh(r), _speeds_kmh(o)
             rows.append({"seed": seed, "command_offset": float(np.mean(r.q_cmd) - np.mean(o.q_cmd)),
                          "command_std": float(np.std(r.q_cmd)),
-                         "slow_change": float(np.nanmean(vr < SLOW_KMH) - np.nanmean(vo < SLOW_KMH)),
-                         "fixed_rate_slow": float(np.nanmean(vo < SLOW_KMH)),
+                         "slow_change": _slow(vr) - _slow(vo), "fixed_rate_slow": _slow(vo),
                          "speed_std_change_kmh": float(np.nanstd(vr) - np.nanstd(vo))})
     return rows
+
+
+def _slow(v_kmh: np.ndarray) -> float:
+    fin = v_kmh[np.isfinite(v_kmh)]
+    return float(np.mean(fin < SLOW_KMH))
+
+
+def _speeds_kmh(r: Result) -> np.ndarray:
+    """The speed field the run's summary figures are computed on (the fine field where it was recorded)."""
+    return np.asarray(r.extras.get("v_fine", r.v), dtype=float) * 3.6
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float | None:
