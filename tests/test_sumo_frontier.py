@@ -27,6 +27,18 @@ def test_grid_file_points_and_overrides(tmp_path):
     assert load_grid(js) == {"dt_s": [30.0]}
 
 
+def test_the_speed_limits_authority_is_a_knob_of_scenarios_with_zones():
+    from cosim.study.sumo_compare import plant_config
+
+    plant, _ = point_overrides({"vsl_min_kmh": 50.0})
+    cfg = plant_config("sumo-ngsim-idm-gantries", **plant)
+    base = plant_config("sumo-ngsim-idm-gantries")
+    assert cfg.vsl.v_min == pytest.approx(50.0 / 3.6) and cfg.vsl.v_max == base.vsl.v_max
+    assert cfg.network == base.network and cfg.meter == base.meter
+    with pytest.raises(ValueError, match="no speed-limit zone"):
+        plant_config("sumo-ngsim-idm", **plant)
+
+
 def test_ramp_demand_sets_the_demand_the_fixed_rate_and_keeps_the_other_knobs(tmp_path):
     from cosim.study.sumo_compare import plant_config
     from cosim.study.sumo_frontier import demand_overrides

@@ -75,7 +75,8 @@ def design_scenario(calibration: str | Path | None = None, scenario: str | None 
 def plant_config(scenario: str | None = None, **overrides):
     """The SUMO scenario's plant config (default ``cosim.sumo.scenarios.DEFAULT_SCENARIO``) with
     SumoPlantConfig fields replaced. Relative overrides change the scenario's own parts:
-    ``meter_fields`` / ``network_fields`` (dicts of MeterParams / NetworkParams fields), ``cc2``
+    ``meter_fields`` / ``network_fields`` / ``vsl_fields`` (dicts of MeterParams / NetworkParams / VSLParams
+    fields), ``cc2``
     (W99 following variation of every vehicle type, m) and ``ramp_demand`` (a constant ramp demand,
     veh/s, in place of the scenario's ramp profile)."""
     config = load_sumo_scenario(scenario or DEFAULT_SCENARIO)
@@ -83,6 +84,12 @@ def plant_config(scenario: str | None = None, **overrides):
     network_fields = overrides.pop("network_fields", None)
     cc2 = overrides.pop("cc2", None)
     ramp_demand = overrides.pop("ramp_demand", None)
+    vsl_fields = overrides.pop("vsl_fields", None)
+    if vsl_fields:
+        if not config.network.has_vsl:
+            raise ValueError(f"scenario {scenario or DEFAULT_SCENARIO!r} has no speed-limit zone: its speed-limit "
+                             "authority cannot be changed")
+        overrides["vsl"] = replace(overrides.get("vsl", config.vsl), **vsl_fields)
     if meter_fields:  # meter and network together: heads must match ramp_lanes at every replace
         overrides["meter"] = replace(overrides.get("meter", config.meter), **meter_fields)
     if network_fields:

@@ -7,6 +7,7 @@ The grid is a TOML or JSON file with a ``grid`` table of lists, e.g.
     r_max_veh_h = [720, 900]   # the meter's maximum rate (veh/h)
     dt_s = [30]                # control period = Edie window (s)
     cc2_m = [6, 8]             # W99 following variation of cars and trucks (m)
+    vsl_min_kmh = [30, 50]     # the lowest limit the speed-limit zones may show (km/h)
     ramp_demand_veh_h = [288, 540]  # constant ramp demand (veh/h), the fixed rate the same
 
 A ramp demand changes the operating point: the fixed-rate meter then releases the demand (r = d, so
@@ -45,6 +46,8 @@ KNOBS = {
     "dt_s": (5.0, 120.0, "control period (s; the Edie window too unless window_s is given)"),
     "window_s": (5.0, 300.0, "Edie sensing window (s), sliding when longer than the control period"),
     "cc2_m": (0.5, 30.0, "W99 following variation cc2 of cars and trucks (m)"),
+    "vsl_min_kmh": (10.0, 100.0, "the lowest speed limit a speed-limit zone may show (km/h; scenarios with "
+                                 "zones): the speed limits' authority"),
     "ramp_demand_veh_h": (36.0, 1800.0, "constant ramp demand (veh/h); the fixed-rate meter releases the same "
                                         "rate and the design model is calibrated there"),
 }
@@ -126,6 +129,8 @@ def point_overrides(point: dict[str, float], scenario: str | None = None) -> tup
         plant["meter_fields"] = {"r_max": point["r_max_veh_h"] / 3600.0}
     if "cc2_m" in point:
         plant["cc2"] = point["cc2_m"]
+    if "vsl_min_kmh" in point:
+        plant["vsl_fields"] = {"v_min": point["vsl_min_kmh"] / 3.6}
     return plant, float(point.get("dt_s", DEFAULT_DT))
 
 
