@@ -23,7 +23,10 @@ from cosim.loop import Result
 SLOW_KMH = 20.0
 
 
-def seed_rows(outs: list[Path], name: str) -> list[dict]:
+def seed_rows(outs: list[Path], name: str, baselines: dict | None = None) -> list[dict]:
+    """The per-seed rows of one controller; baselines: the fixed rate's (command mean, speeds) by run
+    folder, filled and reused across controllers (each baseline run is read once)."""
+    baselines = {} if baselines is None else baselines
     rows = []
     for out in outs:
         for d in sorted((out / "runs").glob(f"{name}_seed*")):
@@ -31,9 +34,13 @@ def seed_rows(outs: list[Path], name: str) -> list[dict]:
             base = out / "runs" / f"open-loop_seed{seed}" / "sumo_result"
             if not (d / "sumo_result.npz").is_file() or not base.with_suffix(".npz").is_file():
                 continue
-            r, o = Result.load(d / "sumo_result"), Result.load(base)
-            vr, vo = _speeds_kmh(r), _speeds_kmh(o)
-            rows.append({"seed": seed, "command_offset": float(np.mean(r.q_cmd) - np.mean(o.q_cmd)),
+            if base not in baselines:
+                o = Result.load(base)
+                baselines[base] = (float(np.mean(o.q_cmd)), _speeds_kmh(o))
+            o_cmd, vo = baselines[base]
+            r = Result.load(d / "sumo_result")
+            vr = _speeds_kmh(r)
+            rows.append({"seed": seed, "command_offset": float(np.mean(r.q_cmd)) - o_cmd,
                          "command_std": float(np.std(r.q_cmd)),
                          "slow_change": _slow(vr) - _slow(vo), "fixed_rate_slow": _slow(vo),
                          "speed_std_change_kmh": float(np.nanstd(vr) - np.nanstd(vo))})
@@ -73,9 +80,9 @@ def main(argv=None) -> int:
     p.add_argument("--controllers", default="backstepping,pi,alinea,pi-alinea")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
-    rep = {}
+    rep, baselines = {}, {}
     for name in a.controllers.split(","):
-        rows = seed_rows(a.outs, name)
+        rows = seed_rows(a.outs, name, baselines)
         if rows:
             rep[name] = summarize(rows)
     if a.json:

@@ -72,21 +72,21 @@ class ActionScaling:
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low >= 0)
                 and np.all(self.high > self.low)):
             raise ValueError(f"actuator limits need finite 0 <= low < high (veh/s), got {low!r}, {high!r}")
-        self._half = 0.5 * (self.high - self.low)
-        self._mid = 0.5 * (self.high + self.low)
+        self.half = 0.5 * (self.high - self.low)  # action a -> mid + half a (per actuator)
+        self.mid = 0.5 * (self.high + self.low)
 
     def to_commands(self, action) -> dict[str, float]:
         """name -> veh/s of an action (clipped to [-1, 1] first)."""
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.size != len(self.actuators):
             raise ValueError(f"action has {a.size} entries, the actuators are {', '.join(self.actuators)}")
-        q = (self._mid + self._half * np.clip(a, -1.0, 1.0)).tolist()
+        q = (self.mid + self.half * np.clip(a, -1.0, 1.0)).tolist()
         return dict(zip(self.actuators, q))
 
     def to_action(self, commands: Mapping[str, float]) -> np.ndarray:
         """The action (float32) of commands (veh/s), the inverse of ``to_commands`` inside the limits."""
         q = np.array([commands[a] for a in self.actuators], dtype=float)
-        return ((q - self._mid) / self._half).astype(np.float32)
+        return ((q - self.mid) / self.half).astype(np.float32)
 
     def to_dict(self) -> dict:
         return {"actuators": list(self.actuators), "low": self.low.tolist(), "high": self.high.tolist()}

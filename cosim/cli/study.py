@@ -7,6 +7,7 @@ from pathlib import Path
 import cosim.cli.guard as guard
 from cosim import costs
 from cosim.study.cluster import probe_scheduler
+from cosim.sumo.config import SumoPlantConfig
 from cosim.study.report import write_report
 from cosim.study.robustness import load_study, run_study
 from models.jsonio import dumps
@@ -27,7 +28,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-STUDY_SUMO_WARMUP, STUDY_SUMO_T = 600.0, 1400.0  # a study's SUMO run: the warm-up, then about 1400 s of control
+STUDY_SUMO_T = 1400.0  # a study's SUMO run: about 1400 s of control after the plant's warm-up
 
 
 def _plan(args, study) -> None:
@@ -38,7 +39,7 @@ def _plan(args, study) -> None:
         probe_scheduler(args.scheduler)  # before the plan: a wrong address is then the one line
     runs = list(study.runs)[: args.max_runs] if args.max_runs else list(study.runs)
     n_sumo = sum(1 for r in runs if r.get("plant") == "sumo")
-    sumo_s, sumo_basis = guard.sumo_run_s(STUDY_SUMO_WARMUP, STUDY_SUMO_T)
+    sumo_s, sumo_basis = guard.sumo_run_s(SumoPlantConfig().warmup, STUDY_SUMO_T)
     pde_s, pde_basis = costs.estimate_pde()
     per_run = (n_sumo * sumo_s + (len(runs) - n_sumo) * pde_s) / max(len(runs), 1)
     parts = ([f"{pde_s:.2g} s per PDE run ({pde_basis})"] if n_sumo < len(runs) else []) + \

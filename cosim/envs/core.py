@@ -275,7 +275,7 @@ class ARZEnv(PlantEnv):
         if not (isinstance(base, ARZPlant) and base._compiled is not None and _nb is not None
                 and self.actuators_used == ("outlet",) and self.reward_name == "l2"):
             return None
-        self._mid0, self._half0 = float(self.scaling._mid[0]), float(self.scaling._half[0])
+        self._mid0, self._half0 = float(self.scaling.mid[0]), float(self.scaling.half[0])
         return (base.q_in, self.dt, base.dx, base.tau, CFL, base.cfl_max, *base._compiled, base._work)
 
     def _episode_started(self) -> None:
