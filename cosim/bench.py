@@ -196,8 +196,10 @@ def env_overhead(repeat: int = 5) -> dict:
     against the plant's own step (``PDEPlant.step`` at the same dt, the same outlet command), per step, over
     whole 300 s episodes (medians of `repeat` episodes, the env and the plant interleaved). ratio = env /
     plant step; ratio_with_measure: over the plant's step plus its ``measure()``, what any closed loop needs
-    per period; ratio_within_episode: the env's steps before the last one (the last also writes the
-    episode's summary, ``episode_end_s``). At the default period (0.9 of the CFL limit: one plant substep
+    per period; ratio_within_episode: the env's steps before the last one (the last one also takes the
+    episode's record, ``episode_end_s``); summary_read_s: reading the last step's info["summary"], which
+    is computed then (the traffic indices over every cell and period), paid only by who reads it. At the
+    default period (0.9 of the CFL limit: one plant substep
     per env step) and at a 1 s period (``period_1s``: several substeps per env step)."""
     from cosim.envs.core import ARZEnv  # lazy: gymnasium (the envs' import, 50 ms) only here; `cosim --help` loads cosim.bench  # noqa: PLC0415
 
@@ -209,15 +211,16 @@ def env_overhead(repeat: int = 5) -> dict:
 def _env_overhead(env, repeat: int) -> dict:
     action = np.zeros(1, np.float32)
 
-    def episode() -> tuple[float, float, float]:
+    def episode() -> tuple[float, float, float, float]:
         env.reset(seed=0)
         t0 = time.perf_counter()
         for _ in range(env.n - 1):
             env.step(action)
         t1 = time.perf_counter()
-        env.step(action)
+        info = env.step(action)[4]
         t2 = time.perf_counter()
-        return (t2 - t0) / env.n, (t1 - t0) / (env.n - 1), t2 - t1
+        dict(info["summary"])
+        return (t2 - t0) / env.n, (t1 - t0) / (env.n - 1), t2 - t1, time.perf_counter() - t2
 
     def plant(measure: bool) -> float:
         p = env.plant
@@ -235,9 +238,10 @@ def _env_overhead(env, repeat: int) -> dict:
     e = statistics.median(r[0][0] for r in rounds)
     w = statistics.median(r[0][1] for r in rounds)
     end = statistics.median(r[0][2] for r in rounds)
+    read = statistics.median(r[0][3] for r in rounds)
     b = statistics.median(r[1] for r in rounds)
     m = statistics.median(r[2] for r in rounds)
-    return {"env_step_s": e, "env_step_within_episode_s": w, "episode_end_s": end, "plant_step_s": b,
+    return {"env_step_s": e, "env_step_within_episode_s": w, "episode_end_s": end, "summary_read_s": read, "plant_step_s": b,
             "plant_step_measure_s": m, "ratio": e / b, "ratio_with_measure": e / m, "ratio_within_episode": w / b,
             "steps": env.n, "control_period_s": env.dt}
 

@@ -111,7 +111,20 @@ class PDEPlant:
         eq = sc.eq
         self.equilibrium = (eq.rho_star, eq.v_star)
         self.defaults = {"outlet": eq.q_star}
-        self.state = None
+        self._state = None
+
+    @property
+    def state(self):
+        """The plant's state (``ARZState`` or ``LinearState``). A compiled step may leave it as the tuple of
+        ARZState's fields (``cosim.envs.core.ARZEnv``: the state object is made only when someone reads it)."""
+        s = self._state
+        if type(s) is tuple:
+            s = self._state = ARZState(*s)
+        return s
+
+    @state.setter
+    def state(self, s) -> None:
+        self._state = s
 
     @property
     def t(self) -> float:
@@ -127,10 +140,10 @@ class PDEPlant:
     def step(self, commands: Mapping[str, float], dt: float) -> dict:
         q_in = commands.get("inlet")
         if q_in is None:
-            self.state = self._plant.advance(self.state, commands["outlet"], dt)
+            s = self._state = self._plant.advance(self.state, commands["outlet"], dt)
         else:
-            self.state = self._plant.advance(self.state, commands["outlet"], dt, q_in=q_in)
-        return {"outlet": self.state.q_out}
+            s = self._state = self._plant.advance(self.state, commands["outlet"], dt, q_in=q_in)
+        return {"outlet": s.q_out}
 
     def set_inflow_boost(self, factor: float | None) -> None:
         if factor is None:

@@ -187,6 +187,19 @@ def max_speed(rho, y, kind, prm):
 
 
 @njit(cache=True)
+def speed_and_max(rho, y, kind, prm, v):
+    """The cells' speeds written into v (ARZPlant.measure's arithmetic) and, from the same speeds, the
+    largest characteristic speed (max_speed's arithmetic: the same number)."""
+    s = 0.0
+    for i in range(rho.shape[0]):
+        vi = y[i] / rho[i] + _V(rho[i], kind, prm)
+        v[i] = vi
+        lam = vi + rho[i] * _dV(rho[i], kind, prm)
+        s = max(s, abs(vi), abs(lam))
+    return s
+
+
+@njit(cache=True)
 def congested_density(w, q, kind, prm):
     """Compiled twin of models.fd.congested_density: (rho, q_attained) on the congested branch."""
     if kind == 0 and prm[2] == 1.0:
@@ -269,14 +282,16 @@ def full_step(rho, y, dt, dx, tau, q_in, queue_rate, q_out, kind, prm, work):
 
 
 @njit(cache=True)
-def advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm, work, q):
+def advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm, work, q, smax):
     """ARZPlant.advance of one period dt at outflow command q, compiled: the substeps planned from the
     largest characteristic speed at Courant number cfl, in the same arithmetic and order. Returns (status,
     rho, y, t, queue, q_out, q_in, saturated) after the period (q_out, q_in: the period's means, as
     ARZState); status 0, else the inputs as they were and 1-3 as full_step, 5 a substep whose Courant
     number would exceed cfl_max (Python's advance re-plans it, or raises the CFL error), 6 non-finite
-    speeds: the caller redoes the period in Python, which re-plans or raises the plant's own error."""
-    smax = max_speed(rho, y, kind, prm)
+    speeds: the caller redoes the period in Python, which re-plans or raises the plant's own error.
+    smax: the state's largest characteristic speed when the caller has it (``speed_and_max``), else < 0."""
+    if smax < 0.0:
+        smax = max_speed(rho, y, kind, prm)
     n_sub = max(1, math.ceil(dt * smax / (cfl * dx))) if math.isfinite(smax) else 1
     h = dt / n_sub
     r0, y0, t0, queue0 = rho, y, t, queue
@@ -309,29 +324,34 @@ def advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm,
 
 
 @njit(cache=True)
-def env_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm, work, q, rho_s, v_s, boundary,
-               low, high, obs, rec_t, rec_rho, rec_v, rec_cmd, rec_got, k):
-    """Period k of the ARZ environment (cosim.envs.core.ARZEnv): ``advance_period``, then the measured speed
-    (ARZPlant.measure's arithmetic), the period recorded (rec_cmd[k], rec_got[k]: the command and the
-    achieved outflow; rec_t, rec_rho, rec_v[k + 1]: the time and fields after it), the observation written
-    into obs (models.rl.observe's float32 arithmetic, clipped to [low, high]) and the l2 reward's norms
-    ||rho/rho* - 1||, ||v/v* - 1||. Returns advance_period's tuple and (norm rho, norm v); nothing is
-    written when its status is not 0."""
-    status, rho, y, t, queue, q_o, q_a, sat = advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max,
-                                                             kind, prm, work, q)
+def env_period(rho, y, t, queue, q, smax, k, cfg, kind, prm, work, boundary, bounds, obs, rec_t, rec_rho, rec_v, rec_q):
+    """Period k of the ARZ environment (cosim.envs.core.ARZEnv): ``advance_period`` (cfg: q_in, dt, dx, tau,
+    cfl, cfl_max, then rho*, v*), then the measured speed (ARZPlant.measure's arithmetic), the period
+    recorded (rec_q[0, k], rec_q[1, k]: the command and the achieved outflow; rec_t, rec_rho, rec_v[k + 1]:
+    the time and fields after it), the observation written into obs (models.rl.observe's float32
+    arithmetic, clipped to [bounds[0], bounds[1]]) and the l2 reward's norms ||rho/rho* - 1||, ||v/v* - 1||.
+    smax: as advance_period's. Returns advance_period's tuple, (norm rho, norm v) and the new state's
+    largest characteristic speed (the next period's smax); nothing is written when its status is not 0.
+    (The episode's constants travel in two arrays: a compiled call's cost grows with its arguments.)"""
+    status, rho, y, t, queue, q_o, q_a, sat = advance_period(rho, y, t, queue, cfg[0], cfg[1], cfg[2], cfg[3], cfg[4],
+                                                             cfg[5], kind, prm, work, q, smax)
     if status != 0:
-        return status, rho, y, t, queue, q_o, q_a, sat, 0.0, 0.0
+        return status, rho, y, t, queue, q_o, q_a, sat, 0.0, 0.0, -1.0
+    rho_s = cfg[6]
+    v_s = cfg[7]
+    low = bounds[0]
+    high = bounds[1]
     nx = rho.shape[0]
     row = k + 1
-    rec_cmd[k] = q
-    rec_got[k] = q_o
+    rec_q[0, k] = q
+    rec_q[1, k] = q_o
     rec_t[row] = t
     v = rec_v[row]
     rec_rho[row] = rho
+    smax = speed_and_max(rho, y, kind, prm, v)
     dr = 0.0
     dv = 0.0
     for i in range(nx):
-        v[i] = y[i] / rho[i] + _V(rho[i], kind, prm)
         a = rho[i] / rho_s - 1.0
         b = v[i] / v_s - 1.0
         dr += a * a
@@ -345,7 +365,7 @@ def env_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max, kind, prm, wor
         o_v = np.float32(v[i] / v_s) - one
         obs[j] = 0.0 if o_r != o_r else min(max(o_r, low[j]), high[j])
         obs[n + j] = 0.0 if o_v != o_v else min(max(o_v, low[n + j]), high[n + j])
-    return 0, rho, y, t, queue, q_o, q_a, sat, math.sqrt(dr), math.sqrt(dv)
+    return 0, rho, y, t, queue, q_o, q_a, sat, math.sqrt(dr), math.sqrt(dv), smax
 
 
 @njit(cache=True)
@@ -366,8 +386,7 @@ def affine_loop(rho, y, t, queue, q_in, dt, n_steps, dx, tau, cfl, cfl_max, kind
     dv = np.empty(nx)
     limited = 0
     for k in range(n_steps):
-        for i in range(nx):
-            v[i] = y[i] / rho[i] + _V(rho[i], kind, prm)
+        smax = speed_and_max(rho, y, kind, prm, v)
         t_rec[k] = t
         rho_rec[k] = rho
         v_rec[k] = v
@@ -381,7 +400,7 @@ def affine_loop(rho, y, t, queue, q_in, dt, n_steps, dx, tau, cfl, cfl_max, kind
         if q != q_raw:
             limited += 1
         status, rho2, y2, t2, queue2, q_o, _, _ = advance_period(rho, y, t, queue, q_in, dt, dx, tau, cfl, cfl_max,
-                                                                 kind, prm, work, q)
+                                                                 kind, prm, work, q, smax)
         if status != 0:
             return k, status, rho, y, t, queue, limited
         rho, y, t, queue = rho2, y2, t2, queue2

@@ -161,6 +161,7 @@ def test_bench_runner_quick():
     env = rep["env_overhead"]
     for e in (env, env["period_1s"]):
         assert e["ratio"] == pytest.approx(e["env_step_s"] / e["plant_step_s"]) and e["episode_end_s"] > 0
+        assert e["summary_read_s"] > 0
         assert e["ratio_within_episode"] == pytest.approx(e["env_step_within_episode_s"] / e["plant_step_s"])
     sumo = rep["sumo"]
     if "error" not in sumo:  # SUMO installed: both times of the ratio come from this run

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -15,11 +16,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import cosim.envs  # noqa: F401  (registers the ids)
+from cosim import metrics
 from cosim.controllers import REGISTRY, make_controller
 from cosim.envs.core import ARZEnv
 from cosim.envs.rewards import REWARDS
 from cosim.scenarios import get_scenario
 from cosim.simulate import simulate
+from models.arz import ARZState
 from models.rl import ActionScaling, load_policy
 from models.operators.shipped import WEIGHTS_DIR
 
@@ -116,6 +119,47 @@ def test_the_compiled_env_step_gives_the_numbers_of_the_plant_step(kw):
     a, b = fast.result(), slow.result()
     assert np.array_equal(a.rho, b.rho) and np.array_equal(a.v, b.v) and np.array_equal(a.t, b.t)
     assert np.array_equal(a.q_out, b.q_out) and fast.plant.state.queue == slow.plant.state.queue
+
+
+def test_the_compiled_step_keeps_the_plant_state_and_a_state_set_between_steps():
+    """After compiled steps env.plant.state is the ARZState the plant's own step makes (field for field);
+    a state set on the plant between steps is the one the next step starts from (its speeds recomputed)."""
+    kw = {"horizon": 60.0, "control_period": 3.0}  # substeps planned from the state's largest speed
+    fast, slow = ARZEnv(**kw), ARZEnv(**kw)
+    fast.reset(seed=0)
+    slow.reset(seed=0)
+    slow._fast = None
+    a = np.full(1, 0.05, np.float32)
+    for k in range(fast.n):
+        if k == 5:  # a free-flowing state (faster characteristics: more substeps) set on both plants
+            s = slow.plant.state
+            fast.plant.state = slow.plant.state = ARZState(s.t, np.full_like(s.rho, 0.5 * fast.equilibrium[0]),
+                                                           np.zeros_like(s.y), s.q_out, False, s.q_in, 0.0)
+        of, rf, *_ = fast.step(a)
+        os_, rs, *_ = slow.step(a)
+        assert np.array_equal(of, os_) and rf == pytest.approx(rs, rel=1e-13)
+        sf, ss = fast.plant.state, slow.plant.state
+        assert type(sf) is type(ss)
+        assert (sf.t, sf.q_out, sf.saturated, sf.q_in, sf.queue) == (ss.t, ss.q_out, ss.saturated, ss.q_in, ss.queue)
+        assert np.array_equal(sf.rho, ss.rho) and np.array_equal(sf.y, ss.y)
+
+
+def test_the_episode_summary_is_computed_when_read_and_outlives_the_next_reset():
+    """info["summary"] is the figures of the episode that ended, also when read after the next reset (a
+    vectorised env resets at once); pickled as a plain dict."""
+    env = ARZEnv(horizon=10.0)
+    env.reset(seed=0)
+    truncated, info = False, {}
+    while not truncated:
+        _, _, _, truncated, info = env.step(np.full(1, 0.3, np.float32))
+    expected = {**metrics.summary(env.result(), env.sc.model.t_F), **metrics.traffic_indices(env.result())}
+    lazy = info["summary"]
+    env.reset(seed=0)
+    env.step(np.full(1, -0.5, np.float32))
+    got = dict(lazy)
+    assert got.keys() == expected.keys() and got["ttt"] == expected["ttt"]
+    assert got["rel_norm_final"] == expected["rel_norm_final"] and got["fuel"] == expected["fuel"]
+    assert pickle.loads(pickle.dumps(lazy)) == got and type(pickle.loads(pickle.dumps(lazy))) is dict
 
 
 def test_a_plant_failure_ends_the_compiled_env_episode_as_the_plant_step_does():

@@ -14,14 +14,15 @@ violation) terminates it with the reward of the initial state held for the perio
 info: the step's reward metrics, the applied commands and achieved values (veh/s), the time; at the end
 of an episode ``summary``, the figures the project reports for the run (``cosim.metrics.summary`` and
 the traffic indices on the PDE plants, ``cosim.metrics.sumo_summary`` on SUMO) of the episode's
-``Result`` (``PlantEnv.result()``).
+``Result`` (``PlantEnv.result()``), an ``EpisodeSummary`` computed when first read.
 """
 
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Sequence
+from time import perf_counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -30,7 +31,7 @@ from cosim import metrics
 from cosim.loop import Result, relative_norm
 from cosim.scenarios import IC_NAMES, InitialCondition, get_scenario
 from cosim.simulate import PDEPlant, control_period, pde_limits
-from models.arz import ARZPlant, ARZState, CFLError, PlantBlowUp
+from models.arz import ARZPlant, CFLError, PlantBlowUp
 from models.rl import ActionScaling, check_sensing, default_limits, observation_size, observe
 
 from .rewards import Transition, reward_function
@@ -49,6 +50,74 @@ def observation_space(nx: int, sensing: str, rho_max_rel: float, v_max_rel: floa
     n = observation_size(nx, sensing) // 2
     high = np.concatenate([np.full(n, 2.0 * rho_max_rel - 1.0), np.full(n, 2.0 * v_max_rel - 1.0)]).astype(np.float32)
     return gym.spaces.Box(low=-np.ones(2 * n, dtype=np.float32), high=high, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """An episode's records as ``PlantEnv`` took them (see ``PlantEnv._freeze``); result() builds its Result."""
+
+    scenario: dict
+    actuators: str
+    t: np.ndarray
+    x: np.ndarray
+    rho: np.ndarray
+    v: np.ndarray
+    commands: dict
+    achieved: dict
+    equilibrium: tuple | None
+    dx: float
+    dt: float
+    periods_done: int
+    periods_planned: int
+    wall_s: float
+    meta: dict
+    extras: dict
+
+    def result(self) -> Result:
+        eq, k = self.equilibrium, self.periods_done
+        rel = relative_norm(self.rho, self.v, eq[0], eq[1], self.dx) if eq is not None else None
+        q_in = self.commands.get("inlet")
+        return Result(self.scenario, f"env:{self.actuators}", self.t, self.x, self.rho, self.v,
+                      self.commands["outlet"], self.achieved["outlet"], rel,
+                      timings={"dt": self.dt, "steps": k, "wall_s": self.wall_s, "controller_s": 0.0,
+                               "per_step_controller_s": 0.0}, meta=self.meta,
+                      q_in_cmd=None if q_in is None or np.isnan(q_in).all() else q_in, commands=self.commands,
+                      summary={"complete": k >= self.periods_planned, "error": None, "periods_done": k,
+                               "periods_planned": self.periods_planned}, extras=self.extras)
+
+
+class EpisodeSummary(Mapping):
+    """info["summary"]: the figures the project reports for the episode (a read-only mapping), computed from
+    its record when first read, so that an episode whose summary nobody reads does not pay for it (on the
+    PDE, the traffic indices over every cell and period cost about as much as a tenth of the episode's steps).
+    Pickled and deep-copied as a plain dict (a vectorised env's worker sends the figures); ``dict(s)`` for
+    ``json.dumps``."""
+
+    __slots__ = ("_record", "_make", "_figures")
+
+    def __init__(self, record: EpisodeRecord, make):
+        self._record, self._make, self._figures = record, make, None
+
+    def _get(self) -> dict:
+        if self._figures is None:
+            self._figures = self._make(self._record.result())
+            self._record = self._make = None
+        return self._figures
+
+    def __getitem__(self, key):
+        return self._get()[key]
+
+    def __iter__(self):
+        return iter(self._get())
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __repr__(self) -> str:
+        return repr(self._get())
+
+    def __reduce__(self):
+        return dict, (self._get(),)
 
 
 class PlantEnv(gym.Env):
@@ -81,9 +150,6 @@ class PlantEnv(gym.Env):
     def _episode_started(self) -> None:
         """Called by reset once the episode's records are allocated."""
 
-    def _summary(self, res: Result) -> dict:
-        return {}
-
     # -- the gymnasium interface
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -106,7 +172,7 @@ class PlantEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step after the episode ended: call reset()")
-        w0 = time.perf_counter()
+        w0 = perf_counter()
         commands = self._hold(self.scaling.to_commands(action))
         try:
             achieved = self.plant.step(commands, self.dt)
@@ -116,16 +182,16 @@ class PlantEnv(gym.Env):
             left = self.n - self._k
             return self._obs.copy(), float(self._r0 * left), True, False, {
                 "failure": f"{type(e).__name__}: {e}", "commands": commands, "periods_left": left,
-                "summary": self._summary(self.result())}
+                "summary": self._episode_summary()}
         self._record(commands, achieved, m.t)
         self._rho[self._k], self._v[self._k] = m.rho, m.v
         reward, info = self._reward(self._transition(m))
         info.update(t=m.t, commands=commands, achieved=dict(achieved))
         truncated = self._k >= self.n
-        self._wall += time.perf_counter() - w0
+        self._wall += perf_counter() - w0
         if truncated:
             self._done = True
-            info["summary"] = self._summary(self.result())
+            info["summary"] = self._episode_summary()
         return self._observe(m), reward, False, truncated, info
 
     def close(self) -> None:
@@ -167,26 +233,30 @@ class PlantEnv(gym.Env):
     def result(self, scenario: dict | None = None) -> Result:
         """The episode so far as a ``cosim.loop.Result`` (as ``closed_loop`` records it), the plant closed
         at the end of an episode for its extras."""
+        return self._freeze(scenario).result()
+
+    def _freeze(self, scenario: dict | None = None) -> EpisodeRecord:
+        """What ``result()`` is made of, taken now (the plant's meta and extras; views of the records, which
+        the next reset does not touch: it allocates new ones); the plant closed at the end of an episode."""
         k = self._k
-        names = self.scaling.actuators
-        # views: the rows up to k are final, and every reset allocates new records
         cmd = {a: c[:k] for a, c in self._cmd.items()}
         got = {a: g[:k] for a, g in self._got.items()}
-        rho, v = self._rho[:k + 1], self._v[:k + 1]
-        eq = getattr(self.plant, "equilibrium", None)
-        rel = relative_norm(rho, v, eq[0], eq[1], self.plant.dx) if eq is not None else None
         complete = k >= self.n
         if complete:
             self.plant.close()
         meta = self.plant.meta({"commands": cmd, "achieved": got, "dt": self.dt, "limited": 0})
-        q_in = cmd.get("inlet")
-        return Result(dict(scenario if scenario is not None else self._scenario_dict()), f"env:{'+'.join(names)}",
-                      self._t[:k + 1], self.plant.x.copy(), rho, v, cmd["outlet"], got["outlet"], rel,
-                      timings={"dt": self.dt, "steps": k, "wall_s": self._wall,
-                                                "controller_s": 0.0, "per_step_controller_s": 0.0}, meta=meta,
-                      q_in_cmd=None if q_in is None or np.isnan(q_in).all() else q_in, commands=cmd,
-                      summary={"complete": complete, "error": None, "periods_done": k, "periods_planned": self.n},
-                      extras=self.plant.extras(k, complete))
+        return EpisodeRecord(dict(scenario if scenario is not None else self._scenario_dict()),
+                             "+".join(self.scaling.actuators), self._t[:k + 1], self.plant.x.copy(),
+                             self._rho[:k + 1], self._v[:k + 1], cmd, got, getattr(self.plant, "equilibrium", None),
+                             self.plant.dx, self.dt, k, self.n, self._wall, meta, self.plant.extras(k, complete))
+
+    def _episode_summary(self) -> EpisodeSummary:
+        """info["summary"] of the episode's last step: computed when first read."""
+        return EpisodeSummary(self._freeze(), self._summarizer())
+
+    def _summarizer(self):
+        """A function of the episode's Result giving its summary, with what it needs of the env taken now."""
+        return lambda res: {}
 
     def _scenario_dict(self) -> dict:
         return {}
@@ -276,38 +346,51 @@ class ARZEnv(PlantEnv):
                 and self.actuators_used == ("outlet",) and self.reward_name == "l2"):
             return None
         self._mid0, self._half0 = float(self.scaling.mid[0]), float(self.scaling.half[0])
-        return (base.q_in, self.dt, base.dx, base.tau, CFL, base.cfl_max, *base._compiled, base._work)
+        cfg = np.array([base.q_in, self.dt, base.dx, base.tau, CFL, base.cfl_max, *self.equilibrium])
+        kind, prm = base._compiled
+        return cfg, kind, prm, base._work, self.sensing == "boundary", np.stack([self._low, self._high])
 
     def _episode_started(self) -> None:
         if self._fast is not None:  # the compiled step writes into this episode's buffers
-            self._fast_out = (self.equilibrium[0], self.equilibrium[1], self.sensing == "boundary", self._low,
-                              self._high, self._obs, self._t, self._rho, self._v, self._cmd["outlet"],
-                              self._got["outlet"])
+            q = np.full((2, self.n), np.nan)  # the outlet's commands and achieved outflows, as PlantEnv records them
+            self._cmd["outlet"], self._got["outlet"] = q[0], q[1]
+            self._fast_args = (*self._fast, self._obs, self._t, self._rho, self._v, q)
+            self._smax = -1.0  # the state's largest characteristic speed, once a compiled step has it
+            self._last_rho = None
 
     def step(self, action):
         """``PlantEnv.step``; on the compiled plant with the l2 reward, one compiled call per period (the same
         numbers: tests/test_envs.py), a period the compiled step cannot take redone through the plant's step."""
         if self._fast is None or self._done or type(action) is not np.ndarray or action.shape != (1,):
+            self._smax = -1.0
             return super().step(action)
-        w0 = time.perf_counter()
-        a = float(action[0])
+        w0 = perf_counter()
+        a = action.item()
         q = self._mid0 + self._half0 * (-1.0 if a < -1.0 else (1.0 if a > 1.0 else a))  # ActionScaling.to_commands
         if q != q:  # a NaN action: refused by the plant's step
+            self._smax = -1.0
             return super().step(action)
-        st = self.plant.state
-        status, rho, y, t, queue, q_out, q_adm, sat, dr, dv = _nb.env_period(
-            st.rho, st.y, st.t, st.queue, *self._fast, q, *self._fast_out, self._k)
+        f = self.plant._state  # this env's last step left the state's fields (PDEPlant.state makes the object)
+        if type(f) is tuple:
+            rho, y, t, queue = f[1], f[2], f[0], f[6]
+        else:
+            rho, y, t, queue = f.rho, f.y, f.t, f.queue
+            if rho is not self._last_rho:  # not the state this env's last step made: its speed is not known
+                self._smax = -1.0
+        status, rho, y, t, queue, q_out, q_adm, sat, dr, dv, self._smax = _nb.env_period(
+            rho, y, t, queue, q, self._smax, self._k, *self._fast_args)
         if status != 0:  # a period to re-plan or a plant error: redone by the plant's step (nothing was written)
             return super().step(action)
-        self.plant.state = ARZState(t, rho, y, q_out, sat, q_adm, queue)
+        self.plant._state = (t, rho, y, q_out, sat, q_adm, queue)  # ARZState's fields, in its order
+        self._last_rho = rho
         self._k += 1
-        truncated = self._k >= self.n
         info = {"l2_rho": dr, "l2_v": dv, "t": t, "commands": {"outlet": q}, "achieved": {"outlet": q_out}}
-        self._wall += time.perf_counter() - w0
-        if truncated:
+        self._wall += perf_counter() - w0
+        if self._k >= self.n:
             self._done = True
-            info["summary"] = self._summary(self.result())
-        return self._obs.copy(), -(dr + dv), False, truncated, info
+            info["summary"] = self._episode_summary()
+            return self._obs.copy(), -(dr + dv), False, True, info
+        return self._obs.copy(), -(dr + dv), False, False, info
 
     def _queue(self) -> float:
         return float(getattr(self.plant.state, "queue", 0.0))
@@ -315,8 +398,9 @@ class ARZEnv(PlantEnv):
     def _scenario_dict(self) -> dict:
         return self.sc.to_dict()
 
-    def _summary(self, res: Result) -> dict:
-        return {**metrics.summary(res, self.sc.model.t_F), **metrics.traffic_indices(res)}
+    def _summarizer(self):
+        t_F = self.sc.model.t_F
+        return lambda res: {**metrics.summary(res, t_F), **metrics.traffic_indices(res)}
 
 
 def run_controller(env: PlantEnv, controller, seed: int = 0, options: dict | None = None) -> tuple[float, dict]:

@@ -105,8 +105,9 @@ class SumoEnv(PlantEnv):
     def _scenario_dict(self) -> dict:
         return {"plant": "sumo", **self.config.to_dict()}
 
-    def _summary(self, res) -> dict:
-        return {"sumo_seed": self.plant_seed, **sumo_summary(res)}
+    def _summarizer(self):
+        seed = self.plant_seed
+        return lambda res: {"sumo_seed": seed, **sumo_summary(res)}
 
     def close(self) -> None:
         super().close()
