@@ -39,6 +39,24 @@ def test_the_speed_limits_authority_is_a_knob_of_scenarios_with_zones():
         plant_config("sumo-ngsim-idm", **plant)
 
 
+def test_the_gantry_spacing_is_a_knob_of_scenarios_with_gantries(tmp_path):
+    from cosim.study.sumo_compare import plant_config
+
+    base = plant_config("sumo-ngsim-idm-gantries")
+    for s, expected in ((250.0, [250.0, 500.0, 750.0]), (1000.0 / 3.0, [1000.0 / 3.0, 2000.0 / 3.0]), (500.0, [500.0])):
+        plant, _ = point_overrides({"gantry_spacing_m": s}, "sumo-ngsim-idm-gantries")
+        cfg = plant_config("sumo-ngsim-idm-gantries", **plant)
+        assert cfg.network.gantries == pytest.approx(tuple(expected))
+        assert cfg.network.vsl_length == base.network.vsl_length and cfg.vsl == base.vsl
+    with pytest.raises(ValueError, match="has no gantries inside the segment"):
+        point_overrides({"gantry_spacing_m": 250.0}, "sumo-ngsim-idm-vsl")
+    p = tmp_path / "g.toml"  # zones of 250 m do not fit 200 m apart: refused before any run, in one line
+    p.write_text("[grid]\ngantry_spacing_m = [200]\n")
+    rc = main(["sumo-frontier", "--grid", str(p), "--scenario", "sumo-ngsim-idm-gantries", "--controller",
+               "cascade-backstepping", "--seeds", "1", "--out", str(tmp_path / "o")])
+    assert rc == 2
+
+
 def test_ramp_demand_sets_the_demand_the_fixed_rate_and_keeps_the_other_knobs(tmp_path):
     from cosim.study.sumo_compare import plant_config
     from cosim.study.sumo_frontier import demand_overrides

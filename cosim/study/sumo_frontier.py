@@ -8,6 +8,7 @@ The grid is a TOML or JSON file with a ``grid`` table of lists, e.g.
     dt_s = [30]                # control period = Edie window (s)
     cc2_m = [6, 8]             # W99 following variation of cars and trucks (m)
     vsl_min_kmh = [30, 50]     # the lowest limit the speed-limit zones may show (km/h)
+    gantry_spacing_m = [250, 500]  # gantries every s m along the segment (scenarios with gantries)
     ramp_demand_veh_h = [288, 540]  # constant ramp demand (veh/h), the fixed rate the same
 
 A ramp demand changes the operating point: the fixed-rate meter then releases the demand (r = d, so
@@ -48,11 +49,13 @@ KNOBS = {
     "cc2_m": (0.5, 30.0, "W99 following variation cc2 of cars and trucks (m)"),
     "vsl_min_kmh": (10.0, 100.0, "the lowest speed limit a speed-limit zone may show (km/h; scenarios with "
                                  "zones): the speed limits' authority"),
+    "gantry_spacing_m": (100.0, 2000.0, "spacing of the speed-limit gantries inside the segment (m; scenarios "
+                                        "with gantries): at s, 2 s, ... before x = L, each zone the scenario's"),
     "ramp_demand_veh_h": (36.0, 1800.0, "constant ramp demand (veh/h); the fixed-rate meter releases the same "
                                         "rate and the design model is calibrated there"),
 }
-FRONTIER_METRICS = ("speed_std", "waves_per_cell", "band_speed_std_kmh", "inlet_speed_std", "ttt_net_veh_h",
-                    "throughput_veh_h")
+FRONTIER_METRICS = ("speed_std", "waves_per_cell", "band_speed_std_kmh", "slow_share", "inlet_speed_std",
+                    "downstream_speed_std", "ttt_net_veh_h", "throughput_veh_h")
 # what each controller did at a point, means over the paired seeds: (case-summary key, label, scale)
 LOOP_MEANS = (("speed_std", "speed std (km/h)", 3.6), ("waves_per_cell", "waves/cell", 1.0),
               ("ramp_flow_veh_h", "ramp flow (veh/h)", 1.0), ("ramp_queue_mean", "ramp queue mean (veh)", 1.0),
@@ -131,7 +134,20 @@ def point_overrides(point: dict[str, float], scenario: str | None = None) -> tup
         plant["cc2"] = point["cc2_m"]
     if "vsl_min_kmh" in point:
         plant["vsl_fields"] = {"v_min": point["vsl_min_kmh"] / 3.6}
+    if "gantry_spacing_m" in point:
+        plant["network_fields"] = {"gantries": gantry_positions(point["gantry_spacing_m"], scenario)}
     return plant, float(point.get("dt_s", DEFAULT_DT))
+
+
+def gantry_positions(spacing: float, scenario: str | None = None) -> list[float]:
+    """Gantries every `spacing` m along the scenario's segment: s, 2 s, ... before x = L. Refuses (one
+    line) a scenario without gantries, whose design has no use for them."""
+    network = plant_config(scenario).network
+    if not network.has_gantries:
+        raise ValueError(f"grid.gantry_spacing_m: scenario {scenario_name(scenario or DEFAULT_SCENARIO)} has no "
+                         "gantries inside the segment; give one that has (e.g. sumo-ngsim-idm-gantries)")
+    L = network.segment_length
+    return [k * spacing for k in range(1, int(L // spacing) + 1) if k * spacing < L - 1e-6]
 
 
 def design_calibration(point: dict[str, float], out: Path, progress: bool = True,
@@ -191,8 +207,8 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = grid_points(grid)
-    for pt in points:
-        demand_overrides(pt, scenario)  # refuse a demand outside the meter's range before any run
+    for pt in points:  # refuse a demand outside the meter's range, or gantries that do not fit, before any run
+        plant_config(scenario, **point_overrides(pt, scenario)[0])
     if calibration is not None and "ramp_demand_veh_h" in grid:
         raise ValueError("--calibration: the grid varies ramp_demand_veh_h, whose design model is calibrated per "
                          "demand level; leave --calibration out")
