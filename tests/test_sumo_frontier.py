@@ -43,7 +43,7 @@ def test_the_gantry_spacing_is_a_knob_of_scenarios_with_gantries(tmp_path):
     from cosim.study.sumo_compare import plant_config
 
     base = plant_config("sumo-ngsim-idm-gantries")
-    for s, expected in ((250.0, [250.0, 500.0, 750.0]), (1000.0 / 3.0, [1000.0 / 3.0, 2000.0 / 3.0]), (500.0, [500.0])):
+    for s, expected in ((250.0, [250.0, 500.0, 750.0]), (333.333, [333.333, 666.666]), (500.0, [500.0])):
         plant, _ = point_overrides({"gantry_spacing_m": s}, "sumo-ngsim-idm-gantries")
         cfg = plant_config("sumo-ngsim-idm-gantries", **plant)
         assert cfg.network.gantries == pytest.approx(tuple(expected))

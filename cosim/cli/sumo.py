@@ -218,7 +218,7 @@ def _add_frontier(sub) -> None:
     """``cosim sumo-frontier``: the paired protocol over a grid of knobs."""
     p = sub.add_parser("sumo-frontier", help="the paired protocol (fixed-rate meter vs one controller) over a grid "
                        "of plant/controller knobs (r_max, dt, W99 cc2) given in a TOML/JSON file")
-    p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, window_s, cc2_m, vsl_min_kmh, ramp_demand_veh_h")
+    p.add_argument("--grid", required=True, help="TOML or JSON file with a [grid] table of lists: r_max_veh_h, dt_s, window_s, cc2_m, vsl_min_kmh, gantry_spacing_m, ramp_demand_veh_h")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=SCENARIO_HELP)
     p.add_argument("--controller", default="backstepping", help="controller name (`cosim list` shows them; default backstepping)")
     p.add_argument("--seeds", default=None,

@@ -140,14 +140,15 @@ def point_overrides(point: dict[str, float], scenario: str | None = None) -> tup
 
 
 def gantry_positions(spacing: float, scenario: str | None = None) -> list[float]:
-    """Gantries every `spacing` m along the scenario's segment: s, 2 s, ... before x = L. Refuses (one
-    line) a scenario without gantries, whose design has no use for them."""
+    """Gantries every `spacing` m along the scenario's segment: s, 2 s, ... before x = L (one within 5 % of a
+    spacing of L is at the end, where the meter is: left out). Refuses (one line) a scenario without
+    gantries, whose design has no use for them."""
     network = plant_config(scenario).network
     if not network.has_gantries:
         raise ValueError(f"grid.gantry_spacing_m: scenario {scenario_name(scenario or DEFAULT_SCENARIO)} has no "
                          "gantries inside the segment; give one that has (e.g. sumo-ngsim-idm-gantries)")
     L = network.segment_length
-    return [k * spacing for k in range(1, int(L // spacing) + 1) if k * spacing < L - 1e-6]
+    return [k * spacing for k in range(1, int(L // spacing) + 1) if k * spacing < L - 0.05 * spacing]
 
 
 def design_calibration(point: dict[str, float], out: Path, progress: bool = True,
