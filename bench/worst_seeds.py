@@ -1,0 +1,95 @@
+"""Where a controller makes a seed worse than the fixed-rate meter (docs/results.md, "Does the inlet speed
+limit add to it?"): the worse seeds, where on the segment it happens, and which of the run's figures go
+with it across the seeds.
+
+    PYTHONPATH=. python bench/worst_seeds.py OUT --controller two-sided-backstepping [--json]
+
+OUT: a folder of ``cosim sumo-compare`` runs (OUT/runs/<controller>_seed<seed>/case.json); every seed with
+the controller's and the fixed-rate meter's (``open-loop``) case is used. For each of the waves per cell
+and the time below 20 km/h: the relative change per seed (the paired table's d_s), the seeds made worse
+with the change on the inlet stretch and downstream of it (the case's ``inlet_`` and ``downstream_``
+figures), and the Pearson correlation of the change across the seeds with figures of the controller's
+run (its ramp flow, ramp queue, throughput) and of the fixed rate's (the seed's own level).
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+BASELINE = "open-loop"
+METRICS = ("waves_per_cell", "slow_share")
+COVARIATES = ("ramp_flow_veh_h", "ramp_queue_mean", "throughput_veh_h")  # of the controller's run
+
+
+def pairs(out: Path, name: str) -> list[tuple[int, dict, dict]]:
+    """(seed, fixed-rate case, controller case) of every seed with both finished."""
+    rows = []
+    for d in sorted((out / "runs").glob(f"{name}_seed*")):
+        seed = int(d.name.rsplit("_seed", 1)[1])
+        base = out / "runs" / f"{BASELINE}_seed{seed}" / "case.json"
+        if (d / "case.json").is_file() and base.is_file():
+            rows.append((seed, json.loads(base.read_text()), json.loads((d / "case.json").read_text())))
+    return rows
+
+
+def _rel(ctl: float, base: float) -> float:
+    return 100.0 * (ctl - base) / base if base else float("nan")
+
+
+def _corr(a, b) -> float | None:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or np.std(a[ok]) == 0 or np.std(b[ok]) == 0:
+        return None
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
+def report(rows: list[tuple[int, dict, dict]]) -> dict:
+    out = {"seeds": len(rows)}
+    for m in METRICS:
+        rel = [_rel(c[m], b[m]) for _, b, c in rows]
+        worse = [{"seed": s, "change_pct": r, "fixed_rate": b[m], "controller": c[m],
+                  "inlet": [b.get(f"inlet_{m}"), c.get(f"inlet_{m}")],
+                  "downstream": [b.get(f"downstream_{m}"), c.get(f"downstream_{m}")]}
+                 for (s, b, c), r in zip(rows, rel) if r > 0]
+        corr = {f"controller {k}": _corr(rel, [c.get(k) for _, _, c in rows]) for k in COVARIATES}
+        corr[f"fixed rate {m}"] = _corr(rel, [b[m] for _, b, _ in rows])
+        out[m] = {"mean_change_pct": float(np.nanmean(rel)), "worse": sorted(worse, key=lambda w: -w["change_pct"]),
+                  "correlation_with_change": corr}
+    return out
+
+
+def _fmt(x) -> str:
+    return "-" if x is None else f"{x:.3g}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--controller", required=True)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    rows = pairs(a.out, a.controller)
+    if not rows:
+        print(f"{a.out}: no seed with both {BASELINE} and {a.controller} finished in {a.out / 'runs'}", file=sys.stderr)
+        return 2
+    rep = report(rows)
+    if a.json:
+        print(json.dumps(rep, indent=1))
+        return 0
+    for m in METRICS:
+        r = rep[m]
+        print(f"{m}: mean change {r['mean_change_pct']:+.1f} % over {rep['seeds']} seeds, {len(r['worse'])} worse")
+        for w in r["worse"]:
+            print(f"  seed {w['seed']}: {w['change_pct']:+.1f} % ({_fmt(w['fixed_rate'])} -> {_fmt(w['controller'])}); "
+                  f"inlet {_fmt(w['inlet'][0])} -> {_fmt(w['inlet'][1])}, downstream {_fmt(w['downstream'][0])} -> "
+                  f"{_fmt(w['downstream'][1])}")
+        print("  correlation with the change: " + ", ".join(f"{k} {_fmt(v)}" for k, v in r["correlation_with_change"].items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
