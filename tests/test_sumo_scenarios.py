@@ -14,9 +14,8 @@ def test_the_variants_are_their_base_with_the_overrides():
     gantries = load_sumo_scenario("sumo-ngsim-idm-gantries")
     assert vsl.network.vsl_length == 250.0 and not base.network.has_vsl and base.network.gantries == ()
     assert gantries.network.gantries == (250.0, 500.0, 750.0)
-    # the inlet zone's authority chosen by the speed-limit frontier; the gantries keep the 30 km/h floor
-    assert vsl.vsl.v_min == pytest.approx(50 / 3.6) and gantries.vsl.v_min == pytest.approx(30 / 3.6)
-    assert gantries.vsl.v_max == vsl.vsl.v_max and gantries.vsl.hold == vsl.vsl.hold
+    # the zones' authority chosen by the speed-limit frontier (inlet) and the gantries' frontier: 50 km/h
+    assert vsl.vsl.v_min == pytest.approx(50 / 3.6) and gantries.vsl == vsl.vsl
     assert len(base.demand.mix.variants) == 99  # the calibrated drivers (the car type and 99 variants), stored once
     assert vsl.demand == base.demand and gantries.demand == base.demand
     d = read_scenario("sumo-ngsim-idm-gantries")
