@@ -55,7 +55,7 @@ KNOBS = {
                                         "rate and the design model is calibrated there"),
 }
 FRONTIER_METRICS = ("speed_std", "waves_per_cell", "band_speed_std_kmh", "slow_share", "inlet_speed_std",
-                    "downstream_speed_std", "ttt_net_veh_h", "throughput_veh_h")
+                    "downstream_speed_std", "downstream_band_speed_std_kmh", "ttt_net_veh_h", "throughput_veh_h")
 # what each controller did at a point, means over the paired seeds: (case-summary key, label, scale)
 LOOP_MEANS = (("speed_std", "speed std (km/h)", 3.6), ("waves_per_cell", "waves/cell", 1.0),
               ("ramp_flow_veh_h", "ramp flow (veh/h)", 1.0), ("ramp_queue_mean", "ramp queue mean (veh)", 1.0),
