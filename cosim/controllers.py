@@ -14,6 +14,7 @@ import numpy as np
 from models.cascade import Cascade, CascadeBackstepping
 from models.control import PI, Alinea, Backstepping, OpenLoop, PIAlinea
 from models.fd import DesignModel
+from models.fixed_limits import FixedLimits
 from models.rl import ActionScaling, PolicyController, default_limits, load_policy
 from models.operators.shipped import SHIPPED, WEIGHTS_DIR
 from models.specialist import Specialist, SpecialistParams
@@ -158,6 +159,9 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
     ControllerEntry("specialist", "inlet", _specialist,
            "SPECIALIST (Hegyi et al. 2008): speed limits upstream of a moving jam by shock-wave theory, meter at q*",
            actuators=("limits",), plants=("sumo",), groups=frozenset({"sumo-vsl"})),
+    ControllerEntry("fixed-limits", "inlet", lambda sc, gantries=(), **_: FixedLimits(sc.model, tuple(gantries)),
+           "every speed-limit zone at a fixed 50 km/h, meter at q* (the static limit; beside the laws that hold "
+           "their zones at that floor)", actuators=("limits",), plants=("sumo",), groups=frozenset()),
     ControllerEntry("ppo-arz", "learned", lambda sc, **_: _learned("ppo-arz", sc),
            "PPO policy trained on cosim/ARZ-v0 (paper and demand presets; learned baseline)", plants=_PDE,
            groups=frozenset(), weights="ppo_arz.pt"),

@@ -118,3 +118,16 @@ def test_the_tuning_for_a_congested_design_model_makes_the_limited_area_pass_les
     jam = Jam(800.0, 900.0, 32, 36, **s)
     sp = Specialist(model, GANTRIES)
     assert plan_for(jam, model, p, sp.zones) is not None and plan_for(jam, model, SpecialistParams(), sp.zones) is None
+
+
+def test_fixed_limits_hold_every_zone_at_its_limit_and_the_meter_at_its_rate():
+    from cosim.controllers import make_controller
+    from cosim.scenarios import get_scenario
+
+    sc = get_scenario("paper-nominal")
+    c = make_controller("fixed-limits", sc, gantries=(250.0, 500.0))
+    assert c.actuators == ("outlet", "inlet_limit", "gantry1_limit", "gantry2_limit")
+    for t in (0.0, 300.0):
+        cmd = c.command(t, None)
+        assert cmd == {"outlet": sc.model.eq.q_star, "inlet_limit": 50 / 3.6, "gantry1_limit": 50 / 3.6,
+                       "gantry2_limit": 50 / 3.6}
