@@ -1,5 +1,6 @@
-"""bench/worst_seeds.py (docs/results.md): the seeds a controller makes worse, split by stretch, and the
-figures that go with the change, on synthetic case files with known numbers."""
+"""bench/worst_seeds.py and bench/paired_between.py (docs/results.md): the seeds a controller makes worse,
+split by stretch, the figures that go with the change, and two controllers paired against each other, on
+synthetic case files with known numbers."""
 
 import json
 import os
@@ -40,4 +41,21 @@ def test_worse_seeds_their_stretches_and_the_correlation_with_the_ramp_flow(tmp_
     assert np.isclose(w["correlation_with_change"]["controller ramp_flow_veh_h"], np.corrcoef(flows, rel)[0, 1])
     assert w["correlation_with_change"]["controller ramp_queue_mean"] is None  # constant: no correlation
     p = subprocess.run([*cmd[:3], "--controller", "other"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_two_controllers_paired_against_each_other(tmp_path):
+    for seed, ratio in ((1, 0.5), (2, 1.0), (3, 1.5)):
+        _case(tmp_path, "static", seed, 2.0, 0.1, 300.0)
+        _case(tmp_path, "law", seed, 2.0 * ratio, 0.1, 300.0)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, str(ROOT / "bench" / "paired_between.py"), str(tmp_path), "--controller", "law"]
+    p = subprocess.run([*cmd, "--baseline", "static", "--json"], capture_output=True, text=True, env=env, cwd=ROOT,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    w = json.loads(p.stdout)["paired"]["law"]["waves_per_cell"]
+    assert np.isclose(w["mean_diff_pct"], 0.0) and w["n"] == 3 and w["tail"]["worse"] == 1
+    assert json.loads(p.stdout)["paired"]["law"]["slow_share"]["mean_diff_pct"] == 0.0
+    _case(tmp_path, "static", 4, 2.0, 0.1, 300.0)  # a seed the law did not run: not paired, refused in one line
+    p = subprocess.run([*cmd, "--baseline", "static"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
