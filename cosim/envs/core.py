@@ -20,9 +20,9 @@ the traffic indices on the PDE plants, ``cosim.metrics.sumo_summary`` on SUMO) o
 from __future__ import annotations
 
 import math
-from time import perf_counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from time import perf_counter
 
 import gymnasium as gym
 import numpy as np
@@ -89,7 +89,7 @@ class EpisodeRecord:
 class EpisodeSummary(Mapping):
     """info["summary"]: the figures the project reports for the episode (a read-only mapping), computed from
     its record when first read, so that an episode whose summary nobody reads does not pay for it (on the
-    PDE, the traffic indices over every cell and period cost about as much as a tenth of the episode's steps).
+    PDE, the traffic indices over every cell and period cost about an eighth of the episode's steps).
     Pickled and deep-copied as a plain dict (a vectorised env's worker sends the figures); ``dict(s)`` for
     ``json.dumps``."""
 
