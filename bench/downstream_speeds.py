@@ -68,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(rep, indent=1))
         return 0
     for name, f in rep.items():
-        print(f"{name} ({f['seeds']} seeds): total std {f['total_std'] * 3.6:.2f} km/h = profile along x "
-              f"{f['profile_std'] * 3.6:.2f} km/h (mean speed {f['profile_kmh'][0]:.0f} -> {f['profile_kmh'][1]:.0f} km/h) "
-              f"+ in time {f['temporal_std'] * 3.6:.2f} km/h per cell")
+        print(f"{name} ({f['seeds']} seeds): total std {f['total_std'] * 3.6:.2f} km/h; along x (the time-mean "
+              f"profile) {f['profile_std'] * 3.6:.2f} km/h, mean speed {f['profile_kmh'][0]:.0f} -> "
+              f"{f['profile_kmh'][1]:.0f} km/h; in time {f['temporal_std'] * 3.6:.2f} km/h per cell")
     return 0
 
 
