@@ -8,8 +8,9 @@ OUT: a folder of ``cosim sumo-compare`` runs (OUT/runs/<controller>_seed<seed>/c
 the controller's and the fixed-rate meter's (``open-loop``) case is used. For each of the waves per cell
 and the time below 20 km/h: the relative change per seed (the paired table's d_s), the seeds made worse
 with the change on the inlet stretch and downstream of it (the case's ``inlet_`` and ``downstream_``
-figures), and the Pearson correlation of the change across the seeds with figures of the controller's
-run (its ramp flow, ramp queue, throughput) and of the fixed rate's (the seed's own level).
+figures), the means over the seeds of the whole segment's, the inlet stretch's and the downstream
+stretch's figure for both, and the Pearson correlation of the change across the seeds with figures of the
+controller's run (its ramp flow, ramp queue, throughput) and of the fixed rate's (the seed's own level).
 """
 
 import argparse
@@ -57,9 +58,16 @@ def report(rows: list[tuple[int, dict, dict]]) -> dict:
                  for (s, b, c), r in zip(rows, rel) if r > 0]
         corr = {f"controller {k}": _corr(rel, [c.get(k) for _, _, c in rows]) for k in COVARIATES}
         corr[f"fixed rate {m}"] = _corr(rel, [b[m] for _, b, _ in rows])
+        means = {f"{part}{m}": [_mean([b.get(f"{part}{m}") for _, b, _ in rows]),
+                                  _mean([c.get(f"{part}{m}") for _, _, c in rows])] for part in ("", "inlet_", "downstream_")}
         out[m] = {"mean_change_pct": float(np.nanmean(rel)), "worse": sorted(worse, key=lambda w: -w["change_pct"]),
-                  "correlation_with_change": corr}
+                  "correlation_with_change": corr, "means_fixed_rate_controller": means}
     return out
+
+
+def _mean(vals) -> float | None:
+    v = [float(x) for x in vals if isinstance(x, (int, float))]
+    return float(np.mean(v)) if v else None
 
 
 def _fmt(x) -> str:
@@ -87,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  seed {w['seed']}: {w['change_pct']:+.1f} % ({_fmt(w['fixed_rate'])} -> {_fmt(w['controller'])}); "
                   f"inlet {_fmt(w['inlet'][0])} -> {_fmt(w['inlet'][1])}, downstream {_fmt(w['downstream'][0])} -> "
                   f"{_fmt(w['downstream'][1])}")
+        print("  means, fixed rate -> controller: " + ", ".join(
+            f"{k} {_fmt(a)} -> {_fmt(b)}" for k, (a, b) in r["means_fixed_rate_controller"].items()))
         print("  correlation with the change: " + ", ".join(f"{k} {_fmt(v)}" for k, v in r["correlation_with_change"].items()))
     return 0
 

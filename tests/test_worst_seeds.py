@@ -40,6 +40,7 @@ def test_worse_seeds_their_stretches_and_the_correlation_with_the_ramp_flow(tmp_
     flows, rel = np.array([250.0, 280.0, 320.0, 260.0]), np.array([-50.0, -20.0, 30.0, -40.0])
     assert np.isclose(w["correlation_with_change"]["controller ramp_flow_veh_h"], np.corrcoef(flows, rel)[0, 1])
     assert w["correlation_with_change"]["controller ramp_queue_mean"] is None  # constant: no correlation
+    assert np.allclose(w["means_fixed_rate_controller"]["downstream_waves_per_cell"], [2.0, 2.0 * 3.2 / 4])
     p = subprocess.run([*cmd[:3], "--controller", "other"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
 
