@@ -14,16 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from bench.worst_seeds import case_rows
 from cosim.study.paired import PAIRED_METRICS, PairingError, format_paired, paired_table
-
-
-def case_rows(out: Path, names: list[str]) -> list[dict]:
-    rows = []
-    for n in names:
-        for p in sorted((out / "runs").glob(f"{n}_seed*/case.json")):
-            rows.append({**json.loads(p.read_text()), "controller": n,
-                         "seed": int(p.parent.name.rsplit("_seed", 1)[1])})
-    return rows
 
 
 def main(argv: list[str] | None = None) -> int:

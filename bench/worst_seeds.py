@@ -20,24 +20,29 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.study.paired import pct_differences_by_seed
+
 BASELINE = "open-loop"
 METRICS = ("waves_per_cell", "slow_share")
 COVARIATES = ("ramp_flow_veh_h", "ramp_queue_mean", "throughput_veh_h")  # of the controller's run
 
 
-def pairs(out: Path, name: str) -> list[tuple[int, dict, dict]]:
-    """(seed, fixed-rate case, controller case) of every seed with both finished."""
+def case_rows(out: Path, names: list[str]) -> list[dict]:
+    """The finished cases (OUT/runs/<name>_seed<seed>/case.json) of the named controllers, each with its
+    controller and seed."""
     rows = []
-    for d in sorted((out / "runs").glob(f"{name}_seed*")):
-        seed = int(d.name.rsplit("_seed", 1)[1])
-        base = out / "runs" / f"{BASELINE}_seed{seed}" / "case.json"
-        if (d / "case.json").is_file() and base.is_file():
-            rows.append((seed, json.loads(base.read_text()), json.loads((d / "case.json").read_text())))
+    for n in names:
+        for p in sorted((out / "runs").glob(f"{n}_seed*/case.json")):
+            rows.append({**json.loads(p.read_text()), "controller": n,
+                         "seed": int(p.parent.name.rsplit("_seed", 1)[1])})
     return rows
 
 
-def _rel(ctl: float, base: float) -> float:
-    return 100.0 * (ctl - base) / base if base else float("nan")
+def pairs(out: Path, name: str) -> list[tuple[int, dict, dict]]:
+    """(seed, fixed-rate case, controller case) of every seed with both finished."""
+    cases = {(r["controller"], r["seed"]): r for r in case_rows(out, [BASELINE, name])}
+    return [(s, cases[(BASELINE, s)], c) for (n, s), c in sorted(cases.items(), key=lambda kv: kv[0][1])
+            if n == name and (BASELINE, s) in cases]
 
 
 def _corr(a, b) -> float | None:
@@ -51,7 +56,8 @@ def _corr(a, b) -> float | None:
 def report(rows: list[tuple[int, dict, dict]]) -> dict:
     out = {"seeds": len(rows)}
     for m in METRICS:
-        rel = [_rel(c[m], b[m]) for _, b, c in rows]
+        by_seed = pct_differences_by_seed({s: c[m] for s, _, c in rows}, {s: b[m] for s, b, _ in rows})
+        rel = [by_seed.get(s, float("nan")) for s, _, _ in rows]  # the paired table's d_s (NaN: no finite base)
         worse = [{"seed": s, "change_pct": r, "fixed_rate": b[m], "controller": c[m],
                   "inlet": [b.get(f"inlet_{m}"), c.get(f"inlet_{m}")],
                   "downstream": [b.get(f"downstream_{m}"), c.get(f"downstream_{m}")]}
