@@ -115,8 +115,8 @@ class PDEPlant:
 
     @property
     def state(self):
-        """The plant's state (``ARZState`` or ``LinearState``). A compiled step may leave it as the tuple of
-        ARZState's fields (``cosim.envs.core.ARZEnv``: the state object is made only when someone reads it)."""
+        """The plant's state (``ARZState`` or ``LinearState``); one left as fields (``put_fields``) is made into
+        its ARZState when read."""
         s = self._state
         if type(s) is tuple:
             s = self._state = ARZState(*s)
@@ -125,6 +125,15 @@ class PDEPlant:
     @state.setter
     def state(self, s) -> None:
         self._state = s
+
+    def held_state(self):
+        """The state as held, without making it: an ARZState (LinearState) or the tuple ``put_fields`` left."""
+        return self._state
+
+    def put_fields(self, fields: tuple) -> None:
+        """Set the state as ARZState's fields (t, rho, y, q_out, saturated, q_in, queue): a compiled step's
+        (``cosim.envs.core.ARZEnv``), made into the object only when someone reads ``state``."""
+        self._state = fields
 
     @property
     def t(self) -> float:

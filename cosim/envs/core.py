@@ -370,7 +370,7 @@ class ARZEnv(PlantEnv):
         if q != q:  # a NaN action: refused by the plant's step
             self._smax = -1.0
             return super().step(action)
-        f = self.plant._state  # this env's last step left the state's fields (PDEPlant.state makes the object)
+        f = self.plant.held_state()  # the fields this env's last step left, or a state object
         if type(f) is tuple:
             rho, y, t, queue = f[1], f[2], f[0], f[6]
         else:
@@ -381,7 +381,7 @@ class ARZEnv(PlantEnv):
             rho, y, t, queue, q, self._smax, self._k, *self._fast_args)
         if status != 0:  # a period to re-plan or a plant error: redone by the plant's step (nothing was written)
             return super().step(action)
-        self.plant._state = (t, rho, y, q_out, sat, q_adm, queue)  # ARZState's fields, in its order
+        self.plant.put_fields((t, rho, y, q_out, sat, q_adm, queue))
         self._last_rho = rho
         self._k += 1
         info = {"l2_rho": dr, "l2_v": dv, "t": t, "commands": {"outlet": q}, "achieved": {"outlet": q_out}}
