@@ -115,16 +115,26 @@ def simulate_pair(setup: FitSetup, free_values, pair: Pair) -> tuple[np.ndarray,
     return _simulate(setup, free_values, _arrays(pair, setup))
 
 
+def _accel_1s_std(v: np.ndarray, step: float) -> float:
+    """Std of the speed differences over 1 s (m/s^2), the acceleration spread ``cosim sumo-realism`` uses."""
+    k = max(1, int(round(1.0 / step)))
+    return float(np.std(v[k:] - v[:-k])) if v.size > k + 1 else float("nan")
+
+
 def pair_errors(setup: FitSetup, free_values, pair: Pair) -> dict:
-    """Spacing RMSE (m), NRMSE (% of the mean observed spacing) and speed RMSE (m/s) of one pair."""
+    """Spacing RMSE (m), NRMSE (% of the mean observed spacing), speed RMSE (m/s) of one pair, and the
+    acceleration spread of the simulated follower against the recorded one (ratio of the stds of the
+    speed differences over 1 s)."""
     arrays = _arrays(pair, setup)
     xl, _, xf, vf = arrays
     x, v = _simulate(setup, free_values, arrays)
     ds = (xl - x)[1:] - (xl - xf)[1:]
     rmse = float(np.sqrt(np.mean(ds * ds)))
+    real = _accel_1s_std(vf, setup.step)
     return {"spacing_rmse_m": rmse, "spacing_nrmse_pct": 100.0 * rmse / float(np.mean((xl - xf)[1:])),
             "speed_rmse_m_s": float(np.sqrt(np.mean((v - vf)[1:] ** 2))),
-            "min_gap_m": float(np.min(xl - x - setup.leader_length))}
+            "min_gap_m": float(np.min(xl - x - setup.leader_length)),
+            "accel_spread_ratio": _accel_1s_std(v, setup.step) / real if real > 0 else float("nan")}
 
 
 def _sse(setup: FitSetup, data: list[tuple[np.ndarray, ...]]):

@@ -81,17 +81,45 @@ def _fit_all(setup: FitSetup, pairs: tuple[Pair, ...], seed: int, log: Path | No
 def _summary(fits: list[dict]) -> dict:
     def med(k):
         return statistics.median(f[k] for f in fits) if fits else None
+    spread = [f["accel_spread_ratio"] for f in fits if f.get("accel_spread_ratio") is not None]
     return {"median_spacing_rmse_m": med("spacing_rmse_m"), "median_spacing_nrmse_pct": med("spacing_nrmse_pct"),
             "median_speed_rmse_m_s": med("speed_rmse_m_s"),
+            "median_accel_spread_ratio": statistics.median(spread) if spread else None,
             "pairs_at_a_bound": sum(1 for f in fits if f["at_bound"]),
             "median_sensitivity": {k: sorted(f["sensitivity"][k] for f in fits)[len(fits) // 2]
                                    for k in fits[0]["sensitivity"]} if fits else {}}
 
 
+def _action_setups(setup: FitSetup, step: float, action_steps) -> list[FitSetup]:
+    """One setup per candidate action step (None or ``step``: SUMO acts every step)."""
+    cands = sorted({round(a, 6) for a in (action_steps or (step,))})
+    return [replace(setup, step=step, action_step=None if abs(a - step) < 1e-9 else a) for a in cands]
+
+
+def _fit_model(setups: list[FitSetup], pairs: tuple[Pair, ...], seed: int, log: Path | None,
+               progress: Callable[[str], None]) -> tuple[FitSetup, list[dict], list[dict]]:
+    """Every pair fitted at every candidate action step; the candidate with the smallest median spacing
+    RMSE is the model's (the action step is the drivers' reaction interval, chosen by the same fit)."""
+    rows, best = [], None
+    for setup in setups:
+        act = setup.action_step or setup.step
+        fits = _fit_all(setup, pairs, seed, log, progress)
+        s = _summary(fits)
+        rows.append({"action_step_s": act, **{k: s[k] for k in ("median_spacing_rmse_m", "median_spacing_nrmse_pct",
+                                                              "median_accel_spread_ratio")}})
+        progress(f"{setup.model}: action step {act:g} s: median spacing RMSE {s['median_spacing_rmse_m']:.3f} m")
+        if best is None or s["median_spacing_rmse_m"] < best[2]:
+            best = (setup, fits, s["median_spacing_rmse_m"])
+    return best[0], best[1], rows
+
+
 def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0, step: float = 0.5,
-                      lanes=None, seed: int = 0, out=None, setups: dict | None = None,
+                      lanes=None, seed: int = 0, out=None, setups: dict | None = None, action_steps=None,
                       progress: Callable[[str], None] | None = None) -> dict:
-    """Fit every model on every pair of ``data``; the report (also OUT/drivers.json when ``out``)."""
+    """Fit every model on every pair of ``data``; the report (also OUT/drivers.json when ``out``).
+
+    action_steps: candidate SUMO action steps (s, multiples of ``step``; default: ``step`` alone); each
+    is fitted on every pair and the one with the smallest median spacing RMSE is kept."""
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     setups = setups or DEFAULT_SETUPS
     for m in models:
@@ -107,10 +135,10 @@ def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0
     report = {"format_version": DRIVERS_FORMAT, "data": str(data), "pairs": ps.report, "seed": seed,
               "models": {}}
     for m in models:
-        setup = replace(setups[m], step=step)
-        fits = _fit_all(setup, ps.pairs, seed, out / f"fits-{m}.jsonl" if out else None, progress)
+        cands = _action_setups(setups[m], step, action_steps)
+        setup, fits, rows = _fit_model(cands, ps.pairs, seed, out / f"fits-{m}.jsonl" if out else None, progress)
         progress(f"{m}: hold-out check (one parameter set fitted on each half of the pairs)")
-        report["models"][m] = {"setup": _setup_dict(setup), "fit": _summary(fits),
+        report["models"][m] = {"setup": _setup_dict(setup), "action_steps": rows, "fit": _summary(fits),
                                "population": population(setup, fits),
                                "cross_validation": cross_validate(setup, list(ps.pairs), seed), "per_pair": fits}
         if out:
@@ -120,7 +148,7 @@ def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0
 
 def _setup_dict(setup: FitSetup) -> dict:
     return {"model": setup.model, "free": [list(f) for f in setup.free], "fixed": dict(setup.fixed),
-            "step_s": setup.step, "action_step_s": setup.action_step, "leader_length_m": setup.leader_length,
+            "step_s": setup.step, "action_step_s": setup.action_step or setup.step, "leader_length_m": setup.leader_length,
             "objective": "spacing RMSE over the pair (front-to-front spacing, every step)",
             "optimiser": f"differential evolution (popsize {setup.popsize}, maxiter {setup.maxiter}, sobol init), "
                          "L-BFGS-B polish"}

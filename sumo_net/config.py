@@ -76,7 +76,10 @@ def write_sumocfg(
     if config.fcd:
         outputs.append(opt("fcd-output", (out / "fcd.xml").resolve()))
     time = [opt("begin", config.begin), opt("end", config.end), opt("step-length", config.step_length)]
-    processing = [opt("time-to-teleport", config.time_to_teleport), opt("collision.action", "warn")]
+    # Euler position update even where a vType acts less often than every step (SUMO would switch to the
+    # ballistic update then): the update the driver calibration's models were fitted with.
+    processing = [opt("time-to-teleport", config.time_to_teleport), opt("collision.action", "warn"),
+                  opt("step-method.ballistic", False)]
     random = [opt("seed", config.seed)]
     devices = [opt("device.emissions.probability", 1.0)] if config.emissions else []
     report = [opt("no-step-log", True), opt("no-warnings", True), opt("duration-log.disable", True)]

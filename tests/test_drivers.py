@@ -29,12 +29,13 @@ def idm_theta(params):
     return DEFAULT_SETUPS["idm"].theta([params[n] for n in DEFAULT_SETUPS["idm"].names])
 
 
-def synthetic_pair(params=IDM_TRUE, step=0.5, x0_gap=25.0):
+def synthetic_pair(params=IDM_TRUE, step=0.5, x0_gap=25.0, action_step=None):
     """A follower driven by IDM with known parameters behind the stop-and-go leader, at 0.1 s frames
     (the model runs at ``step``, positions are interpolated to the frames)."""
     t, xl, vl = stop_and_go_leader()
     k = int(round(step / 0.1))
-    xs, vs = simulate_follower("idm", idm_theta(params), xl[::k], vl[::k], xl[0] - x0_gap, vl[0], step)
+    xs, vs = simulate_follower("idm", idm_theta(params), xl[::k], vl[::k], xl[0] - x0_gap, vl[0], step,
+                               action_step=action_step)
     ts = t[::k]
     return t[: (ts.size - 1) * k + 1], xl[: (ts.size - 1) * k + 1], vl[: (ts.size - 1) * k + 1], \
         np.interp(t[: (ts.size - 1) * k + 1], ts, xs), np.interp(t[: (ts.size - 1) * k + 1], ts, vs)
@@ -113,20 +114,26 @@ def test_population_keeps_correlations_and_bounds():
     assert sample_population(pop, 5, seed=7) == sample_population(pop, 5, seed=7)
 
 
-def test_command_recovers_the_driver_of_a_synthetic_file_and_resumes(tmp_path, capsys):
+def synthetic_file(path, action_step=None):
+    """Four pairs, each a follower of IDM_TRUE behind the stop-and-go leader, as an NGSIM table."""
     rows = {"vid": [], "t": [], "x": [], "v": [], "lane": []}
-    for j, (offset, params) in enumerate([(0.0, IDM_TRUE)] * 4):
-        t, xl, vl, xf, vf = synthetic_pair(params)
+    for j in range(4):
+        t, xl, vl, xf, vf = synthetic_pair(IDM_TRUE, action_step=action_step)
         for vid, xs, vs in ((10 * j + 1, xl, vl), (10 * j + 2, xf, vf)):
             rows["vid"] += [vid] * t.size
             rows["t"] += list(t + 100.0 * j)
             rows["x"] += list(xs)
             rows["v"] += list(vs)
             rows["lane"] += [1 + j] * t.size
-    data = tmp_path / "synthetic.csv"
-    write_ngsim(data, rows["vid"], rows["t"], rows["x"], rows["v"], rows["lane"], frame_dt=0.1, decimals=6)
+    write_ngsim(path, rows["vid"], rows["t"], rows["x"], rows["v"], rows["lane"], frame_dt=0.1, decimals=6)
+    return path
+
+
+def test_command_recovers_the_driver_of_a_synthetic_file_and_resumes(tmp_path, capsys):
+    data = synthetic_file(tmp_path / "synthetic.csv")
     out = tmp_path / "out"
-    argv = ["sumo-drivers", str(data), "--model", "idm", "--lanes", "1-6", "--out", str(out), "--json"]
+    argv = ["sumo-drivers", str(data), "--model", "idm", "--lanes", "1-6", "--action-steps", "0.5", "--out", str(out),
+            "--json"]
     assert main(argv) == 0
     rep = json.loads(capsys.readouterr().out)
     m = rep["models"]["idm"]
@@ -140,11 +147,28 @@ def test_command_recovers_the_driver_of_a_synthetic_file_and_resumes(tmp_path, c
     assert "4 of 4 pairs kept" in err  # the rerun fitted nothing again
 
 
+def test_the_action_step_of_generated_drivers_is_the_one_chosen(tmp_path, capsys):
+    data = synthetic_file(tmp_path / "synthetic.csv", action_step=1.0)
+    argv = ["sumo-drivers", str(data), "--model", "idm", "--action-steps", "0.5,1,1.5", "--out",
+            str(tmp_path / "out"), "--json"]
+    assert main(argv) == 0
+    m = json.loads(capsys.readouterr().out)["models"]["idm"]
+    rows = {r["action_step_s"]: r for r in m["action_steps"]}
+    assert m["setup"]["action_step_s"] == 1.0 and sorted(rows) == [0.5, 1.0, 1.5]
+    assert rows[1.0]["median_spacing_rmse_m"] < 1e-3 < 0.5 * min(rows[0.5]["median_spacing_rmse_m"],
+                                                                 rows[1.5]["median_spacing_rmse_m"])
+    assert rows[1.0]["median_accel_spread_ratio"] == pytest.approx(1.0, abs=0.02)  # the generating model itself
+    assert m["population"]["median"]["tau"] == pytest.approx(IDM_TRUE["tau"], rel=0.05)
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--min-duration", "2"], "--min-duration"),
     (["--step", "0.25"], "--step"),
     (["--step", "nan"], "--step"),
     (["--seed", "-1"], "--seed"),
+    (["--action-steps", "0.7"], "--action-steps"),
+    (["--action-steps", "1,x"], "--action-steps"),
+    (["--action-steps", "4"], "--action-steps"),
     (["no/such/file.csv"], "no/such/file.csv"),
 ])
 def test_bad_options_are_refused_in_one_line(tmp_path, capsys, argv, needle):
@@ -183,11 +207,15 @@ def test_a_scenario_draws_its_cars_from_the_population(tmp_path):
 def test_command_writes_a_scenario_with_the_fitted_drivers(tmp_path, capsys):
     scen = tmp_path / "mine.json"
     argv = ["sumo-drivers", "--model", "idm", "--out", str(tmp_path / "o"), "--scenario-out", str(scen),
-            "--types", "20", "--json"]
+            "--types", "20", "--action-steps", "0.5,1", "--json"]
     assert main(argv) == 0
     rep = json.loads(capsys.readouterr().out)
     d = json.loads(scen.read_text())
     assert rep["scenario_out"]["types"] == 20 and d["drivers"]["model"] == "idm"
+    act = rep["models"]["idm"]["setup"]["action_step_s"]
+    assert d["drivers"]["action_step_s"] == act and "--action-steps 0.5,1" in d["drivers"]["made_by"]
+    cars = [v["vtype"] for v in d["config"]["demand"]["mix"]["variants"]] + [d["config"]["demand"]["mix"]["car"]]
+    assert {c["actionStepLength"] for c in cars} == {None if act == 0.5 else act}
     assert len(d["config"]["demand"]["mix"]["variants"]) == 19
     med = rep["models"]["idm"]["population"]["median"]
     assert d["drivers"]["population"]["median"] == med

@@ -1,7 +1,8 @@
 """`cosim sumo-drivers`: calibrate SUMO's car-following models on the leader-follower pairs of a
 trajectory table (the shipped NGSIM I-80 extract by default).
 
-    cosim sumo-drivers [DATA] [--model idm|w99|all] [--min-duration 20] [--step 0.5] [--json] [--out DIR]
+    cosim sumo-drivers [DATA] [--model idm|w99|all] [--min-duration 20] [--step 0.5] [--action-steps 0.5,1]
+                       [--json] [--out DIR]
 
 Prints, per model, the pairs found and kept, the fit error (median spacing RMSE in m and in % of the
 mean spacing), the error of one parameter set on the half of the pairs it was not fitted on, and the
@@ -33,6 +34,10 @@ def register(sub) -> None:
     p.add_argument("--step", type=float, default=0.5,
                    help="SUMO step length the models run at (s, a multiple of the 0.1 s frames in [0.1, 1]; "
                         "default 0.5, the plant's)")
+    p.add_argument("--action-steps", default=None,
+                   help="candidate SUMO action steps, the drivers' reaction interval (s, comma-separated multiples "
+                        "of --step up to 3 s, e.g. 0.5,1,1.5,2; each is fitted on every pair and the smallest median "
+                        "spacing RMSE is kept; default: --step, SUMO's default of acting every step)")
     p.add_argument("--lanes", default="1-6", help="lanes whose pairs are used (default 1-6, the mainline)")
     p.add_argument("--seed", type=int, default=0, help="seed of the optimiser and of the hold-out split")
     g = p.add_argument_group("a SUMO scenario with these drivers")
@@ -61,6 +66,7 @@ def _check(args) -> None:
         raise ValueError(f"--step {args.step:g}: must be a multiple of the 0.1 s frames in [0.1, 1] s")
     if not 0 <= args.seed < 2**31:
         raise ValueError(f"--seed {args.seed}: must be in [0, 2^31)")
+    args.action_steps = _action_steps(args.action_steps or f"{args.step:g}", args.step)
     try:
         parse_lanes(args.lanes)
     except ValueError as e:
@@ -89,6 +95,19 @@ def _check(args) -> None:
         raise FileNotFoundError(f"{args.data}: no such file")
 
 
+def _action_steps(text: str, step: float) -> tuple[float, ...]:
+    try:
+        values = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        raise ValueError(f"--action-steps {text}: must be comma-separated numbers of seconds") from None
+    for a in values:
+        k = a / step
+        if not (math.isfinite(a) and step - 1e-9 <= a <= 3.0 + 1e-9 and abs(k - round(k)) < 1e-6):
+            raise ValueError(f"--action-steps {text}: {a:g} must be a multiple of --step {step:g} s in "
+                             f"[{step:g}, 3] s")
+    return values
+
+
 def cmd_drivers(args) -> int:
     from calibration.drivers import calibrate_drivers  # lazy: scipy.optimize + pandas only when the command runs  # noqa: PLC0415
 
@@ -97,7 +116,7 @@ def cmd_drivers(args) -> int:
     data = args.data or str(SHIPPED)
     try:
         rep = calibrate_drivers(data, models, min_duration=args.min_duration, step=round(args.step, 1),
-                                lanes=args.lanes, seed=args.seed, out=args.out)
+                                lanes=args.lanes, seed=args.seed, out=args.out, action_steps=args.action_steps)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(f"interrupted; the pairs fitted so far are kept in {args.out}/fits-*.jsonl, "
                                 "the same command resumes from them") from None
@@ -135,10 +154,15 @@ def format_report(rep: dict) -> str:
              f"not directly ahead: {pr['leader_not_directly_ahead']})"]
     for name, m in rep["models"].items():
         fit, cv, pop = m["fit"], m["cross_validation"], m["population"]
-        lines.append(f"\n{name} at step {m['setup']['step_s']:g} s: per-driver spacing RMSE median "
+        lines.append(f"\n{name} at step {m['setup']['step_s']:g} s, action step {m['setup']['action_step_s']:g} s: "
+                     "per-driver spacing RMSE median "
                      f"{fit['median_spacing_rmse_m']:.2f} m ({fit['median_spacing_nrmse_pct']:.1f} % of the mean "
                      f"spacing); one set on the held-out half {cv['held_out_median_spacing_rmse_m']:.2f} m "
                      f"({cv['held_out_median_spacing_nrmse_pct']:.1f} %)")
+        if len(m.get("action_steps", ())) > 1:
+            lines.append("action step (s)  median spacing RMSE (m)  acceleration spread, model / recorded follower")
+            lines += [f"{r['action_step_s']:15g}  {r['median_spacing_rmse_m']:23.3f}  "
+                      f"{r['median_accel_spread_ratio']:.3f}" for r in m["action_steps"]]
         lines.append(f"{'parameter':12s} {'median':>8s} {'q25':>8s} {'q75':>8s} {'bounds':>14s} {'sensitivity':>11s}")
         for p in pop["parameters"]:
             q, (lo, hi) = pop["quantiles"][p], pop["bounds"][p]

@@ -28,24 +28,28 @@ VTYPE_ATTRIBUTES = {"accel", "decel", "tau", "minGap"}
 SUMO_MODEL = {"idm": "IDM", "w99": "W99"}
 
 
-def _driver_type(base: VehicleType, model: str, params: dict, fixed: dict, name: str) -> VehicleType:
+def _driver_type(base: VehicleType, model: str, params: dict, fixed: dict, name: str,
+                 action_step: float | None) -> VehicleType:
     values = {**{k: v for k, v in fixed.items() if k != "desiredSpeed"}, **params}
     if model == "w99" and "cc8" in values:
         values["accel"] = values["cc8"]
     attrs = {k: round(float(v), 4) for k, v in values.items() if k in VTYPE_ATTRIBUTES}
     extra = tuple((k, round(float(v), 4)) for k, v in sorted(values.items()) if k not in VTYPE_ATTRIBUTES)
-    return replace(base, id=name, carFollowModel=SUMO_MODEL[model], cf_params=extra, **attrs)
+    return replace(base, id=name, carFollowModel=SUMO_MODEL[model], cf_params=extra, actionStepLength=action_step,
+                   **attrs)
 
 
-def population_mix(mix: VehicleMix, model: str, population: dict, n_types: int, seed: int) -> VehicleMix:
-    """``mix`` with its cars replaced by ``n_types`` drivers drawn from ``population`` (equal shares)."""
+def population_mix(mix: VehicleMix, model: str, population: dict, n_types: int, seed: int,
+                   action_step: float | None = None) -> VehicleMix:
+    """``mix`` with its cars replaced by ``n_types`` drivers drawn from ``population`` (equal shares),
+    each acting every ``action_step`` s (SUMO's actionStepLength; None: every simulation step)."""
     if model not in SUMO_MODEL:
         raise ValueError(f"unknown car-following model {model!r}; allowed: {', '.join(SUMO_MODEL)}")
     if not 2 <= n_types <= 1000:
         raise ValueError(f"n_types {n_types}: must be in [2, 1000]")
     draws = sample_population(population, n_types, seed)
     fixed = population.get("fixed", {})
-    types = [_driver_type(mix.car, model, d, fixed, f"{model}{i:03d}") for i, d in enumerate(draws)]
+    types = [_driver_type(mix.car, model, d, fixed, f"{model}{i:03d}", action_step) for i, d in enumerate(draws)]
     share = 1.0 / n_types
     variants = tuple(CarVariant(vt, share) for vt in types[1:])
     return replace(mix, car=types[0], variants=variants)
@@ -54,15 +58,21 @@ def population_mix(mix: VehicleMix, model: str, population: dict, n_types: int, 
 def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
     """What a scenario file records: the data, the pairs, the fit, the population and the draw."""
     m = report["models"][model]
+    cands = ",".join(f"{r['action_step_s']:g}" for r in m.get("action_steps", ())) or f"{_action_step(m['setup']):g}"
     return {"model": model, "data": report["data"].split("/")[-1], "pairs": report["pairs"]["kept"],
             "min_duration_s": report["pairs"]["min_duration_s"], "step_s": m["setup"]["step_s"],
+            "action_step_s": _action_step(m["setup"]),
             "fit": {k: m["fit"][k] for k in ("median_spacing_rmse_m", "median_spacing_nrmse_pct")},
             "held_out_median_spacing_nrmse_pct": m["cross_validation"]["held_out_median_spacing_nrmse_pct"],
             "population": {k: m["population"][k] for k in ("parameters", "drivers", "median", "log_shift",
                                                           "log_mean", "log_cov", "bounds", "fixed")},
             "types": n_types, "draw_seed": seed,
             "made_by": f"cosim sumo-drivers --model {model} --min-duration {report['pairs']['min_duration_s']:g} "
-                       f"--step {m['setup']['step_s']:g} --seed {report['seed']}"}
+                       f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"}
+
+
+def _action_step(setup: dict) -> float:
+    return setup.get("action_step_s") or setup["step_s"]
 
 
 def type_parameter_table(mix: VehicleMix) -> dict[str, np.ndarray]:
@@ -79,7 +89,13 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
     if model not in report.get("models", {}):
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
-    mix = population_mix(cfg.demand.mix, model, report["models"][model]["population"], n_types, seed)
+    m = report["models"][model]
+    act = _action_step(m["setup"])
+    if abs(act - cfg.step_length) > 1e-9 and abs(act / cfg.step_length - round(act / cfg.step_length)) > 1e-6:
+        raise ValueError(f"the drivers' action step {act:g} s is not a multiple of the scenario's step "
+                         f"{cfg.step_length:g} s")
+    mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed,
+                         None if abs(act - cfg.step_length) < 1e-9 else act)
     cfg = replace(cfg, demand=replace(cfg.demand, mix=mix))
     desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
             f"calibrated on {report['pairs']['kept']} leader-follower pairs ({n_types} types, draw seed {seed})")
