@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.worst_seeds import correlation
 from cosim.loop import Result
 
 SLOW_KMH = 20.0
@@ -57,10 +58,6 @@ def _speeds_kmh(r: Result) -> np.ndarray:
     return np.asarray(r.extras.get("v_fine", r.v), dtype=float) * 3.6
 
 
-def _corr(a: np.ndarray, b: np.ndarray) -> float | None:
-    return None if a.std() == 0 or b.std() == 0 else float(np.corrcoef(a, b)[0, 1])
-
-
 def summarize(rows: list[dict]) -> dict:
     col = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     worst = max(rows, key=lambda r: r["slow_change"])
@@ -68,9 +65,9 @@ def summarize(rows: list[dict]) -> dict:
             "command_std_mean": float(col["command_std"].mean()),
             "slow_change_mean": float(col["slow_change"].mean()),
             "seeds_slower": int(np.sum(col["slow_change"] > 0)),
-            "corr_slow_change_command_std": _corr(col["command_std"], col["slow_change"]),
-            "corr_slow_change_command_offset": _corr(col["command_offset"], col["slow_change"]),
-            "corr_slow_change_fixed_rate_slow": _corr(col["fixed_rate_slow"], col["slow_change"]),
+            "corr_slow_change_command_std": correlation(col["command_std"], col["slow_change"]),
+            "corr_slow_change_command_offset": correlation(col["command_offset"], col["slow_change"]),
+            "corr_slow_change_fixed_rate_slow": correlation(col["fixed_rate_slow"], col["slow_change"]),
             "worst": worst}
 
 

@@ -45,7 +45,8 @@ def pairs(out: Path, name: str) -> list[tuple[int, dict, dict]]:
             if n == name and (BASELINE, s) in cases]
 
 
-def _corr(a, b) -> float | None:
+def correlation(a, b) -> float | None:
+    """Pearson correlation over the pairs where both are finite (None: fewer than 3, or one constant)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 3 or np.std(a[ok]) == 0 or np.std(b[ok]) == 0:
@@ -62,8 +63,8 @@ def report(rows: list[tuple[int, dict, dict]]) -> dict:
                   "inlet": [b.get(f"inlet_{m}"), c.get(f"inlet_{m}")],
                   "downstream": [b.get(f"downstream_{m}"), c.get(f"downstream_{m}")]}
                  for (s, b, c), r in zip(rows, rel) if r > 0]
-        corr = {f"controller {k}": _corr(rel, [c.get(k) for _, _, c in rows]) for k in COVARIATES}
-        corr[f"fixed rate {m}"] = _corr(rel, [b[m] for _, b, _ in rows])
+        corr = {f"controller {k}": correlation(rel, [c.get(k) for _, _, c in rows]) for k in COVARIATES}
+        corr[f"fixed rate {m}"] = correlation(rel, [b[m] for _, b, _ in rows])
         means = {f"{part}{m}": [_mean([b.get(f"{part}{m}") for _, b, _ in rows]),
                                   _mean([c.get(f"{part}{m}") for _, _, c in rows])] for part in ("", "inlet_", "downstream_")}
         out[m] = {"mean_change_pct": float(np.nanmean(rel)), "worse": sorted(worse, key=lambda w: -w["change_pct"]),
