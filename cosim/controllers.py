@@ -100,10 +100,14 @@ def _pi(sc: Scenario, kp: float | None = None, ki: float | None = None, **_):
     return PI(model, kp, 0.0 if ki is None else ki)
 
 
-def _cascade(sc: Scenario, gantries: tuple[float, ...] = (), N: int = 100, **_):
-    if not gantries:
-        raise ValueError("cascade-backstepping needs gantries inside the segment (network gantries)")
-    return CascadeBackstepping(Cascade(sc.model, tuple(gantries)), N=N)
+def _cascade(meter_held: bool):
+    name = "cascade-held-meter" if meter_held else "cascade-backstepping"
+
+    def build(sc: Scenario, gantries: tuple[float, ...] = (), N: int = 100, **_):
+        if not gantries:
+            raise ValueError(f"{name} needs gantries inside the segment (network gantries)")
+        return CascadeBackstepping(Cascade(sc.model, tuple(gantries)), N=N, name=name, meter_held=meter_held)
+    return build
 
 
 def _specialist(sc: Scenario, gantries: tuple[float, ...] = (), zone_length: float = 0.0, **_):
@@ -153,8 +157,11 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
     ControllerEntry("two-sided-backstepping-numerical", "inlet",
            lambda sc, N=100, **_: TwoSidedBackstepping(sc.model, "numerical", N=N),
            "the same with numerical kernels", actuators=("inlet", "outlet")),
-    ControllerEntry("cascade-backstepping", "inlet", _cascade,
+    ControllerEntry("cascade-backstepping", "inlet", _cascade(False),
            "gantries in the inlet role + two-sided outlet law on the last sub-segment (SUMO: scenarios with gantries)",
+           actuators=("inlet", "gantries", "outlet"), plants=("sumo",), groups=frozenset()),
+    ControllerEntry("cascade-held-meter", "inlet", _cascade(True),
+           "the cascade with its outlet command never below q* (the ramp meter never above the fixed rate)",
            actuators=("inlet", "gantries", "outlet"), plants=("sumo",), groups=frozenset()),
     ControllerEntry("specialist", "inlet", _specialist,
            "SPECIALIST (Hegyi et al. 2008): speed limits upstream of a moving jam by shock-wave theory, meter at q*",

@@ -21,7 +21,7 @@ def _conv(r, thr=1e-2):
     return r.t[above[-1] + 1]
 
 
-def _run(scenario, gantries, plant="linear", nx=120, T=150.0, amplitude=None, dt=None, law="linear"):
+def _run(scenario, gantries, plant="linear", nx=120, T=150.0, amplitude=None, dt=None, law="linear", held=False):
     sc = get_scenario(scenario, plant=plant).with_(T=T, nx=nx)
     if amplitude is not None:
         sc = sc.with_(ic=InitialCondition("stop-and-go", amplitude))
@@ -30,7 +30,7 @@ def _run(scenario, gantries, plant="linear", nx=120, T=150.0, amplitude=None, dt
     p.reset()
     if dt is None:
         dt = T / np.ceil(T / p.stable_dt(INLET_CFL))
-    return layout, p, closed_loop(p, CascadeBackstepping(layout, gantry_law=law), T, dt)
+    return layout, p, closed_loop(p, CascadeBackstepping(layout, gantry_law=law, meter_held=held), T, dt)
 
 
 def test_cascade_times_on_paper_nominal():
@@ -102,3 +102,18 @@ def test_layout_and_grid_are_checked():
         Cascade(m, (300.0, 200.0))
     with pytest.raises(ValueError, match="whole number"):
         CascadePlant(Cascade(m, (251.0,)), "linear", 100)
+
+
+def test_held_meter_never_lets_the_outlet_command_fall_below_q_star():
+    """cascade-held-meter: the same gantry commands; the outlet command max(two-sided law, q*)."""
+    *_, free = _run("paper-nominal", THIRDS, T=60.0, amplitude=0.1)
+    layout, _, held = _run("paper-nominal", THIRDS, T=60.0, amplitude=0.1, held=True)
+    q_star = layout.model.eq.q_star
+    out_free, out_held = np.asarray(free.commands["outlet"]), np.asarray(held.commands["outlet"])
+    assert (out_free < q_star - 1e-6).any() and (out_free > q_star + 1e-6).any()  # the law goes both ways
+    assert out_held.min() >= q_star - 1e-12
+    first = int(np.argmax(out_free < q_star - 1e-6))  # identical up to the first command the floor changes
+    assert first > 0
+    np.testing.assert_allclose(out_held[:first], out_free[:first], rtol=1e-12)
+    sc = get_scenario("paper-nominal", plant="linear")
+    assert make_controller("cascade-held-meter", sc, gantries=THIRDS)._outlet_floor == q_star
