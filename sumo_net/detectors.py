@@ -219,9 +219,19 @@ CELL_PREFIX = "cell"
 FRONT_PREFIX = "front"
 
 
-def cell_detector_id(vtype: str, lane: int, cell: int) -> str:
-    """Id of the lane-area detector of a vType on a lane of ``seg`` and a sensing cell."""
-    return f"{CELL_PREFIX}_{vtype}_{lane}_{cell}"
+def cell_detector_id(group: str, lane: int, cell: int) -> str:
+    """Id of the lane-area detector of a vType group (``length_groups``) on a lane of ``seg`` and a cell."""
+    return f"{CELL_PREFIX}_{group}_{lane}_{cell}"
+
+
+def length_groups(vtypes) -> list[tuple[str, float, str]]:
+    """The vTypes of one length share their detectors (a detector's extent depends only on the length):
+    (group id, length in m, the space-separated vType ids of SUMO's ``vTypes`` attribute) per distinct
+    length, in order of first appearance; the group id is the first vType's id."""
+    groups: dict[float, list[str]] = {}
+    for vtype, length in vtypes:
+        groups.setdefault(round(float(length), 6), []).append(vtype)
+    return [(ids[0], length, " ".join(ids)) for length, ids in groups.items()]
 
 
 def write_cells(path: Path | str, params: NetworkParams, x_edges, vtypes, period: float,
@@ -231,12 +241,12 @@ def write_cells(path: Path | str, params: NetworkParams, x_edges, vtypes, period
     A SUMO lane-area detector on [s, e] holds a vehicle of length l while any part of it is on
     [s, e], i.e. while its front is in (s, e + l); SUMO credits the fraction of each step the vehicle
     spends there (``sampledSeconds``, entry and exit times interpolated linearly for the Euler update)
-    and its speed weighted by that time (``meanSpeed``). One detector per vType (``vTypes``: only
-    that type counts), per lane of ``seg`` and per cell [x_j, x_{j+1}) on [x_j, x_{j+1} - l] therefore
-    holds a vehicle exactly while its front is in the cell: sampledSeconds is the cell's time spent
-    and meanSpeed x sampledSeconds the distance travelled in it, Edie's totals by the front position,
-    summed over the lanes and types. vtypes: (id, length in m) pairs; every length must be shorter
-    than the smallest cell. period: aggregation interval (s); output_file: SUMO's e2 output.
+    and its speed weighted by that time (``meanSpeed``). One detector per vType length (``vTypes``:
+    only the types of that length count, ``length_groups``), per lane of ``seg`` and per cell
+    [x_j, x_{j+1}) on [x_j, x_{j+1} - l] therefore holds a vehicle exactly while its front is in the
+    cell: sampledSeconds is the cell's time spent and meanSpeed x sampledSeconds the distance travelled
+    in it, Edie's totals by the front position, summed over the lanes and groups. vtypes: (id, length
+    in m) pairs; every length must be shorter than the smallest cell. period: aggregation interval (s); output_file: SUMO's e2 output.
     front: (edge before ``seg``, its length in m): also the front-crossing loops of
     ``front_loop_rows`` at x = 0 and x = L, into the same output (written before the flush detectors).
     """
@@ -250,11 +260,12 @@ def write_cells(path: Path | str, params: NetworkParams, x_edges, vtypes, period
         if not (math.isfinite(length) and 0 < length < float(np.diff(xe).min()) - 0.1):
             raise ValueError(f"vType {vtype}: length {length!r} m must be positive and shorter than the "
                              f"cells ({float(np.diff(xe).min()):g} m) by at least 0.1 m")
+    for group, length, members in length_groups(vtypes):
         for i in range(params.lanes):
             for j in range(xe.size - 1):
-                rows.append(dict(id=cell_detector_id(vtype, i, j), lane=f"{EDGE_SEG}_{i}", pos=f"{xe[j]:.6f}",
+                rows.append(dict(id=cell_detector_id(group, i, j), lane=f"{EDGE_SEG}_{i}", pos=f"{xe[j]:.6f}",
                                  endPos=f"{xe[j + 1] - length:.6f}", period=f"{period:g}", file=out,
-                                 vTypes=vtype))
+                                 vTypes=members))
     loops = front_loop_rows(params, vtypes, period, out, *front) if front is not None else []
     # SUMO's file output is buffered (not flushed at an interval's end): lane-area detectors of the
     # same period written after the cells, off the segment, push the cells' lines of each interval out of
@@ -282,7 +293,8 @@ FLUSH_DETECTORS = 24  # x about 640 bytes per line at --precision 6: more than a
 def front_loop_rows(params: NetworkParams, vtypes, period: float, output_file: str, upstream_edge: str,
                     upstream_length: float) -> list[dict]:
     """e1 loops that count a vehicle when its FRONT crosses x = 0 and x = L (ids
-    ``front_in_<vtype>_<lane>``, ``front_out_<vtype>_<lane>``; attribute dicts).
+    ``front_in_<group>_<lane>``, ``front_out_<group>_<lane>``, one per vType length as
+    ``length_groups``; attribute dicts).
 
     SUMO's e1 loop counts a vehicle in ``nVehContrib`` when it has passed the loop completely, i.e.
     when its back passes; a loop of one vType placed l metres before a point (l its length) counts it
@@ -292,11 +304,12 @@ def front_loop_rows(params: NetworkParams, vtypes, period: float, output_file: s
     for vtype, length in vtypes:
         if not (math.isfinite(length) and 0 < length < min(upstream_length, params.segment_length)):
             raise ValueError(f"vType {vtype}: length {length!r} m does not fit before x = 0 or x = L")
+    for group, length, members in length_groups(vtypes):
         for i in range(params.lanes):
-            rows.append(dict(id=f"{FRONT_PREFIX}_{LOOP_IN}_{vtype}_{i}", lane=f"{upstream_edge}_{i}",
+            rows.append(dict(id=f"{FRONT_PREFIX}_{LOOP_IN}_{group}_{i}", lane=f"{upstream_edge}_{i}",
                              pos=f"{upstream_length - length:.6f}", period=f"{period:g}", file=output_file,
-                             vTypes=vtype))
-            rows.append(dict(id=f"{FRONT_PREFIX}_{LOOP_OUT}_{vtype}_{i}", lane=f"{EDGE_SEG}_{i}",
+                             vTypes=members))
+            rows.append(dict(id=f"{FRONT_PREFIX}_{LOOP_OUT}_{group}_{i}", lane=f"{EDGE_SEG}_{i}",
                              pos=f"{params.segment_length - length:.6f}", period=f"{period:g}", file=output_file,
-                             vTypes=vtype))
+                             vTypes=members))
     return rows

@@ -21,6 +21,8 @@ from cosim.sumo.plant import SensingParams, SumoPlantConfig  # noqa: E402
 from cosim.sumo.runner import run_sumo_isolated  # noqa: E402
 from models.control import ConstantOutflow  # noqa: E402
 from sumo_net.demand import DemandParams, DemandProfile  # noqa: E402
+from sumo_net.detectors import length_groups  # noqa: E402
+from sumo_net.vtypes import DEFAULT_CAR, CarVariant, VehicleMix  # noqa: E402
 
 pytestmark = needs_sumo
 
@@ -29,9 +31,14 @@ T = 300.0
 DT = 30.0
 
 
+# three 5 m car types and 12 m trucks: the detectors of one length are shared (``length_groups``)
+MIX = VehicleMix(truck_share=0.1, variants=tuple(
+    CarVariant(dataclasses.replace(DEFAULT_CAR, id=f"car{k}", tau=tau), 0.3) for k, tau in ((1, 0.8), (2, 1.4))))
+
+
 def short_config(source: str = "trajectories") -> SumoPlantConfig:
     """300 s warm-up (queue built by a 3600 veh/h mainline), then 2772 veh/h; ramp 792 veh/h."""
-    demand = DemandParams(mainline=DemandProfile.step(1.0, 0.77, WARMUP), ramp=DemandProfile.constant(0.22))
+    demand = DemandParams(mainline=DemandProfile.step(1.0, 0.77, WARMUP), ramp=DemandProfile.constant(0.22), mix=MIX)
     return SumoPlantConfig(demand=demand, warmup=WARMUP, meter=MeterParams(capacity=0.95),
                            sensing=SensingParams(source=source))
 
@@ -93,6 +100,16 @@ def test_detector_fields_equal_the_edie_fields_on_the_same_run(both):
     assert np.array_equal(np.round(both["q_out"][0] * DT), np.round(both["q_out"][1] * DT))
     tts_det, tts_plant = both["tts_seg"]
     assert abs(tts_det - tts_plant) < 0.005 * tts_plant
+
+
+def test_one_detector_per_length_lane_and_cell(pair):
+    groups = length_groups([(vt.id, vt.length) for vt in MIX.types()])
+    assert groups == [("car", 5.0, "car car1 car2"), ("truck", 12.0, "truck")]
+    d_dir = pair["detectors"][1]
+    add = next(d_dir.rglob("cells.add.xml"))
+    e2 = [e.attrib for e in ET.parse(add).getroot().iter("laneAreaDetector") if e.get("id").startswith("cell_")]
+    lanes = short_config().network.lanes
+    assert len(e2) == 2 * lanes * 40 and {e["vTypes"] for e in e2} == {"car car1 car2", "truck"}
 
 
 def test_the_detector_mode_leaves_the_simulation_unchanged(pair):

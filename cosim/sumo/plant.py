@@ -72,7 +72,8 @@ from sumo_net import network as netmod
 from sumo_net.config import SumoConfig, write_sumocfg
 from sumo_net.demand import DemandParams, generate_departures, write_routes
 from sumo_net.detectors import (EmissionData, LoopData, SummaryData, bottleneck_position, cell_detector_id,
-                                read_emissions, read_loops, read_summary, write_cells, write_emissions, write_loops)
+                                length_groups, read_emissions, read_loops, read_summary, write_cells,
+                                write_emissions, write_loops)
 from sumo_net.network import build_network, find_binary
 
 from .actuators import GantryZone, check_gantry_names, pulse_departures, set_zone_limit, sign_limit
@@ -342,7 +343,7 @@ class SumoPlant:
             self._eb0 = self._sumo_emergency_braking()
 
     def _write_cell_detectors(self, demand) -> list[Path]:
-        """The cell detectors (e2 per vType, lane and cell) and the front-crossing loops at x = 0 and
+        """The cell detectors (e2 per vType length, lane and cell) and the front-crossing loops at x = 0 and
         x = L in the same output (``sumo_net.detectors.write_cells``, ``front_loop_rows``), aggregated every
         ``self._cell_period`` s; their readers."""
         cfg = self.config
@@ -355,7 +356,7 @@ class SumoPlant:
                       else (netmod.EDGE_UP, net.buffer_length))
         paths = [write_cells(self.work_dir / "cells.add.xml", net, self.x_edges, vtypes, self._cell_period, out,
                              front=(up, up_len))]
-        columns = {cell_detector_id(v, i, j): j for v, _ in vtypes for i in range(net.lanes)
+        columns = {cell_detector_id(g, i, j): j for g, _, _ in length_groups(vtypes) for i in range(net.lanes)
                    for j in range(self.x.size)}
         self._cells = CellOutput(out, columns, self.x.size, self._cell_period, h)
         return paths
