@@ -184,3 +184,21 @@ def test_loop_means_and_their_table(tmp_path):
            "points": [{"point": {"cc2_m": 8.0}, "T_s": 60.0, "paired_seeds": [1, 2], "paired": {}, "means": m}]}
     md = format_frontier(rep)
     assert "| 8 | backstepping | 7.2 | 1.5 | 502 | 30 | 60 | 150 | nan |" in md
+
+
+def test_points_that_differ_in_the_speed_limits_authority_share_the_baseline(tmp_path, capsys):
+    p = tmp_path / "g.toml"
+    p.write_text("[grid]\nvsl_min_kmh = [30, 50]\n")
+    out = tmp_path / "f"
+    rc = main(["sumo-frontier", "--grid", str(p), "--scenario", "sumo-ngsim-vsl", "--controller", "vsl-backstepping",
+               "--seeds", "1-2", "--duration", "60", "--workers", "1", "--out", str(out), "--json"])
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0 and [r["paired_seeds"] for r in rep["points"]] == [[1, 2], [1, 2]]
+    first, second = (json.loads((out / t / "runs" / "open-loop_seed1" / "case.json").read_text())
+                     for t in ("vsl_min_kmh30", "vsl_min_kmh50"))
+    assert second["shared_from"] == "vsl_min_kmh30" and "shared_from" not in first  # copied, and not run again
+    assert second["plant_config"]["vsl"]["v_min"] == pytest.approx(50 / 3.6)
+    ctrl = json.loads((out / "vsl_min_kmh50" / "runs" / "vsl-backstepping_seed1" / "case.json").read_text())
+    assert ctrl["plant_config"] == second["plant_config"]  # the same plant as the controller's run
+    assert {k: v for k, v in first.items() if k != "plant_config" and k != "shared_from"} == \
+        {k: v for k, v in second.items() if k != "plant_config" and k != "shared_from"}

@@ -18,7 +18,8 @@ once per demand level in OUT/design/ and reused), so q* = C - d. The other knobs
 the loop) only; the design model stays the one of the point's demand (or the scenario's own).
 
 Every point of the product runs ``cosim.study.sumo_compare.compare`` with ["open-loop", controller] on the
-same seeds, in OUT/<point tag>/ (finished cases are reused by a rerun). The table has, per point, the
+same seeds, in OUT/<point tag>/ (finished cases are reused by a rerun; points that differ only in knobs
+the fixed-rate baseline does not read, ``BASELINE_BLIND``, share its runs). The table has, per point, the
 paired differences of the speed std, the waves per cell, the band speed std (30-300 s), the inlet speed
 std, the TTT of the network (ramp queue included) and the throughput against the fixed-rate meter of the
 same point, with the tails (seeds made worse, the worst seed) of the lower-is-better ones; the report
@@ -30,9 +31,11 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
+from cosim.study.cluster import out_lock
 from cosim.study.paired import PAIRED_METRICS, fmt_cell, fmt_tail
 from cosim.study.seed_sets import seed_set_name
 from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config, plant_digest
@@ -54,6 +57,10 @@ KNOBS = {
     "ramp_demand_veh_h": (36.0, 1800.0, "constant ramp demand (veh/h); the fixed-rate meter releases the same "
                                         "rate and the design model is calibrated there"),
 }
+# Knobs the fixed-rate baseline does not read (it commands no speed limit), with where each sits in the
+# plant configuration a case records and its SI factor: points that differ only in them share the
+# baseline's runs (``share_baseline``; the open-loop summaries at 30 and 50 km/h are identical).
+BASELINE_BLIND = {"vsl_min_kmh": (("vsl", "v_min"), 1.0 / 3.6)}
 FRONTIER_METRICS = ("speed_std", "waves_per_cell", "band_speed_std_kmh", "slow_share", "inlet_speed_std",
                     "downstream_speed_std", "downstream_band_speed_std_kmh", "ttt_net_veh_h", "throughput_veh_h")
 # what each controller did at a point, means over the paired seeds: (case-summary key, label, scale)
@@ -196,6 +203,37 @@ def loop_means(point_dir: Path, names: list[str], seeds: list[int]) -> dict:
     return out
 
 
+def baseline_key(point: dict[str, float]) -> tuple:
+    """What the baseline's runs at a point depend on: the point without the knobs it does not read."""
+    return tuple((k, v) for k, v in point.items() if k not in BASELINE_BLIND)
+
+
+def share_baseline(src: Path, dst: Path, point: dict[str, float], seeds: list[int]) -> int:
+    """Copy the finished baseline runs of the point folder ``src`` that ``dst`` lacks, their recorded plant
+    configuration set to ``point``'s values of the knobs the baseline does not read (a copy that still
+    differs from ``dst``'s plant is not reused by ``compare``, which then runs the case); returns how many."""
+    n = 0
+    for sd in seeds:
+        a, b = src / "runs" / f"{BASELINE}_seed{sd}", dst / "runs" / f"{BASELINE}_seed{sd}"
+        if b.exists() or not (a / "case.json").is_file():
+            continue
+        case = json.loads((a / "case.json").read_text())
+        for knob, (path, factor) in BASELINE_BLIND.items():
+            if knob in point:
+                node = case["plant_config"]
+                for key in path[:-1]:
+                    node = node[key]
+                node[path[-1]] = point[knob] * factor
+        case["shared_from"] = src.name
+        tmp = b.with_name(f".sharing-{b.name}")  # renamed into place once whole
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(a, tmp)
+        write_json(tmp / "case.json", case, indent=1)
+        tmp.rename(b)
+        n += 1
+    return n
+
+
 def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], out: str | Path,
              T: float | None = None, workers: int = 2, scheduler: str | None = None,
              calibration: str | None = None, progress: bool = True, scenario: str | None = None,
@@ -221,9 +259,17 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
     rows = []
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "controller": controller, "baseline": BASELINE,
            "seeds": seeds, "seed_set": seed_set_name(seeds), "grid": grid, "points": rows, "interrupted": False}
+    first: dict[tuple, Path] = {}  # baseline_key -> the point folder whose baseline runs the others share
     for pt in points:
         plant, dt = point_overrides(pt, scenario)
         cal = design_calibration(pt, out, progress, scenario)
+        src = first.setdefault(baseline_key(pt), out / point_tag(pt))
+        if src != out / point_tag(pt):
+            with out_lock(out / point_tag(pt)):
+                shared = share_baseline(src, out / point_tag(pt), pt, seeds)
+            if progress and shared:
+                print(f"{point_tag(pt)}: {shared} {BASELINE} runs shared from {src.name} (the same plant for the "
+                      "fixed rate)", flush=True)
         r = compare([BASELINE, controller], seeds, out / point_tag(pt), T=T, dt=dt, workers=workers,
                     calibration=str(cal) if cal else calibration, progress=progress, scheduler=scheduler,
                     plant=plant, scenario=scenario,
