@@ -99,3 +99,19 @@ def test_result_saves_the_inlet_command(tmp_path):
     r.save(tmp_path / "run")
     back = Result.load(tmp_path / "run")
     np.testing.assert_array_equal(back.q_in_cmd, r.q_in_cmd)
+
+
+def test_held_meter_keeps_the_outlet_command_at_q_star_or_above():
+    """two-sided-held-meter: max(two-sided outlet law, q*), the same inlet law."""
+    sc = get_scenario("paper-nominal", plant="linear").with_(T=60.0)
+    free = simulate(sc, make_controller("two-sided-backstepping", sc))
+    held = simulate(sc, make_controller("two-sided-held-meter", sc))
+    q_star = sc.model.eq.q_star
+    out_free, out_held = np.asarray(free.commands["outlet"]), np.asarray(held.commands["outlet"])
+    assert (out_free < q_star - 1e-6).any() and (out_free > q_star + 1e-6).any()  # the law goes both ways
+    assert out_held.min() >= q_star - 1e-12
+    first = int(np.argmax(out_free < q_star - 1e-6))
+    assert first > 0
+    np.testing.assert_allclose(out_held[:first], out_free[:first], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(held.commands["inlet"])[:first], np.asarray(free.commands["inlet"])[:first],
+                               rtol=1e-12)
