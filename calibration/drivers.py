@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import statistics
 import sys
@@ -81,7 +82,7 @@ def _fit_all(setup: FitSetup, pairs: tuple[Pair, ...], seed: int, log: Path | No
 def _summary(fits: list[dict]) -> dict:
     def med(k):
         return statistics.median(f[k] for f in fits) if fits else None
-    spread = [f["accel_spread_ratio"] for f in fits if f.get("accel_spread_ratio") is not None]
+    spread = [r for r in (f.get("accel_spread_ratio") for f in fits) if r is not None and math.isfinite(r)]
     return {"median_spacing_rmse_m": med("spacing_rmse_m"), "median_spacing_nrmse_pct": med("spacing_nrmse_pct"),
             "median_speed_rmse_m_s": med("speed_rmse_m_s"),
             "median_accel_spread_ratio": statistics.median(spread) if spread else None,

@@ -162,7 +162,8 @@ def format_report(rep: dict) -> str:
         if len(m.get("action_steps", ())) > 1:
             lines.append("action step (s)  median spacing RMSE (m)  acceleration spread, model / recorded follower")
             lines += [f"{r['action_step_s']:15g}  {r['median_spacing_rmse_m']:23.3f}  "
-                      f"{r['median_accel_spread_ratio']:.3f}" for r in m["action_steps"]]
+                      + ("-" if r["median_accel_spread_ratio"] is None else f"{r['median_accel_spread_ratio']:.3f}")
+                      for r in m["action_steps"]]
         lines.append(f"{'parameter':12s} {'median':>8s} {'q25':>8s} {'q75':>8s} {'bounds':>14s} {'sensitivity':>11s}")
         for p in pop["parameters"]:
             q, (lo, hi) = pop["quantiles"][p], pop["bounds"][p]
