@@ -461,7 +461,9 @@ def cmd_list(args) -> int:
     out = {"controllers": ctrls, "pde_scenarios": pde, "sumo_scenarios": sumo,
            "plants": ["nonlinear", "linear", "sumo"]}
     lines = ["controllers (kind, actuators, plants):"]
-    lines += [f"  {c['name']:34s} {c['kind']:11s} {'+'.join(c['actuators']):13s} {', '.join(c['plants'])}" for c in ctrls]
+    wa = max(len("+".join(c["actuators"])) for c in ctrls)
+    lines += [f"  {c['name']:34s} {c['kind']:11s} {'+'.join(c['actuators']):{wa}s} {', '.join(c['plants'])}"
+              for c in ctrls]
     lines += ["PDE scenarios (lambda1, lambda2 m/s, tau s, L m, t_F s):"]
     lines += [f"  {p['name']:20s} {p['lambda1']:7.3f} {p['lambda2']:7.3f} {p['tau']:6g} {p['L']:6g} {p['t_F']:7.1f}"
               for p in pde]
