@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from models.cascade import Cascade, CascadeBackstepping
-from models.control import PI, Alinea, Backstepping, OpenLoop, PIAlinea
+from models.control import PI, ActuatorLimits, Alinea, Backstepping, Limited, OpenLoop, PIAlinea
 from models.fd import DesignModel
 from models.fixed_limits import FixedLimits
 from models.rl import ActionScaling, PolicyController, default_limits, load_policy
@@ -100,13 +100,20 @@ def _pi(sc: Scenario, kp: float | None = None, ki: float | None = None, **_):
     return PI(model, kp, 0.0 if ki is None else ki)
 
 
+def held_meter(controller, sc: Scenario) -> Limited:
+    """The controller with its outlet command never below q* (on SUMO: the ramp meter never above the fixed
+    rate; it may hold the ramp back, never let more in)."""
+    return Limited(controller, ActuatorLimits(q_min=sc.model.eq.q_star))
+
+
 def _cascade(meter_held: bool):
     name = "cascade-held-meter" if meter_held else "cascade-backstepping"
 
     def build(sc: Scenario, gantries: tuple[float, ...] = (), N: int = 100, **_):
         if not gantries:
             raise ValueError(f"{name} needs gantries inside the segment (network gantries)")
-        return CascadeBackstepping(Cascade(sc.model, tuple(gantries)), N=N, name=name, meter_held=meter_held)
+        c = CascadeBackstepping(Cascade(sc.model, tuple(gantries)), N=N, name=name)
+        return held_meter(c, sc) if meter_held else c
     return build
 
 
@@ -155,7 +162,7 @@ REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in (
            "inlet law + outlet backstepping (closed form): convergence in max(L/lambda1, L/lambda2)",
            actuators=("inlet", "outlet")),
     ControllerEntry("two-sided-held-meter", "inlet",
-           lambda sc, **_: TwoSidedBackstepping(sc.model, "closed-form", name="two-sided-held-meter", meter_held=True),
+           lambda sc, **_: held_meter(TwoSidedBackstepping(sc.model, "closed-form", name="two-sided-held-meter"), sc),
            "the two-sided law with its outlet command never below q* (the ramp meter never above the fixed rate)",
            actuators=("inlet", "outlet"), groups=frozenset()),
     ControllerEntry("two-sided-backstepping-numerical", "inlet",

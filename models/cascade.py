@@ -126,13 +126,10 @@ class CascadeBackstepping:
     outlet law (``closed_form_two_sided`` kernels) on the last sub-segment. Returns
     {"inlet": U_0, "gantry1": U_1, ..., "outlet": q_out} (veh/s). n = 1 is ``TwoSidedBackstepping``."""
 
-    def __init__(self, layout: Cascade, N: int = 200, name: str = "cascade-backstepping", gantry_law: str = "linear",
-                 meter_held: bool = False):
+    def __init__(self, layout: Cascade, N: int = 200, name: str = "cascade-backstepping", gantry_law: str = "linear"):
         if gantry_law not in ("linear", "equilibrium"):
             raise ValueError(f"unknown gantry law {gantry_law!r}; allowed: linear, equilibrium")
         self.layout, self.name = layout, name
-        # meter_held: the outlet command never below q* (on SUMO: the ramp meter never above the fixed rate)
-        self._outlet_floor = layout.model.eq.q_star if meter_held else -math.inf
         self.actuators = layout.actuators
         law = InletLaw if gantry_law == "linear" else EquilibriumInletLaw
         self._laws = [law(layout.segment(i)) for i in range(layout.n)]
@@ -149,7 +146,7 @@ class CascadeBackstepping:
     def command(self, t: float, m: Measurement) -> dict:
         parts = self._split(m)
         u = {a: law.command(p) for a, law, p in zip(self.actuators, self._laws, parts)}
-        u["outlet"] = max(self._outlet.command(t, parts[-1]), self._outlet_floor)
+        u["outlet"] = self._outlet.command(t, parts[-1])
         return u
 
     def reset(self) -> None:

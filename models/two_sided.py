@@ -36,8 +36,6 @@ Controllers with an inlet actuator return a mapping {"inlet": q_in, "outlet": q_
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .control import Backstepping, z_at_inlet
@@ -110,8 +108,7 @@ class TwoSidedBackstepping:
 
     actuators = ("inlet", "outlet")
 
-    def __init__(self, model: DesignModel, kernels: str = "closed-form", N: int = 200, name: str | None = None,
-                 meter_held: bool = False):
+    def __init__(self, model: DesignModel, kernels: str = "closed-form", N: int = 200, name: str | None = None):
         if kernels == "closed-form":
             k = closed_form_two_sided(model, N)
         elif kernels == "numerical":
@@ -122,11 +119,9 @@ class TwoSidedBackstepping:
         self.name = name or ("two-sided-backstepping" if kernels == "closed-form" else "two-sided-backstepping-numerical")
         self._outlet = Backstepping(model, k, name=self.name)
         self._inlet = InletLaw(model)
-        # meter_held: the outlet command never below q* (on SUMO: the ramp meter never above the fixed rate)
-        self._outlet_floor = model.eq.q_star if meter_held else -math.inf
 
     def command(self, t: float, m: Measurement) -> dict:
-        return {"inlet": self._inlet.command(m), "outlet": max(self._outlet.command(t, m), self._outlet_floor)}
+        return {"inlet": self._inlet.command(m), "outlet": self._outlet.command(t, m)}
 
     def reset(self) -> None:
         self._outlet.reset()

@@ -5,7 +5,7 @@ design, and flow continuity at the gantries."""
 import numpy as np
 import pytest
 
-from cosim.controllers import make_controller
+from cosim.controllers import held_meter, make_controller
 from cosim.loop import closed_loop
 from cosim.scenarios import InitialCondition, get_scenario
 from cosim.simulate import INLET_CFL, simulate
@@ -30,7 +30,8 @@ def _run(scenario, gantries, plant="linear", nx=120, T=150.0, amplitude=None, dt
     p.reset()
     if dt is None:
         dt = T / np.ceil(T / p.stable_dt(INLET_CFL))
-    return layout, p, closed_loop(p, CascadeBackstepping(layout, gantry_law=law, meter_held=held), T, dt)
+    ctrl = CascadeBackstepping(layout, gantry_law=law)
+    return layout, p, closed_loop(p, held_meter(ctrl, sc) if held else ctrl, T, dt)
 
 
 def test_cascade_times_on_paper_nominal():
@@ -116,4 +117,4 @@ def test_held_meter_never_lets_the_outlet_command_fall_below_q_star():
     assert first > 0
     np.testing.assert_allclose(out_held[:first], out_free[:first], rtol=1e-12)
     sc = get_scenario("paper-nominal", plant="linear")
-    assert make_controller("cascade-held-meter", sc, gantries=THIRDS)._outlet_floor == q_star
+    assert make_controller("cascade-held-meter", sc, gantries=THIRDS).limits.q_min == q_star

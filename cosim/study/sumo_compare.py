@@ -131,6 +131,11 @@ def meter_overrides(queue_max: int | None = None, cars_per_green: int = 1, ramp_
     return out
 
 
+def run_overrides(plant: dict | None = None, queue_max: int | None = None, vehicles: str = "all") -> dict:
+    """The plant overrides ``compare`` runs every case with (its arguments of the same names)."""
+    return {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
+
+
 def plant_digest(config) -> dict:
     """The plant configuration as it reads back from case.json (a finished case is reused only with the
     same plant)."""
@@ -327,7 +332,7 @@ def compare(names: list[str], seeds: list[int], out: str | Path, T: float | None
     _check_cases(names, seeds, scheduler, workers)
     design = design_scenario(calibration, scenario)  # fail early if the design model is missing
     T, horizon_rule = _horizon(design, T, dt)
-    plant = {**meter_overrides(queue_max), "vehicles": vehicles, **(plant or {})}
+    plant = run_overrides(plant, queue_max, vehicles)
     config = plant_config(scenario, **plant)  # the same plant for every case
     check_inlet(names, config, scenario or DEFAULT_SCENARIO, option="--controllers")
     names, skipped = _applicable(names, design, config, scenario or DEFAULT_SCENARIO,

@@ -38,7 +38,7 @@ from pathlib import Path
 from cosim.study.cluster import out_lock
 from cosim.study.paired import PAIRED_METRICS, fmt_cell, fmt_tail
 from cosim.study.seed_sets import seed_set_name
-from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config, plant_digest
+from cosim.study.sumo_compare import BASELINE, DEFAULT_DT, compare, plant_config, plant_digest, run_overrides
 from cosim.sumo.calibrate_segment import calibrate_segment
 from cosim.sumo.config import SensingParams
 from cosim.sumo.scenarios import DEFAULT_SCENARIO, scenario_name
@@ -57,10 +57,9 @@ KNOBS = {
     "ramp_demand_veh_h": (36.0, 1800.0, "constant ramp demand (veh/h); the fixed-rate meter releases the same "
                                         "rate and the design model is calibrated there"),
 }
-# Knobs the fixed-rate baseline does not read (it commands no speed limit), with where each sits in the
-# plant configuration a case records and its SI factor: points that differ only in them share the
-# baseline's runs (``share_baseline``; the open-loop summaries at 30 and 50 km/h are identical).
-BASELINE_BLIND = {"vsl_min_kmh": (("vsl", "v_min"), 1.0 / 3.6)}
+# Knobs the fixed-rate baseline does not read (it commands no speed limit): points that differ only in them
+# share the baseline's runs (``share_baseline``; the open-loop summaries at 30 and 50 km/h are identical).
+BASELINE_BLIND = ("vsl_min_kmh",)
 FRONTIER_METRICS = ("speed_std", "waves_per_cell", "band_speed_std_kmh", "slow_share", "inlet_speed_std",
                     "downstream_speed_std", "downstream_band_speed_std_kmh", "ttt_net_veh_h", "throughput_veh_h")
 # what each controller did at a point, means over the paired seeds: (case-summary key, label, scale)
@@ -208,23 +207,19 @@ def baseline_key(point: dict[str, float]) -> tuple:
     return tuple((k, v) for k, v in point.items() if k not in BASELINE_BLIND)
 
 
-def share_baseline(src: Path, dst: Path, point: dict[str, float], seeds: list[int]) -> int:
-    """Copy the finished baseline runs of the point folder ``src`` that ``dst`` lacks, their recorded plant
-    configuration set to ``point``'s values of the knobs the baseline does not read (a copy that still
-    differs from ``dst``'s plant is not reused by ``compare``, which then runs the case); returns how many."""
+def share_baseline(src: Path, dst: Path, seeds: list[int], src_plant: dict, dst_plant: dict) -> int:
+    """Copy the finished baseline runs of the point folder ``src`` that ``dst`` lacks, those made on the
+    plant ``src_plant`` (a ``plant_digest``), recorded with ``dst_plant``, the plant of ``dst`` (the same but
+    for knobs the baseline does not read); returns how many."""
     n = 0
     for sd in seeds:
         a, b = src / "runs" / f"{BASELINE}_seed{sd}", dst / "runs" / f"{BASELINE}_seed{sd}"
         if b.exists() or not (a / "case.json").is_file():
             continue
         case = json.loads((a / "case.json").read_text())
-        for knob, (path, factor) in BASELINE_BLIND.items():
-            if knob in point:
-                node = case["plant_config"]
-                for key in path[:-1]:
-                    node = node[key]
-                node[path[-1]] = point[knob] * factor
-        case["shared_from"] = src.name
+        if case.get("plant_config") != src_plant:
+            continue
+        case.update(plant_config=dst_plant, shared_from=src.name)
         tmp = b.with_name(f".sharing-{b.name}")  # renamed into place once whole
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(a, tmp)
@@ -259,14 +254,15 @@ def frontier(controller: str, grid: dict[str, list[float]], seeds: list[int], ou
     rows = []
     rep = {"scenario": scenario_name(scenario or DEFAULT_SCENARIO), "controller": controller, "baseline": BASELINE,
            "seeds": seeds, "seed_set": seed_set_name(seeds), "grid": grid, "points": rows, "interrupted": False}
-    first: dict[tuple, Path] = {}  # baseline_key -> the point folder whose baseline runs the others share
+    first: dict[tuple, tuple] = {}  # baseline_key -> (folder, plant digest) of the point the others share from
     for pt in points:
         plant, dt = point_overrides(pt, scenario)
         cal = design_calibration(pt, out, progress, scenario)
-        src = first.setdefault(baseline_key(pt), out / point_tag(pt))
+        digest = plant_digest(plant_config(scenario, **run_overrides(plant)))
+        src, src_digest = first.setdefault(baseline_key(pt), (out / point_tag(pt), digest))
         if src != out / point_tag(pt):
             with out_lock(out / point_tag(pt)):
-                shared = share_baseline(src, out / point_tag(pt), pt, seeds)
+                shared = share_baseline(src, out / point_tag(pt), seeds, src_digest, digest)
             if progress and shared:
                 print(f"{point_tag(pt)}: {shared} {BASELINE} runs shared from {src.name} (the same plant for the "
                       "fixed rate)", flush=True)
