@@ -90,12 +90,11 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
     m = report["models"][model]
-    act = _action_step(m["setup"])
-    if abs(act - cfg.step_length) > 1e-9 and abs(act / cfg.step_length - round(act / cfg.step_length)) > 1e-6:
+    act, k = _action_step(m["setup"]), _action_step(m["setup"]) / cfg.step_length
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
         raise ValueError(f"the drivers' action step {act:g} s is not a multiple of the scenario's step "
                          f"{cfg.step_length:g} s")
-    mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed,
-                         None if abs(act - cfg.step_length) < 1e-9 else act)
+    mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed, None if round(k) == 1 else act)
     cfg = replace(cfg, demand=replace(cfg.demand, mix=mix))
     desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
             f"calibrated on {report['pairs']['kept']} leader-follower pairs ({n_types} types, draw seed {seed})")
