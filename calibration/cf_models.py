@@ -202,8 +202,9 @@ def _model_speed(model_id, th, v, gap, v_lead, a_lead, a_old, dt, iters):
 
 @njit(cache=True)
 def _simulate(model_id, th, leader_x, leader_v, x0, v0, dt, leader_length, n_act, emergency_decel,
-              out_x, out_v):
+              tau_scale, out_x, out_v):
     n = leader_x.shape[0]
+    th_k = th.copy()
     iters = max(1, int(dt / IDM_STEPPING + 0.5))
     action_step = n_act * dt
     eps_speed = 0.1 * NUMERICAL_EPS * dt
@@ -214,8 +215,10 @@ def _simulate(model_id, th, leader_x, leader_v, x0, v0, dt, leader_length, n_act
         if k % n_act == 0:
             gap = leader_x[k] - leader_length - x - min_gap
             a_lead = 0.0 if k == 0 else (leader_v[k] - leader_v[k - 1]) / dt
-            v_pos = _model_speed(model_id, th, v, gap, leader_v[k], a_lead, a, dt, iters)
-            v_next = _finalize(model_id, th, v, v_pos, dt, action_step, emergency_decel)
+            if tau_scale.shape[0] > 0:  # the driver's headway at this step (IDM's tau, th[2])
+                th_k[2] = th[2] * tau_scale[k]
+            v_pos = _model_speed(model_id, th_k, v, gap, leader_v[k], a_lead, a, dt, iters)
+            v_next = _finalize(model_id, th_k, v, v_pos, dt, action_step, emergency_decel)
         else:
             v_next = v + a * dt
         v_next = max(v_next, 0.0)
@@ -239,6 +242,7 @@ def _action_steps(step: float, action_step: float | None) -> int:
 def simulate_follower(model: str, theta: np.ndarray, leader_x: np.ndarray, leader_v: np.ndarray,
                       x0: float, v0: float, step: float, *, leader_length: float = 5.0,
                       action_step: float | None = None, emergency_decel: float = 9.0,
+                      tau_scale: np.ndarray | None = None,
                       out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """leader_x, leader_v: leader front position (m) and speed (m/s) at times k*step, k = 0..n-1.
     Returns the follower's front position and speed at the same times (x[0] = x0, v[0] = v0).
@@ -246,7 +250,8 @@ def simulate_follower(model: str, theta: np.ndarray, leader_x: np.ndarray, leade
     theta: the parameters in ``MODELS[model].params`` order. action_step: SUMO's actionStepLength
     (a multiple of step; None: every step). out: two float64 arrays of length n to write into
     (no allocation). The leader acceleration W99 reads is (leader_v[k] - leader_v[k-1]) / step
-    (0 at k = 0, as for a vehicle just inserted)."""
+    (0 at k = 0, as for a vehicle just inserted). tau_scale: IDM only, the driver's headway at step k is
+    tau * tau_scale[k] (``calibration.cf_noise``: SUMO's setTau between steps); None: tau throughout."""
     th = _theta(model, theta)
     lx = np.ascontiguousarray(leader_x, dtype=np.float64)
     lv = np.ascontiguousarray(leader_v, dtype=np.float64)
@@ -255,10 +260,18 @@ def simulate_follower(model: str, theta: np.ndarray, leader_x: np.ndarray, leade
     if not step > 0:
         raise ValueError("step must be > 0")
     n_act = _action_steps(step, action_step)
+    if tau_scale is None:
+        scale = np.empty(0)
+    else:
+        if model != "idm":
+            raise ValueError(f"tau_scale: only IDM's headway varies, not {model}'s")
+        scale = np.ascontiguousarray(tau_scale, dtype=np.float64)
+        if scale.shape != lx.shape or not np.all(scale > 0):
+            raise ValueError("tau_scale must be positive, one value per leader sample")
     if out is None:
         out = (np.empty(lx.size), np.empty(lx.size))
     _simulate(_MODEL_ID[model], th, lx, lv, float(x0), float(v0), float(step), float(leader_length),
-              n_act, float(emergency_decel), out[0], out[1])
+              n_act, float(emergency_decel), scale, out[0], out[1])
     return out
 
 
