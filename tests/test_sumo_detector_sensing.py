@@ -155,3 +155,26 @@ def test_default_config_digest_is_unchanged_by_the_option():
     d = dataclasses.replace(SumoPlantConfig(), sensing=SensingParams(source="detectors")).to_dict()
     assert d["sensing"]["source"] == "detectors"
     assert SumoPlantConfig.from_dict(d).sensing.source == "detectors"
+
+
+def _both_drifting(work_dir: str) -> dict:
+    """The same run with IDM cars whose headways drift (each car then has its own copy of its type)."""
+    from calibration.cf_noise import HeadwayNoise  # noqa: PLC0415
+
+    idm = tuple(CarVariant(dataclasses.replace(v.vtype, carFollowModel="IDM", cf_params=()), v.share)
+                for v in MIX.variants)
+    mix = dataclasses.replace(MIX, car=dataclasses.replace(MIX.car, carFollowModel="IDM", cf_params=()), variants=idm)
+    cfg = dataclasses.replace(short_config(), demand=dataclasses.replace(short_config().demand, mix=mix),
+                              driver_noise=HeadwayNoise(0.2, 5.0, 1.0))
+    r = run_both(cfg, ConstantOutflow(0.75), T, DT, 0, __import__("pathlib").Path(work_dir))
+    return {k: r[k] for k in ("rho", "q", "v")}
+
+
+def test_detectors_count_cars_whose_headways_drift(tmp_path):
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+        r = ex.submit(_both_drifting, str(tmp_path)).result()
+    (rho_d, rho_t), (q_d, q_t) = r["rho"], r["q"]
+    assert np.nanmax(rho_t) > 0
+    assert _rel(q_d, q_t, 1e-6).max() < 1e-5
+    assert _rel(rho_d[:, 1:-1], rho_t[:, 1:-1], 1e-6).max() < 1e-3

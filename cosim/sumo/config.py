@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 
+from calibration.cf_noise import HeadwayNoise
 from sumo_net.demand import DemandParams, DemandProfile
 from sumo_net.network import NetworkParams
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
@@ -76,6 +77,8 @@ class SumoPlantConfig:
     sumo_args: extra SUMO command-line options (e.g. ("--threads", "1")).
     vsl: the speed-limit gantry of the network's VSL zone (``cosim.sumo.vsl.VSLParams``; used only when
     ``network.vsl_length > 0`` and a controller commands the inlet).
+    driver_noise: the IDM car drivers' drifting headway (``calibration.cf_noise.HeadwayNoise``; the plant
+    sets every such car's tau through SUMO every ``period_s``, seeded by the run's seed); None: fixed.
     backend: "libsumo" (SUMO in this process; one simulation per process) or "traci" (SUMO in a
     child process, over a socket; slower). gui: run sumo-gui in the loop (needs backend "traci" and a
     display; the simulation starts at once and the window closes at the end).
@@ -111,6 +114,7 @@ class SumoPlantConfig:
     gui: bool = False
     vehicles: str = "sensed"
     vsl: VSLParams = field(default_factory=VSLParams)
+    driver_noise: HeadwayNoise | None = None
 
     def __post_init__(self) -> None:
         L = self.network.segment_length
@@ -144,6 +148,11 @@ class SumoPlantConfig:
                 raise ValueError("sensing source 'detectors' records no trajectories: trajectory_range must be None")
             if self.sample_warmup:
                 raise ValueError("sensing source 'detectors' samples no vehicles: sample_warmup must be False")
+        if self.driver_noise is not None:
+            k = self.driver_noise.period_s / self.step_length
+            if abs(k - round(k)) > 1e-6:
+                raise ValueError(f"driver_noise period_s {self.driver_noise.period_s:g} s must be a multiple of the "
+                                 f"step {self.step_length:g} s")
         if self.vehicles == "sensed" and self.trajectory_range is not None:
             lo, hi = self.trajectory_range
             if lo < -SENSE_MARGIN or hi > L + SENSE_MARGIN:
@@ -180,6 +189,8 @@ class SumoPlantConfig:
             # the gantry only where it can act (or was changed): the digest of a plant without a zone
             # is the one from before the VSL option
             **({"vsl": self.vsl.to_dict()} if self.network.has_vsl or self.vsl != VSLParams() else {}),
+            # only where drivers drift: the digests of plants without it stay
+            **({"driver_noise": self.driver_noise.to_dict()} if self.driver_noise is not None else {}),
         }
 
     @classmethod
@@ -253,6 +264,10 @@ def _config_from_dict(d: dict) -> SumoPlantConfig:
         d["sensing"] = SensingParams(**_known(SensingParams, d["sensing"], "sensing"))
     if "vsl" in d:
         d["vsl"] = VSLParams(**_known(VSLParams, d["vsl"], "vsl"))
+    if d.get("driver_noise") is not None:
+        if not isinstance(d["driver_noise"], dict):
+            raise ValueError(f"driver_noise = {d['driver_noise']!r} must be an object with sigma, correlation_s, period_s")
+        d["driver_noise"] = HeadwayNoise.from_dict(d["driver_noise"])
     if d.get("trajectory_range") is not None:
         d["trajectory_range"] = tuple(float(v) for v in d["trajectory_range"])
     if "sumo_args" in d:

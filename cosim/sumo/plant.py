@@ -81,6 +81,7 @@ from .backend import SumoStartError, capture_stderr, import_backend
 from .config import (BACKENDS, CONTEXT_RANGE, FINE_DT, SENSE_MARGIN, SENSING_SOURCES, VEHICLE_MODES, SensingParams,
                      SumoPlantConfig)
 from .detector_sensing import CellOutput, interval
+from .driver_noise import HeadwayDrift
 from .metering import RampMeter
 from .sensing import LaneTable, TrajectoryLog, fill_speed, fine_time_edges, merged_contexts, no_fields, sliding_totals
 from .stats import add_braking_events, clear_totals, new_totals, output_totals
@@ -187,6 +188,8 @@ class SumoPlant:
         self.seed = seed
         self.meter = RampMeter(self.config.meter)
         self._init_vehicle_state(libsumo.constants, demand)
+        noise = self.config.driver_noise
+        self._drift = None if noise is None else HeadwayDrift(noise, demand.mix, self.config.step_length, seed)
         self._init_counters()
         self._init_zones()
         self._started = True
@@ -633,6 +636,8 @@ class SumoPlant:
         ls = self._ls
         ls.simulationStep()
         self.sumo_time = ls.simulation.getTime()
+        if self._drift is not None:
+            self._drift.update(ls.vehicle)
         departed = ls.simulation.getDepartedIDList()
         arrived = ls.simulation.getArrivedNumber()
         self._n_running += len(departed) - arrived  # = vehicle.getIDCount(), which builds the id list
