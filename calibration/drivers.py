@@ -3,7 +3,8 @@ and the hold-out check, written as it goes so that a rerun resumes (``cosim sumo
 
 Files under ``out``: ``fits-MODEL.jsonl`` (one line per fitted pair, appended as each finishes, with
 the setup's and the data's digests; a rerun keeps the lines whose digests match and fits the rest) and
-``drivers.json`` (the report, rewritten when a model is done).
+``drivers.json`` (the report, rewritten when a model is done). For IDM the report also holds the
+drivers' headway noise fitted on the same pairs (``calibration.cf_noise.fit_noise``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Callable
 from models.jsonio import dumps, write_json
 
 from .cf_fit import DEFAULT_SETUPS, FitSetup, cross_validate, fit_pair, population
+from .cf_noise_fit import fit_noise
 from .cf_pairs import Pair, extract_pairs
 
 __all__ = ["calibrate_drivers", "pair_key", "DRIVERS_FORMAT"]
@@ -142,6 +144,9 @@ def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0
         report["models"][m] = {"setup": _setup_dict(setup), "action_steps": rows, "fit": _summary(fits),
                                "population": population(setup, fits),
                                "cross_validation": cross_validate(setup, list(ps.pairs), seed), "per_pair": fits}
+        if m == "idm":
+            progress("idm: headway noise (the drift of each driver's headway the recorded accelerations ask for)")
+            report["models"][m]["noise"] = fit_noise(setup, fits, ps.pairs, seed=seed)
         if out:
             write_json(out / "drivers.json", report, indent=1)
     return report

@@ -219,3 +219,38 @@ def test_command_writes_a_scenario_with_the_fitted_drivers(tmp_path, capsys):
     assert len(d["config"]["demand"]["mix"]["variants"]) == 19
     med = rep["models"]["idm"]["population"]["median"]
     assert d["drivers"]["population"]["median"] == med
+
+
+def test_command_writes_the_drivers_headway_noise(tmp_path, capsys):
+    """--scenario-noise fitted: the noise of the IDM report; SIGMA,CORRELATION: the one given."""
+    rep = None
+    for arg, name in (("fitted", "fitted.json"), ("0.1,5", "given.json")):
+        argv = ["sumo-drivers", "--model", "idm", "--out", str(tmp_path / "o"), "--scenario-out", str(tmp_path / name),
+                "--types", "5", "--scenario-noise", arg, "--json"]
+        assert main(argv) == 0
+        rep = json.loads(capsys.readouterr().out)
+        d = json.loads((tmp_path / name).read_text())
+        noise = d["config"]["driver_noise"]
+        assert d["drivers"]["noise"]["sigma"] == noise["sigma"] and f"--scenario-noise {arg}" in d["drivers"]["made_by"]
+        assert load_sumo_scenario(str(tmp_path / name)).driver_noise.sigma == noise["sigma"]
+        fitted = rep["models"]["idm"]["noise"]
+        if arg == "fitted":
+            assert noise == fitted["noise"] and d["drivers"]["noise"]["source"] == "fitted on the pairs"
+        else:
+            assert noise == {"sigma": 0.1, "correlation_s": 5.0, "period_s": 1.0}
+    nz = rep["models"]["idm"]["noise"]
+    assert nz["deterministic"]["median_accel_spread_ratio"] < 0.95
+    assert {c["correlation_s"] for c in nz["candidates"]} == {2.0, 5.0, 10.0, 20.0}
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--scenario-noise", "x"], "--scenario-noise x"),
+    (["--scenario-noise", "3,5"], "--scenario-noise 3,5"),
+    (["--scenario-noise", "0.1,0"], "--scenario-noise 0.1,0"),
+    (["--scenario-noise", "fitted", "--scenario-model", "w99"], "--scenario-noise"),
+])
+def test_bad_noise_options_are_refused_in_one_line(tmp_path, capsys, argv, needle):
+    rc = main(["sumo-drivers", *argv, "--scenario-out", str(tmp_path / "s.json"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "s.json").exists()

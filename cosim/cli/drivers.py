@@ -48,6 +48,10 @@ def register(sub) -> None:
                                                 "(default: the default scenario)")
     g.add_argument("--scenario-model", default="idm", choices=("idm", "w99"),
                    help="which fitted model the scenario's drivers use (default idm)")
+    g.add_argument("--scenario-noise", default="none", metavar="none|fitted|SIGMA,CORRELATION",
+                   help="the scenario's IDM drivers: fixed headways (none, default), the headway noise fitted on "
+                        "the pairs (fitted), or a given one (std of log tau, correlation time in s; "
+                        "SumoPlantConfig.driver_noise)")
     g.add_argument("--types", type=int, default=100, help="driver types drawn (2-1000; default 100)")
     g.add_argument("--draw-seed", type=int, default=1, help="seed of the draw of the driver types (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -89,10 +93,28 @@ def _check(args) -> None:
                                  "or a scenario .json file)") from None
         if args.model not in ("all", args.scenario_model):
             raise ValueError(f"--scenario-model {args.scenario_model} needs --model {args.scenario_model} or all")
+        args.scenario_noise = _scenario_noise(args.scenario_noise)
+        if args.scenario_noise != "none" and args.scenario_model != "idm":
+            raise ValueError("--scenario-noise: the headway noise drives IDM drivers (--scenario-model idm)")
     if args.data is not None and Path(args.data).is_dir():
         raise ValueError(f"{args.data}: is a directory, not a trajectory table")
     if args.data is not None and not Path(args.data).is_file():
         raise FileNotFoundError(f"{args.data}: no such file")
+
+
+def _scenario_noise(text: str):
+    """'none', 'fitted' or a HeadwayNoise from 'SIGMA,CORRELATION'."""
+    if text in ("none", "fitted"):
+        return text
+    from calibration.cf_noise import HeadwayNoise  # lazy: numba (calibration.cf_models) only when the command runs  # noqa: PLC0415
+    try:
+        sigma, corr = (float(t) for t in text.split(","))
+    except ValueError:
+        raise ValueError(f"--scenario-noise {text}: must be none, fitted or SIGMA,CORRELATION (e.g. 0.1,5)") from None
+    try:
+        return HeadwayNoise(sigma, corr)
+    except ValueError as e:
+        raise ValueError(f"--scenario-noise {text}: {e}") from None
 
 
 def _action_steps(text: str, step: float) -> tuple[float, ...]:
@@ -140,9 +162,24 @@ def _write_scenario(args, rep: dict) -> dict:
 
     base = read_scenario(args.base or DEFAULT_SCENARIO)
     name = Path(args.scenario_out).stem
-    d = drivers_scenario(base, rep, args.scenario_model, args.types, args.draw_seed, name)
+    d = drivers_scenario(base, rep, args.scenario_model, args.types, args.draw_seed, name,
+                         noise=None if args.scenario_noise == "none" else args.scenario_noise)
     write_json(args.scenario_out, d, indent=1)
     return {"path": args.scenario_out, "base": base["name"], "types": args.types}
+
+
+def _noise_lines(nz: dict) -> list[str]:
+    n, det = nz["noise"], nz["deterministic"]
+    rec = ", ".join(f"{a:.2f}" for a in nz["recorded_accel_acf"])
+    lines = [f"headway noise: sigma {n['sigma']:.3f} (std of log tau), correlation {n['correlation_s']:g} s, a new value "
+             f"every {n['period_s']:g} s; without it the acceleration spread is {det['median_accel_spread_ratio']:.3f} "
+             f"of the recorded one (autocorrelation RMS distance {det['acf_rms_distance']:.3f}, spacing RMSE "
+             f"{det['median_spacing_rmse_m']:.2f} m); recorded acceleration autocorrelation at {', '.join(f'{x:g}' for x in nz['acf_lags_s'])} s: "
+             f"{rec}",
+             "correlation (s)  sigma  spread ratio  autocorrelation RMS distance  median spacing RMSE (m)"]
+    lines += [f"{c['correlation_s']:15g}  {c['sigma']:5.3f}  {c['median_accel_spread_ratio']:12.3f}  "
+              f"{c['acf_rms_distance']:28.3f}  {c['median_spacing_rmse_m']:23.2f}" for c in nz["candidates"]]
+    return lines
 
 
 def format_report(rep: dict) -> str:
@@ -171,4 +208,6 @@ def format_report(rep: dict) -> str:
                          f"{fit['median_sensitivity'][p]:11.3f}")
         lines.append(f"fixed: {', '.join(f'{k} {v:g}' for k, v in pop['fixed'].items()) or 'none'}; "
                      f"pairs with a parameter at a bound: {fit['pairs_at_a_bound']} of {pop['drivers']}")
+        if "noise" in m:
+            lines += _noise_lines(m["noise"])
     return "\n".join(lines)

@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from calibration.cf_fit import sample_population
+from calibration.cf_noise import HeadwayNoise
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
 from .config import SumoPlantConfig
@@ -83,9 +84,12 @@ def type_parameter_table(mix: VehicleMix) -> dict[str, np.ndarray]:
     return {k: np.array([r.get(k, np.nan) for r in rows]) for k in keys}
 
 
-def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: int, name: str) -> dict:
+def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: int, name: str,
+                     noise: "str | HeadwayNoise | None" = None) -> dict:
     """A scenario file's content: ``base`` (a scenario file's dict) with its cars drawn from the
-    calibration ``report`` of ``model`` (``population_mix``) and the ``drivers`` provenance block."""
+    calibration ``report`` of ``model`` (``population_mix``) and the ``drivers`` provenance block;
+    noise: the drivers' headways drift (``driver_noise``), "fitted" (the report's IDM ``noise``) or as
+    given; None: fixed headways."""
     if model not in report.get("models", {}):
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
@@ -96,7 +100,22 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
                          f"{cfg.step_length:g} s")
     mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed, None if round(k) == 1 else act)
     cfg = replace(cfg, demand=replace(cfg.demand, mix=mix))
+    if noise == "fitted":
+        if "noise" not in m:
+            raise ValueError(f"the driver calibration has no headway noise for {model!r} (fitted for IDM only)")
+        cfg = replace(cfg, driver_noise=HeadwayNoise.from_dict(m["noise"]["noise"]))
+    elif noise is not None:
+        if model != "idm":
+            raise ValueError(f"headway noise drives IDM drivers, not {model}")
+        cfg = replace(cfg, driver_noise=noise)
     desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
             f"calibrated on {report['pairs']['kept']} leader-follower pairs ({n_types} types, draw seed {seed})")
+    prov = provenance(report, model, n_types, seed)
+    if noise is not None:
+        n = cfg.driver_noise
+        prov["noise"] = {**n.to_dict(), "source": "fitted on the pairs" if noise == "fitted" else "given"}
+        prov["made_by"] += " --scenario-noise " + ("fitted" if noise == "fitted" else f"{n.sigma:g},{n.correlation_s:g}")
+        desc += (f"; their headways drift (sigma {n.sigma:g}, correlation {n.correlation_s:g} s, "
+                 + ("fitted on the same pairs)" if noise == "fitted" else "given, not fitted)"))
     return {"name": name, "description": desc, "calibration": f"{name}_calibration.json",
-            "drivers": provenance(report, model, n_types, seed), "config": cfg.to_dict()}
+            "drivers": prov, "config": cfg.to_dict()}
