@@ -243,6 +243,12 @@ def test_command_writes_the_drivers_headway_noise(tmp_path, capsys):
     assert {c["correlation_s"] for c in nz["candidates"]} == {2.0, 5.0, 10.0, 20.0}
 
 
+def test_noise_without_a_scenario_is_refused(tmp_path, capsys):
+    assert main(["sumo-drivers", "--scenario-noise", "fitted", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--scenario-noise fitted: needs --scenario-out" in err[0]
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--scenario-noise", "x"], "--scenario-noise x"),
     (["--scenario-noise", "3,5"], "--scenario-noise 3,5"),

@@ -79,6 +79,8 @@ def _check(args) -> None:
         raise ValueError(f"--types {args.types}: must be in [2, 1000]")
     if not 0 <= args.draw_seed < 2**31:
         raise ValueError(f"--draw-seed {args.draw_seed}: must be in [0, 2^31)")
+    if args.scenario_out is None and args.scenario_noise != "none":
+        raise ValueError(f"--scenario-noise {args.scenario_noise}: needs --scenario-out (the scenario it drives)")
     if args.scenario_out is not None:
         if not args.scenario_out.endswith(".json") or Path(args.scenario_out).is_dir():
             raise ValueError(f"--scenario-out {args.scenario_out}: must name a .json file")
