@@ -36,7 +36,7 @@ def test_medians_ranges_and_counts():
     rep = spread(log)
     a = rep["a"]
     assert a["seeds"] == [0, 1, 2]
-    assert a["period_s"] == {"median": 1.1, "min": 0.9, "max": 1.3, "in_range": 2}
+    assert a["period_s"] == {"median": 1.1, "median_ci95": [0.9, 1.3], "min": 0.9, "max": 1.3, "in_range": 2}
     assert a["fd_flow_cv"]["in_range"] == 2 and a["fd_flow_cv"]["min"] == 0.6
     assert a["density_veh_km_lane"]["in_range"] == 3
     assert a["all_in_range_seeds"] == 2  # seeds 0 (0.9) and 1 (1.1); seed 2 has period 1.3 and flow cv 0.6
@@ -62,3 +62,24 @@ def test_cli_bad_input_exits_2(tmp_path):
     assert "no candidate 'zz'" in err and "\n" == err[-1] and err.count("\n") == 1
     rc, out, _ = run_tool("--log", str(p), "--json")
     assert rc == 0 and json.loads(out)["a"]["all_in_range_seeds"] == 1
+
+
+def test_median_interval_is_seeded_and_brackets_the_median():
+    from cosim.sumo.realism import median_ci, seed_spread
+
+    v = [0.7 + 0.02 * k for k in range(20)]
+    lo, hi = median_ci(v)
+    assert min(v) <= lo < 0.89 < hi <= max(v)  # median 0.89
+    assert median_ci(v) == (lo, hi) and median_ci(list(reversed(v))) == (lo, hi)  # seeded, order-free
+    assert all(math.isnan(x) for x in median_ci([1.0, math.nan, 2.0]))  # fewer than 3 values
+    assert median_ci([1.0] * 5) == (1.0, 1.0)
+    sp = seed_spread([{k: x for k in STAT_KEYS} for x in v])
+    assert sp["speed_kmh"]["median_ci95"] == [lo, hi]
+
+
+def test_target_confidence_says_where_the_interval_lies():
+    from cosim.sumo.realism import target_confidence
+
+    sp = {"speed_kmh": {"median_ci95": [0.9, 1.1]}, "slow_share": {"median_ci95": [0.8, 0.95]},
+          "acc_std_m_s2": {"median_ci95": [0.6, 0.75]}, "period_s": {"median_ci95": [math.nan, math.nan]}}
+    assert target_confidence(sp) == {"speed_kmh": "inside", "slow_share": "straddles", "acc_std_m_s2": "outside"}

@@ -591,15 +591,21 @@ def _realism_seeds(args, config, name: str, real: dict, seeds: list[int], seeds_
         return 0
     print(f"realism: {name}, seeds {seeds_text} ({len(seeds)}), {args.duration:g} s open loop each, vs NGSIM I-80 "
           f"({_i80_where()}): ratio SUMO / I-80")
-    print(f"{'statistic':32s} {'I-80':>10s} {'SUMO':>10s} {'ratio':>7s} {'min':>7s} {'max':>7s} {'in band':>7s}  target")
+    print(f"{'statistic':32s} {'I-80':>10s} {'SUMO':>10s} {'ratio':>7s} {'95 % CI':>15s} {'min':>7s} {'max':>7s} "
+          f"{'in band':>7s}  target")
+    conf = rep.get("target_confidence", {})
     for k in (*RATIO_KEYS, *EVENT_KEYS):
         sp = rep["spread"].get(k, {})
         band = f"{sp['in_range']:>3d} of {len(seeds)}" if k in STAT_KEYS else ""
-        print(f"{k:32s} {_num(real[k])} {_num(rep['sumo'][k])} {_num(sp.get('median'), 7, 3)} {_num(sp.get('min'), 7, 3)} "
-              f"{_num(sp.get('max'), 7, 3)} {band:>8s}  {_target_text(rep, k)}")
+        lo, hi = sp.get("median_ci95", (math.nan, math.nan))
+        ci = f"{lo:.3g}-{hi:.3g}" if math.isfinite(lo) else "-"
+        where = f" (interval {conf[k]})" if k in conf else ""
+        print(f"{k:32s} {_num(real[k])} {_num(rep['sumo'][k])} {_num(sp.get('median'), 7, 3)} {ci:>15s} "
+              f"{_num(sp.get('min'), 7, 3)} {_num(sp.get('max'), 7, 3)} {band:>8s}  {_target_text(rep, k)}{where}")
     print(f"SUMO: medians over the seeds (events: pooled, {rep['sumo']['emergency_braking']:.0f} emergency brakings and "
           f"{rep['sumo']['collisions']:.0f} collisions in {rep['sumo']['veh_km_net']:.0f} veh-km of the network); "
-          "ratio: the median of the seeds' ratios; in band: seeds with the ratio in [0.8, 1.25] (the eight)")
+          "ratio: the median of the seeds' ratios, 95 % CI its bootstrap interval over the seeds (interval inside / "
+          "outside / straddles: the band); in band: seeds with the ratio in [0.8, 1.25] (the eight)")
     print(f"seeds with all eight in [0.8, 1.25]: {rep['seeds_all_within_20pct']} of {len(seeds)}; all eight medians "
           f"in [0.8, 1.25]: {rep['all_within_20pct']}; all targets met: {rep['all_within_targets']}")
     return 0

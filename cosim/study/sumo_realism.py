@@ -10,7 +10,7 @@ from pathlib import Path
 
 from cosim.study.sumo_compare import plant_digest
 from cosim.sumo.realism import (RATIO_KEYS, SEED_KEYS, STAT_KEYS, check_targets, in_range, ratios, seed_spread,
-                                seed_summary, sumo_stats)
+                                seed_summary, sumo_stats, target_confidence)
 from models.jsonio import write_json
 
 
@@ -50,8 +50,9 @@ def kept_seeds(path: Path | None, plant: dict, duration: float, real: dict, seed
 
 def seeds_report(name: str, per: dict[int, dict], seeds: list[int], duration: float, real: dict, plant: dict) -> dict:
     """The many-seed report of the seeds done so far (per: seed -> its row): per statistic the median of
-    the seeds' ratios, their range and the seeds in [0.8, 1.25] (``spread``), the medians of the SUMO
-    statistics, the targets, the rows themselves, and whether every seed is done."""
+    the seeds' ratios with its 95 % bootstrap interval, their range and the seeds in [0.8, 1.25]
+    (``spread``), the medians of the SUMO statistics, the targets and where each ratio target's interval
+    lies (``target_confidence``), the rows themselves, and whether every seed is done."""
     rows = [per[k] for k in sorted(per)]
     spread = seed_spread([p["ratios"] for p in rows])
     med = {k: spread[k]["median"] for k in RATIO_KEYS}
@@ -59,6 +60,7 @@ def seeds_report(name: str, per: dict[int, dict], seeds: list[int], duration: fl
     return {"scenario": name, "seeds": [p["seed"] for p in rows], "duration_s": duration, "ratios": med,
             "all_within_20pct": all(in_range(med[k]) for k in STAT_KEYS),
             "seeds_all_within_20pct": spread["all_in_range_seeds"], **check_targets(med, sumo),
+            "target_confidence": target_confidence(spread),
             "spread": {k: spread[k] for k in RATIO_KEYS}, "sumo": sumo, "per_seed": rows, "i80": real,
             "plant": plant, "statistics": list(SEED_KEYS), "complete": len(rows) == len(seeds)}
 

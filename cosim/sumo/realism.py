@@ -380,16 +380,33 @@ def in_range(v) -> bool:
     return v is not None and math.isfinite(v) and RATIO_RANGE[0] <= v <= RATIO_RANGE[1]
 
 
+BOOTSTRAP = 2000  # resamples of the seeds for the median's interval
+
+
+def median_ci(values, level: float = 0.95, n_boot: int = BOOTSTRAP, seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the median of ``values`` (one per seed; the seeds resampled with
+    replacement, seeded: the same values give the same interval); NaN with fewer than 3 finite values."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size < 3:
+        return math.nan, math.nan
+    meds = np.median(np.random.default_rng(seed).choice(v, size=(n_boot, v.size), replace=True), axis=1)
+    a = 0.5 * (1.0 - level)
+    return float(np.quantile(meds, a)), float(np.quantile(meds, 1.0 - a))
+
+
 def seed_spread(rows: list[dict]) -> dict:
     """The seed-to-seed spread of ratio dicts (one per seed, ``ratios``): per statistic (``RATIO_KEYS``) the
-    median, minimum and maximum over the seeds where it is defined and on how many seeds it lies in
-    ``RATIO_RANGE`` (an undefined ratio counts as outside; the microscopic ones only when a row has them);
-    ``all_in_range_seeds``: seeds with all eight macroscopic statistics (``STAT_KEYS``) in range."""
+    median with its 95 % bootstrap interval over the seeds (``median_ci``), minimum and maximum over the
+    seeds where it is defined and on how many seeds it lies in ``RATIO_RANGE`` (an undefined ratio counts
+    as outside; the microscopic ones only when a row has them); ``all_in_range_seeds``: seeds with all
+    eight macroscopic statistics (``STAT_KEYS``) in range."""
     out = {}
     for k in (*STAT_KEYS, *(k for k in MICRO_KEYS if any(k in r for r in rows))):
         v = np.array([r.get(k) if r.get(k) is not None else math.nan for r in rows], dtype=float)
         fin = v[np.isfinite(v)]
         out[k] = {"median": float(np.median(fin)) if fin.size else math.nan,
+                  "median_ci95": list(median_ci(fin)),
                   "min": float(fin.min()) if fin.size else math.nan,
                   "max": float(fin.max()) if fin.size else math.nan,
                   "in_range": int(sum(in_range(x) for x in v))}
@@ -409,6 +426,19 @@ TARGETS = {
     "collisions_per_100_veh_km": ("value", 0.0, 0.0),
     "emergency_braking_per_100_veh_km": ("value", 0.0, 1.0),
 }
+
+
+def target_confidence(spread: dict) -> dict:
+    """Per ratio target (``TARGETS``): where the 95 % interval of the median over the seeds lies against the
+    band: "inside" (met however the seeds fall), "outside" (missed however they fall) or "straddles"
+    (these seeds cannot tell); None without an interval."""
+    out = {}
+    for k, (kind, lo, hi) in TARGETS.items():
+        ci = spread.get(k, {}).get("median_ci95")
+        if kind != "ratio" or ci is None or not all(math.isfinite(c) for c in ci):
+            continue
+        out[k] = "inside" if lo <= ci[0] and ci[1] <= hi else "outside" if ci[1] < lo or ci[0] > hi else "straddles"
+    return out
 
 
 def check_targets(ratio: dict, sumo: dict) -> dict:
