@@ -214,6 +214,8 @@ def test_cli_several_seeds_give_medians_and_their_spread(tmp_path, capsys):
         assert rep["ratios"][k] == pytest.approx(sum(vals) / 2)  # the median of two
         assert sp["in_range"] == sum(0.8 <= v <= 1.25 for v in vals)
     assert rep["seeds_all_within_20pct"] <= 2
+    # two seeds give no interval of the median (strict JSON: null), so no target verdict
+    assert all(rep["spread"][k]["median_ci95"] == [None, None] for k in STAT_KEYS) and rep["target_confidence"] == {}
     assert json.loads((tmp_path / "realism.json").read_text())["ratios"] == rep["ratios"]
 
 
