@@ -35,7 +35,7 @@ from scipy.optimize import differential_evolution
 from .cf_models import MODELS, simulate_follower
 from .cf_pairs import Pair
 
-__all__ = ["FitSetup", "DEFAULT_SETUPS", "fit_pair", "fit_joint", "pair_errors", "population",
+__all__ = ["FitSetup", "DEFAULT_SETUPS", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population",
            "sample_population", "cross_validate"]
 
 
@@ -115,10 +115,17 @@ def simulate_pair(setup: FitSetup, free_values, pair: Pair) -> tuple[np.ndarray,
     return _simulate(setup, free_values, _arrays(pair, setup))
 
 
-def _accel_1s_std(v: np.ndarray, step: float) -> float:
-    """Std of the speed differences over 1 s (m/s^2), the acceleration spread ``cosim sumo-realism`` uses."""
+def accel_1s(v: np.ndarray, step: float) -> np.ndarray:
+    """The speed differences over 1 s (m/s^2) of speeds every ``step`` s, the accelerations of ``cosim
+    sumo-realism``."""
     k = max(1, int(round(1.0 / step)))
-    return float(np.std(v[k:] - v[:-k])) if v.size > k + 1 else float("nan")
+    return v[k:] - v[:-k]
+
+
+def _accel_1s_std(v: np.ndarray, step: float) -> float:
+    """Std of ``accel_1s`` (the acceleration spread); NaN for a series shorter than 1 s and a step."""
+    a = accel_1s(v, step)
+    return float(np.std(a)) if a.size > 1 else float("nan")
 
 
 def pair_errors(setup: FitSetup, free_values, pair: Pair) -> dict:

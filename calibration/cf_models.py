@@ -204,7 +204,7 @@ def _model_speed(model_id, th, v, gap, v_lead, a_lead, a_old, dt, iters):
 def _simulate(model_id, th, leader_x, leader_v, x0, v0, dt, leader_length, n_act, emergency_decel,
               tau_scale, out_x, out_v):
     n = leader_x.shape[0]
-    th_k = th.copy()
+    th_k = th.copy() if tau_scale.shape[0] > 0 else th  # a copy only where the headway varies
     iters = max(1, int(dt / IDM_STEPPING + 0.5))
     action_step = n_act * dt
     eps_speed = 0.1 * NUMERICAL_EPS * dt

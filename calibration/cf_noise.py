@@ -61,8 +61,8 @@ class HeadwayNoise:
         return cls(*(float(v) for v in vals))
 
 
-def ou_update(w: np.ndarray, z: np.ndarray, noise: HeadwayNoise) -> np.ndarray:
-    """The next values of the processes w (NaN: not started, then the stationary draw z)."""
+def ou_update(w, z, noise: HeadwayNoise):
+    """The next values of the processes w (arrays or numbers; NaN: not started, then the stationary draw z)."""
     a = noise.decay
     nxt = a * w + math.sqrt(1.0 - a * a) * z
     return np.where(np.isnan(w), z, nxt)
@@ -74,11 +74,8 @@ def tau_scales(noise: HeadwayNoise, n: int, step: float, rng: np.random.Generato
     if k < 1 or abs(k * step - noise.period_s) > 1e-9:
         raise ValueError(f"headway noise period {noise.period_s:g} s is not a multiple of the step {step:g} s")
     m = -(-n // k)
-    w = np.empty(m)
-    w[0] = np.nan
     z = rng.standard_normal(m)
-    prev = np.array([np.nan])
+    w, prev = np.empty(m), math.nan  # not started: the first value from the stationary law
     for i in range(m):
-        prev = ou_update(prev, z[i:i + 1], noise)
-        w[i] = prev[0]
+        prev = w[i] = float(ou_update(prev, z[i], noise))
     return np.repeat(np.exp(noise.sigma * w), k)[:n]

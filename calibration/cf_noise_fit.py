@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from .cf_fit import accel_1s
 from .cf_models import simulate_follower
 from .cf_noise import HeadwayNoise, tau_scales
 
@@ -26,14 +27,9 @@ ACF_LAGS_S = (1.0, 2.0, 3.0, 4.0, 5.0)  # lags of the acceleration autocorrelati
 SIGMA_MAX = 1.0  # the largest sigma searched (log headway: x 2.7 at one std)
 
 
-def _accel(v: np.ndarray, step: float) -> np.ndarray:
-    k = max(1, int(round(1.0 / step)))
-    return v[k:] - v[:-k]
-
-
 def accel_acf(v: np.ndarray, step: float, lags=ACF_LAGS_S) -> np.ndarray:
     """Autocorrelation of the speed differences over 1 s at ``lags`` (s), the mean removed."""
-    a = _accel(v, step)
+    a = accel_1s(v, step)
     a = a - a.mean()
     den = float(a @ a)
     out = np.full(len(lags), np.nan)
@@ -44,8 +40,8 @@ def accel_acf(v: np.ndarray, step: float, lags=ACF_LAGS_S) -> np.ndarray:
     return out
 
 
-def _simulate(setup, params: dict, pair, noise: HeadwayNoise | None, rng) -> tuple[np.ndarray, np.ndarray]:
-    p = pair.at_step(setup.step)
+def _simulate(setup, params: dict, p, noise: HeadwayNoise | None, rng) -> tuple[np.ndarray, np.ndarray]:
+    """The follower of pair p (already at ``setup.step``) with one draw of the noise (None: without)."""
     theta = setup.theta([params[n] for n in setup.names])
     scale = None if noise is None else tau_scales(noise, p.t.size, setup.step, rng)
     return simulate_follower(setup.model, theta, p.x_leader, p.v_leader, float(p.x_follower[0]),
@@ -60,12 +56,12 @@ def _moments(setup, fits: list[dict], pairs, noise: HeadwayNoise | None, replica
     ratios, acfs, rmses = [], [], []
     for f, pair in zip(fits, pairs):
         p = pair.at_step(setup.step)
-        rec = np.std(_accel(p.v_follower, setup.step))
+        rec = np.std(accel_1s(p.v_follower, setup.step))
         var, acf, err = 0.0, np.zeros(len(ACF_LAGS_S)), 0.0
         reps = 1 if noise is None or noise.sigma == 0 else replications
         for _ in range(reps):
-            x, v = _simulate(setup, f["params"], pair, noise, rng)
-            var += float(np.var(_accel(v, setup.step))) / reps
+            x, v = _simulate(setup, f["params"], p, noise, rng)
+            var += float(np.var(accel_1s(v, setup.step))) / reps
             acf += accel_acf(v, setup.step) / reps
             err += float(np.sqrt(np.mean((x - p.x_follower)[1:] ** 2))) / reps
         ratios.append(math.sqrt(var) / rec if rec > 0 else math.nan)
