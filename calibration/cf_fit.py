@@ -2,11 +2,19 @@
 
 Per pair, the follower model is driven by the leader's recorded trajectory (sampled at SUMO's step
 length) from the follower's recorded initial position and speed (``calibration.cf_models``,
-SUMO's own IDM and W99 with its step and action-step handling). The measure of fit is the spacing
-RMSE over the pair, sqrt(mean (s_sim - s_obs)^2) with s the front-to-front spacing (Punzo, Zheng,
-Montanino 2021 recommend spacing-based measures); it is minimised by differential evolution inside the
-bounds of ``FitSetup`` (scipy, seeded), polished by L-BFGS-B. Parameters outside ``free`` are held
-at their ``fixed`` values.
+SUMO's own IDM and W99 with its step and action-step handling). The measure of fit (``FitSetup.objective``)
+is one of
+
+- ``spacing`` (the default): the spacing RMSE over the pair, sqrt(mean (s_sim - s_obs)^2) with s the
+  front-to-front spacing (Punzo, Zheng, Montanino 2021 recommend spacing-based measures);
+- ``mixed``: spacing and speed together, sqrt(mean (s_sim - s_obs)^2 / mean s_obs^2 + mean (v_sim -
+  v_obs)^2 / mean v_obs^2), each error relative to the root mean square of the recorded series (so
+  neither unit dominates); it also asks the follower's speed, hence its accelerations, to follow the
+  recorded ones.
+
+It is minimised by differential evolution inside the bounds of ``FitSetup`` (scipy, seeded), polished
+by L-BFGS-B. Parameters outside ``free`` are held at their ``fixed`` values. Whatever the objective,
+the errors reported are the spacing RMSE and the others below.
 
 What is reported per pair: the parameters, the spacing RMSE (m), the same as % of the mean observed
 spacing (NRMSE), the speed RMSE, and a sensitivity per parameter: the relative rise of the RMSE when
@@ -35,13 +43,19 @@ from scipy.optimize import differential_evolution
 from .cf_models import MODELS, simulate_follower
 from .cf_pairs import Pair
 
-__all__ = ["FitSetup", "DEFAULT_SETUPS", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population",
+__all__ = ["FitSetup", "DEFAULT_SETUPS", "OBJECTIVES", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population",
            "sample_population", "cross_validate"]
+
+
+OBJECTIVES = {"spacing": "spacing RMSE over the pair (front-to-front spacing, every step)",
+              "mixed": "spacing and speed errors over the pair, each relative to the recorded series' root mean "
+                       "square: sqrt(MSE_s / mean s^2 + MSE_v / mean v^2)"}
 
 
 @dataclass(frozen=True)
 class FitSetup:
-    """What is fitted and how: the model, SUMO's step and action step, bounds of the free parameters."""
+    """What is fitted and how: the model, SUMO's step and action step, bounds of the free parameters,
+    the measure of fit (``OBJECTIVES``)."""
 
     model: str
     free: tuple[tuple[str, float, float], ...]  # (name, lower, upper)
@@ -52,8 +66,11 @@ class FitSetup:
     popsize: int = 15
     maxiter: int = 150
     tol: float = 1e-6
+    objective: str = "spacing"
 
     def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"unknown measure of fit {self.objective!r}; allowed: {', '.join(OBJECTIVES)}")
         if self.model not in MODELS:
             raise ValueError(f"unknown car-following model {self.model!r}; allowed: {', '.join(MODELS)}")
         names = MODELS[self.model].params
@@ -85,7 +102,10 @@ class FitSetup:
         return np.array([full[n] for n in m.params], dtype=float)
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        d = asdict(self)
+        if d["objective"] == "spacing":  # the measure every earlier fit log was made with
+            del d["objective"]
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 # Bounds: the plausible human range of the literature (Treiber & Kesting 2013, ch. 11-12; the W99
@@ -145,15 +165,24 @@ def pair_errors(setup: FitSetup, free_values, pair: Pair) -> dict:
 
 
 def _sse(setup: FitSetup, data: list[tuple[np.ndarray, ...]]):
+    """The squared measure of fit (``setup.objective``) of one parameter vector over ``data``, averaged
+    over its pairs."""
     model, step, ll, act = setup.model, setup.step, setup.leader_length, setup.action_step
+    mixed = setup.objective == "mixed"
+    # per pair: the weights of the spacing and the speed errors (1 and 0 for the spacing RMSE)
+    weights = [(1.0 / float(np.mean((xl - xf)[1:] ** 2)), 1.0 / float(np.mean(vf[1:] ** 2))) if mixed else (1.0, 0.0)
+               for xl, _, xf, vf in data]
 
     def cost(free_values) -> float:
         theta = setup.theta(free_values)
         total = 0.0
-        for xl, vl, xf, vf in data:
-            x, _ = simulate_follower(model, theta, xl, vl, xf[0], vf[0], step, leader_length=ll, action_step=act)
+        for (xl, vl, xf, vf), (ws, wv) in zip(data, weights):
+            x, v = simulate_follower(model, theta, xl, vl, xf[0], vf[0], step, leader_length=ll, action_step=act)
             d = x[1:] - xf[1:]
-            total += float(d @ d) / d.size
+            total += ws * float(d @ d) / d.size
+            if wv:
+                e = v[1:] - vf[1:]
+                total += wv * float(e @ e) / e.size
         return total / len(data)
     return cost
 

@@ -21,7 +21,7 @@ from typing import Callable
 
 from models.jsonio import dumps, write_json
 
-from .cf_fit import DEFAULT_SETUPS, FitSetup, cross_validate, fit_pair, population
+from .cf_fit import DEFAULT_SETUPS, OBJECTIVES, FitSetup, cross_validate, fit_pair, population
 from .cf_noise_fit import fit_noise
 from .cf_pairs import Pair, extract_pairs
 
@@ -155,6 +155,6 @@ def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0
 def _setup_dict(setup: FitSetup) -> dict:
     return {"model": setup.model, "free": [list(f) for f in setup.free], "fixed": dict(setup.fixed),
             "step_s": setup.step, "action_step_s": setup.action_step or setup.step, "leader_length_m": setup.leader_length,
-            "objective": "spacing RMSE over the pair (front-to-front spacing, every step)",
+            "measure": setup.objective, "objective": OBJECTIVES[setup.objective],
             "optimiser": f"differential evolution (popsize {setup.popsize}, maxiter {setup.maxiter}, sobol init), "
                          "L-BFGS-B polish"}

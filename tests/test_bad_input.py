@@ -491,6 +491,7 @@ values("sumo-drivers", "--min-duration", ("0", "2", "301", *NONFINITE, "abc"), e
 values("sumo-drivers", "--step", ("0", "0.25", "1.5", "-0.5", *NONFINITE, "abc"), extra="--out {out}")
 values("sumo-drivers", "--seed", ("-1", "abc", "4294967296"), extra="--out {out}")
 values("sumo-drivers", "--lanes", ("7-3", "abc"), extra="--out {out}")
+values("sumo-drivers", "--objective", ("rmse", ""), extra="--out {out}")
 case("sumo-drivers", "--out /proc/x", "--out /proc/x", cid="sumo-drivers-out-proc")
 values("sumo-drivers", "--types", ("1", "1001", "abc"), extra="--out {out}")
 values("sumo-drivers", "--draw-seed", ("-1", "abc"), extra="--out {out}")

@@ -5,6 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from dataclasses import replace
+
 from calibration.cf_fit import DEFAULT_SETUPS, FitSetup, fit_pair, population, sample_population
 from calibration.cf_models import simulate_follower
 from calibration.cf_pairs import Pair, extract_pairs, pairs_from_trajectories
@@ -97,6 +99,40 @@ def test_idm_parameters_are_recovered_from_a_pair_it_generated():
     for name in ("accel", "tau", "minGap"):  # identified by this leader (decel: see the sensitivity)
         assert fit["params"][name] == pytest.approx(IDM_TRUE[name], rel=0.05), name
     assert fit["sensitivity"]["tau"] > 0.1 and fit["sensitivity"]["minGap"] > 0.1
+
+
+def test_the_mixed_measure_recovers_the_idm_parameters_too():
+    t, xl, vl, xf, vf = synthetic_pair()
+    setup = replace(DEFAULT_SETUPS["idm"], objective="mixed")
+    fit = fit_pair(setup, Pair(2, 1, 2, t, xf, vf, xl, vl), seed=3)
+    assert fit["spacing_rmse_m"] < 0.05 and fit["speed_rmse_m_s"] < 0.02
+    for name in ("accel", "tau", "minGap"):
+        assert fit["params"][name] == pytest.approx(IDM_TRUE[name], rel=0.05), name
+
+
+def test_the_mixed_measure_weighs_spacing_and_speed_by_the_recorded_series():
+    """Its square is MSE_s / mean s^2 + MSE_v / mean v^2 of the follower simulated with the parameters."""
+    from calibration.cf_fit import _arrays, _sse, simulate_pair
+
+    t, xl, vl, xf, vf = synthetic_pair()
+    pair = Pair(2, 1, 2, t, xf, vf, xl, vl)
+    setup = replace(DEFAULT_SETUPS["idm"], objective="mixed")
+    trial = [1.6, 1.0, 3.0]
+    x, v = simulate_pair(setup, trial, pair)
+    al, _, af, avf = _arrays(pair, setup)
+    s_obs, s_sim = (al - af)[1:], (al - x)[1:]
+    want = np.mean((s_sim - s_obs) ** 2) / np.mean(s_obs ** 2) + np.mean((v - avf)[1:] ** 2) / np.mean(avf[1:] ** 2)
+    assert _sse(setup, [_arrays(pair, setup)])(trial) == pytest.approx(want, rel=1e-12)
+    assert _sse(DEFAULT_SETUPS["idm"], [_arrays(pair, setup)])(trial) == pytest.approx(np.mean((s_sim - s_obs) ** 2))
+
+
+def test_measures_of_fit_are_named_and_the_spacing_logs_keep_their_digest():
+    with pytest.raises(ValueError, match="unknown measure of fit 'rmse'; allowed: spacing, mixed"):
+        replace(DEFAULT_SETUPS["idm"], objective="rmse")
+    # the digests the fit logs (fits-MODEL.jsonl) were written with before the measure was a choice
+    assert DEFAULT_SETUPS["idm"].digest() == "e819cf1d6a83325a"
+    assert DEFAULT_SETUPS["w99"].digest() == "de827eea31976fab"
+    assert replace(DEFAULT_SETUPS["idm"], objective="mixed").digest() != DEFAULT_SETUPS["idm"].digest()
 
 
 def test_population_keeps_correlations_and_bounds():
@@ -219,6 +255,22 @@ def test_command_writes_a_scenario_with_the_fitted_drivers(tmp_path, capsys):
     assert len(d["config"]["demand"]["mix"]["variants"]) == 19
     med = rep["models"]["idm"]["population"]["median"]
     assert d["drivers"]["population"]["median"] == med
+
+
+def test_command_fits_with_the_mixed_measure_and_says_so(tmp_path, capsys):
+    data = synthetic_file(tmp_path / "synthetic.csv")
+    scen = tmp_path / "mixed.json"
+    argv = ["sumo-drivers", str(data), "--model", "idm", "--objective", "mixed", "--out", str(tmp_path / "o"),
+            "--scenario-out", str(scen), "--types", "4"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "measure of fit mixed" in out
+    rep = json.loads((tmp_path / "o" / "drivers.json").read_text())
+    m = rep["models"]["idm"]
+    assert m["setup"]["measure"] == "mixed" and m["setup"]["objective"].startswith("spacing and speed errors")
+    assert m["population"]["median"]["tau"] == pytest.approx(IDM_TRUE["tau"], rel=0.05)
+    d = json.loads(scen.read_text())["drivers"]
+    assert d["measure"] == "mixed" and d["made_by"].endswith("--objective mixed")
 
 
 def test_command_writes_the_drivers_headway_noise(tmp_path, capsys):

@@ -13,6 +13,7 @@ drivers.json and one fits-MODEL.jsonl per model; a rerun with the same OUT resum
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 from models.jsonio import dumps, write_json
@@ -38,6 +39,9 @@ def register(sub) -> None:
                    help="candidate SUMO action steps, the drivers' reaction interval (s, comma-separated multiples "
                         "of --step up to 3 s, e.g. 0.5,1,1.5,2; each is fitted on every pair and the smallest median "
                         "spacing RMSE is kept; default: --step, SUMO's default of acting every step)")
+    p.add_argument("--objective", default="spacing", choices=("spacing", "mixed"),
+                   help="measure of fit minimised per pair: the spacing RMSE (spacing, default) or the spacing and "
+                        "speed errors together, each relative to the recorded series (mixed)")
     p.add_argument("--lanes", default="1-6", help="lanes whose pairs are used (default 1-6, the mainline)")
     p.add_argument("--seed", type=int, default=0, help="seed of the optimiser and of the hold-out split")
     g = p.add_argument_group("a SUMO scenario with these drivers")
@@ -133,14 +137,17 @@ def _action_steps(text: str, step: float) -> tuple[float, ...]:
 
 
 def cmd_drivers(args) -> int:
+    from calibration.cf_fit import DEFAULT_SETUPS  # lazy: numba (calibration.cf_models) only when the command runs  # noqa: PLC0415
     from calibration.drivers import calibrate_drivers  # lazy: scipy.optimize + pandas only when the command runs  # noqa: PLC0415
 
     _check(args)
     models = ("idm", "w99") if args.model == "all" else (args.model,)
     data = args.data or str(SHIPPED)
+    setups = {m: replace(s, objective=args.objective) for m, s in DEFAULT_SETUPS.items()}
     try:
         rep = calibrate_drivers(data, models, min_duration=args.min_duration, step=round(args.step, 1),
-                                lanes=args.lanes, seed=args.seed, out=args.out, action_steps=args.action_steps)
+                                lanes=args.lanes, seed=args.seed, out=args.out, action_steps=args.action_steps,
+                                setups=setups)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(f"interrupted; the pairs fitted so far are kept in {args.out}/fits-*.jsonl, "
                                 "the same command resumes from them") from None
@@ -193,7 +200,8 @@ def format_report(rep: dict) -> str:
              f"not directly ahead: {pr['leader_not_directly_ahead']})"]
     for name, m in rep["models"].items():
         fit, cv, pop = m["fit"], m["cross_validation"], m["population"]
-        lines.append(f"\n{name} at step {m['setup']['step_s']:g} s, action step {m['setup']['action_step_s']:g} s: "
+        lines.append(f"\n{name} at step {m['setup']['step_s']:g} s, action step {m['setup']['action_step_s']:g} s, "
+                     f"measure of fit {m['setup'].get('measure', 'spacing')}: "
                      "per-driver spacing RMSE median "
                      f"{fit['median_spacing_rmse_m']:.2f} m ({fit['median_spacing_nrmse_pct']:.1f} % of the mean "
                      f"spacing); one set on the held-out half {cv['held_out_median_spacing_rmse_m']:.2f} m "

@@ -60,6 +60,7 @@ def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
     """What a scenario file records: the data, the pairs, the fit, the population and the draw."""
     m = report["models"][model]
     cands = ",".join(f"{r['action_step_s']:g}" for r in m.get("action_steps", ())) or f"{_action_step(m['setup']):g}"
+    measure = m["setup"].get("measure", "spacing")  # reports made before the measure was a choice: spacing
     return {"model": model, "data": report["data"].split("/")[-1], "pairs": report["pairs"]["kept"],
             "min_duration_s": report["pairs"]["min_duration_s"], "step_s": m["setup"]["step_s"],
             "action_step_s": _action_step(m["setup"]),
@@ -68,8 +69,10 @@ def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
             "population": {k: m["population"][k] for k in ("parameters", "drivers", "median", "log_shift",
                                                           "log_mean", "log_cov", "bounds", "fixed")},
             "types": n_types, "draw_seed": seed,
+            "measure": measure,
             "made_by": f"cosim sumo-drivers --model {model} --min-duration {report['pairs']['min_duration_s']:g} "
-                       f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"}
+                       f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"
+                       + ("" if measure == "spacing" else f" --objective {measure}")}
 
 
 def _action_step(setup: dict) -> float:
