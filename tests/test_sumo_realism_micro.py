@@ -271,3 +271,39 @@ def test_resume_needs_the_same_statistics(tmp_path, monkeypatch, capsys):
     assert main(["sumo-realism", "--seeds", "0-1", "--workers", "1", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "decel_gt2_share" in text and "all targets met: False" in text
+
+
+def test_accelerations_by_speed_band_on_known_samples():
+    """One vehicle at a constant 2 m/s, one braking at 3 m/s^2 from 11 m/s: every lagged pair lands in the
+    band of its mean speed, with its share, spread and hard-braking share."""
+    from cosim.sumo.realism import accelerations, accelerations_with_speed, speed_bands
+
+    t1 = np.arange(0.0, 2.01, 0.5)
+    vid = np.r_[np.zeros(t1.size, int), np.ones(t1.size, int)]
+    t = np.r_[t1, t1]
+    v = np.r_[np.full(t1.size, 2.0), 11.0 - 3.0 * t1]
+    inside = np.ones(t.size, bool)
+    a, s = accelerations_with_speed(vid, t, v, inside)
+    assert np.array_equal(np.sort(a), np.sort(accelerations(vid, t, v, inside)))
+    bands = speed_bands(a, s)
+    assert [(b["v_lo_m_s"], b["v_hi_m_s"], b["samples"]) for b in bands] == [(0.0, 4.0, 3), (4.0, 8.0, 1),
+                                                                           (8.0, 12.0, 2), (12.0, None, 0)]
+    assert [b["share"] for b in bands] == pytest.approx([0.5, 1 / 6, 1 / 3, 0.0])
+    assert bands[0]["acc_std_m_s2"] == 0.0 and bands[0]["decel_gt2_share"] == 0.0
+    assert bands[2]["acc_std_m_s2"] == pytest.approx(0.0) and bands[2]["decel_gt2_share"] == 1.0
+    assert np.isnan(bands[1]["acc_std_m_s2"]) and bands[1]["decel_gt2_share"] == 1.0  # one sample: no spread
+    assert np.isnan(bands[3]["acc_std_m_s2"]) and np.isnan(bands[3]["decel_gt2_share"])
+
+
+def test_i80_accelerations_spread_most_in_the_queue():
+    """The shipped I-80 window: the spread is largest below 8 m/s (the waves' cores), as docs/results.md says."""
+    from cosim.sumo.realism import I80_WINDOW, _read_i80, accelerations_with_speed, speed_bands
+
+    _, tr = _read_i80(None)
+    w = I80_WINDOW
+    inside = (tr.x >= w.x0) & (tr.x < w.x1) & (tr.t >= w.t0) & (tr.t <= w.t1)
+    bands = speed_bands(*accelerations_with_speed(np.unique(tr.vehicle_id, return_inverse=True)[1], tr.t, tr.v, inside))
+    assert sum(b["samples"] for b in bands) == 146115  # the acceleration samples of the realism statistics
+    std = [b["acc_std_m_s2"] for b in bands]
+    assert std == pytest.approx([0.688, 0.592, 0.467, 0.454], abs=1e-3)
+    assert [round(100 * b["decel_gt2_share"], 2) for b in bands] == [0.84, 0.61, 0.20, 0.17]

@@ -248,10 +248,8 @@ def _ticks(t: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(t, float) * 1000.0).astype(np.int64)
 
 
-def accelerations(vid, t, v, inside, lag: float = ACC_LAG) -> np.ndarray:
-    """a = (v(t + lag) - v(t)) / lag (m/s^2) per vehicle, for every sample t whose vehicle has a sample
-    exactly lag later, both samples ``inside`` (the vehicle in the window over the whole lag).
-    vid: integer vehicle codes; the samples in any order."""
+def _lagged(vid, t, inside, lag: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of samples of one vehicle with j exactly ``lag`` s after i, both ``inside``."""
     ms = _ticks(t)
     span = int(ms.max() - ms.min()) + 2 * int(round(lag * 1000.0)) + 1
     key = vid.astype(np.int64) * span + (ms - ms.min())
@@ -262,7 +260,41 @@ def accelerations(vid, t, v, inside, lag: float = ACC_LAG) -> np.ndarray:
     ok = ks[j] == want
     later = order[j]
     m = ok & inside & inside[later]
-    return (v[later[m]] - v[m]) / lag
+    return np.flatnonzero(m), later[m]
+
+
+def accelerations(vid, t, v, inside, lag: float = ACC_LAG) -> np.ndarray:
+    """a = (v(t + lag) - v(t)) / lag (m/s^2) per vehicle, for every sample t whose vehicle has a sample
+    exactly lag later, both samples ``inside`` (the vehicle in the window over the whole lag).
+    vid: integer vehicle codes; the samples in any order."""
+    i, j = _lagged(vid, t, inside, lag)
+    return (v[j] - v[i]) / lag
+
+
+SPEED_BANDS = (0.0, 4.0, 8.0, 12.0, math.inf)  # m/s: edges of the bands of ``speed_bands``
+
+
+def accelerations_with_speed(vid, t, v, inside, lag: float = ACC_LAG) -> tuple[np.ndarray, np.ndarray]:
+    """The accelerations of ``accelerations`` and the mean speed over each one's lag (m/s)."""
+    i, j = _lagged(vid, t, inside, lag)
+    return (v[j] - v[i]) / lag, 0.5 * (v[i] + v[j])
+
+
+def speed_bands(a, speed, bands=SPEED_BANDS) -> list[dict]:
+    """Accelerations a grouped by their speed: per band [lo, hi) m/s its share of the samples, their
+    std (m/s^2) and the share decelerating harder than 2 m/s^2 (NaN in a band without samples).
+    Where a plant's braking and acceleration spread differ from the data's: in queues, in the waves'
+    fronts or in free flow."""
+    a, speed = np.asarray(a, float), np.asarray(speed, float)
+    out = []
+    for lo, hi in zip(bands[:-1], bands[1:]):
+        k = (speed >= lo) & (speed < hi)
+        n = int(k.sum())
+        out.append({"v_lo_m_s": lo, "v_hi_m_s": hi if math.isfinite(hi) else None, "samples": n,
+                    "share": n / a.size if a.size else math.nan,
+                    "acc_std_m_s2": float(np.std(a[k])) if n > 1 else math.nan,
+                    "decel_gt2_share": float(np.mean(a[k] < -2.0)) if n else math.nan})
+    return out
 
 
 def time_headways(t, x, v, lane, follower: np.ndarray) -> np.ndarray:

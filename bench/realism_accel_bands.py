@@ -1,0 +1,89 @@
+"""Where a plant's accelerations differ from I-80's: the acceleration spread and the share of
+decelerations harder than 2 m/s^2 by speed band (``cosim.sumo.realism.speed_bands``), I-80
+against SUMO scenarios' open loops on the realism windows (docs/results.md, "Do the SUMO drivers behave
+like real ones?").
+
+    PYTHONPATH=. python bench/realism_accel_bands.py [--scenario sumo-ngsim-idm ...] [--seeds 0-4] [--json]
+
+Per scenario and band: the samples pooled over the seeds and the three windows. Each seed runs in its
+own process (libsumo), one after the other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from cosim.sumo.realism import I80_WINDOW, SUMO_DURATION, _read_i80, accelerations_with_speed, speed_bands, spot_windows
+from cosim.sumo.runner import run_sumo_isolated
+from cosim.sumo.scenarios import load_sumo_scenario, scenario_name
+from models.control import ConstantOutflow
+
+
+def _codes(vid) -> np.ndarray:
+    return np.unique(np.asarray(vid), return_inverse=True)[1]
+
+
+def i80_bands() -> list[dict]:
+    _, tr = _read_i80(None)
+    w = I80_WINDOW
+    inside = (tr.x >= w.x0) & (tr.x < w.x1) & (tr.t >= w.t0) & (tr.t <= w.t1)
+    return speed_bands(*accelerations_with_speed(_codes(tr.vehicle_id), tr.t, tr.v, inside))
+
+
+def scenario_bands(scenario: str, seeds: list[int]) -> list[dict]:
+    cfg = load_sumo_scenario(scenario)
+    L = cfg.network.segment_length
+    acc, speed = [], []
+    for seed in seeds:
+        out = run_sumo_isolated(cfg, ConstantOutflow(cfg.q_warmup), T=SUMO_DURATION, dt=20.0, seed=seed,
+                                keep_trajectories=True)
+        tj = out.extras["trajectories"]
+        keep = tj["lane"] >= 0
+        vid, t, x, v = (np.asarray(tj[k][keep]) for k in ("vehicle_id", "t", "x", "v"))
+        vid = _codes(vid)
+        for w in spot_windows(L, SUMO_DURATION):
+            inside = (x >= w.x0) & (x < w.x1) & (t >= w.t0) & (t <= w.t1)
+            a, s = accelerations_with_speed(vid, t, v, inside)
+            acc.append(a)
+            speed.append(s)
+    return speed_bands(np.concatenate(acc), np.concatenate(speed))
+
+
+def _seeds(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def _table(name: str, bands: list[dict]) -> str:
+    lines = [name]
+    for b in bands:
+        hi = "inf" if b["v_hi_m_s"] is None else f"{b['v_hi_m_s']:g}"
+        lines.append(f"  {b['v_lo_m_s']:g}-{hi} m/s: share {b['share']:.3f}, acceleration std {b['acc_std_m_s2']:.3f} "
+                     f"m/s^2, decelerating harder than 2 m/s^2 {100 * b['decel_gt2_share']:.3f} %")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/realism_accel_bands.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", action="append", help="SUMO scenario (repeatable; default sumo-ngsim-idm)")
+    ap.add_argument("--seeds", default="0-4", help="seeds A-B (default 0-4, development seeds)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    seeds = _seeds(a.seeds)
+    rep = {"seeds": seeds, "i80": i80_bands(), "scenarios": {}}
+    for sc in a.scenario or ["sumo-ngsim-idm"]:
+        rep["scenarios"][scenario_name(sc)] = scenario_bands(sc, seeds)
+    if a.json:
+        print(json.dumps(rep))
+        return 0
+    print(_table("I-80", rep["i80"]))
+    for name, bands in rep["scenarios"].items():
+        print(_table(f"{name}, seeds {a.seeds}", bands))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
