@@ -26,8 +26,8 @@ covariance of their logarithms (the parameters are positive and skewed), whose c
 what a simulated population keeps (``sample_population``).
 
 The hold-out check (``cross_validate``): the pairs are split in two halves by a seeded permutation; one
-parameter set is fitted jointly on one half (the sum of squared spacing errors over its pairs) and its
-error is measured on the other half, both ways round.
+parameter set is fitted jointly on one half (the measure of fit's square averaged over its pairs) and
+its spacing error is measured on the other half, both ways round.
 """
 
 from __future__ import annotations
@@ -221,7 +221,7 @@ def fit_pair(setup: FitSetup, pair: Pair, seed: int = 0) -> dict:
 
 
 def fit_joint(setup: FitSetup, pairs: list[Pair], seed: int = 0) -> dict:
-    """One parameter set for all ``pairs`` (mean over pairs of their mean squared spacing error)."""
+    """One parameter set for all ``pairs`` (the measure of fit's square averaged over the pairs)."""
     best, nfev = _minimise(setup, _sse(setup, [_arrays(p, setup) for p in pairs]), seed)
     return {"params": dict(zip(setup.names, best.tolist())), "evaluations": nfev, "pairs": len(pairs)}
 

@@ -273,6 +273,20 @@ def test_command_fits_with_the_mixed_measure_and_says_so(tmp_path, capsys):
     assert d["measure"] == "mixed" and d["made_by"].endswith("--objective mixed")
 
 
+def test_the_mixed_fit_preset_draws_the_drivers_a_fresh_fit_gives(tmp_path, capsys):
+    """sumo-ngsim-idm-mixed's cars are the ones its recorded command draws from the shipped data."""
+    argv = ["sumo-drivers", "--model", "idm", "--objective", "mixed", "--out", str(tmp_path / "o"),
+            "--scenario-out", str(tmp_path / "again.json")]
+    assert main(argv) == 0
+    capsys.readouterr()
+    preset = read_scenario("sumo-ngsim-idm-mixed")
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert preset["drivers"]["made_by"] == again["drivers"]["made_by"]
+    assert preset["drivers"]["made_by"].endswith("--objective mixed")
+    assert preset["config"]["demand"]["mix"] == again["config"]["demand"]["mix"]
+    assert preset["drivers"]["population"] == again["drivers"]["population"]
+
+
 def test_command_writes_the_drivers_headway_noise(tmp_path, capsys):
     """--scenario-noise fitted: the noise of the IDM report; SIGMA,CORRELATION: the one given."""
     rep = None

@@ -324,7 +324,31 @@ def test_default_realism_command_on_the_calibrated_drivers(tmp_path, capsys):
         assert rep["ratios"][k] == (None if want is None else pytest.approx(want, abs=1e-9)), k
 
 
-@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80", "sumo-ngsim-idm"])
+@pytest.mark.slow
+def test_mixed_fit_drivers_preset_reproduces_its_report():
+    """sumo-ngsim-idm-mixed (IDM drivers fitted with the mixed measure, docs/results.md "Drivers fitted on
+    spacing and speed"): seed 0 of `cosim sumo-realism` is the stored report's seed 0, and the stored
+    20-seed medians miss density and flow alone (1.20 x I-80), every braking and acceleration target met."""
+    pytest.importorskip("libsumo")
+    from pathlib import Path
+
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    res = Path(__file__).resolve().parents[1] / "bench" / "results"
+    stored = json.loads((res / "realism-sumo-ngsim-idm-mixed-20seeds.json").read_text())
+    first = next(p for p in stored["per_seed"] if p["seed"] == 0)
+    r = ratios(sumo_stats(load_sumo_scenario("sumo-ngsim-idm-mixed"), seed=0, T=1000.0), i80_stats())
+    for k, want in first["ratios"].items():  # null in the file: no ratio (I-80 has none above 4.5 m/s^2)
+        assert math.isnan(r[k]) if want is None else r[k] == pytest.approx(want, abs=1e-9), k
+    for rep in (stored, json.loads((res / "realism-sumo-ngsim-idm-mixed-seeds100-119.json").read_text())):
+        failing = sorted(k for k, t in rep["targets"].items() if not t["pass"])
+        assert failing == ["density_veh_km_lane", "flow_veh_h_lane"], failing
+        assert 1.18 < rep["ratios"]["density_veh_km_lane"] < 1.21 and 0.85 < rep["ratios"]["acc_std_m_s2"] < 1.0
+
+
+@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80", "sumo-ngsim-idm",
+                                  "sumo-ngsim-idm-mixed"])
 def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
     """The open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of [r_min,
     r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller can move
