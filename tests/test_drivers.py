@@ -287,6 +287,21 @@ def test_the_mixed_fit_preset_draws_the_drivers_a_fresh_fit_gives(tmp_path, caps
     assert preset["drivers"]["population"] == again["drivers"]["population"]
 
 
+@pytest.mark.parametrize("name", ["sumo-ngsim-idm", "sumo-ngsim-idm-mixed"])
+def test_a_preset_is_one_draw_of_the_population_it_records(name):
+    """The preset's cars are population_mix of its recorded population at its draw seed; another draw
+    seed (bench/realism_over_draws.py: 1000 + the run seed) gives other drivers of the same population."""
+    from cosim.sumo.drivers import population_mix
+
+    d = read_scenario(name)["drivers"]
+    cfg = load_sumo_scenario(name)
+    again = population_mix(cfg.demand.mix, "idm", d["population"], d["types"], d["draw_seed"])
+    assert again == cfg.demand.mix
+    other = type_parameter_table(population_mix(cfg.demand.mix, "idm", d["population"], d["types"], 1000))
+    mine = type_parameter_table(cfg.demand.mix)
+    assert other["accel"].size == mine["accel"].size == 100 and not np.array_equal(other["accel"], mine["accel"])
+
+
 def test_command_writes_the_drivers_headway_noise(tmp_path, capsys):
     """--scenario-noise fitted: the noise of the IDM report; SIGMA,CORRELATION: the one given."""
     rep = None

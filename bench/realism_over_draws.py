@@ -1,0 +1,84 @@
+"""The realism of a driver population rather than of one draw of it: seed s of the open loop runs with
+its own draw of the scenario's driver types (draw seed 1000 + s, the scenario's number of types, from the
+population its ``drivers`` block records), and the ratios against I-80 are the medians over the seeds
+(docs/results.md, "One draw of the drivers is not the population").
+
+    PYTHONPATH=. python bench/realism_over_draws.py [--scenario sumo-ngsim-idm] [--seeds 0-19] [--json]
+
+Two seeds at a time, each in its own SUMO process (libsumo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+
+from cosim.sumo.drivers import population_mix
+from cosim.sumo.realism import RATIO_KEYS, TARGETS, check_targets, i80_stats, ratios, seed_summary, sumo_stats
+from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_name
+
+DRAW_SEED_BASE = 1000
+
+
+def redrawn(scenario: str, seed: int):
+    """The scenario's plant with its car types drawn again (draw seed DRAW_SEED_BASE + seed)."""
+    d = read_scenario(scenario)
+    drivers = d.get("drivers")
+    if not drivers:
+        raise SystemExit(f"--scenario {scenario}: has no drivers block (cosim sumo-drivers --scenario-out makes one)")
+    cfg = load_sumo_scenario(scenario)
+    act = drivers.get("action_step_s")
+    act = None if act is None or abs(act - cfg.step_length) < 1e-9 else act
+    mix = population_mix(cfg.demand.mix, drivers["model"], drivers["population"], drivers["types"],
+                         DRAW_SEED_BASE + seed, act)
+    return replace(cfg, demand=replace(cfg.demand, mix=mix))
+
+
+def _seeds(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/realism_over_draws.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="sumo-ngsim-idm")
+    ap.add_argument("--seeds", default="0-19", help="seeds A-B (default 0-19, development seeds)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    seeds, real = _seeds(a.seeds), i80_stats()
+
+    def one(seed: int) -> dict:
+        s = sumo_stats(redrawn(a.scenario, seed), seed=seed)
+        return {"seed": seed, "draw_seed": DRAW_SEED_BASE + seed, "ratios": ratios(s, real),
+                "sumo": {k: v for k, v in s.items() if k != "spots"}}
+
+    with ThreadPoolExecutor(2) as ex:
+        rows = list(ex.map(one, seeds))
+    med = {}
+    for k in RATIO_KEYS:
+        vals = [r["ratios"][k] for r in rows if math.isfinite(r["ratios"][k])]
+        med[k] = float(np.median(vals)) if vals else None
+    sumo = seed_summary([r["sumo"] for r in rows])  # medians; the event rates pooled, as cosim sumo-realism
+    targets = check_targets({k: (math.nan if v is None else v) for k, v in med.items()}, sumo)["targets"]
+    rep = {"scenario": scenario_name(a.scenario), "seeds": seeds, "draw_seeds": [r["draw_seed"] for r in rows],
+           "ratios": med, "sumo": sumo, "targets": targets,
+           "missed": sorted(k for k, t in targets.items() if not t["pass"]), "per_seed": rows}
+    if a.json:
+        print(json.dumps(rep, default=lambda x: None))
+        return 0
+    print(f"{rep['scenario']}, seeds {a.seeds}, each with its own draw of the driver types:")
+    for k in RATIO_KEYS:
+        t, v = TARGETS.get(k), med[k]
+        band = "" if t is None else f"{t[0]} in [{t[1]:g}, {t[2]:g}]"
+        print(f"  {k:28s} {'-' if v is None else f'{v:.3f}':>7s}  {band}")
+    print(f"  missed: {', '.join(rep['missed']) or 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
