@@ -12,7 +12,6 @@ own process (libsumo), one after the other.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
@@ -20,6 +19,7 @@ from cosim.sumo.realism import I80_WINDOW, SUMO_DURATION, _read_i80, acceleratio
 from cosim.sumo.runner import run_sumo_isolated
 from cosim.sumo.scenarios import load_sumo_scenario, scenario_name
 from models.control import ConstantOutflow
+from models.jsonio import dumps
 
 
 def _codes(vid) -> np.ndarray:
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     for sc in a.scenario or ["sumo-ngsim-idm"]:
         rep["scenarios"][scenario_name(sc)] = scenario_bands(sc, seeds)
     if a.json:
-        print(json.dumps(rep))
+        print(dumps(rep))
         return 0
     print(_table("I-80", rep["i80"]))
     for name, bands in rep["scenarios"].items():

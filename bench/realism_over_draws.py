@@ -11,7 +11,6 @@ Two seeds at a time, each in its own SUMO process (libsumo).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
@@ -21,6 +20,7 @@ import numpy as np
 from cosim.sumo.drivers import population_mix
 from cosim.sumo.realism import RATIO_KEYS, TARGETS, check_targets, i80_stats, ratios, seed_summary, sumo_stats
 from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_name
+from models.jsonio import dumps
 
 DRAW_SEED_BASE = 1000
 
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
            "ratios": med, "sumo": sumo, "targets": targets,
            "missed": sorted(k for k, t in targets.items() if not t["pass"]), "per_seed": rows}
     if a.json:
-        print(json.dumps(rep, default=lambda x: None))
+        print(dumps(rep))
         return 0
     print(f"{rep['scenario']}, seeds {a.seeds}, each with its own draw of the driver types:")
     for k in RATIO_KEYS:
