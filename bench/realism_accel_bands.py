@@ -28,8 +28,7 @@ def _codes(vid) -> np.ndarray:
 
 def i80_bands() -> list[dict]:
     _, tr = _read_i80(None)
-    w = I80_WINDOW
-    inside = (tr.x >= w.x0) & (tr.x < w.x1) & (tr.t >= w.t0) & (tr.t <= w.t1)
+    inside = I80_WINDOW.contains(tr.x, tr.t)
     return speed_bands(*accelerations_with_speed(_codes(tr.vehicle_id), tr.t, tr.v, inside))
 
 
@@ -45,7 +44,7 @@ def scenario_bands(scenario: str, seeds: list[int]) -> list[dict]:
         vid, t, x, v = (np.asarray(tj[k][keep]) for k in ("vehicle_id", "t", "x", "v"))
         vid = _codes(vid)
         for w in spot_windows(L, SUMO_DURATION):
-            inside = (x >= w.x0) & (x < w.x1) & (t >= w.t0) & (t <= w.t1)
+            inside = w.contains(x, t)
             a, s = accelerations_with_speed(vid, t, v, inside)
             acc.append(a)
             speed.append(s)

@@ -1,7 +1,8 @@
 """The realism of a driver population rather than of one draw of it: seed s of the open loop runs with
 its own draw of the scenario's driver types (draw seed 1000 + s, the scenario's number of types, from the
-population its ``drivers`` block records), and the ratios against I-80 are the medians over the seeds
-(docs/results.md, "One draw of the drivers is not the population").
+population its ``drivers`` block records); the report is the one of ``cosim sumo-realism --seeds --json``
+(``seeds_report``: medians over the seeds, their intervals, the targets; docs/results.md, "One draw of
+the drivers is not the population").
 
     PYTHONPATH=. python bench/realism_over_draws.py [--scenario sumo-ngsim-idm] [--seeds 0-19] [--json]
 
@@ -11,14 +12,13 @@ Two seeds at a time, each in its own SUMO process (libsumo).
 from __future__ import annotations
 
 import argparse
-import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-import numpy as np
-
 from cosim.sumo.drivers import population_mix
-from cosim.sumo.realism import RATIO_KEYS, TARGETS, check_targets, i80_stats, ratios, seed_summary, sumo_stats
+from cosim.study.sumo_compare import plant_digest
+from cosim.study.sumo_realism import seeds_report
+from cosim.sumo.realism import RATIO_KEYS, SEED_KEYS, SUMO_DURATION, i80_stats, ratios, sumo_stats
 from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_name
 from models.jsonio import dumps
 
@@ -53,30 +53,24 @@ def main(argv=None) -> int:
     seeds, real = _seeds(a.seeds), i80_stats()
 
     def one(seed: int) -> dict:
-        s = sumo_stats(redrawn(a.scenario, seed), seed=seed)
-        return {"seed": seed, "draw_seed": DRAW_SEED_BASE + seed, "ratios": ratios(s, real),
-                "sumo": {k: v for k, v in s.items() if k != "spots"}}
+        model = sumo_stats(redrawn(a.scenario, seed), seed=seed)
+        return {"seed": seed, "draw_seed": DRAW_SEED_BASE + seed, "ratios": ratios(model, real),
+                "sumo": {k: model[k] for k in SEED_KEYS}}
 
     with ThreadPoolExecutor(2) as ex:
-        rows = list(ex.map(one, seeds))
-    med = {}
-    for k in RATIO_KEYS:
-        vals = [r["ratios"][k] for r in rows if math.isfinite(r["ratios"][k])]
-        med[k] = float(np.median(vals)) if vals else None
-    sumo = seed_summary([r["sumo"] for r in rows])  # medians; the event rates pooled, as cosim sumo-realism
-    targets = check_targets({k: (math.nan if v is None else v) for k, v in med.items()}, sumo)["targets"]
-    rep = {"scenario": scenario_name(a.scenario), "seeds": seeds, "draw_seeds": [r["draw_seed"] for r in rows],
-           "ratios": med, "sumo": sumo, "targets": targets,
-           "missed": sorted(k for k, t in targets.items() if not t["pass"]), "per_seed": rows}
+        per = {r["seed"]: r for r in ex.map(one, seeds)}
+    plant = {**plant_digest(load_sumo_scenario(a.scenario)), "driver_types": f"redrawn, draw seed {DRAW_SEED_BASE} + seed"}
+    rep = seeds_report(scenario_name(a.scenario), per, seeds, SUMO_DURATION, real, plant)  # as cosim sumo-realism
     if a.json:
         print(dumps(rep))
         return 0
     print(f"{rep['scenario']}, seeds {a.seeds}, each with its own draw of the driver types:")
     for k in RATIO_KEYS:
-        t, v = TARGETS.get(k), med[k]
-        band = "" if t is None else f"{t[0]} in [{t[1]:g}, {t[2]:g}]"
-        print(f"  {k:28s} {'-' if v is None else f'{v:.3f}':>7s}  {band}")
-    print(f"  missed: {', '.join(rep['missed']) or 'none'}")
+        t, v = rep["targets"].get(k), rep["ratios"][k]
+        band = "" if t is None else f"{t['kind']} in [{t['range'][0]:g}, {t['range'][1]:g}]"
+        print(f"  {k:28s} {v:7.3f}  {band}")
+    missed = sorted(k for k, t in rep["targets"].items() if not t["pass"])
+    print(f"  missed: {', '.join(missed) or 'none'}")
     return 0
 
 

@@ -300,8 +300,7 @@ def test_i80_accelerations_spread_most_in_the_queue():
     from cosim.sumo.realism import I80_WINDOW, _read_i80, accelerations_with_speed, speed_bands
 
     _, tr = _read_i80(None)
-    w = I80_WINDOW
-    inside = (tr.x >= w.x0) & (tr.x < w.x1) & (tr.t >= w.t0) & (tr.t <= w.t1)
+    inside = I80_WINDOW.contains(tr.x, tr.t)
     bands = speed_bands(*accelerations_with_speed(np.unique(tr.vehicle_id, return_inverse=True)[1], tr.t, tr.v, inside))
     assert sum(b["samples"] for b in bands) == 146115  # the acceleration samples of the realism statistics
     std = [b["acc_std_m_s2"] for b in bands]

@@ -53,7 +53,7 @@ def lane_changes_per_km(vid, t, x, lane, window: RealismWindow) -> float:
     """Lane changes per vehicle-km driven inside the window's x range and time span."""
     order = np.lexsort((t, vid))
     vid, t, x, lane = vid[order], t[order], x[order], lane[order]
-    inside = (x >= window.x0) & (x < window.x1) & (t >= window.t0) & (t <= window.t1)
+    inside = window.contains(x, t)
     pair = (vid[1:] == vid[:-1]) & inside[1:] & inside[:-1]
     km = float(np.sum((x[1:] - x[:-1])[pair])) / 1000.0
     return int(np.count_nonzero(pair & (lane[1:] != lane[:-1]))) / km if km > 0 else float("nan")

@@ -123,6 +123,11 @@ class RealismWindow:
         if self.lanes is not None and (not isinstance(self.lanes, int) or self.lanes < 1):
             raise ValueError(f"lanes must be a positive integer or None, got {self.lanes!r}")
 
+    def contains(self, x, t) -> np.ndarray:
+        """The samples at positions x (m) and times t (s) inside the window: x in [x0, x1), t in [t0, t1]."""
+        x, t = np.asarray(x), np.asarray(t)
+        return (x >= self.x0) & (x < self.x1) & (t >= self.t0) & (t <= self.t1)
+
     @property
     def x_edges(self) -> np.ndarray:
         return np.linspace(self.x0, self.x1, int(round((self.x1 - self.x0) / self.dx)) + 1)
@@ -346,7 +351,7 @@ def realism_stats(vehicle_id, t, x, lane, window: RealismWindow, v=None) -> dict
         raise ValueError("vehicle_id, t, x, lane (and v) must be 1-D arrays of the same length")
     w = window
     f = edie_fields(vid, t, x, w.x_edges, w.t_edges)
-    inside = (x >= w.x0) & (x < w.x1) & (t >= w.t0) & (t <= w.t1)
+    inside = w.contains(x, t)
     n_lanes = w.lanes or int(np.unique(lane[inside]).size)
     if n_lanes < 1 or float(f.tts.sum()) <= 0:
         raise ValueError(f"no vehicle in the realism window x [{w.x0}, {w.x1}] m, t [{w.t0}, {w.t1}] s")
