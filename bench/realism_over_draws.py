@@ -1,6 +1,7 @@
 """The realism of a driver population rather than of one draw of it: seed s of the open loop runs with
 its own draw of the scenario's driver types (draw seed 1000 + s, the scenario's number of types, from the
-population its ``drivers`` block records); the report is the one of ``cosim sumo-realism --seeds --json``
+population its ``drivers`` block records: the plant's ``driver_draw``; a scenario that draws per run
+already is run as it is); the report is the one of ``cosim sumo-realism --seeds --json``
 (``seeds_report``: medians over the seeds, their intervals, the targets; docs/results.md, "One draw of
 the drivers is not the population").
 
@@ -15,7 +16,7 @@ import argparse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-from cosim.sumo.drivers import population_mix
+from cosim.sumo.drivers import driver_draw
 from cosim.study.sumo_compare import plant_digest
 from cosim.study.sumo_realism import seeds_report
 from cosim.sumo.realism import RATIO_KEYS, SEED_KEYS, SUMO_DURATION, i80_stats, ratios, sumo_stats
@@ -25,18 +26,17 @@ from models.jsonio import dumps
 DRAW_SEED_BASE = 1000
 
 
-def redrawn(scenario: str, seed: int):
-    """The scenario's plant with its car types drawn again (draw seed DRAW_SEED_BASE + seed)."""
+def redrawn(scenario: str):
+    """The scenario's plant with its car types drawn afresh for every run (``SumoPlantConfig.driver_draw``:
+    draw seed DRAW_SEED_BASE + the run's seed), from the population its drivers block records."""
     d = read_scenario(scenario)
     drivers = d.get("drivers")
     if not drivers:
         raise SystemExit(f"--scenario {scenario}: has no drivers block (cosim sumo-drivers --scenario-out makes one)")
     cfg = load_sumo_scenario(scenario)
-    act = drivers.get("action_step_s")
-    act = None if act is None or abs(act - cfg.step_length) < 1e-9 else act
-    mix = population_mix(cfg.demand.mix, drivers["model"], drivers["population"], drivers["types"],
-                         DRAW_SEED_BASE + seed, act)
-    return replace(cfg, demand=replace(cfg.demand, mix=mix))
+    if cfg.driver_draw is not None:
+        return cfg
+    return replace(cfg, driver_draw=driver_draw(drivers, cfg.step_length, DRAW_SEED_BASE))
 
 
 def _seeds(text: str) -> list[int]:
@@ -50,16 +50,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="0-19", help="seeds A-B (default 0-19, development seeds)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    seeds, real = _seeds(a.seeds), i80_stats()
+    seeds, real, cfg = _seeds(a.seeds), i80_stats(), redrawn(a.scenario)
 
     def one(seed: int) -> dict:
-        model = sumo_stats(redrawn(a.scenario, seed), seed=seed)
-        return {"seed": seed, "draw_seed": DRAW_SEED_BASE + seed, "ratios": ratios(model, real),
+        model = sumo_stats(cfg, seed=seed)
+        return {"seed": seed, "draw_seed": cfg.driver_draw.draw_seed(seed), "ratios": ratios(model, real),
                 "sumo": {k: model[k] for k in SEED_KEYS}}
 
     with ThreadPoolExecutor(2) as ex:
         per = {r["seed"]: r for r in ex.map(one, seeds)}
-    plant = {**plant_digest(load_sumo_scenario(a.scenario)), "driver_types": f"redrawn, draw seed {DRAW_SEED_BASE} + seed"}
+    plant = {**plant_digest(cfg), "driver_types": f"redrawn, draw seed {cfg.driver_draw.seed_offset} + seed"}
     rep = seeds_report(scenario_name(a.scenario), per, seeds, SUMO_DURATION, real, plant)  # as cosim sumo-realism
     if a.json:
         print(dumps(rep))

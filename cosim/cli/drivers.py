@@ -58,6 +58,10 @@ def register(sub) -> None:
                         "SumoPlantConfig.driver_noise)")
     g.add_argument("--types", type=int, default=100, help="driver types drawn (2-1000; default 100)")
     g.add_argument("--draw-seed", type=int, default=1, help="seed of the draw of the driver types (default 1)")
+    g.add_argument("--scenario-draw", default="once", choices=("once", "per-run"),
+                   help="the scenario's driver types: one draw for every run (once, default: --draw-seed) or a draw "
+                        "of their own for every run (per-run: draw seed 1000 + the run's seed, so that a median over "
+                        "seeds is one over draws of the drivers; SumoPlantConfig.driver_draw)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default="out/sumo-drivers", help="folder for drivers.json and the per-pair fits "
                                                              "(a rerun resumes; default out/sumo-drivers)")
@@ -83,6 +87,8 @@ def _check(args) -> None:
         raise ValueError(f"--types {args.types}: must be in [2, 1000]")
     if not 0 <= args.draw_seed < 2**31:
         raise ValueError(f"--draw-seed {args.draw_seed}: must be in [0, 2^31)")
+    if args.scenario_out is None and args.scenario_draw != "once":
+        raise ValueError(f"--scenario-draw {args.scenario_draw}: needs --scenario-out (the scenario it draws)")
     if args.scenario_out is None and args.scenario_noise != "none":
         raise ValueError(f"--scenario-noise {args.scenario_noise}: needs --scenario-out (the scenario it drives)")
     if args.scenario_out is not None:
@@ -158,8 +164,9 @@ def cmd_drivers(args) -> int:
         return 0
     print(format_report(rep))
     if args.scenario_out is not None:
+        drawn = f"seed {args.draw_seed}" if args.scenario_draw == "once" else "afresh for every run"
         print(f"\nscenario {args.scenario_out}: {args.types} {args.scenario_model.upper()} driver types drawn "
-              f"(seed {args.draw_seed}) into {rep['scenario_out']['base']}; next: cosim sumo-calibrate --scenario "
+              f"({drawn}) into {rep['scenario_out']['base']}; next: cosim sumo-calibrate --scenario "
               f"{args.scenario_out}")
     return 0
 
@@ -172,7 +179,8 @@ def _write_scenario(args, rep: dict) -> dict:
     base = read_scenario(args.base or DEFAULT_SCENARIO)
     name = Path(args.scenario_out).stem
     d = drivers_scenario(base, rep, args.scenario_model, args.types, args.draw_seed, name,
-                         noise=None if args.scenario_noise == "none" else args.scenario_noise)
+                         noise=None if args.scenario_noise == "none" else args.scenario_noise,
+                         per_run=args.scenario_draw == "per-run")
     write_json(args.scenario_out, d, indent=1)
     return {"path": args.scenario_out, "base": base["name"], "types": args.types}
 

@@ -1,5 +1,5 @@
 """The SUMO plant's configuration: ``SumoPlantConfig`` (network, demand, meter, sensing, SUMO options)
-and ``SensingParams``, their checks, and their dict form (``to_dict`` / ``from_dict``, the scenario
+and ``SensingParams`` and ``DriverDraw``, their checks, and their dict form (``to_dict`` / ``from_dict``, the scenario
 files' JSON), with the option sets and sensing constants the plant shares, and the plausibility
 warnings of a configuration (``ramp_warnings``)."""
 
@@ -58,6 +58,49 @@ class SensingParams:
             raise ValueError(f"sensing source must be one of {', '.join(SENSING_SOURCES)}, got {self.source!r}")
 
 
+DRIVER_MODELS = ("idm", "w99")
+POPULATION_KEYS = ("parameters", "log_mean", "log_cov", "log_shift", "bounds")
+
+
+@dataclass(frozen=True)
+class DriverDraw:
+    """Car drivers drawn afresh for every run: the run with seed s draws ``types`` drivers (equal shares)
+    from ``population``, the log-normal population of a car-following calibration (``cosim sumo-drivers``:
+    its parameters, log-mean, log-covariance, log-shift, bounds and fixed values), with draw seed
+    ``seed_offset + s`` (``cosim.sumo.drivers.run_mix``). Every run then meets other drivers of the same
+    population, and a median over seeds is one over draws of the drivers, not over one draw. model:
+    "idm" or "w99"; action_step_s: SUMO's actionStepLength of the drivers (None: every step)."""
+
+    model: str
+    population: dict = field(hash=False)
+    types: int = 100
+    action_step_s: float | None = None
+    seed_offset: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.model not in DRIVER_MODELS:
+            raise ValueError(f"driver_draw model {self.model!r}: must be one of {', '.join(DRIVER_MODELS)}")
+        if isinstance(self.types, bool) or not isinstance(self.types, int) or not 2 <= self.types <= 1000:
+            raise ValueError(f"driver_draw types {self.types!r}: must be an integer in [2, 1000]")
+        if isinstance(self.seed_offset, bool) or not isinstance(self.seed_offset, int) or self.seed_offset < 0:
+            raise ValueError(f"driver_draw seed_offset {self.seed_offset!r}: must be a non-negative integer")
+        a = self.action_step_s
+        if a is not None and (isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a <= 10):
+            raise ValueError(f"driver_draw action_step_s {a!r}: must be in (0, 10] s or null")
+        missing = [k for k in POPULATION_KEYS if k not in (self.population if isinstance(self.population, dict) else {})]
+        if missing:
+            raise ValueError(f"driver_draw population: missing {', '.join(missing)} (a population of cosim "
+                             "sumo-drivers' report)")
+
+    def draw_seed(self, seed: int) -> int:
+        """The draw seed of the run with seed ``seed``."""
+        return self.seed_offset + int(seed)
+
+    def to_dict(self) -> dict:
+        return {"model": self.model, "population": self.population, "types": self.types,
+                "action_step_s": self.action_step_s, "seed_offset": self.seed_offset}
+
+
 @dataclass(frozen=True)
 class SumoPlantConfig:
     """Everything that defines a SUMO plant run except the controller.
@@ -77,6 +120,9 @@ class SumoPlantConfig:
     sumo_args: extra SUMO command-line options (e.g. ("--threads", "1")).
     vsl: the speed-limit gantry of the network's VSL zone (``cosim.sumo.vsl.VSLParams``; used only when
     ``network.vsl_length > 0`` and a controller commands the inlet).
+    driver_draw: the car drivers drawn afresh for every run from a fitted population (``DriverDraw``); the
+    demand's mix then holds one draw of them (what reads the plant without running it, such as the jam
+    density of the design calibration) and every run replaces its cars by its own draw; None: the mix's cars.
     driver_noise: the IDM car drivers' drifting headway (``calibration.cf_noise.HeadwayNoise``; the plant
     sets every such car's tau through SUMO every ``period_s``, seeded by the run's seed); None: fixed.
     backend: "libsumo" (SUMO in this process; one simulation per process) or "traci" (SUMO in a
@@ -115,6 +161,7 @@ class SumoPlantConfig:
     vehicles: str = "sensed"
     vsl: VSLParams = field(default_factory=VSLParams)
     driver_noise: HeadwayNoise | None = None
+    driver_draw: DriverDraw | None = None
 
     def __post_init__(self) -> None:
         L = self.network.segment_length
@@ -153,6 +200,10 @@ class SumoPlantConfig:
             if abs(k - round(k)) > 1e-6:
                 raise ValueError(f"driver_noise period_s {self.driver_noise.period_s:g} s must be a multiple of the "
                                  f"step {self.step_length:g} s")
+        act = None if self.driver_draw is None else self.driver_draw.action_step_s
+        if act is not None and (abs(act / self.step_length - round(act / self.step_length)) > 1e-6
+                                or round(act / self.step_length) < 1):
+            raise ValueError(f"driver_draw action_step_s {act:g} s must be a multiple of the step {self.step_length:g} s")
         if self.vehicles == "sensed" and self.trajectory_range is not None:
             lo, hi = self.trajectory_range
             if lo < -SENSE_MARGIN or hi > L + SENSE_MARGIN:
@@ -191,6 +242,8 @@ class SumoPlantConfig:
             **({"vsl": self.vsl.to_dict()} if self.network.has_vsl or self.vsl != VSLParams() else {}),
             # only where drivers drift: the digests of plants without it stay
             **({"driver_noise": self.driver_noise.to_dict()} if self.driver_noise is not None else {}),
+            # only where every run draws its drivers: the digests of plants with fixed types stay
+            **({"driver_draw": self.driver_draw.to_dict()} if self.driver_draw is not None else {}),
         }
 
     @classmethod
@@ -268,6 +321,11 @@ def _config_from_dict(d: dict) -> SumoPlantConfig:
         if not isinstance(d["driver_noise"], dict):
             raise ValueError(f"driver_noise = {d['driver_noise']!r} must be an object with sigma, correlation_s, period_s")
         d["driver_noise"] = HeadwayNoise.from_dict(d["driver_noise"])
+    if d.get("driver_draw") is not None:
+        if not isinstance(d["driver_draw"], dict):
+            raise ValueError(f"driver_draw = {d['driver_draw']!r} must be an object with model, population, types, "
+                             "action_step_s, seed_offset")
+        d["driver_draw"] = DriverDraw(**_known(DriverDraw, d["driver_draw"], "driver_draw"))
     if d.get("trajectory_range") is not None:
         d["trajectory_range"] = tuple(float(v) for v in d["trajectory_range"])
     if "sumo_args" in d:

@@ -5,8 +5,10 @@ log-normal population (``calibration.cf_fit.sample_population``: the correlation
 parameters kept, clipped to the fit's bounds), makes one SUMO vType per driver (the base car type with
 the model and the drawn car-following parameters; desired speeds still from the base type's
 speedFactor distribution) and returns the vehicle mix in which every car draws one of them with equal
-share (the demand generator draws the type per vehicle from the seeded demand stream). ``provenance``
-is what a scenario file records about where the drivers came from.
+share (the demand generator draws the type per vehicle from the seeded demand stream). ``run_mix`` is
+the mix of one run of a plant whose drivers are drawn afresh for every run (``DriverDraw``: run seed s,
+draw seed ``seed_offset + s``). ``provenance`` is what a scenario file records about where the drivers
+came from.
 """
 
 from __future__ import annotations
@@ -19,9 +21,9 @@ from calibration.cf_fit import sample_population
 from calibration.cf_noise import HeadwayNoise
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
-from .config import SumoPlantConfig
+from .config import DriverDraw, SumoPlantConfig
 
-__all__ = ["population_mix", "provenance", "drivers_scenario", "type_parameter_table", "VTYPE_ATTRIBUTES"]
+__all__ = ["population_mix", "run_mix", "driver_draw", "provenance", "drivers_scenario", "type_parameter_table", "VTYPE_ATTRIBUTES"]
 
 # The vType attributes each model's fitted parameters set; the rest go to cf_params (SUMO attributes
 # specific to the model). W99's CC0 is SUMO's minGap, and SUMO uses cc8 as the acceleration limit.
@@ -56,6 +58,20 @@ def population_mix(mix: VehicleMix, model: str, population: dict, n_types: int, 
     return replace(mix, car=types[0], variants=variants)
 
 
+def run_mix(draw: DriverDraw, mix: VehicleMix, seed: int) -> VehicleMix:
+    """The vehicle mix of the run with seed ``seed``: ``mix`` with its cars drawn from the population of
+    ``draw`` at draw seed ``draw.draw_seed(seed)`` (the base car type, trucks and truck share of ``mix``)."""
+    return population_mix(mix, draw.model, draw.population, draw.types, draw.draw_seed(seed), draw.action_step_s)
+
+
+def driver_draw(drivers: dict, step_length: float, seed_offset: int = 1000) -> DriverDraw:
+    """The per-run draw of a scenario's ``drivers`` block (its model, population, number of types and
+    action step; the action step None where it is the plant's step)."""
+    act = drivers.get("action_step_s")
+    act = None if act is None or abs(act - step_length) < 1e-9 else float(act)
+    return DriverDraw(drivers["model"], dict(drivers["population"]), int(drivers["types"]), act, seed_offset)
+
+
 def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
     """What a scenario file records: the data, the pairs, the fit, the population and the draw."""
     m = report["models"][model]
@@ -88,11 +104,12 @@ def type_parameter_table(mix: VehicleMix) -> dict[str, np.ndarray]:
 
 
 def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: int, name: str,
-                     noise: "str | HeadwayNoise | None" = None) -> dict:
+                     noise: "str | HeadwayNoise | None" = None, per_run: bool = False) -> dict:
     """A scenario file's content: ``base`` (a scenario file's dict) with its cars drawn from the
     calibration ``report`` of ``model`` (``population_mix``) and the ``drivers`` provenance block;
     noise: the drivers' headways drift (``driver_noise``), "fitted" (the report's IDM ``noise``) or as
-    given; None: fixed headways."""
+    given; None: fixed headways. per_run: every run draws its own drivers (``DriverDraw``, draw seed
+    1000 + the run's seed); the mix keeps the draw at draw seed ``seed``."""
     if model not in report.get("models", {}):
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
@@ -111,9 +128,15 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
         if model != "idm":
             raise ValueError(f"headway noise drives IDM drivers, not {model}")
         cfg = replace(cfg, driver_noise=noise)
-    desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
-            f"calibrated on {report['pairs']['kept']} leader-follower pairs ({n_types} types, draw seed {seed})")
     prov = provenance(report, model, n_types, seed)
+    drawn = f"{n_types} types, draw seed {seed}"
+    if per_run:
+        cfg = replace(cfg, driver_draw=driver_draw(prov, cfg.step_length))
+        prov["draw"] = "per run"
+        prov["made_by"] += " --scenario-draw per-run"
+        drawn = f"{n_types} types drawn afresh for every run, draw seed 1000 + the run's seed"
+    desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
+            f"calibrated on {report['pairs']['kept']} leader-follower pairs ({drawn})")
     if noise is not None:
         n = cfg.driver_noise
         prov["noise"] = {**n.to_dict(), "source": "fitted on the pairs" if noise == "fitted" else "given"}

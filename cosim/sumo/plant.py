@@ -209,6 +209,9 @@ class SumoPlant:
         self.work_dir.mkdir(parents=True, exist_ok=True)
         files = build_network(cfg.network, self.work_dir / "net", netconvert=cfg.netconvert)
         demand = replace(cfg.demand, seed=seed)
+        if cfg.driver_draw is not None:  # this run's own drivers, drawn from the population
+            from .drivers import run_mix  # lazy: scipy.optimize and numba (calibration.cf_fit) only for plants that draw their drivers  # noqa: PLC0415
+            demand = replace(demand, mix=run_mix(cfg.driver_draw, demand.mix, seed))
         routes = write_routes(demand, self.work_dir / "demand.rou.xml", cfg.network.mainline_route())
         self._init_demand(demand, seed)
         scfg = SumoConfig(

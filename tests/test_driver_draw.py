@@ -1,0 +1,100 @@
+"""Drivers drawn afresh for every run (``SumoPlantConfig.driver_draw``): the plant's run seed picks the draw,
+the scenario file records it, bad draws are refused, plants without it keep their digests."""
+
+import json
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cosim.cli import main
+from cosim.sumo.config import DriverDraw, SumoPlantConfig
+from cosim.sumo.drivers import driver_draw, population_mix, run_mix, type_parameter_table
+from cosim.sumo.plant import SumoPlant
+from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_names
+
+PRESET = "sumo-ngsim-idm-mixed"
+
+
+def per_run(name: str = PRESET, seed_offset: int = 1000) -> SumoPlantConfig:
+    cfg = load_sumo_scenario(name)
+    return replace(cfg, driver_draw=driver_draw(read_scenario(name)["drivers"], cfg.step_length, seed_offset))
+
+
+def test_each_run_seed_draws_its_own_drivers_from_the_population():
+    cfg = per_run()
+    d = read_scenario(PRESET)["drivers"]
+    for seed in (0, 7):
+        mix = run_mix(cfg.driver_draw, cfg.demand.mix, seed)
+        assert mix == population_mix(cfg.demand.mix, "idm", d["population"], d["types"], 1000 + seed)
+    a, b = (type_parameter_table(run_mix(cfg.driver_draw, cfg.demand.mix, s)) for s in (0, 1))
+    assert a["tau"].size == b["tau"].size == 100 and not np.array_equal(a["tau"], b["tau"])
+    assert run_mix(cfg.driver_draw, cfg.demand.mix, 3) == run_mix(cfg.driver_draw, cfg.demand.mix, 3)  # seeded
+    # the base car's own attributes (length, desired speeds, lane changing) are every draw's
+    assert {vt.length for vt, _ in run_mix(cfg.driver_draw, cfg.demand.mix, 5).car_shares()} == {cfg.demand.mix.car.length}
+
+
+def test_the_plant_writes_the_run_seeds_drivers_into_its_routes(tmp_path):
+    cfg = per_run()
+    plant = SumoPlant(cfg, work_dir=tmp_path / "run")
+    _, demand = plant._write_run_files(4)
+    assert demand.mix == run_mix(cfg.driver_draw, cfg.demand.mix, 4)
+    routes = (tmp_path / "run" / "demand.rou.xml").read_text()
+    taus = sorted(float(t) for t in re.findall(r'<vType id="idm\d+"[^>]* tau="([0-9.]+)"', routes))
+    assert taus == sorted(np.round(type_parameter_table(demand.mix)["tau"], 4).tolist())
+    fixed = SumoPlant(load_sumo_scenario(PRESET), work_dir=tmp_path / "fixed")
+    assert fixed._write_run_files(4)[1].mix == load_sumo_scenario(PRESET).demand.mix  # without a draw: the file's cars
+
+
+def test_the_draw_reads_back_from_the_config_and_plants_without_it_keep_their_digest():
+    cfg = per_run(seed_offset=5)
+    d = json.loads(json.dumps(cfg.to_dict()))
+    back = SumoPlantConfig.from_dict(d)
+    assert back == cfg and back.driver_draw.draw_seed(2) == 7
+    for name in scenario_names():
+        assert "driver_draw" not in load_sumo_scenario(name).to_dict()
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"model": "krauss"}, "model"),
+    ({"types": 1}, "types"),
+    ({"types": 2.5}, "types"),
+    ({"seed_offset": -1}, "seed_offset"),
+    ({"action_step_s": 0.0}, "action_step_s"),
+    ({"population": {"parameters": ["tau"]}}, "log_mean"),
+])
+def test_bad_draws_are_refused_naming_the_key(change, needle):
+    good = per_run().driver_draw.to_dict()
+    with pytest.raises(ValueError, match=needle):
+        DriverDraw(**{**good, **change})
+
+
+def test_a_draw_acting_off_the_plants_step_is_refused():
+    cfg = per_run()
+    with pytest.raises(ValueError, match="action_step_s 0.7 s must be a multiple"):
+        replace(cfg, driver_draw=replace(cfg.driver_draw, action_step_s=0.7))
+    d = cfg.to_dict()
+    d["driver_draw"]["bogus"] = 1
+    with pytest.raises(ValueError, match="unknown driver_draw key"):
+        SumoPlantConfig.from_dict(d)
+
+
+def test_command_writes_a_scenario_that_draws_per_run(tmp_path, capsys):
+    scen = tmp_path / "fresh.json"
+    argv = ["sumo-drivers", "--model", "idm", "--out", str(tmp_path / "o"), "--scenario-out", str(scen),
+            "--base", PRESET, "--types", "10", "--scenario-draw", "per-run"]
+    assert main(argv) == 0
+    assert "drawn (afresh for every run)" in capsys.readouterr().out
+    d = json.loads(scen.read_text())
+    assert d["drivers"]["draw"] == "per run" and d["drivers"]["made_by"].endswith("--scenario-draw per-run")
+    cfg = load_sumo_scenario(str(scen))
+    assert cfg.driver_draw.types == 10 and cfg.driver_draw.seed_offset == 1000
+    assert cfg.driver_draw.population == d["drivers"]["population"]
+    assert "drawn afresh for every run" in d["description"]
+
+
+def test_a_per_run_draw_without_a_scenario_is_refused(tmp_path, capsys):
+    rc = main(["sumo-drivers", "--scenario-draw", "per-run", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--scenario-draw per-run: needs --scenario-out" in err[0]
