@@ -306,3 +306,34 @@ def test_i80_accelerations_spread_most_in_the_queue():
     std = [b["acc_std_m_s2"] for b in bands]
     assert std == pytest.approx([0.688, 0.592, 0.467, 0.454], abs=1e-3)
     assert [round(100 * b["decel_gt2_share"], 2) for b in bands] == [0.84, 0.61, 0.20, 0.17]
+
+
+def test_spacings_by_speed_band_on_known_samples():
+    """Lane 1 at one time: cars at 0, 10 and 30 m moving at 3, 5 and 7 m/s; lane 2: one car at 5 m. Each
+    follower's spacing is to the nearest car ahead in its own lane; the front car and the lone car have none."""
+    from cosim.sumo.realism import leaders, spacing_bands, time_headways
+
+    t = np.zeros(4)
+    x = np.array([0.0, 10.0, 30.0, 5.0])
+    v = np.array([3.0, 5.0, 7.0, 3.0])
+    lane = np.array([1, 1, 1, 2])
+    f, lead = leaders(t, x, lane, np.ones(4, bool))
+    assert sorted(zip(f.tolist(), lead.tolist())) == [(0, 1), (1, 2)]
+    assert np.sort(time_headways(t, x, v, lane, np.ones(4, bool))) == pytest.approx([10 / 3, 4.0])
+    bands = spacing_bands(t, x, v, lane, np.array([True, True, True, False]))
+    got = {(b["v_lo_m_s"], b["v_hi_m_s"]): (b["samples"], b["median_m"], b["mean_m"]) for b in bands}
+    assert got[(2.0, 4.0)] == (1, 10.0, 10.0) and got[(4.0, 6.0)] == (1, 20.0, 20.0)
+    assert got[(6.0, 8.0)][0] == 0 and np.isnan(got[(6.0, 8.0)][1])
+    assert spacing_bands(t, x, v, lane, np.array([False, True, False, False]))[0]["samples"] == 0  # followers only
+
+
+def test_i80_spacings_have_a_long_upper_tail_at_queue_speeds():
+    """The shipped I-80 window: at 6-10 m/s the mean spacing exceeds the median by about 10 % and the 85th
+    percentile the median by 45-50 % (the long gaps docs/results.md says the SUMO queues lack)."""
+    from cosim.sumo.realism import I80_WINDOW, _read_i80, spacing_bands
+
+    _, tr = _read_i80(None)
+    bands = {b["v_lo_m_s"]: b for b in spacing_bands(tr.t, tr.x, tr.v, tr.lane, I80_WINDOW.contains(tr.x, tr.t))}
+    assert [round(bands[v]["median_m"], 1) for v in (6.0, 8.0)] == [16.0, 17.9]
+    assert [round(bands[v]["p85_m"], 1) for v in (6.0, 8.0)] == [23.1, 26.8]
+    assert [round(bands[v]["mean_m"], 1) for v in (6.0, 8.0)] == [17.5, 19.7]

@@ -302,16 +302,42 @@ def speed_bands(a, speed, bands=SPEED_BANDS) -> list[dict]:
     return out
 
 
-def time_headways(t, x, v, lane, follower: np.ndarray) -> np.ndarray:
-    """Time headway (s) of every ``follower`` sample: spacing to its leader (the nearest sample ahead in
-    the same lane at the same time, front to front: x is the front position) / its own speed. A
-    follower with no sample ahead (the lane ahead empty as far as the samples reach) has none."""
+def leaders(t, x, lane, follower: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (follower sample, its leader's sample) for every ``follower`` sample that has one: the
+    nearest sample ahead in the same lane at the same time (x is the front position). A follower with no
+    sample ahead (the lane ahead empty as far as the samples reach) has none."""
     ms = _ticks(t)
     o = np.lexsort((x, lane, ms))  # by time, then lane, then position
     grp = (ms[o][1:] == ms[o][:-1]) & (lane[o][1:] == lane[o][:-1])
     f, lead = o[:-1][grp], o[1:][grp]
     keep = follower[f]
-    return (x[lead[keep]] - x[f[keep]]) / v[f[keep]]
+    return f[keep], lead[keep]
+
+
+def time_headways(t, x, v, lane, follower: np.ndarray) -> np.ndarray:
+    """Time headway (s) of every ``follower`` sample: spacing to its leader (``leaders``, front to front)
+    / its own speed."""
+    f, lead = leaders(t, x, lane, follower)
+    return (x[lead] - x[f]) / v[f]
+
+
+SPACING_BANDS = (2.0, 4.0, 6.0, 8.0, 10.0, 12.0)  # m/s: edges of the bands of ``spacing_bands``
+
+
+def spacing_bands(t, x, v, lane, follower: np.ndarray, bands=SPACING_BANDS) -> list[dict]:
+    """The spacings (front to front, m) of the ``follower`` samples to their leaders (``leaders``) grouped
+    by the follower's speed: per band [lo, hi) m/s the number of samples, the 15th percentile, median,
+    mean and 85th percentile (NaN in a band without samples). A plant whose drivers keep the data's
+    typical spacing at each speed but not its long gaps is denser than the data by the mean's shortfall."""
+    f, lead = leaders(t, x, lane, follower)
+    s, u = x[lead] - x[f], v[f]
+    out = []
+    for lo, hi in zip(bands[:-1], bands[1:]):
+        k = s[(u >= lo) & (u < hi)]
+        q = np.quantile(k, [0.15, 0.5, 0.85]) if k.size else [math.nan] * 3
+        out.append({"v_lo_m_s": lo, "v_hi_m_s": hi, "samples": int(k.size), "p15_m": float(q[0]),
+                    "median_m": float(q[1]), "mean_m": float(k.mean()) if k.size else math.nan, "p85_m": float(q[2])})
+    return out
 
 
 def lane_changes(vid, t, lane, inside) -> int:
