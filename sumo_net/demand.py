@@ -21,6 +21,9 @@ from .vtypes import VehicleMix
 PROFILE_KINDS = ("constant", "peak", "step")
 
 
+MAX_RATE = 3.0  # veh/s (10,800 veh/h, six lanes' worth): a rate above it was most likely given in veh/h
+
+
 @dataclass(frozen=True)
 class DemandProfile:
     """Arrival rate q(t) (veh/s) over time t (s).
@@ -45,7 +48,7 @@ class DemandProfile:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"demand rate {name} must be finite and >= 0 (veh/s), got {v!r}")
-        if self.base > 2.0 or self.high > 2.0:
+        if self.base > MAX_RATE or self.high > MAX_RATE:
             raise ValueError(
                 f"demand rates are in veh/s; {max(self.base, self.high)} veh/s = "
                 f"{3600 * max(self.base, self.high):.0f} veh/h is implausible (did you pass veh/h?)"
@@ -142,7 +145,8 @@ def generate_departures(params: DemandParams) -> dict[str, tuple[np.ndarray, np.
 
 def generate_typed_departures(params: DemandParams) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """{"main": (times, type ids), "ramp": (times, type ids)}, from independent child seeds: per stream
-    the Poisson times, then the truck draw, then (only with car variants) the car type draw."""
+    the Poisson times, then the truck draw, then (only with car variants) the car type draw, then (only
+    with HOVs) the HOV draw."""
     ss = np.random.SeedSequence(int(params.seed))
     mix = params.mix
     out = {}
@@ -154,6 +158,8 @@ def generate_typed_departures(params: DemandParams) -> dict[str, tuple[np.ndarra
         if mix.variants:
             types[:] = mix.draw_car_types(rng.uniform(size=t.size))
         types[truck] = mix.truck.id
+        if mix.hov_share > 0:  # after every other draw: a mix without HOVs keeps its stream
+            types = mix.draw_hov(types, rng.uniform(size=t.size))
         out[name] = (t, types)
     return out
 

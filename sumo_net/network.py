@@ -93,6 +93,11 @@ class NetworkParams:
         one's zone is the ``vsl_length`` m upstream of it, an edge of its own (needs vsl_length > 0; zones
         may touch but not overlap: x_1 >= vsl_length, x_k - x_(k-1) >= vsl_length). () (the default): no
         gantry, the network files of a network without it.
+    hov_lanes: the leftmost lanes of the mainline reserved for high-occupancy vehicles (SUMO vClass
+        ``hov``, the mix's ``hov_share``) from the buffer to the network's end, as the I-80 site's lane 1;
+        they keep the mainline speed past the bottleneck (``speed_bottleneck`` slows the others) and are
+        not dropped (the drop takes the rightmost lanes). 0 (the default): none, the network files of a
+        network without it.
     """
 
     segment_length: float = 1000.0
@@ -111,6 +116,7 @@ class NetworkParams:
     vsl_length: float = 0.0
     speed_bottleneck: float = 0.0
     gantries: tuple[float, ...] = ()
+    hov_lanes: int = 0
 
     def __post_init__(self) -> None:
         self._check_gantries()
@@ -134,6 +140,10 @@ class NetworkParams:
                 f"bottleneck_lanes must be an integer in [1, lanes] = [1, {self.lanes}], "
                 f"got {self.bottleneck_lanes!r}"
             )
+        if (isinstance(self.hov_lanes, bool) or not isinstance(self.hov_lanes, int)
+                or not 0 <= self.hov_lanes < self.bottleneck_lanes):
+            raise ValueError(f"hov_lanes must be an integer in [0, bottleneck_lanes - 1] = [0, {self.bottleneck_lanes - 1}] "
+                             f"(a general lane everywhere), got {self.hov_lanes!r}")
         if not (isinstance(self.vsl_length, (int, float)) and math.isfinite(self.vsl_length)
                 and 0.0 <= self.vsl_length <= self.buffer_length - MIN_INSERTION):
             raise ValueError(f"vsl_length must be in [0, buffer_length - {MIN_INSERTION:g}] = "
@@ -212,7 +222,15 @@ class NetworkParams:
             d["gantries"] = list(self.gantries)
         else:
             del d["gantries"]
+        if not self.hov_lanes:
+            del d["hov_lanes"]
         return d
+
+    def hov_lane_indices(self, edge: str) -> tuple[int, ...]:
+        """SUMO lane indices of the HOV lanes on a mainline edge (the leftmost ``hov_lanes``; the
+        acceleration edge has one lane more, the bottleneck edge ``bottleneck_lanes``)."""
+        n = {EDGE_ACC: self.lanes + 1, EDGE_DOWN: self.bottleneck_lanes}.get(edge, self.lanes)
+        return tuple(range(n - self.hov_lanes, n))
 
     @property
     def has_vsl(self) -> bool:
@@ -311,8 +329,17 @@ def write_plain_xml(params: NetworkParams, folder: Path | str) -> NetworkFiles:
 
 
 def _write_rows(path: Path, root: str, tag: str, rows: list[dict]) -> None:
-    """A plain-XML file: one element ``tag`` per row inside ``root``."""
-    body = "\n".join(f"    <{tag} {_xml_attrs(**r)}/>" for r in rows)
+    """A plain-XML file: one element ``tag`` per row inside ``root``; a row's ``lanes`` (a list of dicts)
+    become ``lane`` children."""
+    def element(r: dict) -> str:
+        r = dict(r)
+        lanes = r.pop("lanes", ())
+        if not lanes:
+            return f"    <{tag} {_xml_attrs(**r)}/>"
+        inner = "".join(f"\n        <lane {_xml_attrs(**ln)}/>" for ln in lanes)
+        return f"    <{tag} {_xml_attrs(**r)}>{inner}\n    </{tag}>"
+
+    body = "\n".join(element(r) for r in rows)
     path.write_text(f'<?xml version="1.0" encoding="UTF-8"?>\n<{root}>\n{body}\n</{root}>\n')
 
 
@@ -344,7 +371,19 @@ def _nodes(p: NetworkParams) -> list[dict]:
 
 def _edges(p: NetworkParams) -> list[dict]:
     """The edges: the buffer (with the speed-limit zone), the segment's pieces, acceleration, pre-drop and
-    downstream edges, the ramp before and after the meter."""
+    downstream edges, the ramp before and after the meter; the HOV lanes (``hov_lanes``) on every mainline
+    edge, at the mainline speed."""
+    edges = _plain_edges(p)
+    if p.hov_lanes:
+        ramp = {EDGE_RAMP, EDGE_RAMP_OUT}
+        for e in edges:
+            if e["id"] not in ramp:
+                e["lanes"] = [dict(index=i, allow="hov", speed=_f(p.speed_mainline)) for i in p.hov_lane_indices(e["id"])]
+    return edges
+
+
+def _plain_edges(p: NetworkParams) -> list[dict]:
+    """The edges without lane attributes."""
     pieces = p.segment_pieces()
     main = dict(type="mainline", speed=_f(p.speed_mainline))
     if p.has_vsl:  # the buffer in two edges: insertion (up), then the speed-limit zone (vsl) up to x = 0

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -189,16 +189,24 @@ class VehicleMix:
 
     variants: further car types with their shares of the non-truck vehicles (sum <= 1); the rest of
     the cars drive ``car``. Type ids must be distinct.
+    hov_share: the share of the cars that are high-occupancy vehicles, allowed on the network's HOV lanes
+    (``NetworkParams.hov_lanes``): each car type has an HOV twin (``hov_twin``: the same driver, SUMO vClass
+    ``hov``), drawn for a car with this probability after its type. 0 (the default): no twin, the route
+    files of a mix without it.
     """
 
     car: VehicleType = DEFAULT_CAR
     truck: VehicleType = DEFAULT_TRUCK
     truck_share: float = 0.0
     variants: tuple[CarVariant, ...] = ()
+    hov_share: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.truck_share <= 1.0:
             raise ValueError(f"truck_share must be in [0, 1], got {self.truck_share!r}")
+        if (isinstance(self.hov_share, bool) or not isinstance(self.hov_share, (int, float))
+                or not 0.0 <= self.hov_share <= 1.0):
+            raise ValueError(f"hov_share must be in [0, 1] (the share of the cars that are HOV), got {self.hov_share!r}")
         object.__setattr__(self, "variants", tuple(self.variants))
         for v in self.variants:
             if not isinstance(v, CarVariant):
@@ -216,8 +224,20 @@ class VehicleMix:
         return [(self.car, max(rest, 0.0))] + [(v.vtype, v.share) for v in self.variants]
 
     def types(self) -> list[VehicleType]:
+        """Every type a vehicle may drive: the cars (with their HOV twins when ``hov_share`` > 0), the truck
+        when there are trucks."""
         cars = [vt for vt, share in self.car_shares() if share > 0 or vt is self.car]
+        if self.hov_share > 0:
+            cars += [hov_twin(vt) for vt in cars]
         return cars + [self.truck] if self.truck_share > 0 else cars
+
+    def draw_hov(self, types: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The type ids with the cars whose uniform u is below ``hov_share`` turned into their HOV twins
+        (``types``: an object array of type ids; the truck stays)."""
+        out = np.array(types, dtype=object)
+        hov = (np.asarray(u) < self.hov_share) & (out != self.truck.id)
+        out[hov] = [f"{t}{HOV_SUFFIX}" for t in out[hov]]
+        return out
 
     def draw_car_types(self, u: np.ndarray) -> list[str]:
         """Car type ids for uniforms u in [0, 1): the type whose cumulative share interval holds u."""
@@ -230,4 +250,14 @@ class VehicleMix:
         d = {"car": asdict(self.car), "truck": asdict(self.truck), "truck_share": self.truck_share}
         if self.variants:  # only when used, so the existing presets keep their files
             d["variants"] = [{"vtype": asdict(v.vtype), "share": v.share} for v in self.variants]
+        if self.hov_share:
+            d["hov_share"] = self.hov_share
         return d
+
+
+HOV_SUFFIX = "-hov"
+
+
+def hov_twin(vt: VehicleType) -> VehicleType:
+    """The HOV twin of a car type: the same vehicle and driver, SUMO vClass ``hov`` (id + ``HOV_SUFFIX``)."""
+    return replace(vt, id=f"{vt.id}{HOV_SUFFIX}", vClass="hov")

@@ -24,7 +24,8 @@ class HeadwayDrift:
     def __init__(self, noise: HeadwayNoise, mix, step: float, seed: int):
         self.noise = noise
         self.every = int(round(noise.period_s / step))
-        self.tau = {vt.id: vt.tau for vt, _ in mix.car_shares() if vt.carFollowModel == "IDM"}
+        self.tau = {vt.id: vt.tau for vt in mix.types()  # the cars and their HOV twins, not the truck
+                    if vt.carFollowModel == "IDM" and vt.id != mix.truck.id}
         self.rng = np.random.default_rng([int(seed), _STREAM])
         self.state: dict[str, tuple[float, float]] = {}  # car id -> (its type's tau, w)
         self.steps = 0
