@@ -52,8 +52,9 @@ def test_the_draw_reads_back_from_the_config_and_plants_without_it_keep_their_di
     d = json.loads(json.dumps(cfg.to_dict()))
     back = SumoPlantConfig.from_dict(d)
     assert back == cfg and back.driver_draw.draw_seed(2) == 7
-    for name in scenario_names():
-        assert "driver_draw" not in load_sumo_scenario(name).to_dict()
+    for name in scenario_names():  # only the presets that draw per run carry the key
+        cfg_n = load_sumo_scenario(name)
+        assert ("driver_draw" in cfg_n.to_dict()) == (read_scenario(name).get("drivers", {}).get("draw") == "per run")
 
 
 @pytest.mark.parametrize("change, needle", [
@@ -98,3 +99,16 @@ def test_a_per_run_draw_without_a_scenario_is_refused(tmp_path, capsys):
     rc = main(["sumo-drivers", "--scenario-draw", "per-run", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--scenario-draw per-run: needs --scenario-out" in err[0]
+
+
+def test_the_hov_preset_draws_the_mixed_fit_population_for_every_run():
+    """sumo-ngsim-idm-hov: the population of sumo-ngsim-idm-mixed (the same fit, recorded by the same command
+    with --scenario-draw per-run), an HOV lane and 17 % HOVs, its -vsl and -gantries variants the same plant."""
+    cfg = load_sumo_scenario("sumo-ngsim-idm-hov")
+    d = read_scenario("sumo-ngsim-idm-hov")["drivers"]
+    assert cfg.driver_draw.population == read_scenario(PRESET)["drivers"]["population"] == d["population"]
+    assert d["draw"] == "per run" and d["made_by"].endswith("--objective mixed --scenario-draw per-run")
+    assert (cfg.network.lanes, cfg.network.hov_lanes, cfg.demand.mix.hov_share) == (5, 1, 0.17)
+    for variant in ("sumo-ngsim-idm-hov-vsl", "sumo-ngsim-idm-hov-gantries"):
+        v = load_sumo_scenario(variant)
+        assert v.driver_draw == cfg.driver_draw and v.demand == cfg.demand and v.network.hov_lanes == 1

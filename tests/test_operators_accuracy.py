@@ -155,6 +155,7 @@ def test_every_design_point_is_inside_the_kernel_box():
     assert sumo["sumo-ngsim-i80"]["tau"] == pytest.approx(30.0)  # 1000 m
     assert sumo["sumo-ngsim-idm"]["tau"] == pytest.approx(30.0)  # the default scenario: 1000 m
     assert sumo["sumo-ngsim-idm-mixed"]["tau"] == pytest.approx(30.0)  # its drivers fitted on spacing and speed
+    assert sumo["sumo-ngsim-idm-hov"]["tau"] == pytest.approx(30.0)  # five lanes, one of them HOV: 1000 m still
 
 
 # the accuracy targets: 1e-3 (NO) and 2e-3 (PINO); measured on the shipped weights: docs/operators.md

@@ -67,7 +67,8 @@ def test_calibrate_segment_end_to_end(tmp_path):
     assert res.summary()["lambda2"] == pytest.approx(eq["lambda2"])
 
 
-@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-strong-waves", "sumo-ngsim-idm", "sumo-ngsim-idm-mixed"])
+@pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-strong-waves", "sumo-ngsim-idm", "sumo-ngsim-idm-mixed",
+                                  "sumo-ngsim-idm-hov"])
 def test_each_scenario_ships_a_calibration_of_its_own_plant(name):
     from cosim.sumo.scenarios import load_sumo_scenario, scenario_calibration
 

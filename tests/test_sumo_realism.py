@@ -347,8 +347,35 @@ def test_mixed_fit_drivers_preset_reproduces_its_report():
         assert 1.18 < rep["ratios"]["density_veh_km_lane"] < 1.21 and 0.85 < rep["ratios"]["acc_std_m_s2"] < 1.0
 
 
+@pytest.mark.slow
+def test_hov_lane_preset_reproduces_its_reports_over_draws_of_its_drivers():
+    """sumo-ngsim-idm-hov (the site's HOV lane beside four general lanes, every run with its own draw of the
+    mixed-fit drivers; docs/results.md, "A plant with the site's HOV lane"): seed 0 of `cosim sumo-realism` is
+    the stored report's seed 0 (draw seed 1000); the stored 20-seed report on the development seeds 0-19
+    meets every target, the one on the held-out seeds 100-119 every one but the acceleration std (0.75)."""
+    pytest.importorskip("libsumo")
+    from pathlib import Path
+
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    res = Path(__file__).resolve().parents[1] / "bench" / "results"
+    stored = json.loads((res / "realism-sumo-ngsim-idm-hov-20seeds.json").read_text())
+    first = next(p for p in stored["per_seed"] if p["seed"] == 0)
+    cfg = load_sumo_scenario("sumo-ngsim-idm-hov")
+    assert cfg.driver_draw is not None and cfg.network.hov_lanes == 1 and cfg.demand.mix.hov_share == 0.17
+    r = ratios(sumo_stats(cfg, seed=0, T=1000.0), i80_stats())
+    for k, want in first["ratios"].items():
+        assert math.isnan(r[k]) if want is None else r[k] == pytest.approx(want, abs=1e-9), k
+    held = json.loads((res / "realism-sumo-ngsim-idm-hov-seeds100-119.json").read_text())
+    for rep, missed in ((stored, []), (held, ["acc_std_m_s2"])):
+        assert sorted(k for k, t in rep["targets"].items() if not t["pass"]) == missed
+        assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0
+    assert stored["all_within_targets"] and held["ratios"]["acc_std_m_s2"] == pytest.approx(0.750, abs=1e-3)
+
+
 @pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80", "sumo-ngsim-idm",
-                                  "sumo-ngsim-idm-mixed"])
+                                  "sumo-ngsim-idm-mixed", "sumo-ngsim-idm-hov"])
 def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
     """The open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of [r_min,
     r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller can move
