@@ -65,23 +65,29 @@ def _table(name: str, bands: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="bench/realism_accel_bands.py", description=__doc__.split("\n\n")[0])
+def bands_main(prog: str, doc: str, i80, per_scenario, table, argv=None) -> int:
+    """The command of a band script: I-80's bands (``i80()``) and each --scenario's over --seeds
+    (``per_scenario(scenario, seeds)``), printed by ``table(name, bands)`` or as one JSON object."""
+    ap = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
     ap.add_argument("--scenario", action="append", help="SUMO scenario (repeatable; default sumo-ngsim-idm)")
     ap.add_argument("--seeds", default="0-4", help="seeds A-B (default 0-4, development seeds)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     seeds = _seeds(a.seeds)
-    rep = {"seeds": seeds, "i80": i80_bands(), "scenarios": {}}
+    rep = {"seeds": seeds, "i80": i80(), "scenarios": {}}
     for sc in a.scenario or ["sumo-ngsim-idm"]:
-        rep["scenarios"][scenario_name(sc)] = scenario_bands(sc, seeds)
+        rep["scenarios"][scenario_name(sc)] = per_scenario(sc, seeds)
     if a.json:
         print(dumps(rep))
         return 0
-    print(_table("I-80", rep["i80"]))
+    print(table("I-80", rep["i80"]))
     for name, bands in rep["scenarios"].items():
-        print(_table(f"{name}, seeds {a.seeds}", bands))
+        print(table(f"{name}, seeds {a.seeds}", bands))
     return 0
+
+
+def main(argv=None) -> int:
+    return bands_main("bench/realism_accel_bands.py", __doc__, i80_bands, scenario_bands, _table, argv)
 
 
 if __name__ == "__main__":

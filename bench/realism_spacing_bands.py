@@ -1,7 +1,7 @@
 """Where a plant's queue is denser than I-80's: the spacings of followers to their leaders by the
 follower's speed (``cosim.sumo.realism.spacing_bands``: 15th percentile, median, mean, 85th percentile),
-I-80 against SUMO scenarios' open loops on the realism windows (docs/results.md, "Why the queue is
-denser").
+I-80 against SUMO scenarios' open loops on the realism windows (docs/results.md, "Why the queues
+are denser than I-80's").
 
     PYTHONPATH=. python bench/realism_spacing_bands.py [--scenario sumo-ngsim-idm ...] [--seeds 0-4] [--json]
 
@@ -11,16 +11,13 @@ own process (libsumo), one after the other, with the scenario's drivers as the s
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
-from bench.realism_accel_bands import _codes, _seeds
+from bench.realism_accel_bands import _codes, bands_main
 from cosim.sumo.realism import I80_WINDOW, SUMO_DURATION, _read_i80, spacing_bands, spot_windows
 from cosim.sumo.runner import run_sumo_isolated
-from cosim.sumo.scenarios import load_sumo_scenario, scenario_name
+from cosim.sumo.scenarios import load_sumo_scenario
 from models.control import ConstantOutflow
-from models.jsonio import dumps
 
 
 def i80_bands() -> list[dict]:
@@ -56,22 +53,7 @@ def _table(name: str, bands: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="bench/realism_spacing_bands.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenario", action="append", help="SUMO scenario (repeatable; default sumo-ngsim-idm)")
-    ap.add_argument("--seeds", default="0-4", help="seeds A-B (default 0-4, development seeds)")
-    ap.add_argument("--json", action="store_true")
-    a = ap.parse_args(argv)
-    seeds = _seeds(a.seeds)
-    rep = {"seeds": seeds, "i80": i80_bands(), "scenarios": {}}
-    for sc in a.scenario or ["sumo-ngsim-idm"]:
-        rep["scenarios"][scenario_name(sc)] = scenario_bands(sc, seeds)
-    if a.json:
-        print(dumps(rep))
-        return 0
-    print(_table("I-80", rep["i80"]))
-    for name, bands in rep["scenarios"].items():
-        print(_table(f"{name}, seeds {a.seeds}", bands))
-    return 0
+    return bands_main("bench/realism_spacing_bands.py", __doc__, i80_bands, scenario_bands, _table, argv)
 
 
 if __name__ == "__main__":

@@ -351,8 +351,9 @@ def test_mixed_fit_drivers_preset_reproduces_its_report():
 def test_hov_lane_preset_reproduces_its_reports_over_draws_of_its_drivers():
     """sumo-ngsim-idm-hov (the site's HOV lane beside four general lanes, every run with its own draw of the
     mixed-fit drivers; docs/results.md, "A plant with the site's HOV lane"): seed 0 of `cosim sumo-realism` is
-    the stored report's seed 0 (draw seed 1000); the stored 20-seed report on the development seeds 0-19
-    meets every target, the one on the held-out seeds 100-119 every one but the acceleration std (0.75)."""
+    the stored report's seed 0 (draw seed 1000); the stored 20-seed reports on the development seeds 0-19 and
+    the held-out seeds 200-219 meet every target, the one on the held-out seeds 100-119 every one but the
+    acceleration std (0.75)."""
     pytest.importorskip("libsumo")
     from pathlib import Path
 
@@ -368,7 +369,8 @@ def test_hov_lane_preset_reproduces_its_reports_over_draws_of_its_drivers():
     for k, want in first["ratios"].items():
         assert math.isnan(r[k]) if want is None else r[k] == pytest.approx(want, abs=1e-9), k
     held = json.loads((res / "realism-sumo-ngsim-idm-hov-seeds100-119.json").read_text())
-    for rep, missed in ((stored, []), (held, ["acc_std_m_s2"])):
+    other = json.loads((res / "realism-sumo-ngsim-idm-hov-seeds200-219.json").read_text())
+    for rep, missed in ((stored, []), (held, ["acc_std_m_s2"]), (other, [])):
         assert sorted(k for k, t in rep["targets"].items() if not t["pass"]) == missed
         assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0
     assert stored["all_within_targets"] and held["ratios"]["acc_std_m_s2"] == pytest.approx(0.750, abs=1e-3)
