@@ -16,6 +16,7 @@ import argparse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
+from bench.realism_accel_bands import _seeds
 from cosim.sumo.drivers import driver_draw
 from cosim.study.sumo_compare import plant_digest
 from cosim.study.sumo_realism import seeds_report
@@ -23,12 +24,10 @@ from cosim.sumo.realism import RATIO_KEYS, SEED_KEYS, SUMO_DURATION, i80_stats, 
 from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_name
 from models.jsonio import dumps
 
-DRAW_SEED_BASE = 1000
-
 
 def redrawn(scenario: str):
     """The scenario's plant with its car types drawn afresh for every run (``SumoPlantConfig.driver_draw``:
-    draw seed DRAW_SEED_BASE + the run's seed), from the population its drivers block records."""
+    draw seed 1000 + the run's seed, ``DRAW_SEED_OFFSET``), from the population its drivers block records."""
     d = read_scenario(scenario)
     drivers = d.get("drivers")
     if not drivers:
@@ -36,12 +35,7 @@ def redrawn(scenario: str):
     cfg = load_sumo_scenario(scenario)
     if cfg.driver_draw is not None:
         return cfg
-    return replace(cfg, driver_draw=driver_draw(drivers, cfg.step_length, DRAW_SEED_BASE))
-
-
-def _seeds(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
+    return replace(cfg, driver_draw=driver_draw(drivers, cfg.step_length))
 
 
 def main(argv=None) -> int:

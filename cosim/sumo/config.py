@@ -59,6 +59,7 @@ class SensingParams:
 
 
 DRIVER_MODELS = ("idm", "w99")
+DRAW_SEED_OFFSET = 1000  # the run with seed s draws its drivers with draw seed DRAW_SEED_OFFSET + s
 POPULATION_KEYS = ("parameters", "log_mean", "log_cov", "log_shift", "bounds")
 
 
@@ -75,7 +76,7 @@ class DriverDraw:
     population: dict = field(hash=False)
     types: int = 100
     action_step_s: float | None = None
-    seed_offset: int = 1000
+    seed_offset: int = DRAW_SEED_OFFSET
 
     def __post_init__(self) -> None:
         if self.model not in DRIVER_MODELS:

@@ -21,7 +21,7 @@ from calibration.cf_fit import sample_population
 from calibration.cf_noise import HeadwayNoise
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
-from .config import DriverDraw, SumoPlantConfig
+from .config import DRAW_SEED_OFFSET, DriverDraw, SumoPlantConfig
 
 __all__ = ["population_mix", "run_mix", "driver_draw", "provenance", "drivers_scenario", "type_parameter_table", "VTYPE_ATTRIBUTES"]
 
@@ -64,7 +64,7 @@ def run_mix(draw: DriverDraw, mix: VehicleMix, seed: int) -> VehicleMix:
     return population_mix(mix, draw.model, draw.population, draw.types, draw.draw_seed(seed), draw.action_step_s)
 
 
-def driver_draw(drivers: dict, step_length: float, seed_offset: int = 1000) -> DriverDraw:
+def driver_draw(drivers: dict, step_length: float, seed_offset: int = DRAW_SEED_OFFSET) -> DriverDraw:
     """The per-run draw of a scenario's ``drivers`` block (its model, population, number of types and
     action step; the action step None where it is the plant's step)."""
     act = drivers.get("action_step_s")
@@ -134,7 +134,7 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
         cfg = replace(cfg, driver_draw=driver_draw(prov, cfg.step_length))
         prov["draw"] = "per run"
         prov["made_by"] += " --scenario-draw per-run"
-        drawn = f"{n_types} types drawn afresh for every run, draw seed 1000 + the run's seed"
+        drawn = f"{n_types} types drawn afresh for every run, draw seed {DRAW_SEED_OFFSET} + the run's seed"
     desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
             f"calibrated on {report['pairs']['kept']} leader-follower pairs ({drawn})")
     if noise is not None:
