@@ -236,7 +236,7 @@ class VehicleMix:
         (``types``: an object array of type ids; the truck stays)."""
         out = np.array(types, dtype=object)
         hov = (np.asarray(u) < self.hov_share) & (out != self.truck.id)
-        out[hov] = [f"{t}{HOV_SUFFIX}" for t in out[hov]]
+        out[hov] = [hov_id(t) for t in out[hov]]
         return out
 
     def draw_car_types(self, u: np.ndarray) -> list[str]:
@@ -258,6 +258,11 @@ class VehicleMix:
 HOV_SUFFIX = "-hov"
 
 
+def hov_id(type_id: str) -> str:
+    """The id of a car type's HOV twin."""
+    return f"{type_id}{HOV_SUFFIX}"
+
+
 def hov_twin(vt: VehicleType) -> VehicleType:
-    """The HOV twin of a car type: the same vehicle and driver, SUMO vClass ``hov`` (id + ``HOV_SUFFIX``)."""
-    return replace(vt, id=f"{vt.id}{HOV_SUFFIX}", vClass="hov")
+    """The HOV twin of a car type: the same vehicle and driver, SUMO vClass ``hov`` (id ``hov_id``)."""
+    return replace(vt, id=hov_id(vt.id), vClass="hov")
