@@ -11,7 +11,7 @@ import pytest
 
 from sumo_net.demand import DemandParams, DemandProfile, generate_typed_departures, write_routes
 from sumo_net.network import EDGE_ACC, EDGE_DOWN, EDGE_PRE, EDGE_RAMP, EDGE_SEG, EDGE_UP, NetworkParams, build_network
-from sumo_net.vtypes import HOV_SUFFIX, VehicleMix, hov_twin
+from sumo_net.vtypes import DEFAULT_CAR, HOV_SUFFIX, CarVariant, VehicleMix, hov_twin
 
 sumolib = pytest.importorskip("sumolib")
 
@@ -60,6 +60,13 @@ def test_bad_hov_lanes_are_refused(kw, msg):
 def test_bad_hov_shares_are_refused(share):
     with pytest.raises(ValueError, match="hov_share"):
         VehicleMix(hov_share=share)
+
+
+def test_a_car_type_named_like_an_hov_twin_is_refused_only_when_there_are_twins():
+    variant = CarVariant(replace(DEFAULT_CAR, id=DEFAULT_CAR.id + HOV_SUFFIX), 0.5)
+    assert VehicleMix(variants=(variant,)).types()[1].id == DEFAULT_CAR.id + HOV_SUFFIX
+    with pytest.raises(ValueError, match="distinct"):
+        VehicleMix(variants=(variant,), hov_share=0.2)
 
 
 def test_the_demand_draws_hov_twins_of_the_cars_and_leaves_other_mixes_alone(tmp_path):
