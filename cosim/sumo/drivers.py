@@ -68,7 +68,7 @@ def driver_draw(drivers: dict, step_length: float, seed_offset: int = DRAW_SEED_
     """The per-run draw of a scenario's ``drivers`` block (its model, population, number of types and
     action step; the action step None where it is the plant's step)."""
     act = drivers.get("action_step_s")
-    act = None if act is None or abs(act - step_length) < 1e-9 else float(act)
+    act = None if act is None else sumo_action_step(act, step_length)
     return DriverDraw(drivers["model"], dict(drivers["population"]), int(drivers["types"]), act, seed_offset)
 
 
@@ -89,6 +89,16 @@ def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
             "made_by": f"cosim sumo-drivers --model {model} --min-duration {report['pairs']['min_duration_s']:g} "
                        f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"
                        + ("" if measure == "spacing" else f" --objective {measure}")}
+
+
+def sumo_action_step(act: float, step_length: float) -> float | None:
+    """SUMO's actionStepLength for drivers acting every ``act`` s on a plant stepping ``step_length`` s:
+    None where they act every step; refused where ``act`` is not a multiple of the step."""
+    k = act / step_length
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise ValueError(f"the drivers' action step {act:g} s is not a multiple of the scenario's step "
+                         f"{step_length:g} s")
+    return None if round(k) == 1 else float(act)
 
 
 def _action_step(setup: dict) -> float:
@@ -114,11 +124,8 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
     m = report["models"][model]
-    act, k = _action_step(m["setup"]), _action_step(m["setup"]) / cfg.step_length
-    if abs(k - round(k)) > 1e-6 or round(k) < 1:
-        raise ValueError(f"the drivers' action step {act:g} s is not a multiple of the scenario's step "
-                         f"{cfg.step_length:g} s")
-    mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed, None if round(k) == 1 else act)
+    act = sumo_action_step(_action_step(m["setup"]), cfg.step_length)
+    mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed, act)
     cfg = replace(cfg, demand=replace(cfg.demand, mix=mix))
     if noise == "fitted":
         if "noise" not in m:
