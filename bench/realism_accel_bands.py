@@ -15,6 +15,7 @@ import argparse
 
 import numpy as np
 
+from cosim.cli.sumo import parse_seeds
 from cosim.sumo.realism import I80_WINDOW, SUMO_DURATION, _read_i80, accelerations_with_speed, speed_bands, spot_windows
 from cosim.sumo.runner import run_sumo_isolated
 from cosim.sumo.scenarios import load_sumo_scenario, scenario_name
@@ -51,11 +52,6 @@ def scenario_bands(scenario: str, seeds: list[int]) -> list[dict]:
     return speed_bands(np.concatenate(acc), np.concatenate(speed))
 
 
-def _seeds(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
-
-
 def _table(name: str, bands: list[dict]) -> str:
     lines = [name]
     for b in bands:
@@ -73,7 +69,7 @@ def bands_main(prog: str, doc: str, i80, per_scenario, table, argv=None) -> int:
     ap.add_argument("--seeds", default="0-4", help="seeds A-B (default 0-4, development seeds)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    seeds = _seeds(a.seeds)
+    seeds = parse_seeds(a.seeds)
     rep = {"seeds": seeds, "i80": i80(), "scenarios": {}}
     for sc in a.scenario or ["sumo-ngsim-idm"]:
         rep["scenarios"][scenario_name(sc)] = per_scenario(sc, seeds)

@@ -16,7 +16,7 @@ import argparse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-from bench.realism_accel_bands import _seeds
+from cosim.cli.sumo import parse_seeds
 from cosim.sumo.drivers import driver_draw
 from cosim.study.sumo_compare import plant_digest
 from cosim.study.sumo_realism import seeds_report
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="0-19", help="seeds A-B (default 0-19, development seeds)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    seeds, real, cfg = _seeds(a.seeds), i80_stats(), redrawn(a.scenario)
+    seeds, real, cfg = parse_seeds(a.seeds), i80_stats(), redrawn(a.scenario)
 
     def one(seed: int) -> dict:
         model = sumo_stats(cfg, seed=seed)

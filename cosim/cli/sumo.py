@@ -94,10 +94,10 @@ def seeds_of(args) -> list[int]:
         raise ValueError(f"--seed-set {args.seed_set} and --seeds {args.seeds}: give one of them")
     if args.seed_set is not None:
         return seed_set(args.seed_set)
-    return _seeds(DEFAULT_SEEDS if args.seeds is None else args.seeds)
+    return parse_seeds(DEFAULT_SEEDS if args.seeds is None else args.seeds)
 
 
-def _seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
     """Seeds from ranges and lists ('1-20', '1,3,7', '1-5,9'); one line naming --seeds on bad input."""
     bad = ValueError(f"--seeds {text!r}: need distinct integers in [0, {MAX_SEED}] as ranges and lists, "
                      "e.g. 1-20 or 1,3,7 or 1-5,9")
@@ -502,7 +502,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_identify(args) -> int:
-    seeds = _seeds(args.seeds)
+    seeds = parse_seeds(args.seeds)
     if not (0.0 < abs(args.dq) <= 0.3):
         raise ValueError(f"--dq {args.dq}: the step must be non-zero and at most 0.3 veh/s (1080 veh/h) in size")
     params = IdentifyParams(seeds=tuple(seeds), dq=args.dq)
@@ -534,7 +534,7 @@ def cmd_realism(args) -> int:
     if not 1 <= args.workers <= 64:
         raise ValueError(f"--workers {args.workers}: must be in [1, 64]")
     seeds_text = REALISM_SEEDS if args.seed is None and args.seeds is None else args.seeds
-    seeds = _seeds(seeds_text) if seeds_text is not None else None
+    seeds = parse_seeds(seeds_text) if seeds_text is not None else None
     seed = 0 if args.seed is None else args.seed
     for sd in seeds or [seed]:
         check_seed(sd)
