@@ -43,7 +43,7 @@ from scipy.optimize import differential_evolution
 from .cf_models import MODELS, simulate_follower
 from .cf_pairs import Pair
 
-__all__ = ["FitSetup", "DEFAULT_SETUPS", "OBJECTIVES", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population",
+__all__ = ["FitSetup", "DEFAULT_SETUPS", "OBJECTIVES", "POPULATION_KINDS", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population",
            "sample_population", "cross_validate"]
 
 
@@ -266,12 +266,22 @@ def population(setup: FitSetup, fits: list[dict]) -> dict:
                           for i, n in enumerate(names)},
             "log_shift": dict(zip(names, shift.tolist())), "log_mean": dict(zip(names, logs.mean(axis=0).tolist())),
             "log_cov": cov.tolist(), "correlation": corr.tolist(),
-            "bounds": {n: [lo, hi] for n, lo, hi in setup.free}, "fixed": dict(setup.fixed)}
+            "bounds": {n: [lo, hi] for n, lo, hi in setup.free}, "fixed": dict(setup.fixed),
+            "values": values.tolist()}
+
+
+POPULATION_KINDS = ("lognormal", "empirical")
 
 
 def sample_population(pop: dict, n: int, seed: int) -> list[dict]:
-    """``n`` drivers drawn from the log-normal population (correlations kept), clipped to the bounds."""
+    """``n`` drivers drawn from the population: from its log-normal fit (correlations kept, clipped to the
+    bounds), or, where ``pop["kind"]`` is "empirical", from the fitted drivers themselves (``pop["values"]``,
+    one row per driver, drawn with replacement: every dependence between the parameters kept)."""
     names = pop["parameters"]
+    if pop.get("kind", "lognormal") == "empirical":
+        rows = np.asarray(pop["values"], dtype=float)
+        pick = np.random.default_rng(seed).integers(0, len(rows), size=n)
+        return [dict(zip(names, rows[i].tolist())) for i in pick]
     mean = np.array([pop["log_mean"][k] for k in names])
     shift = np.array([pop["log_shift"][k] for k in names])
     draws = np.random.default_rng(seed).multivariate_normal(mean, np.array(pop["log_cov"]), size=n,

@@ -10,11 +10,13 @@ import pytest
 
 from cosim.cli import main
 from cosim.sumo.config import DriverDraw, SumoPlantConfig
-from cosim.sumo.drivers import driver_draw, population_mix, run_mix, type_parameter_table
+from calibration.cf_fit import sample_population
+from cosim.sumo.drivers import driver_draw, drivers_scenario, population_mix, run_mix, type_parameter_table
 from cosim.sumo.plant import SumoPlant
 from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_names
 
 PRESET = "sumo-ngsim-idm-mixed"
+POP = read_scenario(PRESET)["drivers"]["population"]
 
 
 def per_run(name: str = PRESET, seed_offset: int = 1000) -> SumoPlantConfig:
@@ -64,6 +66,9 @@ def test_the_draw_reads_back_from_the_config_and_plants_without_it_keep_their_di
     ({"seed_offset": -1}, "seed_offset"),
     ({"action_step_s": 0.0}, "action_step_s"),
     ({"population": {"parameters": ["tau"]}}, "log_mean"),
+    ({"population": {**POP, "kind": "gaussian"}}, "kind"),
+    ({"population": {**POP, "kind": "empirical"}}, "values"),
+    ({"population": {**POP, "kind": "empirical", "values": [[1.0, 2.0]]}}, "values"),
 ])
 def test_bad_draws_are_refused_naming_the_key(change, needle):
     good = per_run().driver_draw.to_dict()
@@ -93,6 +98,33 @@ def test_command_writes_a_scenario_that_draws_per_run(tmp_path, capsys):
     assert cfg.driver_draw.types == 10 and cfg.driver_draw.seed_offset == 1000
     assert cfg.driver_draw.population == d["drivers"]["population"]
     assert "drawn afresh for every run" in d["description"]
+
+
+def test_an_empirical_population_draws_the_fitted_drivers_themselves():
+    rows = [[1.0, 0.5, 2.0], [2.0, 1.5, 1.0], [3.0, 1.0, 4.0]]
+    pop = {**POP, "kind": "empirical", "values": rows}
+    drawn = sample_population(pop, 60, seed=3)
+    assert drawn == sample_population(pop, 60, seed=3) != sample_population(pop, 60, seed=4)
+    got = [[d[k] for k in POP["parameters"]] for d in drawn]
+    assert all(r in rows for r in got) and all(r in got for r in rows)  # each driver whole, every one drawn
+    assert "kind" not in POP and len(sample_population(POP, 60, seed=3)) == 60  # the log-normal one unchanged
+
+
+def test_the_command_writes_an_empirical_per_run_population(tmp_path, capsys):
+    argv = ["sumo-drivers", "--model", "idm", "--out", str(tmp_path / "o"), "--json"]
+    assert main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    d = drivers_scenario(read_scenario(PRESET), rep, "idm", 10, 1, "e", per_run=True, population="empirical")
+    pop = d["drivers"]["population"]
+    fitted = [[round(f["params"][k], 4) for k in pop["parameters"]] for f in rep["models"]["idm"]["per_pair"]]
+    assert pop["kind"] == "empirical" and pop["values"] == fitted
+    assert d["drivers"]["made_by"].endswith("--scenario-population empirical --scenario-draw per-run")
+    cfg = SumoPlantConfig.from_dict(d["config"])
+    taus = {round(r[pop["parameters"].index("tau")], 4) for r in fitted}
+    assert set(np.round(type_parameter_table(run_mix(cfg.driver_draw, cfg.demand.mix, 2))["tau"], 4)) <= taus
+    rc = main(["sumo-drivers", "--scenario-population", "empirical", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--scenario-population empirical: needs --scenario-out" in err[0]
 
 
 def test_a_per_run_draw_without_a_scenario_is_refused(tmp_path, capsys):

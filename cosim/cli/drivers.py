@@ -62,6 +62,10 @@ def register(sub) -> None:
                    help="the scenario's driver types: one draw for every run (once, default: --draw-seed) or a draw "
                         "of their own for every run (per-run: draw seed 1000 + the run's seed, so that a median over "
                         "seeds is one over draws of the drivers; SumoPlantConfig.driver_draw)")
+    g.add_argument("--scenario-population", default="lognormal", choices=("lognormal", "empirical"),
+                   help="what the driver types are drawn from: the log-normal fit of the fitted drivers' parameters "
+                        "(lognormal, default) or the fitted drivers themselves, drawn with replacement (empirical: "
+                        "every dependence between a driver's parameters kept)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default="out/sumo-drivers", help="folder for drivers.json and the per-pair fits "
                                                              "(a rerun resumes; default out/sumo-drivers)")
@@ -89,6 +93,9 @@ def _check(args) -> None:
         raise ValueError(f"--draw-seed {args.draw_seed}: must be in [0, 2^31)")
     if args.scenario_out is None and args.scenario_draw != "once":
         raise ValueError(f"--scenario-draw {args.scenario_draw}: needs --scenario-out (the scenario it draws)")
+    if args.scenario_out is None and args.scenario_population != "lognormal":
+        raise ValueError(f"--scenario-population {args.scenario_population}: needs --scenario-out (the scenario it "
+                         "draws)")
     if args.scenario_out is None and args.scenario_noise != "none":
         raise ValueError(f"--scenario-noise {args.scenario_noise}: needs --scenario-out (the scenario it drives)")
     if args.scenario_out is not None:
@@ -180,7 +187,7 @@ def _write_scenario(args, rep: dict) -> dict:
     name = Path(args.scenario_out).stem
     d = drivers_scenario(base, rep, args.scenario_model, args.types, args.draw_seed, name,
                          noise=None if args.scenario_noise == "none" else args.scenario_noise,
-                         per_run=args.scenario_draw == "per-run")
+                         per_run=args.scenario_draw == "per-run", population=args.scenario_population)
     write_json(args.scenario_out, d, indent=1)
     return {"path": args.scenario_out, "base": base["name"], "types": args.types}
 

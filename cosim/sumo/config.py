@@ -88,10 +88,20 @@ class DriverDraw:
         a = self.action_step_s
         if a is not None and (isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a <= 10):
             raise ValueError(f"driver_draw action_step_s {a!r}: must be in (0, 10] s or null")
-        missing = [k for k in POPULATION_KEYS if k not in (self.population if isinstance(self.population, dict) else {})]
+        pop = self.population if isinstance(self.population, dict) else {}
+        missing = [k for k in POPULATION_KEYS if k not in pop]
         if missing:
             raise ValueError(f"driver_draw population: missing {', '.join(missing)} (a population of cosim "
                              "sumo-drivers' report)")
+        kind = pop.get("kind", "lognormal")
+        if kind not in ("lognormal", "empirical"):
+            raise ValueError(f"driver_draw population kind {kind!r}: must be lognormal or empirical")
+        if kind == "empirical":
+            rows = pop.get("values")
+            if (not isinstance(rows, list) or not rows
+                    or any(not isinstance(r, list) or len(r) != len(pop["parameters"]) for r in rows)):
+                raise ValueError("driver_draw population values: an empirical population needs one row of "
+                                 f"{len(pop['parameters'])} values ({', '.join(pop['parameters'])}) per fitted driver")
 
     def draw_seed(self, seed: int) -> int:
         """The draw seed of the run with seed ``seed``."""

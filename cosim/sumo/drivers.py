@@ -17,13 +17,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from calibration.cf_fit import sample_population
+from calibration.cf_fit import POPULATION_KINDS, sample_population
 from calibration.cf_noise import HeadwayNoise
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
 from .config import DRAW_SEED_OFFSET, DriverDraw, SumoPlantConfig
 
-__all__ = ["population_mix", "run_mix", "driver_draw", "provenance", "drivers_scenario", "type_parameter_table", "VTYPE_ATTRIBUTES"]
+__all__ = ["population_mix", "scenario_population", "run_mix", "driver_draw", "provenance", "drivers_scenario", "type_parameter_table", "VTYPE_ATTRIBUTES"]
 
 # The vType attributes each model's fitted parameters set; the rest go to cf_params (SUMO attributes
 # specific to the model). W99's CC0 is SUMO's minGap, and SUMO uses cc8 as the acceleration limit.
@@ -72,7 +72,22 @@ def driver_draw(drivers: dict, step_length: float, seed_offset: int = DRAW_SEED_
     return DriverDraw(drivers["model"], dict(drivers["population"]), int(drivers["types"]), act, seed_offset)
 
 
-def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
+def scenario_population(fitted: dict, kind: str = "lognormal") -> dict:
+    """The population a scenario draws from, out of a report's ``population`` block: its log-normal fit
+    (kind "lognormal"), or also the fitted drivers themselves, drawn with replacement ("empirical")."""
+    if kind not in POPULATION_KINDS:
+        raise ValueError(f"population kind {kind!r}: must be one of {', '.join(POPULATION_KINDS)}")
+    pop = {k: fitted[k] for k in ("parameters", "drivers", "median", "log_shift", "log_mean", "log_cov", "bounds",
+                                  "fixed")}
+    if kind == "empirical":
+        if "values" not in fitted:
+            raise ValueError("the driver calibration's population has no per-driver values (fit it again for "
+                             "an empirical population)")
+        pop.update(kind="empirical", values=[[round(float(x), 4) for x in row] for row in fitted["values"]])
+    return pop
+
+
+def provenance(report: dict, model: str, n_types: int, seed: int, kind: str = "lognormal") -> dict:
     """What a scenario file records: the data, the pairs, the fit, the population and the draw."""
     m = report["models"][model]
     cands = ",".join(f"{r['action_step_s']:g}" for r in m.get("action_steps", ())) or f"{_action_step(m['setup']):g}"
@@ -82,13 +97,13 @@ def provenance(report: dict, model: str, n_types: int, seed: int) -> dict:
             "action_step_s": _action_step(m["setup"]),
             "fit": {k: m["fit"][k] for k in ("median_spacing_rmse_m", "median_spacing_nrmse_pct")},
             "held_out_median_spacing_nrmse_pct": m["cross_validation"]["held_out_median_spacing_nrmse_pct"],
-            "population": {k: m["population"][k] for k in ("parameters", "drivers", "median", "log_shift",
-                                                          "log_mean", "log_cov", "bounds", "fixed")},
+            "population": scenario_population(m["population"], kind),
             "types": n_types, "draw_seed": seed,
             "measure": measure,
             "made_by": f"cosim sumo-drivers --model {model} --min-duration {report['pairs']['min_duration_s']:g} "
                        f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"
-                       + ("" if measure == "spacing" else f" --objective {measure}")}
+                       + ("" if measure == "spacing" else f" --objective {measure}")
+                       + ("" if kind == "lognormal" else f" --scenario-population {kind}")}
 
 
 def sumo_action_step(act: float, step_length: float) -> float | None:
@@ -114,18 +129,21 @@ def type_parameter_table(mix: VehicleMix) -> dict[str, np.ndarray]:
 
 
 def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: int, name: str,
-                     noise: "str | HeadwayNoise | None" = None, per_run: bool = False) -> dict:
+                     noise: "str | HeadwayNoise | None" = None, per_run: bool = False,
+                     population: str = "lognormal") -> dict:
     """A scenario file's content: ``base`` (a scenario file's dict) with its cars drawn from the
     calibration ``report`` of ``model`` (``population_mix``) and the ``drivers`` provenance block;
     noise: the drivers' headways drift (``driver_noise``), "fitted" (the report's IDM ``noise``) or as
     given; None: fixed headways. per_run: every run draws its own drivers (``DriverDraw``, draw seed
-    1000 + the run's seed); the mix keeps the draw at draw seed ``seed``."""
+    1000 + the run's seed); the mix keeps the draw at draw seed ``seed``. population: what the drivers are
+    drawn from (``scenario_population``: the log-normal fit, or the fitted drivers themselves)."""
     if model not in report.get("models", {}):
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
     m = report["models"][model]
     act = sumo_action_step(_action_step(m["setup"]), cfg.step_length)
-    mix = population_mix(cfg.demand.mix, model, m["population"], n_types, seed, act)
+    prov = provenance(report, model, n_types, seed, population)
+    mix = population_mix(cfg.demand.mix, model, prov["population"], n_types, seed, act)
     cfg = replace(cfg, demand=replace(cfg.demand, mix=mix))
     if noise == "fitted":
         if "noise" not in m:
@@ -135,7 +153,6 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
         if model != "idm":
             raise ValueError(f"headway noise drives IDM drivers, not {model}")
         cfg = replace(cfg, driver_noise=noise)
-    prov = provenance(report, model, n_types, seed)
     drawn = f"{n_types} types, draw seed {seed}"
     if per_run:
         cfg = replace(cfg, driver_draw=driver_draw(prov, cfg.step_length))
@@ -144,6 +161,8 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
         drawn = f"{n_types} types drawn afresh for every run, draw seed {DRAW_SEED_OFFSET} + the run's seed"
     desc = (f"{base.get('name', 'the base scenario')} with its cars drawn from a {model.upper()} driver population "
             f"calibrated on {report['pairs']['kept']} leader-follower pairs ({drawn})")
+    if population == "empirical":
+        desc += "; each type is one of the fitted drivers, drawn with replacement"
     if noise is not None:
         n = cfg.driver_noise
         prov["noise"] = {**n.to_dict(), "source": "fitted on the pairs" if noise == "fitted" else "given"}
