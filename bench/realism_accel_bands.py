@@ -15,7 +15,7 @@ import argparse
 
 import numpy as np
 
-from cosim.cli.sumo import parse_seeds
+from cosim.study.seed_sets import parse_seeds
 from cosim.sumo.realism import I80_WINDOW, SUMO_DURATION, _read_i80, accelerations_with_speed, speed_bands, spot_windows
 from cosim.sumo.runner import run_sumo_isolated
 from cosim.sumo.scenarios import load_sumo_scenario, scenario_name

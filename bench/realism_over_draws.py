@@ -16,8 +16,8 @@ import argparse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-from cosim.cli.sumo import parse_seeds
 from cosim.sumo.drivers import driver_draw
+from cosim.study.seed_sets import parse_seeds
 from cosim.study.sumo_compare import plant_digest
 from cosim.study.sumo_realism import seeds_report
 from cosim.sumo.realism import RATIO_KEYS, SEED_KEYS, SUMO_DURATION, i80_stats, ratios, sumo_stats

@@ -13,7 +13,7 @@ from cosim.study.sumo_compare import (DEFAULT_CONTROLLERS, DEFAULT_DT, DEFAULT_T
                                       default_controllers, default_horizon, design_scenario, format_paired_table,
                                       format_table, meter_overrides, plant_config, run_case, write_report)
 from cosim.study.cluster import probe_scheduler
-from cosim.study.seed_sets import SEED_SETS, seed_set
+from cosim.study.seed_sets import MAX_SEED, SEED_SETS, parse_seeds, seed_set
 from cosim.study.sumo_frontier import format_frontier, frontier, grid_points, load_grid
 from cosim.study.sumo_realism import realism_one_seed, realism_seeds
 from cosim.sumo.backend import SumoStartError
@@ -79,8 +79,6 @@ def check_calibration(value: str | None) -> None:
         raise FileNotFoundError(f"--calibration {value}: no such file (give 'fd', 'identified' or a calibration .json)")
 
 
-MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit integer
-MAX_SEEDS = 10000  # seeds one command accepts (each is a SUMO run per controller)
 
 
 DEFAULT_SEEDS = "1-5"  # sumo-compare's and sumo-frontier's seeds without --seeds or --seed-set
@@ -97,31 +95,6 @@ def seeds_of(args) -> list[int]:
     return parse_seeds(DEFAULT_SEEDS if args.seeds is None else args.seeds)
 
 
-def parse_seeds(text: str) -> list[int]:
-    """Seeds from ranges and lists ('1-20', '1,3,7', '1-5,9'); one line naming --seeds on bad input."""
-    bad = ValueError(f"--seeds {text!r}: need distinct integers in [0, {MAX_SEED}] as ranges and lists, "
-                     "e.g. 1-20 or 1,3,7 or 1-5,9")
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            raise bad
-        a, sep, b = part.partition("-")
-        try:
-            lo = int(a)
-            hi = int(b) if sep else lo
-        except ValueError:
-            raise bad from None
-        if hi < lo:
-            raise ValueError(f"--seeds range {part!r} is empty (write it low-high, e.g. 1-20)")
-        if lo < 0 or hi > MAX_SEED:
-            raise bad
-        if hi - lo + 1 + len(out) > MAX_SEEDS:
-            raise ValueError(f"--seeds {text!r}: more than {MAX_SEEDS} seeds")
-        out += list(range(lo, hi + 1))
-    if not out or any(s < 0 for s in out) or len(set(out)) != len(out):
-        raise bad
-    return out
 
 
 YES_HELP = ("start without asking when the plan (printed first) exceeds 200 runs or 2 h; without a terminal "
