@@ -211,9 +211,10 @@ class VehicleMix:
         for v in self.variants:
             if not isinstance(v, CarVariant):
                 raise ValueError(f"variants must be CarVariant entries, got {type(v).__name__}")
-        ids = [self.car.id, self.truck.id] + [v.vtype.id for v in self.variants]
+        cars = [self.car.id] + [v.vtype.id for v in self.variants]
+        ids = [self.car.id, self.truck.id] + cars[1:]
         if self.hov_share > 0:  # the twins' ids too: a car named "<type>-hov" would be a twin
-            ids += [hov_id(i) for i in [self.car.id] + [v.vtype.id for v in self.variants]]
+            ids += [hov_id(i) for i in cars]
         if len(set(ids)) != len(ids):
             raise ValueError(f"vehicle type ids must be distinct, got {ids}")
         total = sum(v.share for v in self.variants)
