@@ -22,12 +22,14 @@ from typing import Callable
 from models.jsonio import dumps, write_json
 
 from .cf_fit import DEFAULT_SETUPS, OBJECTIVES, FitSetup, cross_validate, fit_pair, population
+from .cf_hier import hierarchical_population
 from .cf_noise_fit import fit_noise
 from .cf_pairs import Pair, extract_pairs
 
 __all__ = ["calibrate_drivers", "pair_key", "DRIVERS_FORMAT"]
 
 DRIVERS_FORMAT = 1
+POPULATION_FITS = ("independent", "hierarchical")
 
 
 def pair_key(p: Pair) -> str:
@@ -118,12 +120,16 @@ def _fit_model(setups: list[FitSetup], pairs: tuple[Pair, ...], seed: int, log: 
 
 def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0, step: float = 0.5,
                       lanes=None, seed: int = 0, out=None, setups: dict | None = None, action_steps=None,
-                      progress: Callable[[str], None] | None = None) -> dict:
+                      population_fit: str = "independent", progress: Callable[[str], None] | None = None) -> dict:
     """Fit every model on every pair of ``data``; the report (also OUT/drivers.json when ``out``).
 
     action_steps: candidate SUMO action steps (s, multiples of ``step``; default: ``step`` alone); each
-    is fitted on every pair and the one with the smallest median spacing RMSE is kept."""
+    is fitted on every pair and the one with the smallest median spacing RMSE is kept. population_fit:
+    the population is the log-normal of the drivers' own fits (independent) or estimated hierarchically
+    from them (hierarchical: ``calibration.cf_hier``)."""
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if population_fit not in POPULATION_FITS:
+        raise ValueError(f"population fit {population_fit!r}: must be one of {', '.join(POPULATION_FITS)}")
     setups = setups or DEFAULT_SETUPS
     for m in models:
         if m not in setups:
@@ -140,9 +146,11 @@ def calibrate_drivers(data, models=("idm", "w99"), *, min_duration: float = 20.0
     for m in models:
         cands = _action_setups(setups[m], step, action_steps)
         setup, fits, rows = _fit_model(cands, ps.pairs, seed, out / f"fits-{m}.jsonl" if out else None, progress)
+        pop = (hierarchical_population(setup, fits, ps.pairs, progress=progress) if population_fit == "hierarchical"
+               else population(setup, fits))
         progress(f"{m}: hold-out check (one parameter set fitted on each half of the pairs)")
         report["models"][m] = {"setup": _setup_dict(setup), "action_steps": rows, "fit": _summary(fits),
-                               "population": population(setup, fits),
+                               "population": pop,
                                "cross_validation": cross_validate(setup, list(ps.pairs), seed), "per_pair": fits}
         if m == "idm":
             progress("idm: headway noise (the drift of each driver's headway the recorded accelerations ask for)")

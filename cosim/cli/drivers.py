@@ -44,6 +44,11 @@ def register(sub) -> None:
                         "speed errors together, each relative to the recorded series (mixed)")
     p.add_argument("--lanes", default="1-6", help="lanes whose pairs are used (default 1-6, the mainline)")
     p.add_argument("--seed", type=int, default=0, help="seed of the optimiser and of the hold-out split")
+    p.add_argument("--population-fit", default="independent", choices=("independent", "hierarchical"),
+                   help="the driver population: the log-normal of the drivers' own fits (independent, default) or "
+                        "estimated hierarchically, each driver's fit weighed by what its pair can tell under a "
+                        "population prior estimated with them (hierarchical: short pairs' unidentified fits drawn "
+                        "to the population instead of widening it)")
     g = p.add_argument_group("a SUMO scenario with these drivers")
     g.add_argument("--scenario-out", default=None, metavar="FILE.json",
                    help="also write a scenario file: --base with its cars drawn from the fitted population "
@@ -160,7 +165,7 @@ def cmd_drivers(args) -> int:
     try:
         rep = calibrate_drivers(data, models, min_duration=args.min_duration, step=round(args.step, 1),
                                 lanes=args.lanes, seed=args.seed, out=args.out, action_steps=args.action_steps,
-                                setups=setups)
+                                setups=setups, population_fit=args.population_fit)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(f"interrupted; the pairs fitted so far are kept in {args.out}/fits-*.jsonl, "
                                 "the same command resumes from them") from None
@@ -206,6 +211,14 @@ def _noise_lines(nz: dict) -> list[str]:
     return lines
 
 
+def _hierarchical_line(pop: dict) -> str:
+    em = pop["em"]
+    sds = ", ".join(f"{n} {em['log_sd'][n]:.3f} ({em['independent_log_sd'][n]:.3f})" for n in pop["parameters"])
+    state = "converged" if em["converged"] else f"not converged to {em['tolerance']:g}"
+    return (f"population estimated hierarchically ({em['rounds']} EM rounds, {state}; independent residuals per "
+            f"pair, median {em['effective_samples']['median']:.1f}): std of log, hierarchical (independent fits): {sds}")
+
+
 def format_report(rep: dict) -> str:
     pr = rep["pairs"]
     lines = [f"car-following calibration on {rep['data']}",
@@ -233,6 +246,8 @@ def format_report(rep: dict) -> str:
                          f"{fit['median_sensitivity'][p]:11.3f}")
         lines.append(f"fixed: {', '.join(f'{k} {v:g}' for k, v in pop['fixed'].items()) or 'none'}; "
                      f"pairs with a parameter at a bound: {fit['pairs_at_a_bound']} of {pop['drivers']}")
+        if pop.get("estimator") == "hierarchical":
+            lines.append(_hierarchical_line(pop))
         if "noise" in m:
             lines += _noise_lines(m["noise"])
     return "\n".join(lines)

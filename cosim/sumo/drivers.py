@@ -79,6 +79,8 @@ def scenario_population(fitted: dict, kind: str = "lognormal") -> dict:
         raise ValueError(f"population kind {kind!r}: must be one of {', '.join(POPULATION_KINDS)}")
     pop = {k: fitted[k] for k in ("parameters", "drivers", "median", "log_shift", "log_mean", "log_cov", "bounds",
                                   "fixed")}
+    if fitted.get("estimator", "independent") != "independent":
+        pop["estimator"] = fitted["estimator"]
     if kind == "empirical":
         if "values" not in fitted:
             raise ValueError("the driver calibration's population has no per-driver values (fit it again for "
@@ -103,7 +105,8 @@ def provenance(report: dict, model: str, n_types: int, seed: int, kind: str = "l
             "made_by": f"cosim sumo-drivers --model {model} --min-duration {report['pairs']['min_duration_s']:g} "
                        f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"
                        + ("" if measure == "spacing" else f" --objective {measure}")
-                       + ("" if kind == "lognormal" else f" --scenario-population {kind}")}
+                       + ("" if kind == "lognormal" else f" --scenario-population {kind}")
+                       + ("" if "estimator" not in m["population"] else f" --population-fit {m['population']['estimator']}")}
 
 
 def sumo_action_step(act: float, step_length: float) -> float | None:
