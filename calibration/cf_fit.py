@@ -43,7 +43,7 @@ from scipy.optimize import differential_evolution
 from .cf_models import MODELS, simulate_follower
 from .cf_pairs import Pair
 
-__all__ = ["FitSetup", "DEFAULT_SETUPS", "OBJECTIVES", "POPULATION_KINDS", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population",
+__all__ = ["FitSetup", "DEFAULT_SETUPS", "OBJECTIVES", "POPULATION_KINDS", "accel_1s", "fit_pair", "fit_joint", "pair_errors", "population", "median_interval", "recentred",
            "sample_population", "cross_validate"]
 
 
@@ -268,6 +268,35 @@ def population(setup: FitSetup, fits: list[dict]) -> dict:
             "log_cov": cov.tolist(), "correlation": corr.tolist(),
             "bounds": {n: [lo, hi] for n, lo, hi in setup.free}, "fixed": dict(setup.fixed),
             "values": values.tolist()}
+
+
+def median_interval(pop: dict, name: str, z: float = 1.96) -> tuple[float, float]:
+    """The interval (95 % for z = 1.96) that a log-normal population's drivers give for its median of
+    ``name``: exp(log mean -+ z sd / sqrt(drivers)) - shift (the standard error of the log mean over the
+    fitted drivers)."""
+    i = pop["parameters"].index(name)
+    half = z * math.sqrt(pop["log_cov"][i][i] / pop["drivers"])
+    mu, shift = pop["log_mean"][name], pop["log_shift"][name]
+    return math.exp(mu - half) - shift, math.exp(mu + half) - shift
+
+
+def recentred(pop: dict, medians: dict[str, float]) -> dict:
+    """The log-normal population ``pop`` with the medians of some parameters set to ``medians`` (its log
+    means moved, its spread and correlations kept); each new median must lie within ``median_interval``
+    (the data pin the median only that far) and the population must be a log-normal one."""
+    if pop.get("kind", "lognormal") != "lognormal":
+        raise ValueError("an empirical population (the fitted drivers themselves) has no median to set")
+    out = {**pop, "log_mean": dict(pop["log_mean"]), "median": dict(pop["median"])}
+    for name, value in medians.items():
+        if name not in pop["parameters"]:
+            raise ValueError(f"median of {name}: not a parameter of the population ({', '.join(pop['parameters'])})")
+        lo, hi = median_interval(pop, name)
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"median of {name} = {value:g}: outside [{lo:.3f}, {hi:.3f}], the 95 % interval the "
+                             f"{pop['drivers']} fitted drivers give for it (fitted {pop['median'][name]:.3f})")
+        out["log_mean"][name] = math.log(value + pop["log_shift"][name])
+        out["median"][name] = float(value)
+    return out
 
 
 POPULATION_KINDS = ("lognormal", "empirical")

@@ -2,6 +2,7 @@
 the scenario file records it, bad draws are refused, plants without it keep their digests."""
 
 import json
+import math
 import re
 from dataclasses import replace
 
@@ -10,7 +11,7 @@ import pytest
 
 from cosim.cli import main
 from cosim.sumo.config import DriverDraw, SumoPlantConfig
-from calibration.cf_fit import sample_population
+from calibration.cf_fit import median_interval, recentred, sample_population
 from cosim.sumo.drivers import driver_draw, drivers_scenario, population_mix, run_mix, type_parameter_table
 from cosim.sumo.plant import SumoPlant
 from cosim.sumo.scenarios import load_sumo_scenario, read_scenario, scenario_names
@@ -144,3 +145,52 @@ def test_the_hov_preset_draws_the_mixed_fit_population_for_every_run():
     for variant in ("sumo-ngsim-idm-hov-vsl", "sumo-ngsim-idm-hov-gantries"):
         v = load_sumo_scenario(variant)
         assert v.driver_draw == cfg.driver_draw and v.demand == cfg.demand and v.network.hov_lanes == 1
+
+
+def test_a_recentred_population_moves_its_median_and_keeps_its_spread():
+    lo, hi = median_interval(POP, "tau")
+    fitted = math.exp(POP["log_mean"]["tau"]) - POP["log_shift"]["tau"]
+    half = 1.96 * math.sqrt(POP["log_cov"][1][1] / POP["drivers"])
+    assert (lo, hi) == pytest.approx((fitted * math.exp(-half), fitted * math.exp(half)))
+    new = recentred(POP, {"tau": hi})
+    assert new["log_cov"] == POP["log_cov"] and new["log_mean"]["accel"] == POP["log_mean"]["accel"]
+    assert POP["median"]["tau"] != hi  # the population it came from is unchanged
+    taus = np.array([d["tau"] for d in sample_population(new, 4000, seed=5)])
+    base = np.array([d["tau"] for d in sample_population(POP, 4000, seed=5)])
+    assert np.median(taus) / np.median(base) == pytest.approx(hi / fitted, rel=0.01)
+    iqr = [np.subtract(*np.percentile(np.log(x), [75, 25])) for x in (taus, base)]
+    assert iqr[0] == pytest.approx(iqr[1], rel=0.03)  # the spread kept (the tails clipped at the bounds)
+    with pytest.raises(ValueError, match=r"median of tau = .*: outside \[.*\], the 95 % interval"):
+        recentred(POP, {"tau": hi * 1.01})
+    with pytest.raises(ValueError, match="median of decel: not a parameter"):
+        recentred(POP, {"decel": 2.0})
+    with pytest.raises(ValueError, match="empirical population"):
+        recentred({**POP, "kind": "empirical", "values": [[1.0, 1.0, 2.0]]}, {"tau": fitted})
+
+
+def test_the_command_writes_a_recentred_scenario_and_refuses_a_median_the_data_do_not_admit(tmp_path, capsys):
+    scen = tmp_path / "m.json"
+    argv = ["sumo-drivers", "--model", "idm", "--out", str(tmp_path / "o"), "--scenario-out", str(scen),
+            "--base", PRESET, "--types", "10", "--scenario-draw", "per-run", "--json"]
+    assert main(argv) == 0
+    pop = json.loads(capsys.readouterr().out)["models"]["idm"]["population"]
+    lo, hi = median_interval(pop, "tau")
+    target = round((lo + pop["median"]["tau"]) / 2, 3)
+    assert main(argv + ["--scenario-median", f"tau={target}"]) == 0
+    capsys.readouterr()
+    d = json.loads(scen.read_text())
+    got = d["drivers"]["population"]
+    assert got["median"]["tau"] == target and got["recentred"]["tau"]["fitted"] == pop["median"]["tau"]
+    assert got["recentred"]["tau"]["interval_95"] == pytest.approx([lo, hi])
+    assert f"--scenario-median tau={target:g}" in d["drivers"]["made_by"]
+    assert load_sumo_scenario(str(scen)).driver_draw.population["log_mean"]["tau"] == pytest.approx(math.log(target))
+    for extra, needle in ((["--scenario-median", f"tau={hi * 1.05:.3f}"], "the 95 % interval"),
+                          (["--scenario-median", "tau=-1"], "positive values"),
+                          (["--scenario-median", "tau=1", "--scenario-population", "empirical"], "needs --scenario-population lognormal")):
+        rc = main(argv + extra)
+        err = capsys.readouterr().err
+        assert rc == 2 and "Traceback" not in err and "--scenario-median" in err.splitlines()[-1], err
+        assert needle in err.splitlines()[-1]
+    rc = main(["sumo-drivers", "--scenario-median", "tau=1", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--scenario-median tau=1: needs --scenario-out" in err[0]

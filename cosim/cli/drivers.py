@@ -61,6 +61,10 @@ def register(sub) -> None:
                    help="the scenario's IDM drivers: fixed headways (none, default), the headway noise fitted on "
                         "the pairs (fitted), or a given one (std of log tau, correlation time in s; "
                         "SumoPlantConfig.driver_noise)")
+    g.add_argument("--scenario-median", default=None, metavar="PARAM=VALUE[,PARAM=VALUE]",
+                   help="set the drawn population's median of a parameter (e.g. tau=1.07; its log-normal moved, "
+                        "spread and correlations kept) within the 95 %% interval the fitted drivers give for it; "
+                        "default: the fitted medians")
     g.add_argument("--types", type=int, default=100, help="driver types drawn (2-1000; default 100)")
     g.add_argument("--draw-seed", type=int, default=1, help="seed of the draw of the driver types (default 1)")
     g.add_argument("--scenario-draw", default="once", choices=("once", "per-run"),
@@ -103,6 +107,13 @@ def _check(args) -> None:
                          "draws)")
     if args.scenario_out is None and args.scenario_noise != "none":
         raise ValueError(f"--scenario-noise {args.scenario_noise}: needs --scenario-out (the scenario it drives)")
+    if args.scenario_out is None and args.scenario_median is not None:
+        raise ValueError(f"--scenario-median {args.scenario_median}: needs --scenario-out (the scenario it draws)")
+    if args.scenario_median is not None:
+        if args.scenario_population != "lognormal":
+            raise ValueError(f"--scenario-median {args.scenario_median}: needs --scenario-population lognormal "
+                             "(the fitted drivers themselves have no median to move)")
+        args.scenario_median = _scenario_median(args.scenario_median)
     if args.scenario_out is not None:
         if not args.scenario_out.endswith(".json") or Path(args.scenario_out).is_dir():
             raise ValueError(f"--scenario-out {args.scenario_out}: must name a .json file")
@@ -139,6 +150,22 @@ def _scenario_noise(text: str):
         return HeadwayNoise(sigma, corr)
     except ValueError as e:
         raise ValueError(f"--scenario-noise {text}: {e}") from None
+
+
+def _scenario_median(text: str) -> dict[str, float]:
+    """{parameter: median} from 'PARAM=VALUE[,PARAM=VALUE]' (values positive, in the parameter's units)."""
+    out = {}
+    for item in text.split(","):
+        name, _, value = item.partition("=")
+        try:
+            v = float(value)
+        except ValueError:
+            v = math.nan
+        if not name.strip() or not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--scenario-median {text}: must be PARAM=VALUE pairs with positive values, e.g. "
+                             "tau=1.07") from None
+        out[name.strip()] = v
+    return out
 
 
 def _action_steps(text: str, step: float) -> tuple[float, ...]:
@@ -192,9 +219,25 @@ def _write_scenario(args, rep: dict) -> dict:
     name = Path(args.scenario_out).stem
     d = drivers_scenario(base, rep, args.scenario_model, args.types, args.draw_seed, name,
                          noise=None if args.scenario_noise == "none" else args.scenario_noise,
-                         per_run=args.scenario_draw == "per-run", population=args.scenario_population)
+                         per_run=args.scenario_draw == "per-run", population=args.scenario_population,
+                         medians=_checked_medians(args, rep))
     write_json(args.scenario_out, d, indent=1)
     return {"path": args.scenario_out, "base": base["name"], "types": args.types}
+
+
+def _checked_medians(args, rep: dict) -> dict[str, float] | None:
+    """--scenario-median against the fitted population (its parameters and the 95 % intervals of their medians)."""
+    from calibration.cf_fit import recentred  # lazy: numba (calibration.cf_models) only when a scenario is written  # noqa: PLC0415
+
+    if args.scenario_median is None:
+        return None
+    text = ",".join(f"{k}={v:g}" for k, v in args.scenario_median.items())
+    pop = rep["models"][args.scenario_model]["population"]
+    try:
+        recentred(pop, args.scenario_median)
+    except ValueError as e:
+        raise ValueError(f"--scenario-median {text}: {e}") from None
+    return args.scenario_median
 
 
 def _noise_lines(nz: dict) -> list[str]:

@@ -17,7 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from calibration.cf_fit import POPULATION_KINDS, sample_population
+from calibration.cf_fit import POPULATION_KINDS, median_interval, recentred, sample_population
 from calibration.cf_noise import HeadwayNoise
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
@@ -109,6 +109,17 @@ def provenance(report: dict, model: str, n_types: int, seed: int, kind: str = "l
                        + ("" if "estimator" not in m["population"] else f" --population-fit {m['population']['estimator']}")}
 
 
+def _recentre(prov: dict, medians: dict[str, float]) -> dict:
+    """The provenance with its population's medians set (``recentred``), the fitted ones and their 95 %
+    intervals recorded, and the option in its made_by."""
+    pop = prov["population"]
+    new = recentred(pop, medians)
+    new["recentred"] = {k: {"fitted": pop["median"][k], "set": float(v), "interval_95": list(median_interval(pop, k))}
+                        for k, v in medians.items()}
+    text = ",".join(f"{k}={v:g}" for k, v in medians.items())
+    return {**prov, "population": new, "made_by": prov["made_by"] + f" --scenario-median {text}"}
+
+
 def sumo_action_step(act: float, step_length: float) -> float | None:
     """SUMO's actionStepLength for drivers acting every ``act`` s on a plant stepping ``step_length`` s:
     None where they act every step; refused where ``act`` is not a multiple of the step."""
@@ -133,19 +144,23 @@ def type_parameter_table(mix: VehicleMix) -> dict[str, np.ndarray]:
 
 def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: int, name: str,
                      noise: "str | HeadwayNoise | None" = None, per_run: bool = False,
-                     population: str = "lognormal") -> dict:
+                     population: str = "lognormal", medians: dict[str, float] | None = None) -> dict:
     """A scenario file's content: ``base`` (a scenario file's dict) with its cars drawn from the
     calibration ``report`` of ``model`` (``population_mix``) and the ``drivers`` provenance block;
     noise: the drivers' headways drift (``driver_noise``), "fitted" (the report's IDM ``noise``) or as
     given; None: fixed headways. per_run: every run draws its own drivers (``DriverDraw``, draw seed
     1000 + the run's seed); the mix keeps the draw at draw seed ``seed``. population: what the drivers are
-    drawn from (``scenario_population``: the log-normal fit, or the fitted drivers themselves)."""
+    drawn from (``scenario_population``: the log-normal fit, or the fitted drivers themselves). medians: the
+    log-normal population's medians of some parameters set within the interval the data give for them
+    (``recentred``; the fitted ones recorded in the provenance)."""
     if model not in report.get("models", {}):
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
     m = report["models"][model]
     act = sumo_action_step(_action_step(m["setup"]), cfg.step_length)
     prov = provenance(report, model, n_types, seed, population)
+    if medians:
+        prov = _recentre(prov, medians)
     mix = population_mix(cfg.demand.mix, model, prov["population"], n_types, seed, act)
     cfg = replace(cfg, demand=replace(cfg.demand, mix=mix))
     if noise == "fitted":
