@@ -2,21 +2,14 @@
 (docs/results.md, "Drivers fitted hierarchically")."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from bench_tools import run_tool as run_bench_tool
 
 
 def run_tool(*args):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    p = subprocess.run([sys.executable, str(ROOT / "bench" / "realism_coupling.py"), *args], capture_output=True,
-                       text=True, env=env, cwd=ROOT, timeout=120)
-    return p.returncode, p.stdout, p.stderr
+    return run_bench_tool("realism_coupling", *args)
 
 
 def ratios(acc, spd, slow=1.0, period=1.0):

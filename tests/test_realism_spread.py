@@ -3,25 +3,16 @@ command-line tool bench/realism_spread.py (docs/sumo.md, "Seed to seed")."""
 
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
+from bench_tools import run_tool as run_bench_tool
 from cosim.sumo.realism import STAT_KEYS
 from cosim.sumo.realism_search import spread
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 def run_tool(*args):
-    """bench/realism_spread.py run as a user runs it: (exit status, stdout, stderr)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    p = subprocess.run([sys.executable, str(ROOT / "bench" / "realism_spread.py"), *args], capture_output=True,
-                       text=True, env=env, cwd=ROOT, timeout=120)
-    return p.returncode, p.stdout, p.stderr
+    return run_bench_tool("realism_spread", *args)
 
 
 def entry(name, seed, **over):
