@@ -194,3 +194,20 @@ def test_the_command_writes_a_recentred_scenario_and_refuses_a_median_the_data_d
     rc = main(["sumo-drivers", "--scenario-median", "tau=1", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--scenario-median tau=1: needs --scenario-out" in err[0]
+
+
+def test_the_hierarchical_preset_draws_the_15_s_population_recentred_within_its_interval():
+    """sumo-ngsim-idm-hier: the HOV plant's network, demand and meter (sumo-ngsim-idm-hov) with the population
+    estimated hierarchically on the pairs of at least 15 s, its median tau moved to 1.08 s inside the 95 %
+    interval of the fitted median, every run drawing its own drivers."""
+    cfg = load_sumo_scenario("sumo-ngsim-idm-hier")
+    hov = load_sumo_scenario("sumo-ngsim-idm-hov")
+    d = read_scenario("sumo-ngsim-idm-hier")["drivers"]
+    pop = d["population"]
+    assert cfg.network == hov.network and cfg.meter == hov.meter and cfg.demand.mainline == hov.demand.mainline
+    assert cfg.driver_draw.population == pop and d["draw"] == "per run"
+    assert d["pairs"] == 97 and d["min_duration_s"] == 15.0 and pop["estimator"] == "hierarchical"
+    assert pop["median"]["tau"] == 1.08 and pop["log_mean"]["tau"] == pytest.approx(math.log(1.08))
+    lo, hi = pop["recentred"]["tau"]["interval_95"]
+    assert lo < pop["recentred"]["tau"]["fitted"] < 1.08 < hi
+    assert d["made_by"].endswith("--population-fit hierarchical --scenario-median tau=1.08 --scenario-draw per-run")

@@ -156,6 +156,7 @@ def test_every_design_point_is_inside_the_kernel_box():
     assert sumo["sumo-ngsim-idm"]["tau"] == pytest.approx(30.0)  # the default scenario: 1000 m
     assert sumo["sumo-ngsim-idm-mixed"]["tau"] == pytest.approx(30.0)  # its drivers fitted on spacing and speed
     assert sumo["sumo-ngsim-idm-hov"]["tau"] == pytest.approx(30.0)  # five lanes, one of them HOV: 1000 m still
+    assert sumo["sumo-ngsim-idm-hier"]["tau"] == pytest.approx(30.0)  # the HOV plant with the hierarchical drivers
 
 
 # the accuracy targets: 1e-3 (NO) and 2e-3 (PINO); measured on the shipped weights: docs/operators.md

@@ -68,7 +68,7 @@ def test_calibrate_segment_end_to_end(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-strong-waves", "sumo-ngsim-idm", "sumo-ngsim-idm-mixed",
-                                  "sumo-ngsim-idm-hov"])
+                                  "sumo-ngsim-idm-hov", "sumo-ngsim-idm-hier"])
 def test_each_scenario_ships_a_calibration_of_its_own_plant(name):
     from cosim.sumo.scenarios import load_sumo_scenario, scenario_calibration
 

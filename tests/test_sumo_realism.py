@@ -376,8 +376,32 @@ def test_hov_lane_preset_reproduces_its_reports_over_draws_of_its_drivers():
     assert stored["all_within_targets"] and held["ratios"]["acc_std_m_s2"] == pytest.approx(0.750, abs=1e-3)
 
 
+@pytest.mark.slow
+def test_hierarchical_preset_reproduces_its_reports_over_draws_of_its_drivers():
+    """sumo-ngsim-idm-hier (docs/results.md, "Drivers fitted hierarchically"): seed 0 of `cosim sumo-realism`
+    is the stored report's seed 0; the stored reports meet every target on the development seeds 0-19 and the
+    held-out seeds 200-219 and 300-339, and miss the slow share and the period on the held-out seeds 100-119."""
+    pytest.importorskip("libsumo")
+    from pathlib import Path
+
+    from cosim.sumo.realism import i80_stats, sumo_stats
+    from cosim.sumo.scenarios import load_sumo_scenario
+
+    res = Path(__file__).resolve().parents[1] / "bench" / "results"
+    reports = {s: json.loads((res / f"realism-sumo-ngsim-idm-hier-seeds{s}.json").read_text())
+               for s in ("0-19", "100-119", "200-219", "300-339")}
+    first = next(p for p in reports["0-19"]["per_seed"] if p["seed"] == 0)
+    r = ratios(sumo_stats(load_sumo_scenario("sumo-ngsim-idm-hier"), seed=0, T=1000.0), i80_stats())
+    for k, want in first["ratios"].items():
+        assert math.isnan(r[k]) if want is None else r[k] == pytest.approx(want, abs=1e-9), k
+    for s, missed in (("0-19", []), ("100-119", ["period_s", "slow_share"]), ("200-219", []), ("300-339", [])):
+        rep = reports[s]
+        assert rep["complete"] and sorted(k for k, t in rep["targets"].items() if not t["pass"]) == missed, s
+        assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0
+
+
 @pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80", "sumo-ngsim-idm",
-                                  "sumo-ngsim-idm-mixed", "sumo-ngsim-idm-hov"])
+                                  "sumo-ngsim-idm-mixed", "sumo-ngsim-idm-hov", "sumo-ngsim-idm-hier"])
 def test_ngsim_open_loop_meters_inside_the_range_above_the_ramp_demand(name):
     """The open loop (the warm-up command q_out = C - r) meters at a rate r in the interior of [r_min,
     r_max], above the constant ramp demand, so that the ramp queue stays bounded and a controller can move
