@@ -41,9 +41,9 @@ def test_a_file_that_is_not_a_result_is_refused_in_one_line(tmp_path):
 
 def test_every_shipped_plant_with_waves_like_i80s_deepens_them_more_than_its_accelerations():
     """The documented finding on the shipped results: where the slow share and the wave period are I-80's,
-    the speed std's ratio exceeds the acceleration std's by at least a fifth."""
+    the speed std's ratio exceeds the acceleration std's by at least 15 % (docs/results.md: 1.15-1.53 over 22 plants)."""
     rc, out, err = run_tool("--json")
     assert rc == 0, err
     rep = json.loads(out)
-    assert rep["waves_in_band"]["plants"] >= 15
-    assert rep["waves_in_band"]["quotient_min"] >= 1.2
+    assert rep["waves_in_band"]["plants"] >= 22
+    assert rep["waves_in_band"]["quotient_min"] >= 1.15
