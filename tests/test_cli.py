@@ -257,7 +257,7 @@ def test_list_names_every_controller_scenario_and_plant(capsys):
                                   ["sumo-compare", "--controllers", "open-loop,two-sided-backstepping", "--seeds", "1-2"]])
 def test_inlet_controllers_refused_on_sumo_without_a_vsl_zone_before_any_run(capsys, tmp_path, argv):
     rc, out, err = run_cli(capsys, *argv, "--out", str(tmp_path / "o"))
-    assert rc == 2 and "the inlet" in err and "no VSL zone" in err and "sumo-ngsim-idm-vsl" in err
+    assert rc == 2 and "the inlet" in err and "no VSL zone" in err and "sumo-ngsim-idm-hier-vsl" in err
     assert len(err.strip().splitlines()) == 1
     assert not list((tmp_path / "o").glob("runs/*/case.json"))
 

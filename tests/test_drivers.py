@@ -276,7 +276,7 @@ def test_command_fits_with_the_mixed_measure_and_says_so(tmp_path, capsys):
 def test_the_mixed_fit_preset_draws_the_drivers_a_fresh_fit_gives(tmp_path, capsys):
     """sumo-ngsim-idm-mixed's cars are the ones its recorded command draws from the shipped data."""
     argv = ["sumo-drivers", "--model", "idm", "--objective", "mixed", "--out", str(tmp_path / "o"),
-            "--scenario-out", str(tmp_path / "again.json")]
+            "--scenario-out", str(tmp_path / "again.json"), "--base", "sumo-ngsim-idm"]
     assert main(argv) == 0
     capsys.readouterr()
     preset = read_scenario("sumo-ngsim-idm-mixed")

@@ -148,8 +148,9 @@ def sumo(tmp_path_factory):
                                "equilibrium": {"rho_star": 0.355 * 6.1 / 9.4, "tau": 60.0, "L": 1000.0}}))
 
     def args(out, controllers="open-loop,pi", workers=1):
-        return ["sumo-compare", "--controllers", controllers, "--seeds", "1-2", "--duration", "30",
-                "--workers", str(workers), "--calibration", str(cal), "--out", str(out), "--json"]
+        # the four-lane plant: the faults do not depend on it, and it simulates about 4x faster than the default
+        return ["sumo-compare", "--controllers", controllers, "--seeds", "1-2", "--duration", "30", "--scenario",
+                "sumo-ngsim-idm", "--workers", str(workers), "--calibration", str(cal), "--out", str(out), "--json"]
 
     assert main(args(d / "reference", workers=2)) == 0
     return args, cases(d / "reference")

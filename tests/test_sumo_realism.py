@@ -300,28 +300,34 @@ def test_i80_scenario_reproduces_its_search_run():
 
 
 @pytest.mark.slow
-def test_default_realism_command_on_the_calibrated_drivers(tmp_path, capsys):
-    """The realism check as a user runs it: `cosim sumo-realism --json` on the default scenario sumo-ngsim-idm
-    (IDM drivers drawn from the I-80 pair calibration; medians over seeds 0-19, about 65 s on 2 cores). Every
-    target holds but the acceleration spread, 0.795 of I-80's against a floor of 0.80 (docs/results.md); the
-    per-seed medians are those of bench/results/realism-sumo-ngsim-idm-20seeds.json."""
+def test_default_realism_command_meets_every_target_and_reproduces_the_stored_reports(tmp_path, capsys):
+    """The realism check as a user runs it: `cosim sumo-realism --json` on the default scenario
+    sumo-ngsim-idm-hier (IDM drivers drawn for every run from the population estimated hierarchically on the
+    I-80 pairs; medians over seeds 0-19, about 3 minutes on 2 cores) meets every target and gives the stored
+    report's medians (docs/results.md, "Drivers fitted hierarchically"). The stored held-out reports meet
+    every target on seeds 200-219 and 300-339 and miss the slow share and the period on seeds 100-119."""
     pytest.importorskip("libsumo")
     from pathlib import Path
 
     from cosim.cli import main
+    from cosim.sumo.scenarios import DEFAULT_SCENARIO
 
     assert main(["sumo-realism", "--json", "--out", str(tmp_path)]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["scenario"] == "sumo-ngsim-idm" and rep["seeds"] == list(range(20)) and rep["complete"]
-    failing = sorted(k for k, t in rep["targets"].items() if not t["pass"])
-    assert failing == ["acc_std_m_s2"], failing
-    assert rep["ratios"]["acc_std_m_s2"] == pytest.approx(0.795, abs=2e-3)
+    assert rep["scenario"] == DEFAULT_SCENARIO == "sumo-ngsim-idm-hier" and rep["seeds"] == list(range(20))
+    assert rep["complete"] and rep["all_within_targets"] is True
+    assert all(t["pass"] for t in rep["targets"].values())
     assert all(0.85 <= rep["ratios"][k] <= 1.18 for k in STAT_KEYS)
     assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0 and rep["sumo"]["emergency_braking_per_100_veh_km"] <= 1.0
-    shipped = json.loads((Path(__file__).resolve().parents[1] / "bench" / "results" /
-                          "realism-sumo-ngsim-idm-20seeds.json").read_text())
-    for k, want in shipped["ratios"].items():
+    res = Path(__file__).resolve().parents[1] / "bench" / "results"
+    reports = {s: json.loads((res / f"realism-sumo-ngsim-idm-hier-seeds{s}.json").read_text())
+               for s in ("0-19", "100-119", "200-219", "300-339")}
+    for k, want in reports["0-19"]["ratios"].items():
         assert rep["ratios"][k] == (None if want is None else pytest.approx(want, abs=1e-9)), k
+    for s, missed in (("0-19", []), ("100-119", ["period_s", "slow_share"]), ("200-219", []), ("300-339", [])):
+        stored = reports[s]
+        assert stored["complete"] and sorted(k for k, t in stored["targets"].items() if not t["pass"]) == missed, s
+        assert stored["sumo"]["collisions_per_100_veh_km"] == 0.0
 
 
 @pytest.mark.slow
@@ -374,30 +380,6 @@ def test_hov_lane_preset_reproduces_its_reports_over_draws_of_its_drivers():
         assert sorted(k for k, t in rep["targets"].items() if not t["pass"]) == missed
         assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0
     assert stored["all_within_targets"] and held["ratios"]["acc_std_m_s2"] == pytest.approx(0.750, abs=1e-3)
-
-
-@pytest.mark.slow
-def test_hierarchical_preset_reproduces_its_reports_over_draws_of_its_drivers():
-    """sumo-ngsim-idm-hier (docs/results.md, "Drivers fitted hierarchically"): seed 0 of `cosim sumo-realism`
-    is the stored report's seed 0; the stored reports meet every target on the development seeds 0-19 and the
-    held-out seeds 200-219 and 300-339, and miss the slow share and the period on the held-out seeds 100-119."""
-    pytest.importorskip("libsumo")
-    from pathlib import Path
-
-    from cosim.sumo.realism import i80_stats, sumo_stats
-    from cosim.sumo.scenarios import load_sumo_scenario
-
-    res = Path(__file__).resolve().parents[1] / "bench" / "results"
-    reports = {s: json.loads((res / f"realism-sumo-ngsim-idm-hier-seeds{s}.json").read_text())
-               for s in ("0-19", "100-119", "200-219", "300-339")}
-    first = next(p for p in reports["0-19"]["per_seed"] if p["seed"] == 0)
-    r = ratios(sumo_stats(load_sumo_scenario("sumo-ngsim-idm-hier"), seed=0, T=1000.0), i80_stats())
-    for k, want in first["ratios"].items():
-        assert math.isnan(r[k]) if want is None else r[k] == pytest.approx(want, abs=1e-9), k
-    for s, missed in (("0-19", []), ("100-119", ["period_s", "slow_share"]), ("200-219", []), ("300-339", [])):
-        rep = reports[s]
-        assert rep["complete"] and sorted(k for k, t in rep["targets"].items() if not t["pass"]) == missed, s
-        assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0
 
 
 @pytest.mark.parametrize("name", ["sumo-ngsim", "sumo-ngsim-4l", "sumo-ngsim-4l-dense", "sumo-ngsim-i80", "sumo-ngsim-idm",

@@ -180,7 +180,7 @@ def test_compare_refuses_inlet_controllers_without_a_zone_in_one_line(tmp_path):
 
     with pytest.raises(ValueError, match="no VSL zone") as e:
         compare(["open-loop", "vsl-backstepping"], [1, 2], tmp_path, progress=False)
-    assert "\n" not in str(e.value) and "sumo-ngsim-idm-vsl" in str(e.value)  # the default's variant with a zone
+    assert "\n" not in str(e.value) and "sumo-ngsim-idm-hier-vsl" in str(e.value)  # the default's variant with a zone
 
 
 # measured on the commit before the VSL option (run_case("backstepping", seed 1, T = 300 s, dt = 30 s,
@@ -208,7 +208,7 @@ def test_the_refusal_names_the_scenarios_own_vsl_variant():
 
     for name, variant in (("sumo-ngsim", "sumo-ngsim-vsl"), ("sumo-strong-waves", "sumo-strong-waves-vsl"),
                           ("sumo-ngsim-4l", "sumo-ngsim-4l-vsl"), ("sumo-ngsim-i80", "sumo-ngsim-i80-vsl"),
-                          ("sumo-ngsim-idm", "sumo-ngsim-idm-vsl")):
+                          ("sumo-ngsim-idm", "sumo-ngsim-idm-vsl"), ("sumo-ngsim-idm-hier", "sumo-ngsim-idm-hier-vsl")):
         with pytest.raises(ValueError, match=f"use --scenario {variant} or"):
             check_inlet(["vsl-backstepping"], plant_config(name), name)
     check_inlet(["vsl-backstepping"], plant_config("sumo-ngsim-4l-vsl"), "sumo-ngsim-4l-vsl")  # has a zone: no error

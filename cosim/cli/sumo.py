@@ -102,8 +102,8 @@ YES_HELP = ("start without asking when the plan (printed first) exceeds 200 runs
 SENSING_HELP = ("where the cells' Edie fields come from: the vehicles near the segment read every SUMO step "
                 "(trajectories) or SUMO's lane-area detectors per cell (detectors: no vehicle read per step; needs "
                 "--vehicles sensed; no trajectories; docs/sumo.md 'Sensing by SUMO's detectors')")
-SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim-idm, the default: IDM drivers calibrated on I-80 trajectories; "
-                 "sumo-ngsim-i80 (W99); sumo-ngsim-4l; sumo-ngsim-4l-dense; sumo-ngsim; sumo-strong-waves; -vsl variants with a "
+SCENARIO_HELP = ("SUMO scenario: a preset name (sumo-ngsim-idm-hier, the default: IDM drivers drawn from the population "
+                 "fitted on I-80 trajectories; sumo-ngsim-idm; sumo-ngsim-idm-hov; sumo-ngsim-i80 (W99); sumo-ngsim-4l; sumo-ngsim-4l-dense; sumo-ngsim; sumo-strong-waves; -vsl variants with a "
                  "speed-limit zone, -gantries with gantries along the segment; cosim list) "
                  "or a scenario .json file")
 

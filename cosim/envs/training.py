@@ -3,7 +3,7 @@
 - ppo-arz: cosim/ARZ-v0 over the paper's scenario and the three demand presets (paper-nominal,
   demand-high, demand-medium, demand-low) and the four initial conditions, one pair drawn per episode;
   reward l2, full sensing, each scenario's default control period and horizon (300 s).
-- ppo-sumo: cosim/SUMO-ramp-v0 on the default scenario, development seeds 1-20 only, reward
+- ppo-sumo: cosim/SUMO-ramp-v0 on sumo-ngsim-idm, development seeds 1-20 only, reward
   stop_and_go, 30 s control period, 3 t_F horizon; its envs run in their own processes (SubprocVecEnv).
 
 Both are seeded (--seed: the policy's initialization, the environments' draws), show progress, stop at
@@ -38,12 +38,12 @@ from models.rl import POLICY_FORMAT, POLICY_KIND
 from models.operators.shipped import WEIGHTS_DIR
 
 from .core import ARZEnv
-from cosim.sumo.scenarios import DEFAULT_SCENARIO
 
 from .sumo import DEV_SEEDS, SumoEnv
 
 TRAIN_OUT = Path("out/train")
 PDE_TRAIN_SCENARIOS = ("paper-nominal", "demand-high", "demand-medium", "demand-low")
+PPO_SUMO_SCENARIO = "sumo-ngsim-idm"
 NET_ARCH = (64, 64)
 POLICY_FILES = {"ppo-arz": "ppo_arz.pt", "ppo-sumo": "ppo_sumo.pt"}
 
@@ -67,7 +67,9 @@ RECIPES = {
                       n_envs=1, timesteps=1_500_000, budget_min=25.0,
                       ppo=dict(n_steps=2048, batch_size=256, n_epochs=5, gamma=0.995, learning_rate=3e-4,
                                policy_kwargs={"log_std_init": -1.0})),
-    "ppo-sumo": Recipe("ppo-sumo", "sumo", {"scenario": DEFAULT_SCENARIO, "reward": "stop_and_go", "seeds": DEV_SEEDS},
+    # trained on sumo-ngsim-idm (four lanes, about 4 times faster to simulate than the default); on another plant
+    # its actions are scaled over that plant's meter range (cosim.controllers)
+    "ppo-sumo": Recipe("ppo-sumo", "sumo", {"scenario": PPO_SUMO_SCENARIO, "reward": "stop_and_go", "seeds": DEV_SEEDS},
                        n_envs=1, timesteps=15_000, budget_min=45.0,
                        ppo=dict(n_steps=68, batch_size=34, n_epochs=10, gamma=0.95, learning_rate=3e-4,
                                 policy_kwargs={"log_std_init": -1.0})),

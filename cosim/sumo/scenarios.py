@@ -5,7 +5,8 @@ file name of the scenario's design-model calibration (beside the preset)}``; a v
 holds ``"base"`` (a preset name, or a scenario file, relative to this one) and ``"overrides"`` (the config
 entries that differ, merged into the base's config object by object) instead of ``"config"``, and
 inherits the base's ``drivers`` provenance. ``load_sumo_scenario``
-accepts a preset name (``sumo-ngsim-idm``, the default: drivers calibrated on I-80 trajectories; ``sumo-ngsim-i80``;
+accepts a preset name (``sumo-ngsim-idm-hier``, the default: drivers drawn from the population estimated on I-80
+leader-follower pairs; ``sumo-ngsim-idm``; ``sumo-ngsim-idm-hov``; ``sumo-ngsim-i80``;
 ``sumo-ngsim-4l``; ``sumo-ngsim-4l-dense``; ``sumo-ngsim``; ``sumo-strong-waves``; ``-vsl`` and ``-gantries`` variants) or the path of such a file and returns the plant config;
 ``scenario_calibration`` names its calibration file.
 """
@@ -20,9 +21,9 @@ from models.jsonio import write_json
 from .config import SumoPlantConfig
 
 PRESETS = Path(__file__).with_name("presets")
-# drivers calibrated on I-80 leader-follower pairs; at the median over 20 seeds the eight wave statistics within
-# [0.85, 1.18] of I-80 and its braking within the targets (docs/results.md)
-DEFAULT_SCENARIO = "sumo-ngsim-idm"
+# IDM drivers drawn for every run from the population estimated hierarchically on I-80 leader-follower pairs; at
+# the median over 20 seeds every realism target met on seeds 0-19, 200-219 and 300-339 (docs/results.md)
+DEFAULT_SCENARIO = "sumo-ngsim-idm-hier"
 # beside a preset: its design calibration (NAME_calibration.json) and, for a preset chosen by a search, the
 # search's provenance (NAME_search.json: what was varied, the seeds, the chosen candidate's ratios)
 COMPANION_SUFFIXES = ("_calibration", "_search")
