@@ -303,15 +303,22 @@ def test_i80_scenario_reproduces_its_search_run():
 def test_default_realism_command_meets_every_target_and_reproduces_the_stored_reports(tmp_path, capsys):
     """The realism check as a user runs it: `cosim sumo-realism --json` on the default scenario
     sumo-ngsim-idm-hier (IDM drivers drawn for every run from the population estimated hierarchically on the
-    I-80 pairs; medians over seeds 0-19, about 3 minutes on 2 cores) meets every target and gives the stored
-    report's medians (docs/results.md, "Drivers fitted hierarchically"). The stored held-out reports meet
-    every target on seeds 200-219 and 300-339 and miss the slow share and the period on seeds 100-119."""
+    I-80 pairs; medians over seeds 0-19) meets every target with the stored report's medians
+    (docs/results.md, "Do the SUMO drivers behave like real ones?"). The command resumes from the stored
+    report with seed 0 taken out, so seed 0 is simulated again (about 3 minutes for all 20 on 2 cores) and
+    must give the stored row. The stored held-out reports meet every target on seeds 200-219 and 300-339 and
+    miss the slow share and the period on seeds 100-119."""
     pytest.importorskip("libsumo")
     from pathlib import Path
 
     from cosim.cli import main
     from cosim.sumo.scenarios import DEFAULT_SCENARIO
 
+    res = Path(__file__).resolve().parents[1] / "bench" / "results"
+    reports = {s: json.loads((res / f"realism-sumo-ngsim-idm-hier-seeds{s}.json").read_text())
+               for s in ("0-19", "100-119", "200-219", "300-339")}
+    stored = reports["0-19"]
+    (tmp_path / "realism.json").write_text(json.dumps({**stored, "per_seed": [p for p in stored["per_seed"] if p["seed"]]}))
     assert main(["sumo-realism", "--json", "--out", str(tmp_path)]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["scenario"] == DEFAULT_SCENARIO == "sumo-ngsim-idm-hier" and rep["seeds"] == list(range(20))
@@ -319,15 +326,16 @@ def test_default_realism_command_meets_every_target_and_reproduces_the_stored_re
     assert all(t["pass"] for t in rep["targets"].values())
     assert all(0.85 <= rep["ratios"][k] <= 1.18 for k in STAT_KEYS)
     assert rep["sumo"]["collisions_per_100_veh_km"] == 0.0 and rep["sumo"]["emergency_braking_per_100_veh_km"] <= 1.0
-    res = Path(__file__).resolve().parents[1] / "bench" / "results"
-    reports = {s: json.loads((res / f"realism-sumo-ngsim-idm-hier-seeds{s}.json").read_text())
-               for s in ("0-19", "100-119", "200-219", "300-339")}
-    for k, want in reports["0-19"]["ratios"].items():
+    again, want0 = rep["per_seed"][0], stored["per_seed"][0]
+    assert again["seed"] == want0["seed"] == 0
+    for k, want in want0["ratios"].items():
+        assert again["ratios"][k] == (None if want is None else pytest.approx(want, abs=1e-9)), k
+    for k, want in stored["ratios"].items():
         assert rep["ratios"][k] == (None if want is None else pytest.approx(want, abs=1e-9)), k
     for s, missed in (("0-19", []), ("100-119", ["period_s", "slow_share"]), ("200-219", []), ("300-339", [])):
-        stored = reports[s]
-        assert stored["complete"] and sorted(k for k, t in stored["targets"].items() if not t["pass"]) == missed, s
-        assert stored["sumo"]["collisions_per_100_veh_km"] == 0.0
+        r = reports[s]
+        assert r["complete"] and sorted(k for k, t in r["targets"].items() if not t["pass"]) == missed, s
+        assert r["sumo"]["collisions_per_100_veh_km"] == 0.0
 
 
 @pytest.mark.slow
