@@ -28,6 +28,8 @@ import numpy as np
 import pytest
 from sumo_marks import needs_sumo
 
+FAST = "sumo-ngsim-idm"
+
 import cosim.cli as cli
 from cosim.study.sumo_compare import aggregate
 from models.jsonio import dumps, to_jsonable, write_json
@@ -67,14 +69,15 @@ CASES = {
                   (pytest.mark.skipif(not I80.exists(), reason=f"shipped NGSIM I-80 file missing at {I80}"),)),
     "train": (lambda d: ["evaluate", "--json", "--out", str(d / "o" / "evaluation.json"),
                          "--report-dir", str(d / "report")], (pytest.mark.slow,)),
-    "sumo": (lambda d: ["--duration", "60", "--json", "--out", str(d / "o")], (needs_sumo,)),
+    # the four-lane plant where the output's form is tested: about 4x faster to simulate than the default
+    "sumo": (lambda d: ["--duration", "60", "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo,)),
     "sumo-compare": (lambda d: ["--controllers", "open-loop,pi", "--seeds", "1", "--duration", "60", "--workers", "1",
                                 "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
     "sumo-frontier": (lambda d: ["--grid", _grid(d), "--controller", "pi", "--seeds", "1-2", "--duration", "60",
                                  "--workers", "1", "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
-    "sumo-calibrate": (lambda d: ["--duration", "300", "--json", "--out", str(d / "o")], (needs_sumo,)),
+    "sumo-calibrate": (lambda d: ["--duration", "300", "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo,)),
     "sumo-identify": (lambda d: ["--seeds", "1", "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
-    "sumo-realism": (lambda d: ["--seed", "0", "--duration", "200", "--json", "--out", str(d / "o")], (needs_sumo,)),
+    "sumo-realism": (lambda d: ["--seed", "0", "--duration", "200", "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo,)),
     "sumo-drivers": (lambda d: ["--model", "idm", "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
     "study": (lambda d: [_study(d), "--workers", "0", "--json", "--out", str(d / "o")], ()),
 }

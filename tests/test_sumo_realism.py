@@ -204,7 +204,8 @@ def test_cli_several_seeds_give_medians_and_their_spread(tmp_path, capsys):
     pytest.importorskip("libsumo")
     from cosim.cli import main
 
-    assert main(["sumo-realism", "--seeds", "0,1", "--duration", "200", "--json", "--out", str(tmp_path)]) == 0
+    assert main(["sumo-realism", "--seeds", "0,1", "--duration", "200", "--scenario", "sumo-ngsim-idm", "--json",
+                 "--out", str(tmp_path)]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["seeds"] == [0, 1] and rep["complete"] and [p["seed"] for p in rep["per_seed"]] == [0, 1]
     for k in STAT_KEYS:
