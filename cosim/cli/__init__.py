@@ -381,7 +381,7 @@ def cmd_bench(args) -> int:
     return 0
 
 
-MAIN_SEEDS_NOTE = ("The main job runs {n} seeds (`cosim main --seeds N`) to stay within 10 minutes on 2 cores (run times: "
+MAIN_SEEDS_NOTE = ("The main job runs {n} seeds (`cosim main --seeds N`) to stay near 10 minutes on 2 cores (run times: "
                    "docs/sumo.md, \"Paired protocol\"); the intervals narrow with more seeds: "
                    "`cosim sumo-compare --seeds 1-20`.")
 
@@ -532,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("main", help="the main job on embedded defaults (SUMO comparison + PDE comparison)")
     p.add_argument("--out", default=None, help="output directory (default out/main)")
-    p.add_argument("--seeds", type=int, default=4, help="SUMO seeds 1..N (paired: the same for every controller; default 4, within 10 minutes on 2 cores)")
+    p.add_argument("--seeds", type=int, default=4, help="SUMO seeds 1..N (paired: the same for every controller; default 4, about 10 minutes on 2 cores)")
     p.add_argument("--duration", type=float, default=None,
                    help="SUMO controlled horizon (s); default 3 t_F of the segment's design model")
     p.add_argument("--workers", type=int, default=2, help="parallel SUMO processes")
