@@ -58,7 +58,7 @@ def test_compare_two_controllers_paired_and_resumes(tmp_path, calibration):
 
 def test_sumo_cli_one_run_and_bad_names(tmp_path, calibration, capsys):
     rc = main(["sumo", "--controller", "pi", "--duration", "60", "--seed", "2", "--calibration", calibration,
-               "--json", "--out", str(tmp_path / "one")])
+               "--scenario", "sumo-ngsim-idm", "--json", "--out", str(tmp_path / "one")])  # the four-lane plant: faster
     d = json.loads(capsys.readouterr().out)
     assert rc == 0 and d["controller"] == "pi" and d["seed"] == 2 and (tmp_path / "one" / "report.md").exists()
     rc = main(["sumo", "--controller", "mpc", "--duration", "60", "--calibration", calibration])
