@@ -101,5 +101,5 @@ def test_the_command_estimates_hierarchically_and_the_scenario_says_so(tmp_path,
     assert rep["models"]["idm"]["population"]["estimator"] == "hierarchical"
     d = json.loads(scen.read_text())
     assert d["drivers"]["population"]["estimator"] == "hierarchical"
-    assert d["drivers"]["made_by"].endswith("--population-fit hierarchical")
+    assert d["drivers"]["made_by"].endswith("--population-fit hierarchical --base sumo-ngsim-idm")
     assert d["drivers"]["population"]["log_cov"] == rep["models"]["idm"]["population"]["log_cov"]

@@ -210,7 +210,7 @@ def test_the_hierarchical_preset_draws_the_15_s_population_recentred_within_its_
     assert pop["median"]["tau"] == 1.08 and pop["log_mean"]["tau"] == pytest.approx(math.log(1.08))
     lo, hi = pop["recentred"]["tau"]["interval_95"]
     assert lo < pop["recentred"]["tau"]["fitted"] < 1.08 < hi
-    assert d["made_by"].endswith("--population-fit hierarchical --scenario-median tau=1.08 --scenario-draw per-run")
+    assert d["made_by"].endswith("--population-fit hierarchical --base sumo-ngsim-idm-hov --scenario-median tau=1.08 --scenario-draw per-run")
     vsl = load_sumo_scenario("sumo-ngsim-idm-hier-vsl")  # the inlet zone of sumo-ngsim-idm-vsl on this plant
     assert vsl.driver_draw == cfg.driver_draw and vsl.demand == cfg.demand and vsl.network.hov_lanes == 1
     assert vsl.network.vsl_length == 250.0 and vsl.vsl == load_sumo_scenario("sumo-ngsim-idm-vsl").vsl

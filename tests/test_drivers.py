@@ -13,7 +13,7 @@ from calibration.cf_pairs import Pair, extract_pairs, pairs_from_trajectories
 from calibration.readers import Trajectories, write_ngsim
 from cosim.cli import main
 from cosim.sumo.drivers import drivers_scenario, type_parameter_table
-from cosim.sumo.scenarios import load_sumo_scenario, read_scenario
+from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario, read_scenario
 
 SHIPPED = "data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
 IDM_TRUE = {"accel": 1.2, "decel": 2.0, "tau": 1.4, "minGap": 2.0}
@@ -270,7 +270,7 @@ def test_command_fits_with_the_mixed_measure_and_says_so(tmp_path, capsys):
     assert m["setup"]["measure"] == "mixed" and m["setup"]["objective"].startswith("spacing and speed errors")
     assert m["population"]["median"]["tau"] == pytest.approx(IDM_TRUE["tau"], rel=0.05)
     d = json.loads(scen.read_text())["drivers"]
-    assert d["measure"] == "mixed" and d["made_by"].endswith("--objective mixed")
+    assert d["measure"] == "mixed" and d["made_by"].endswith(f"--objective mixed --base {DEFAULT_SCENARIO}")
 
 
 def test_the_mixed_fit_preset_draws_the_drivers_a_fresh_fit_gives(tmp_path, capsys):
@@ -282,9 +282,25 @@ def test_the_mixed_fit_preset_draws_the_drivers_a_fresh_fit_gives(tmp_path, caps
     preset = read_scenario("sumo-ngsim-idm-mixed")
     again = json.loads((tmp_path / "again.json").read_text())
     assert preset["drivers"]["made_by"] == again["drivers"]["made_by"]
-    assert preset["drivers"]["made_by"].endswith("--objective mixed")
+    assert preset["drivers"]["made_by"].endswith("--objective mixed --base sumo-ngsim-idm")
     assert preset["config"]["demand"]["mix"] == again["config"]["demand"]["mix"]
     assert preset["drivers"]["population"] == again["drivers"]["population"]
+
+
+@pytest.mark.parametrize("name", ["sumo-ngsim-idm", "sumo-ngsim-idm-mixed", "sumo-ngsim-idm-hier"])
+def test_a_drivers_preset_names_the_base_it_was_drawn_into(name):
+    """made_by's --base is the shipped scenario the preset's description starts from, and drawing its
+    recorded population into that base's vehicle mix gives the preset's drivers, whatever the default is."""
+    from cosim.sumo.drivers import population_mix
+
+    scen = read_scenario(name)
+    d, made_by = scen["drivers"], scen["drivers"]["made_by"].split()
+    base = made_by[made_by.index("--base") + 1]
+    assert base != name and scen["description"].startswith(base)
+    drawn = population_mix(load_sumo_scenario(base).demand.mix, "idm", d["population"], d["types"], d["draw_seed"])
+    ours, again = type_parameter_table(load_sumo_scenario(name).demand.mix), type_parameter_table(drawn)
+    for k in d["population"]["median"]:
+        np.testing.assert_array_equal(ours[k], again[k])
 
 
 @pytest.mark.parametrize("name", ["sumo-ngsim-idm", "sumo-ngsim-idm-mixed"])

@@ -22,6 +22,7 @@ from calibration.cf_noise import HeadwayNoise
 from sumo_net.vtypes import CarVariant, VehicleMix, VehicleType
 
 from .config import DRAW_SEED_OFFSET, DriverDraw, SumoPlantConfig
+from .scenarios import scenario_names
 
 __all__ = ["population_mix", "scenario_population", "run_mix", "driver_draw", "provenance", "drivers_scenario", "type_parameter_table", "VTYPE_ATTRIBUTES"]
 
@@ -142,6 +143,11 @@ def type_parameter_table(mix: VehicleMix) -> dict[str, np.ndarray]:
     return {k: np.array([r.get(k, np.nan) for r in rows]) for k in keys}
 
 
+def _base_ref(base: dict) -> str:
+    """How ``--base`` names a base scenario: a shipped one by its name, any other by its file."""
+    return base["name"] if base["name"] in scenario_names() or "path" not in base else str(base["path"])
+
+
 def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: int, name: str,
                      noise: "str | HeadwayNoise | None" = None, per_run: bool = False,
                      population: str = "lognormal", medians: dict[str, float] | None = None) -> dict:
@@ -152,13 +158,14 @@ def drivers_scenario(base: dict, report: dict, model: str, n_types: int, seed: i
     1000 + the run's seed); the mix keeps the draw at draw seed ``seed``. population: what the drivers are
     drawn from (``scenario_population``: the log-normal fit, or the fitted drivers themselves). medians: the
     log-normal population's medians of some parameters set within the interval the data give for them
-    (``recentred``; the fitted ones recorded in the provenance)."""
+    (``recentred``; the fitted ones recorded in the provenance). The provenance's made_by names the base."""
     if model not in report.get("models", {}):
         raise ValueError(f"the driver calibration has no {model!r} fit (it has {', '.join(report.get('models', {}))})")
     cfg = SumoPlantConfig.from_dict(base["config"])
     m = report["models"][model]
     act = sumo_action_step(_action_step(m["setup"]), cfg.step_length)
     prov = provenance(report, model, n_types, seed, population)
+    prov["made_by"] += f" --base {_base_ref(base)}"
     if medians:
         prov = _recentre(prov, medians)
     mix = population_mix(cfg.demand.mix, model, prov["population"], n_types, seed, act)
