@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.sumo.realism import RATIO_KEYS, TARGETS, check_targets, seed_summary
+from cosim.sumo.realism import TARGETS, check_targets, median_ratios, seed_summary
 
 PROG = "bench/realism_seed_sets.py"
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -43,11 +43,7 @@ def pooled_rows(paths: list[Path]) -> tuple[str, list[dict]]:
 
 def set_targets(rows: list[dict]) -> dict:
     """`check_targets` on the median ratios and the pooled SUMO statistics of these seeds."""
-    med = {}
-    for k in RATIO_KEYS:
-        v = np.array([math.nan if r["ratios"].get(k) is None else r["ratios"][k] for r in rows], dtype=float)
-        med[k] = float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan
-    return check_targets(med, seed_summary([r["sumo"] for r in rows]))
+    return check_targets(median_ratios([r["ratios"] for r in rows]), seed_summary([r["sumo"] for r in rows]))
 
 
 def seed_sets(rows: list[dict], size: int = 20, draws: int = 4000, seed: int = 0) -> dict:

@@ -9,8 +9,8 @@ import json
 from pathlib import Path
 
 from cosim.study.sumo_compare import plant_digest
-from cosim.sumo.realism import (RATIO_KEYS, SEED_KEYS, STAT_KEYS, check_targets, in_range, ratios, seed_spread,
-                                seed_summary, sumo_stats, target_confidence)
+from cosim.sumo.realism import (RATIO_KEYS, SEED_KEYS, STAT_KEYS, check_targets, in_range, median_ratios, ratios,
+                                seed_spread, seed_summary, sumo_stats, target_confidence)
 from models.jsonio import write_json
 
 
@@ -55,7 +55,7 @@ def seeds_report(name: str, per: dict[int, dict], seeds: list[int], duration: fl
     lies (``target_confidence``), the rows themselves, and whether every seed is done."""
     rows = [per[k] for k in sorted(per)]
     spread = seed_spread([p["ratios"] for p in rows])
-    med = {k: spread[k]["median"] for k in RATIO_KEYS}
+    med = median_ratios([p["ratios"] for p in rows])
     sumo = seed_summary([p["sumo"] for p in rows])
     return {"scenario": name, "seeds": [p["seed"] for p in rows], "duration_s": duration, "ratios": med,
             "all_within_20pct": all(in_range(med[k]) for k in STAT_KEYS),

@@ -458,6 +458,16 @@ def median_ci(values, level: float = 0.95, n_boot: int = BOOTSTRAP, seed: int = 
     return float(np.quantile(meds, a)), float(np.quantile(meds, 1.0 - a))
 
 
+def median_ratios(rows: list[dict]) -> dict:
+    """Per statistic (``RATIO_KEYS``) the median of the seeds' ratios (one ratio dict per seed) where it is
+    defined on some seed, else nan: what the many-seed targets are checked on."""
+    out = {}
+    for k in RATIO_KEYS:
+        v = np.array([math.nan if r.get(k) is None else r[k] for r in rows], dtype=float)
+        out[k] = float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan
+    return out
+
+
 def seed_spread(rows: list[dict]) -> dict:
     """The seed-to-seed spread of ratio dicts (one per seed, ``ratios``): per statistic (``RATIO_KEYS``) the
     median with its 95 % bootstrap interval over the seeds (``median_ci``), minimum and maximum over the
