@@ -5,6 +5,7 @@ their values on the shipped I-80 extract."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from cosim.sumo.realism import (EVENT_KEYS, MICRO_KEYS, RATIO_KEYS, SEED_KEYS, S
                                 check_targets, event_rates, realism_stats, seed_summary)
 
 WINDOW = RealismWindow(0.0, 400.0, 0.0, 100.0, dx=20.0, dt=5.0)
+RESULTS = Path(__file__).resolve().parents[1] / "bench" / "results"
 
 
 def platoon(n=10, lanes=2, v0=10.0, gap=25.0, dt=0.1, T=100.0, x_first=-200.0, brake=None):
@@ -184,6 +186,14 @@ def i80():
     from cosim.sumo.realism import i80_stats
 
     return i80_stats()
+
+
+def test_stored_reports_hold_the_i80_statistics_any_clone_computes(i80):
+    """The I-80 statistics name the shipped file by its path in the repository, so a realism report made in
+    one clone is resumed in another (cosim sumo-realism reuses seeds only under the same I-80 statistics)."""
+    assert i80["source"] == "data/ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
+    stored = json.loads((RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json").read_text())["i80"]
+    assert json.loads(json.dumps(i80)) == stored
 
 
 def test_i80_microscopic_statistics(i80):

@@ -571,10 +571,11 @@ def _read_i80(path: str | None):
 
 
 def i80_stats(path: str | None = None) -> dict:
-    """The statistics of the shipped NGSIM I-80 extract (lanes 1-6) on ``I80_WINDOW``."""
+    """The statistics of the shipped NGSIM I-80 extract (lanes 1-6) on ``I80_WINDOW``; ``source``: the file,
+    the shipped one by its path in the repository (so that reports made in any clone agree)."""
     p, tr = _read_i80(path)
     return {**realism_stats(tr.vehicle_id, tr.t, tr.x, tr.lane, I80_WINDOW, v=tr.v), **dict.fromkeys(EVENT_KEYS),
-            "source": str(p)}
+            "source": I80_FILE if path is None else str(path)}
 
 
 def i80_coverage(path: str | None = None, window: RealismWindow = I80_WINDOW) -> dict:
