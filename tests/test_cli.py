@@ -1,4 +1,5 @@
 import json
+import os
 import re
 import subprocess
 import sys
@@ -151,10 +152,19 @@ def test_console_script_entry_point():
     assert json.loads(r.stdout)["max_abs_err"] == 0.0
 
 
-def test_bench_runner_quick():
-    from cosim.bench import run_bench
+def test_bench_runner_quick(tmp_path):
+    """`cosim bench --quick --json`: one strict JSON object on stdout and in OUT/bench.json (the --json form
+    of tests/test_json_output.py), with every entry measured in this run."""
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"not JSON: {c}")))
 
-    rep = run_bench(quick=True)
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "bench", "--quick", "--json", "--out", str(tmp_path / "o")],
+                       cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = strict(r.stdout)
+    assert rep == strict((tmp_path / "o" / "bench.json").read_text())
     assert set(rep["kernel_solve_s"]) == {"50", "100", "200"}
     assert rep["closed_loop_300s"]["nonlinear_nx100"]["steps"] > 1000
     assert all(v > 0 for v in rep["controller_step_s"].values())
@@ -169,6 +179,9 @@ def test_bench_runner_quick():
             assert sumo[k] > 0, k
         assert sumo["closed_loop_over_sumo_alone"] == pytest.approx(sumo["wall_s"] / sumo["sumo_alone_s"])
         assert sumo["vehicles"] == "sensed"
+        plants = rep["sumo_plants"]  # --quick: one round
+        assert plants["repeat"] == 1 and plants["scenarios"]["reference"] == "sumo-ngsim-i80"
+        assert plants["default_over_reference_cpu"] == pytest.approx(plants["cpu_s"]["default"] / plants["cpu_s"]["reference"])
 
 
 def test_user_supplied_initial_field(capsys, tmp_path):

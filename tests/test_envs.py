@@ -215,8 +215,7 @@ SUMO_EPISODE = """
 import json, numpy as np, gymnasium as gym
 import cosim.envs
 from gymnasium.utils.env_checker import check_env
-env = gym.make("cosim/SUMO-ramp-v0", horizon=90.0).unwrapped
-check_env(env, skip_render_check=True)
+env = gym.make("cosim/SUMO-ramp-v0", horizon=90.0).unwrapped  # check_env below on the same class, two actions
 sums = []
 for _ in range(2):
     env.reset(seed=4)
@@ -238,6 +237,9 @@ print(json.dumps({"same": a == b, "differ": [k for k in sums[0] if str(sums[0][k
 
 @pytest.mark.slow
 def test_sumo_envs_pass_check_env_and_a_seeded_episode_repeats_its_summary():
+    """A seeded episode of cosim/SUMO-ramp-v0 repeats its summary; gymnasium's check_env on
+    cosim/SUMO-ramp-vsl-v0, the same class (SumoEnv) with two actions (12 resets, each a SUMO warm-up of
+    about 4 s: once is enough)."""
     from cosim.study.sumo_compare import plant_config
 
     d = _in_child(SUMO_EPISODE)

@@ -62,21 +62,23 @@ CASES = {
     "compare": (lambda d: ["--controllers", "backstepping,open-loop", "--T", "20", "--nx", "20", "--json",
                            "--out", str(d / "o")], ()),
     "kernels": (lambda d: ["--method", "closed-form", "--n", "20", "--json", "--out", str(d / "o")], ()),
-    "bench": (lambda d: ["--quick", "--json", "--out", str(d / "o")], (pytest.mark.slow,)),
+    "bench": None,  # tests/test_cli.py test_bench_runner_quick (one quick bench: about 1 min)
     "list": (lambda d: ["--json"], ()),
     "main": None,  # test_main_writes_strict_main_json
     "calibrate": (lambda d: [str(I80), "--lanes", "1-6", "--no-plots", "--json", "--out", str(d / "o")],
                   (pytest.mark.skipif(not I80.exists(), reason=f"shipped NGSIM I-80 file missing at {I80}"),)),
     "train": (lambda d: ["evaluate", "--json", "--out", str(d / "o" / "evaluation.json"),
                          "--report-dir", str(d / "report")], (pytest.mark.slow,)),
-    # the four-lane plant where the output's form is tested: about 4x faster to simulate than the default
+    # the SUMO commands' output form on the four-lane plant: about 4x faster to simulate than the default
     "sumo": (lambda d: ["--duration", "60", "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo,)),
     "sumo-compare": (lambda d: ["--controllers", "open-loop,pi", "--seeds", "1", "--duration", "60", "--workers", "1",
-                                "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
+                                "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
     "sumo-frontier": (lambda d: ["--grid", _grid(d), "--controller", "pi", "--seeds", "1-2", "--duration", "60",
-                                 "--workers", "1", "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
+                                 "--workers", "1", "--scenario", FAST, "--json", "--out", str(d / "o")],
+                      (needs_sumo, pytest.mark.slow)),
     "sumo-calibrate": (lambda d: ["--duration", "300", "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo,)),
-    "sumo-identify": (lambda d: ["--seeds", "1", "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
+    "sumo-identify": (lambda d: ["--seeds", "1", "--scenario", FAST, "--json", "--out", str(d / "o")],
+                      (needs_sumo, pytest.mark.slow)),
     "sumo-realism": (lambda d: ["--seed", "0", "--duration", "200", "--scenario", FAST, "--json", "--out", str(d / "o")], (needs_sumo,)),
     "sumo-drivers": (lambda d: ["--model", "idm", "--json", "--out", str(d / "o")], (needs_sumo, pytest.mark.slow)),
     "study": (lambda d: [_study(d), "--workers", "0", "--json", "--out", str(d / "o")], ()),
