@@ -8,14 +8,14 @@ statistics grow as the waves travel upstream and which are set where they start.
         [--out FILE.json] [--json]
 
 Every seed is the open loop `cosim sumo-realism` runs (``sumo_stats``, each in its own process). --out:
-the report, rewritten after every seed; a rerun with the same file and the same plant reuses its seeds.
+the report, rewritten after every seed; a rerun with the same file reuses its seeds as `cosim
+sumo-realism` does (same plant, duration, I-80 statistics and statistic keys).
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import json
 import math
 import sys
 from pathlib import Path
@@ -24,7 +24,8 @@ import numpy as np
 
 from cosim.study.seed_sets import parse_seeds
 from cosim.study.sumo_compare import plant_digest
-from cosim.sumo.realism import RATIO_KEYS, SUMO_SPOTS, i80_stats, ratios, sumo_stats
+from cosim.study.sumo_realism import kept_seeds
+from cosim.sumo.realism import RATIO_KEYS, SEED_KEYS, SUMO_DURATION, SUMO_SPOTS, i80_stats, ratios, sumo_stats
 from cosim.sumo.scenarios import DEFAULT_SCENARIO, load_sumo_scenario
 from models.jsonio import dumps, write_json
 
@@ -49,28 +50,17 @@ def along_road(rows: list[dict], spots=SUMO_SPOTS, segment_length: float = 1000.
             "seeds": [row["seed"] for row in rows], "median_ratio": med}
 
 
-def _kept(path: Path | None, plant: dict, seeds: list[int]) -> dict[int, dict]:
-    if path is None or not path.is_file():
-        return {}
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    if old.get("plant") != plant:
-        return {}
-    return {r["seed"]: r for r in old.get("per_seed", []) if r.get("seed") in seeds}
-
-
 def run(name: str, seeds: list[int], workers: int, out: Path | None) -> dict:
     """The report of ``name`` over ``seeds`` (``along_road`` plus the per-seed rows and the plant)."""
     config = load_sumo_scenario(name)
     plant, real = plant_digest(config), i80_stats()
-    per = _kept(out, plant, seeds)
+    per = kept_seeds(out, plant, SUMO_DURATION, real, seeds)  # cosim sumo-realism's rule: same plant, I-80 and keys
 
     def report() -> dict:
         rows = [per[s] for s in sorted(per)]
         rep = {"scenario": name, **along_road(rows, SUMO_SPOTS, config.network.segment_length),
-               "complete": len(rows) == len(seeds), "per_seed": rows, "plant": plant}
+               "complete": len(rows) == len(seeds), "per_seed": rows, "plant": plant, "duration_s": SUMO_DURATION,
+               "i80": real, "statistics": list(SEED_KEYS)}
         if out is not None:
             write_json(out, rep, indent=1)
         return rep

@@ -1,3 +1,4 @@
+import json
 import os
 import sys
 import tempfile
@@ -8,6 +9,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # tests run from a checkout; the package is also installed editable
     sys.path.insert(0, str(ROOT))
+
+
+def strict_json(text: str):
+    """json.loads that refuses NaN, Infinity and -Infinity (the --json outputs must be strict JSON)."""
+    return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"not JSON: {c}")))
 
 
 def study_toml(name: str, horizon: float, nx: int | None, sweep: str, axis: str, values: list,

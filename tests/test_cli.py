@@ -12,6 +12,8 @@ from cosim.cli import main
 from cosim.scenarios import get_scenario
 from cosim.simulate import Result
 
+from conftest import strict_json
+
 
 def run_cli(capsys, *argv):
     rc = main(list(argv))
@@ -155,16 +157,13 @@ def test_console_script_entry_point():
 def test_bench_runner_quick(tmp_path):
     """`cosim bench --quick --json`: one strict JSON object on stdout and in OUT/bench.json (the --json form
     of tests/test_json_output.py), with every entry measured in this run."""
-    def strict(text):
-        return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"not JSON: {c}")))
-
     root = Path(__file__).resolve().parents[1]
     r = subprocess.run([sys.executable, "-m", "cosim.cli", "bench", "--quick", "--json", "--out", str(tmp_path / "o")],
                        cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
-    rep = strict(r.stdout)
-    assert rep == strict((tmp_path / "o" / "bench.json").read_text())
+    rep = strict_json(r.stdout)
+    assert rep == strict_json((tmp_path / "o" / "bench.json").read_text())
     assert set(rep["kernel_solve_s"]) == {"50", "100", "200"}
     assert rep["closed_loop_300s"]["nonlinear_nx100"]["steps"] > 1000
     assert all(v > 0 for v in rep["controller_step_s"].values())

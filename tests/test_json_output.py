@@ -34,16 +34,11 @@ import cosim.cli as cli
 from cosim.study.sumo_compare import aggregate
 from models.jsonio import dumps, to_jsonable, write_json
 
-from conftest import study_toml  # noqa: E402
+from conftest import strict_json, study_toml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 I80 = ROOT / "data" / "ngsim_i80_0400-0415_camera6_coifman_li.csv.gz"
 STUDY = study_toml('json', 20.0, 20, 'tau', 'tau_factor', [1.0])
-
-
-def _strict(text: str):
-    """json.loads that refuses NaN, Infinity and -Infinity."""
-    return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"not JSON: {c}")))
 
 
 def _grid(d: Path) -> str:
@@ -115,11 +110,11 @@ def test_json_is_one_strict_object(command, tmp_path):
     r = subprocess.run([sys.executable, "-m", "cosim.cli", *argv], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, f"cosim {' '.join(argv)}: exit {r.returncode}\n{r.stderr[-3000:]}"
-    obj = _strict(r.stdout)  # one JSON value and nothing else on stdout (json.loads refuses trailing text)
+    obj = strict_json(r.stdout)  # one JSON value and nothing else on stdout (json.loads refuses trailing text)
     assert isinstance(obj, dict), type(obj).__name__
     for f in sorted(tmp_path.rglob("*.json")):  # and every JSON file it wrote
         try:
-            _strict(f.read_text())
+            strict_json(f.read_text())
         except ValueError as e:
             raise AssertionError(f"cosim {command} wrote {f.relative_to(tmp_path)}, not strict JSON: {e}") from None
 
@@ -138,7 +133,7 @@ def test_main_writes_strict_main_json(tmp_path, monkeypatch):
     monkeypatch.setattr(cli.plots, "comparison", lambda results, path: path)
     monkeypatch.setattr(cli.plots, "comparison_fields", lambda results, path: path)
     assert cli.main(["main", "--seeds", "2", "--duration", "60", "--out", str(tmp_path / "m")]) == 0
-    d = _strict((tmp_path / "m" / "main.json").read_text())
+    d = strict_json((tmp_path / "m" / "main.json").read_text())
     assert d["sumo"]["table"][0]["speed_std"] == {"mean": None, "std": None}
     assert d["nonlinear"]["rows"][0]["rel_norm_final"] is None and d["linear"]["rows"][0]["fuel_pct"] is None
 
@@ -159,21 +154,21 @@ def test_the_encoder():
                    "2": "int key", "3": "numpy key", "null": 0}
     assert type(got["i"]) is int and type(got["b"]) is bool and type(got["f64"]) is float
     text = dumps(obj)
-    assert _strict(text) == got
+    assert strict_json(text) == got
     finite = {"x": [0.1, 1e-300, 2.5e17, -0.0, 1 / 3], "y": 12}
     assert dumps(finite, indent=1) == json.dumps(finite, indent=1)  # finite numbers print as json prints them
     with pytest.raises(TypeError, match="object has no JSON form"):
         dumps({"x": object()})
 
 
-def test_write_json_is_atomic_and_strict(tmp_path):
+def test_write_json_is_atomic_andstrict_json(tmp_path):
     p = tmp_path / "r.json"
     p.write_text("old")
     assert write_json(p, {"v": math.nan}, indent=1) == p
     assert p.read_text() == '{\n "v": null\n}\n'
     with pytest.raises(TypeError):
         write_json(p, {"v": object()})
-    assert _strict(p.read_text()) == {"v": None}  # a failed write leaves the file as it was
+    assert strict_json(p.read_text()) == {"v": None}  # a failed write leaves the file as it was
     assert [f.name for f in tmp_path.iterdir()] == ["r.json"]  # and no temporary file behind
 
 

@@ -1,21 +1,17 @@
 """bench/realism_along_road.py: each realism spot's statistics on its own (docs/results.md, "Do the SUMO
 drivers behave like real ones?")."""
 
-import importlib.util
 import json
 import math
 
 import numpy as np
 import pytest
 
+from bench.realism_along_road import along_road  # conftest puts the checkout on sys.path
 from bench_tools import ROOT
 from bench_tools import run_tool as run_bench_tool
 
 RESULTS = ROOT / "bench" / "results"
-_spec = importlib.util.spec_from_file_location("realism_along_road", ROOT / "bench" / "realism_along_road.py")
-_tool = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_tool)
-along_road = _tool.along_road
 STORED = RESULTS / "realism-along-road-sumo-ngsim-idm-hier.json"
 
 
@@ -69,3 +65,13 @@ def test_the_waves_deepen_and_lengthen_together_as_they_travel_upstream():
     assert med["slow_share"][far] > 1.5 * med["slow_share"][near]
     assert med["period_s"][far] > 1.15 * med["period_s"][near]
     assert max(med["flow_veh_h_lane"]) < 1.01 * min(med["flow_veh_h_lane"])
+
+
+def test_a_rerun_on_the_stored_report_reuses_every_seed(tmp_path):
+    """--out on a copy of the stored report: all 20 seeds are reused (no SUMO run: the tool's 120 s limit would
+    not hold 20 open loops) and the medians are the stored ones."""
+    out = tmp_path / "along.json"
+    out.write_text(STORED.read_text())
+    rc, text, err = run_tool("--seeds", "0-19", "--out", str(out), "--json")
+    assert rc == 0, err
+    assert json.loads(text)["median_ratio"] == json.loads(STORED.read_text())["median_ratio"]
