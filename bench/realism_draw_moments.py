@@ -8,7 +8,7 @@ std over the seeds against the population's log-std / sqrt(types)).
     PYTHONPATH=. python bench/realism_draw_moments.py [FILE.json ...] [--json]
 
 Default files: bench/results/realism-sumo-ngsim-idm-hier-seeds*.json (the default plant, 100 seeds). The
-files must be reports of one scenario, found by name (a preset) or as the scenario file they name.
+files must be reports of one plant; the draw is the one their plant configuration records.
 """
 
 from __future__ import annotations
@@ -22,12 +22,22 @@ from pathlib import Path
 import numpy as np
 
 from calibration.cf_fit import sample_population
-from cosim.sumo.scenarios import load_sumo_scenario
+from cosim.sumo.config import DriverDraw
 
 from bench.realism_seed_sets import DEFAULT_GLOB, RESULTS, pooled_rows
 
 PROG = "bench/realism_draw_moments.py"
 STATS = ("speed_std_kmh", "slow_share", "period_s", "wave_speed_kmh", "acc_std_m_s2", "decel_gt2_share")
+
+
+def report_draw(paths: list[Path]) -> DriverDraw:
+    """The per-run draw the reports' plant configuration records (the same in every file)."""
+    draws = [json.loads(p.read_text()).get("plant", {}).get("driver_draw") for p in paths]
+    if draws[0] is None:
+        raise ValueError(f"{paths[0]}: its plant's drivers are not drawn per run (no driver_draw)")
+    if any(d != draws[0] for d in draws[1:]):
+        raise ValueError("the files' plants draw their drivers differently; give one plant's reports")
+    return DriverDraw(**draws[0])
 
 
 def draw_means(draw, seed: int) -> np.ndarray:
@@ -76,9 +86,7 @@ def main(argv: list[str] | None = None) -> int:
             if not f.is_file():
                 raise ValueError(f"{f}: no such file")
         name, rows = pooled_rows(files)
-        draw = load_sumo_scenario(name).driver_draw
-        if draw is None:
-            raise ValueError(f"scenario {name}: its drivers are not drawn per run (no driver_draw)")
+        draw = report_draw(files)
         rep = {"scenario": name, "files": [f.name for f in files], **draw_moments(draw, rows)}
     except (ValueError, KeyError, json.JSONDecodeError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.realism_draw_moments import draw_means, draw_moments, explained
+from bench.realism_draw_moments import draw_means, draw_moments, explained, report_draw
 from bench_tools import run_tool as run_bench_tool
 from cosim.sumo.scenarios import load_sumo_scenario
 
@@ -66,8 +66,19 @@ def test_the_default_plants_stored_seeds():
     assert stats["speed_std_kmh"]["correlation"]["tau"] < 0 and stats["speed_std_kmh"]["correlation"]["accel"] < 0
 
 
+def test_the_draw_is_the_one_the_reports_record(tmp_path, draw):
+    stored = json.loads((RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json").read_text())
+    assert report_draw([RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json"]) == draw
+    other = json.loads(json.dumps(stored))
+    other["plant"]["driver_draw"]["types"] = 1000
+    other["per_seed"] = [dict(r, seed=r["seed"] + 500) for r in other["per_seed"]]
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    rc, out, err = run_tool(str(RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json"), str(tmp_path / "other.json"))
+    assert rc == 2 and "draw their drivers differently" in err and len(err.strip().splitlines()) == 1
+
+
 def test_bad_input_exits_2_with_one_line():
     rc, out, err = run_tool("no-such-report.json")
     assert rc == 2 and "no-such-report.json: no such file" in err and len(err.strip().splitlines()) == 1
     rc, out, err = run_tool(str(RESULTS / "realism-sumo-ngsim-idm-20seeds.json"))
-    assert rc == 2 and "sumo-ngsim-idm" in err and "not drawn per run" in err and "Traceback" not in err
+    assert rc == 2 and "realism-sumo-ngsim-idm-20seeds.json" in err and "not drawn per run" in err and "Traceback" not in err
