@@ -119,7 +119,7 @@ def test_the_command_writes_an_empirical_per_run_population(tmp_path, capsys):
     pop = d["drivers"]["population"]
     fitted = [[round(f["params"][k], 4) for k in pop["parameters"]] for f in rep["models"]["idm"]["per_pair"]]
     assert pop["kind"] == "empirical" and pop["values"] == fitted
-    assert d["drivers"]["made_by"].endswith(f"--scenario-population empirical --base {PRESET} --scenario-draw per-run")
+    assert d["drivers"]["made_by"].endswith(f"--scenario-population empirical --types 10 --base {PRESET} --scenario-draw per-run")
     cfg = SumoPlantConfig.from_dict(d["config"])
     taus = {round(r[pop["parameters"].index("tau")], 4) for r in fitted}
     assert set(np.round(type_parameter_table(run_mix(cfg.driver_draw, cfg.demand.mix, 2))["tau"], 4)) <= taus

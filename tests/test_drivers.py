@@ -236,6 +236,7 @@ def test_a_scenario_draws_its_cars_from_the_population(tmp_path):
     assert np.exp(np.median(lt)) == pytest.approx(1.2, rel=0.05)
     assert np.corrcoef(lt, lg)[0, 1] == pytest.approx(0.75, abs=0.12)  # the correlation is kept
     assert d["drivers"]["types"] == 200 and d["drivers"]["pairs"] == 10 and d["drivers"]["draw_seed"] == 3
+    assert "--types 200 --draw-seed 3 --base sumo-ngsim-i80" in d["drivers"]["made_by"]  # what reruns the draw
     again = drivers_scenario(read_scenario("sumo-ngsim-i80"), rep, "idm", 200, 3, "with-drivers")
     assert again == d  # seeded
 
@@ -250,6 +251,7 @@ def test_command_writes_a_scenario_with_the_fitted_drivers(tmp_path, capsys):
     assert rep["scenario_out"]["types"] == 20 and d["drivers"]["model"] == "idm"
     act = rep["models"]["idm"]["setup"]["action_step_s"]
     assert d["drivers"]["action_step_s"] == act and "--action-steps 0.5,1" in d["drivers"]["made_by"]
+    assert "--types 20 " in d["drivers"]["made_by"] and "--draw-seed" not in d["drivers"]["made_by"]
     cars = [v["vtype"] for v in d["config"]["demand"]["mix"]["variants"]] + [d["config"]["demand"]["mix"]["car"]]
     assert {c["actionStepLength"] for c in cars} == {None if act == 0.5 else act}
     assert len(d["config"]["demand"]["mix"]["variants"]) == 19
@@ -270,7 +272,7 @@ def test_command_fits_with_the_mixed_measure_and_says_so(tmp_path, capsys):
     assert m["setup"]["measure"] == "mixed" and m["setup"]["objective"].startswith("spacing and speed errors")
     assert m["population"]["median"]["tau"] == pytest.approx(IDM_TRUE["tau"], rel=0.05)
     d = json.loads(scen.read_text())["drivers"]
-    assert d["measure"] == "mixed" and d["made_by"].endswith(f"--objective mixed --base {DEFAULT_SCENARIO}")
+    assert d["measure"] == "mixed" and d["made_by"].endswith(f"--objective mixed --types 4 --base {DEFAULT_SCENARIO}")
 
 
 def test_the_mixed_fit_preset_draws_the_drivers_a_fresh_fit_gives(tmp_path, capsys):

@@ -90,6 +90,9 @@ def scenario_population(fitted: dict, kind: str = "lognormal") -> dict:
     return pop
 
 
+DEFAULT_TYPES, DEFAULT_DRAW_SEED = 100, 1  # cosim sumo-drivers' defaults of --types and --draw-seed
+
+
 def provenance(report: dict, model: str, n_types: int, seed: int, kind: str = "lognormal") -> dict:
     """What a scenario file records: the data, the pairs, the fit, the population and the draw."""
     m = report["models"][model]
@@ -107,7 +110,9 @@ def provenance(report: dict, model: str, n_types: int, seed: int, kind: str = "l
                        f"--step {m['setup']['step_s']:g} --action-steps {cands} --seed {report['seed']}"
                        + ("" if measure == "spacing" else f" --objective {measure}")
                        + ("" if kind == "lognormal" else f" --scenario-population {kind}")
-                       + ("" if "estimator" not in m["population"] else f" --population-fit {m['population']['estimator']}")}
+                       + ("" if "estimator" not in m["population"] else f" --population-fit {m['population']['estimator']}")
+                       + ("" if n_types == DEFAULT_TYPES else f" --types {n_types}")
+                       + ("" if seed == DEFAULT_DRAW_SEED else f" --draw-seed {seed}")}
 
 
 def _recentre(prov: dict, medians: dict[str, float]) -> dict:
