@@ -7,7 +7,7 @@ std over the seeds against the population's log-std / sqrt(types)).
 
     PYTHONPATH=. python bench/realism_draw_moments.py [FILE.json ...] [--json]
 
-Default files: bench/results/realism-sumo-ngsim-idm-hier-seeds*.json (the default plant, 100 seeds). The
+Default files: bench/results/realism-sumo-ngsim-idm-hier-seeds*.json (the default plant, 120 seeds). The
 files must be reports of one plant; the draw is the one their plant configuration records.
 """
 

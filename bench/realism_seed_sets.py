@@ -5,7 +5,7 @@ and how often the sets miss it.
 
     PYTHONPATH=. python bench/realism_seed_sets.py [FILE.json ...] [--size 20] [--draws 4000] [--seed 0] [--json]
 
-Default files: bench/results/realism-sumo-ngsim-idm-hier-seeds*.json (the default plant, 100 seeds). The
+Default files: bench/results/realism-sumo-ngsim-idm-hier-seeds*.json (the default plant, 120 seeds). The
 files must be reports of one scenario; a seed in several files counts once. The sets are drawn without
 replacement from the pooled seeds, seeded (--seed).
 """

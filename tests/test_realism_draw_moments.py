@@ -58,7 +58,7 @@ def test_the_default_plants_stored_seeds():
     rc, out, err = run_tool("--json")
     assert rc == 0, err
     rep = json.loads(out)
-    assert rep["scenario"] == "sumo-ngsim-idm-hier" and rep["seeds"] == 100 and rep["types"] == 100
+    assert rep["scenario"] == "sumo-ngsim-idm-hier" and rep["seeds"] == 120 and rep["types"] == 100
     for p in rep["parameters"]:  # a draw's mean wanders as a sample mean of 100 does
         assert rep["draw_mean_log_std"][p] == pytest.approx(rep["expected_log_std"][p], rel=0.25)
     stats = rep["statistics"]

@@ -38,7 +38,7 @@ def test_the_default_plants_pooled_seeds_are_seeded_and_partly_pass():
     rc, out, err = run_tool("--draws", "300", "--json")
     assert rc == 0, err
     rep = json.loads(out)
-    assert rep["scenario"] == "sumo-ngsim-idm-hier" and rep["seeds"] == 100 and rep["pooled_all_within_targets"]
+    assert rep["scenario"] == "sumo-ngsim-idm-hier" and rep["seeds"] == 120 and rep["pooled_all_within_targets"]
     assert 0.0 < rep["share_all_within_targets"] < 1.0 and "period_s" in rep["share_missed"]
     assert json.loads(run_tool("--draws", "300", "--json")[1]) == rep  # same seed, same sets
 
