@@ -24,7 +24,7 @@ import numpy as np
 from calibration.cf_fit import sample_population
 from cosim.sumo.config import DriverDraw
 
-from bench.realism_seed_sets import DEFAULT_GLOB, RESULTS, pooled_rows
+from bench.realism_seed_sets import DEFAULT_GLOB, RESULTS, pooled_rows, reported
 
 PROG = "bench/realism_draw_moments.py"
 STATS = ("speed_std_kmh", "slow_share", "period_s", "wave_speed_kmh", "acc_std_m_s2", "decel_gt2_share")
@@ -81,19 +81,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     files = a.files or sorted(RESULTS.glob(DEFAULT_GLOB))
-    try:
-        for f in files:
-            if not f.is_file():
-                raise ValueError(f"{f}: no such file")
+
+    def build() -> dict:
         name, rows = pooled_rows(files)
-        draw = report_draw(files)
-        rep = {"scenario": name, "files": [f.name for f in files], **draw_moments(draw, rows)}
-    except (ValueError, KeyError, json.JSONDecodeError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    if a.json:
-        print(json.dumps(rep, allow_nan=False, default=lambda v: None))
-        return 0
+        return {"scenario": name, "files": [f.name for f in files], **draw_moments(report_draw(files), rows)}
+
+    rep = reported(PROG, build, a.json)
+    if isinstance(rep, int):
+        return rep
+    name = rep["scenario"]
     print(f"{name}: {rep['seeds']} seeds, each with its own draw of {rep['types']} driver types")
     for n in rep["parameters"]:
         print(f"  mean log {n:8s} over the draws: std {rep['draw_mean_log_std'][n]:.4f} "

@@ -31,6 +31,8 @@ def pooled_rows(paths: list[Path]) -> tuple[str, list[dict]]:
     """The scenario and its per-seed rows over the files (sorted by seed, each seed once)."""
     names, rows = set(), {}
     for p in paths:
+        if not p.is_file():
+            raise ValueError(f"{p}: no such file")
         rep = json.loads(p.read_text())
         if "per_seed" not in rep:
             raise ValueError(f"{p}: not a `cosim sumo-realism --json` report (no 'per_seed')")
@@ -39,6 +41,20 @@ def pooled_rows(paths: list[Path]) -> tuple[str, list[dict]]:
     if len(names) != 1:
         raise ValueError(f"the files hold reports of {len(names)} scenarios ({', '.join(sorted(names))}); give one plant's")
     return names.pop(), [rows[s] for s in sorted(rows)]
+
+
+def reported(prog: str, build, as_json: bool) -> dict | int:
+    """``build()``'s report for the caller to print as text, or the exit status once it is done with: 2
+    after one line on stderr naming the bad input, 0 after printing the report as one JSON object."""
+    try:
+        rep = build()
+    except (ValueError, KeyError, json.JSONDecodeError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    if as_json:
+        print(json.dumps(rep, allow_nan=False, default=lambda v: None))
+        return 0
+    return rep
 
 
 def set_targets(rows: list[dict]) -> dict:
@@ -77,20 +93,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     files = a.files or sorted(RESULTS.glob(DEFAULT_GLOB))
-    try:
+
+    def build() -> dict:
         if a.draws < 1:
             raise ValueError(f"--draws {a.draws}: at least 1")
-        for f in files:
-            if not f.is_file():
-                raise ValueError(f"{f}: no such file")
         name, rows = pooled_rows(files)
-        rep = {"scenario": name, "files": [f.name for f in files], **seed_sets(rows, a.size, a.draws, a.seed)}
-    except (ValueError, KeyError, json.JSONDecodeError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    if a.json:
-        print(json.dumps(rep, allow_nan=False, default=lambda v: None))
-        return 0
+        return {"scenario": name, "files": [f.name for f in files], **seed_sets(rows, a.size, a.draws, a.seed)}
+
+    rep = reported(PROG, build, a.json)
+    if isinstance(rep, int):
+        return rep
+    name = rep["scenario"]
     print(f"{name}: {rep['seeds']} seeds pooled from {len(files)} files; {a.draws} random sets of {a.size}")
     print(f"sets meeting every target: {rep['share_all_within_targets']:.1%}")
     for k, v in rep["pooled"].items():
