@@ -14,7 +14,6 @@ files must be reports of one plant; the draw is the one their plant configuratio
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -24,15 +23,15 @@ import numpy as np
 from calibration.cf_fit import sample_population
 from cosim.sumo.config import DriverDraw
 
-from bench.realism_seed_sets import DEFAULT_GLOB, RESULTS, pooled_rows, reported
+from bench.realism_seed_sets import DEFAULT_GLOB, RESULTS, pooled_rows, read_reports, reported
 
 PROG = "bench/realism_draw_moments.py"
 STATS = ("speed_std_kmh", "slow_share", "period_s", "wave_speed_kmh", "acc_std_m_s2", "decel_gt2_share")
 
 
-def report_draw(paths: list[Path]) -> DriverDraw:
-    """The per-run draw the reports' plant configuration records (the same in every file)."""
-    draws = [json.loads(p.read_text()).get("plant", {}).get("driver_draw") for p in paths]
+def report_draw(reports: list[dict], paths: list[Path]) -> DriverDraw:
+    """The per-run draw the reports' plant configuration records (the same in every file of ``paths``)."""
+    draws = [rep.get("plant", {}).get("driver_draw") for rep in reports]
     if draws[0] is None:
         raise ValueError(f"{paths[0]}: its plant's drivers are not drawn per run (no driver_draw)")
     if any(d != draws[0] for d in draws[1:]):
@@ -83,8 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     files = a.files or sorted(RESULTS.glob(DEFAULT_GLOB))
 
     def build() -> dict:
-        name, rows = pooled_rows(files)
-        return {"scenario": name, "files": [f.name for f in files], **draw_moments(report_draw(files), rows)}
+        reports = read_reports(files)
+        name, rows = pooled_rows(reports)
+        return {"scenario": name, "files": [f.name for f in files], **draw_moments(report_draw(reports, files), rows)}
 
     rep = reported(PROG, build, a.json)
     if isinstance(rep, int):

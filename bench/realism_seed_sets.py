@@ -21,21 +21,30 @@ from pathlib import Path
 import numpy as np
 
 from cosim.sumo.realism import TARGETS, check_targets, median_ratios, seed_summary
+from models.jsonio import dumps
 
 PROG = "bench/realism_seed_sets.py"
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_GLOB = "realism-sumo-ngsim-idm-hier-seeds*.json"
 
 
-def pooled_rows(paths: list[Path]) -> tuple[str, list[dict]]:
-    """The scenario and its per-seed rows over the files (sorted by seed, each seed once)."""
-    names, rows = set(), {}
+def read_reports(paths: list[Path]) -> list[dict]:
+    """The `cosim sumo-realism --json` reports in ``paths`` (each checked to be one)."""
+    reports = []
     for p in paths:
         if not p.is_file():
             raise ValueError(f"{p}: no such file")
         rep = json.loads(p.read_text())
         if "per_seed" not in rep:
             raise ValueError(f"{p}: not a `cosim sumo-realism --json` report (no 'per_seed')")
+        reports.append(rep)
+    return reports
+
+
+def pooled_rows(reports: list[dict]) -> tuple[str, list[dict]]:
+    """The scenario and its per-seed rows over the reports (sorted by seed, each seed once)."""
+    names, rows = set(), {}
+    for rep in reports:
         names.add(rep["scenario"])
         rows.update({r["seed"]: r for r in rep["per_seed"]})
     if len(names) != 1:
@@ -52,7 +61,7 @@ def reported(prog: str, build, as_json: bool) -> dict | int:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     if as_json:
-        print(json.dumps(rep, allow_nan=False, default=lambda v: None))
+        print(dumps(rep))
         return 0
     return rep
 
@@ -97,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     def build() -> dict:
         if a.draws < 1:
             raise ValueError(f"--draws {a.draws}: at least 1")
-        name, rows = pooled_rows(files)
+        name, rows = pooled_rows(read_reports(files))
         return {"scenario": name, "files": [f.name for f in files], **seed_sets(rows, a.size, a.draws, a.seed)}
 
     rep = reported(PROG, build, a.json)

@@ -68,7 +68,7 @@ def test_the_default_plants_stored_seeds():
 
 def test_the_draw_is_the_one_the_reports_record(tmp_path, draw):
     stored = json.loads((RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json").read_text())
-    assert report_draw([RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json"]) == draw
+    assert report_draw([stored], [RESULTS / "realism-sumo-ngsim-idm-hier-seeds0-19.json"]) == draw
     other = json.loads(json.dumps(stored))
     other["plant"]["driver_draw"]["types"] = 1000
     other["per_seed"] = [dict(r, seed=r["seed"] + 500) for r in other["per_seed"]]
